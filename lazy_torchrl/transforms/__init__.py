@@ -8,7 +8,7 @@
 from ._retiming import Retiming
 from .lazy import LazyRetiming
 from .ordered import OrderedRetiming
-from .random_delay import RandomDelay
+from .random_delay import INBOX_KEYS, RandomDelay
 from .unordered import UnorderedRetiming
 
-__all__ = ["RandomDelay", "Retiming", "LazyRetiming", "OrderedRetiming", "UnorderedRetiming"]
+__all__ = ["RandomDelay", "INBOX_KEYS", "Retiming", "LazyRetiming", "OrderedRetiming", "UnorderedRetiming"]

@@ -5,12 +5,11 @@ undelayed ``"observation"``) and the action of each step, keeps per-row state in
 writes under its own prefix which arrived state the agent *uses* now, the augmented vector fed
 to the policy, and a ``valid`` flag (False during warm-up, when outputs are zeros).
 
-Subclasses implement three pure functions of a state dictionary: ``_blank`` (a new episode
-before its first inbox), ``_advance`` (step ``t`` to ``t + 1``: everything one step older, the
-new action recorded) and ``_absorb`` (merge the packets arriving now), plus ``_outputs``. A
-reset computes ``absorb(blank)`` for every row and keeps it only on the rows being reset; a
-step computes ``absorb(advance(state))``. Because outputs are a function of the state, rows not
-being reset keep exactly what they had.
+Subclasses implement ``_advance`` (step ``t`` to ``t + 1``: everything one step older, the new
+action recorded), ``_absorb`` (merge the packets arriving now, for a set of rows) and
+``_outputs``. A reset zeroes the state of the rows it resets and absorbs their first inbox; the
+other rows keep their state untouched, and since outputs are a function of the state they keep
+their outputs too.
 
 Every re-timer checks that each state arrives within the delay bound: if ``s_{t-W+1}`` (``W``
 the inbox width) has not arrived by step ``t``, the packet was lost and a ``RuntimeError`` is
@@ -18,20 +17,15 @@ raised instead of using zeros.
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
-from tensordict import TensorDictBase
-from torchrl.data import Categorical, Unbounded
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Categorical, Composite, Unbounded
 
-from ._state import StatefulTransform, check_key, reset_mask
+from ._state import StatefulTransform, check_key, reset_rows, to_numpy, to_torch
+from .random_delay import INBOX_KEYS
 
 __all__ = ["Retiming"]
-
-_INBOX = ("inbox", "inbox_mask", "inbox_reward", "inbox_terminated")
-
-
-def _rows(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    """Broadcast a ``[*B]`` row mask against a ``[*B, ...]`` tensor."""
-    return mask.reshape(mask.shape + (1,) * (like.ndim - mask.ndim))
 
 
 class Retiming(StatefulTransform):
@@ -50,10 +44,15 @@ class Retiming(StatefulTransform):
         with_reward (bool, optional): also write ``(out_prefix, "reward")`` and
             ``(out_prefix, "terminated")``, the reward and flag carried by the used state.
             Defaults to ``False`` (each key costs time at every step).
+        del_keys (bool, optional): remove the inbox keys once consumed, as TorchRL's
+            ``CatTensors`` does with its inputs; every key left in the tensordict costs time at
+            every step. Pass ``False`` to keep them (to inspect them, or to feed a second
+            re-timer placed after this one). Defaults to ``True``.
     """
 
     kind: str = ""
     _common_state = ("steps", "actions", "seen")
+    _extra_state: tuple[str, ...] = ()
 
     def __init__(
         self,
@@ -63,6 +62,7 @@ class Retiming(StatefulTransform):
         out_prefix: str | None = None,
         action_key="action",
         with_reward: bool = False,
+        del_keys: bool = True,
     ):
         if o_max is not None:
             if isinstance(o_max, bool) or not isinstance(o_max, int):
@@ -77,16 +77,16 @@ class Retiming(StatefulTransform):
         self.out_prefix = out_prefix or self.kind
         self.action_key = check_key("action_key", action_key)
         self.with_reward = bool(with_reward)
-        in_keys = [(in_prefix, k) for k in _INBOX]
-        names = list(self._output_names())
-        super().__init__(in_keys=in_keys, out_keys=[(self.out_prefix, n) for n in names])
+        self.del_keys = bool(del_keys)
+        super().__init__(
+            in_keys=[(in_prefix, k) for k in INBOX_KEYS],
+            out_keys=[(self.out_prefix, n) for n in self._output_names()],
+        )
         self._layout = None
 
     @property
     def _state_names(self):  # type: ignore[override]
         return self._common_state + self._extra_state
-
-    _extra_state: tuple[str, ...] = ()
 
     def _output_names(self):
         names = ["observation", "augmented", "valid"]
@@ -94,10 +94,14 @@ class Retiming(StatefulTransform):
             names += ["reward", "terminated"]
         return names
 
-    # -- specs --------------------------------------------------------------------------------
+    # -- layout and specs ---------------------------------------------------------------------
     def _slots(self, o: int) -> int:
         """Number of action slots in the augmented vector."""
         return o
+
+    def _age_cols(self) -> int:
+        """Number of trailing columns (the age) in the augmented vector."""
+        return 0
 
     def _extra_specs(self, obs_specs, batch, device) -> None:
         """Add subclass-specific output specs."""
@@ -110,7 +114,8 @@ class Retiming(StatefulTransform):
             if key not in keys:
                 raise ValueError(
                     f"in_prefix: the inbox key {key!r} is missing; put RandomDelay(out_prefix="
-                    f"{self.in_prefix!r}) before {type(self).__name__} (observations: {keys})."
+                    f"{self.in_prefix!r}) before {type(self).__name__}, and give del_keys=False to any "
+                    f"re-timer before this one that reads the same inbox (observations: {keys})."
                 )
         action_specs = self.parent.full_action_spec if self.parent is not None else None
         if action_specs is None or self.action_key not in action_specs.keys(True, True):
@@ -118,6 +123,7 @@ class Retiming(StatefulTransform):
         batch = obs_specs.shape
         nb = len(batch)
         inbox = obs_specs[(self.in_prefix, "inbox")]
+        rew = obs_specs[(self.in_prefix, "inbox_reward")]
         width = inbox.shape[nb]
         o = width - 1 if self.o_max is None else self.o_max
         if o < width - 1:
@@ -125,27 +131,19 @@ class Retiming(StatefulTransform):
                 f"o_max={o} is below the delay's o_max={width - 1}: the agent would need states that "
                 "have not arrived. Use o_max >= the delay model's o_max."
             )
-        obs_shape = inbox.shape[nb + 1 :]
-        rew = obs_specs[(self.in_prefix, "inbox_reward")]
-        rew_shape = rew.shape[nb + 1 :]
-        act = action_specs[self.action_key]
-        act_dim = act.shape[nb:].numel()
-        packed = torch.promote_types(torch.promote_types(inbox.dtype, rew.dtype), torch.float32)
+        obs_shape, rew_shape = inbox.shape[nb + 1 :], rew.shape[nb + 1 :]
         self._layout = dict(
-            o=o,
-            width=width,
-            obs_shape=obs_shape,
-            obs_dtype=inbox.dtype,
-            rew_shape=rew_shape,
-            rew_dtype=rew.dtype,
-            act_dim=act_dim,
-            packed=packed,
-            d=obs_shape.numel(),
-            r=max(rew_shape.numel(), 1),
+            o=o, width=width, batch=batch, n=batch.numel(), obs_shape=obs_shape, obs_dtype=inbox.dtype,
+            d=obs_shape.numel(), rew_shape=rew_shape, rew_dtype=rew.dtype, r=max(rew_shape.numel(), 1),
+            act_dim=action_specs[self.action_key].shape[nb:].numel(), device=inbox.device,
         )
-        device = inbox.device
-        p = self.out_prefix
-        aug = obs_shape.numel() + self._slots(o) * act_dim + self._age_cols()
+        if self.del_keys:
+            for k in INBOX_KEYS:
+                del obs_specs[(self.in_prefix, k)]
+            if not list(obs_specs[self.in_prefix].keys()):
+                del obs_specs[self.in_prefix]
+        device, p = inbox.device, self.out_prefix
+        aug = obs_shape.numel() + self._slots(o) * self._layout["act_dim"] + self._age_cols()
         obs_specs[(p, "observation")] = Unbounded(shape=batch + obs_shape, dtype=inbox.dtype, device=device)
         obs_specs[(p, "augmented")] = Unbounded(shape=batch + (aug,), dtype=torch.float32, device=device)
         obs_specs[(p, "valid")] = Categorical(2, shape=batch + (1,), dtype=torch.bool, device=device)
@@ -155,9 +153,6 @@ class Retiming(StatefulTransform):
         self._extra_specs(obs_specs, batch, device)
         return super().transform_output_spec(output_spec)
 
-    def _age_cols(self) -> int:
-        return 0
-
     @property
     def layout(self) -> dict:
         if self._layout is None:
@@ -166,123 +161,136 @@ class Retiming(StatefulTransform):
             self.transform_output_spec(self.parent.output_spec.clone())
         return self._layout
 
-    # -- packets ------------------------------------------------------------------------------
-    def _inbox(self, td: TensorDictBase, nb: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """The arriving packets as one ``[*B, W, F]`` tensor (state, reward, terminated) and the mask."""
-        L = self.layout
-        p = self.in_prefix
-        obs = td.get((p, "inbox"))
-        lead = obs.shape[: nb + 1]
-        packets = torch.cat(
-            [
-                obs.reshape(lead + (-1,)).to(L["packed"]),
-                td.get((p, "inbox_reward")).reshape(lead + (-1,)).to(L["packed"]),
-                td.get((p, "inbox_terminated")).reshape(lead + (-1,)).to(L["packed"]),
-            ],
-            -1,
+    # -- inbox --------------------------------------------------------------------------------
+    def _read_inbox(self, td: TensorDictBase) -> dict:
+        """The arriving packets as NumPy arrays ``[N, W, ...]``; removes them if ``del_keys``."""
+        L, p = self.layout, self.in_prefix
+        n, w = L["n"], L["width"]
+        sub = td.get(p)
+        inbox = dict(
+            obs=to_numpy(sub.get("inbox"), (n, w, L["d"])),
+            rew=to_numpy(sub.get("inbox_reward"), (n, w, L["r"])),
+            term=to_numpy(sub.get("inbox_terminated"), (n, w)),
+            mask=to_numpy(sub.get("inbox_mask"), (n, w)),
         )
-        return packets, td.get((p, "inbox_mask"))
-
-    def _split(self, packet: torch.Tensor, valid: torch.Tensor):
-        """Unpack a ``[*B, F]`` packet into (state, reward, terminated), zeroed where not valid."""
-        L = self.layout
-        packet = torch.where(valid.unsqueeze(-1), packet, 0)
-        batch = packet.shape[:-1]
-        d, r = L["d"], L["r"]
-        obs = packet[..., :d].reshape(batch + L["obs_shape"]).to(L["obs_dtype"])
-        rew = packet[..., d : d + r].reshape(batch + L["rew_shape"]).to(L["rew_dtype"])
-        term = packet[..., d + r :] != 0
-        return obs, rew, term
-
-    def _write(self, td, obs, rew, term, valid, extra_cols=None, slot_mask=None):
-        """Write the common outputs; ``extra_cols`` are appended to the augmented vector."""
-        L = self.layout
-        batch = valid.shape
-        actions = self.actions
-        if slot_mask is not None:
-            actions = torch.where(slot_mask.unsqueeze(-1), actions, 0)
-        parts = [obs.reshape(batch + (-1,)).to(torch.float32), actions.reshape(batch + (-1,)).to(torch.float32)]
-        if extra_cols is not None:
-            parts.append(extra_cols)
-        aug = torch.cat(parts, -1)
-        aug = torch.where(valid.unsqueeze(-1), aug, 0)
-        p = self.out_prefix
-        td.set((p, "observation"), obs)
-        td.set((p, "augmented"), aug)
-        td.set((p, "valid"), valid.unsqueeze(-1))
-        if self.with_reward:
-            td.set((p, "reward"), rew)
-            td.set((p, "terminated"), term.reshape(batch + (1,)))
-        return td
+        if self.del_keys:
+            if len(sub.keys()) == len(INBOX_KEYS):
+                del td[p]
+            else:
+                for k in INBOX_KEYS:
+                    del sub[k]
+        return inbox
 
     # -- state transitions --------------------------------------------------------------------
-    def _blank(self, batch, device) -> dict:
+    def _allocate(self, n: int) -> dict:
+        """Shapes and dtypes of the state buffers (subclasses extend)."""
         L = self.layout
         return dict(
-            steps=torch.zeros(batch, dtype=torch.int64, device=device),
-            actions=torch.zeros(batch + (self._slots(L["o"]), L["act_dim"]), dtype=torch.float32, device=device),
-            seen=torch.zeros(batch + (L["width"],), dtype=torch.bool, device=device),
+            steps=torch.zeros(n, dtype=torch.int64),
+            actions=torch.zeros((n, self._slots(L["o"]), L["act_dim"]), dtype=torch.float32),
+            seen=torch.zeros((n, L["width"]), dtype=torch.bool),
         )
 
-    def _advance(self, state: dict, action: torch.Tensor) -> dict:
-        state = dict(state)
-        batch = state["steps"].shape
-        nb = len(batch)
-        state["steps"] = state["steps"] + 1
-        acts = state["actions"]
-        if acts.shape[nb] > 0:
-            a = action.reshape(batch + (1, -1)).to(acts.dtype)
-            state["actions"] = torch.cat([acts[..., 1:, :], a], nb)
-        seen = state["seen"]
-        state["seen"] = torch.cat([torch.zeros_like(seen[..., :1]), seen[..., :-1]], -1)
-        return state
+    def _packet_buffers(self, n: int, slots: int, prefix: str) -> dict:
+        """Buffers holding ``slots`` packets per row (``slots=0``: a single packet, no slot dim)."""
+        L = self.layout
+        lead = (n, slots) if slots else (n,)
+        return {
+            f"{prefix}_obs": torch.zeros(lead + (L["d"],), dtype=L["obs_dtype"]),
+            f"{prefix}_rew": torch.zeros(lead + (L["r"],), dtype=L["rew_dtype"]),
+            f"{prefix}_term": torch.zeros(lead, dtype=torch.bool),
+        }
 
-    def _absorb(self, state: dict, packets: torch.Tensor, mask: torch.Tensor) -> dict:
-        state = dict(state)
-        state["seen"] = state["seen"] | mask
-        return state
+    def _shift(self, *names: str) -> None:
+        """Make every slot one step older (slot ``k`` -> ``k + 1``), zeroing slot 0."""
+        for name in names:
+            a = self._np(name)
+            a[:, 1:] = a[:, :-1]
+            a[:, 0] = 0
 
-    def _check(self, state: dict) -> None:
+    def _advance(self, action: np.ndarray) -> None:
+        self._np("steps")[:] += 1
+        acts = self._np("actions")
+        if acts.shape[1]:
+            acts[:, :-1] = acts[:, 1:]
+            acts[:, -1] = action
+        self._shift("seen")
+
+    def _absorb(self, rows, inbox: dict) -> None:
+        seen = self._np("seen")
+        seen |= inbox["mask"] & rows[:, None]
+
+    def _check(self) -> None:
         w = self.layout["width"]
-        late = (state["steps"] >= w - 1) & ~state["seen"][..., -1]
+        late = (self._np("steps") >= w - 1) & ~self._np("seen")[:, -1]
         if late.any():
-            rows = late.nonzero().tolist()
             raise RuntimeError(
                 f"{type(self).__name__}: a state generated {w - 1} steps ago never arrived (lost packet) "
-                f"in batch rows {rows}; delays must be bounded by the delay model's o_max={w - 1}."
+                f"in batch rows {np.nonzero(late)[0].tolist()}; delays must be bounded by the delay "
+                f"model's o_max={w - 1}."
             )
+
+    def _write(self, td, packet: tuple, valid: np.ndarray, actions: np.ndarray, extra=None, extra_keys=None) -> TensorDictBase:
+        """Write the outputs from the used ``packet`` (obs, rew, term arrays ``[N, ...]``).
+
+        ``extra`` columns are appended to the augmented vector; ``extra_keys`` (name -> tensor)
+        are written beside the common outputs. The sub-tensordict under ``out_prefix`` belongs
+        to the re-timer and is rewritten whole.
+        """
+        L, p = self.layout, self.out_prefix
+        batch, device = L["batch"], L["device"]
+        obs, rew, term = packet
+        v = valid[:, None]
+        parts = [obs.astype(np.float32), actions.reshape(len(valid), -1)]
+        if extra is not None:
+            parts.append(extra.astype(np.float32))
+        aug = np.concatenate(parts, -1) * v
+        out = {
+            "observation": to_torch(obs * v, batch + L["obs_shape"], device),
+            "augmented": to_torch(aug, batch + aug.shape[-1:], device),
+            "valid": to_torch(v, batch + (1,), device),
+        }
+        if self.with_reward:
+            out["reward"] = to_torch(rew * v, batch + L["rew_shape"], device)
+            out["terminated"] = to_torch(term[:, None] & v, batch + (1,), device)
+        out.update(extra_keys or {})
+        # one sub-tensordict set costs less than one nested-key set per output
+        td.set(p, TensorDict(out, batch_size=batch, device=td.device))
+        return td
 
     def _outputs(self, td: TensorDictBase) -> TensorDictBase:
         raise NotImplementedError
 
     # -- hooks --------------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        batch = tensordict_reset.batch_size
-        nb = len(batch)
-        packets, mask = self._inbox(tensordict_reset, nb)
-        device = packets.device
-        new = self._absorb(self._blank(batch, device), packets, mask)
-        if not self.initialized or self.steps.shape != batch:
-            state = new
+        n = self.layout["n"]
+        if not self.initialized or self.steps.shape[0] != n:
+            self._set_state(**self._allocate(n))
+            rows = np.ones(n, dtype=bool)
         else:
-            rows = reset_mask(tensordict, batch, device)
-            state = {k: torch.where(_rows(rows, v), v, getattr(self, k)) for k, v in new.items()}
-        self._check(state)
-        self._set_state(**state)
+            rows = reset_rows(tensordict, n)
+            for name in self._state_names:
+                self._np(name)[rows] = 0
+        self._absorb(rows, self._read_inbox(tensordict_reset))
+        self._check()
         return self._outputs(tensordict_reset)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         self._require_state()
-        nb = self.steps.ndim
         action = tensordict.get(self.action_key, None)
         if action is None:
             raise KeyError(f"{type(self).__name__}: no {self.action_key!r} in the step's tensordict.")
-        packets, mask = self._inbox(next_tensordict, nb)
-        state = {k: getattr(self, k) for k in self._state_names}
-        state = self._absorb(self._advance(state, action), packets, mask)
-        self._check(state)
-        self._set_state(**state)
+        n = self.layout["n"]
+        self._advance(to_numpy(action, (n, -1)))
+        self._absorb(self._all_rows(n), self._read_inbox(next_tensordict))
+        self._check()
         return self._outputs(next_tensordict)
+
+    def _all_rows(self, n: int) -> np.ndarray:
+        rows = self.__dict__.get("_ones")
+        if rows is None or rows.shape[0] != n:
+            rows = self.__dict__["_ones"] = np.ones(n, dtype=bool)
+        return rows
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(o_max={self.o_max}, in_prefix={self.in_prefix!r}, out_prefix={self.out_prefix!r})"

@@ -1,20 +1,25 @@
 """Shared plumbing of the stateful delay transforms.
 
-:class:`StatefulTransform` keeps a transform's per-row state in registered buffers that are
-created at the first reset (their shapes depend on the env's batch), replaced -- never mutated
-in place -- at every step, deep-copied by :meth:`clone`, saved by ``state_dict`` and restored by
-``load_state_dict`` into a fresh instance, and carried by pickling (which ``ParallelEnv`` uses
-to ship transforms to its spawned workers). Replacing the buffers instead of writing into them
-means the tensors a step hands to the tensordict can be views of the state with no clone: no
-later step can change them.
+:class:`StatefulTransform` keeps a transform's per-row state in registered buffers created at the
+first reset (their shapes depend on the env's batch). The buffers are CPU tensors with the batch
+flattened to one leading dimension ``N``; the per-step arithmetic runs on zero-copy NumPy views of
+them, because a NumPy operation on these small arrays costs about a fifth of a torch operation
+and a re-timer needs a few dozen of them per step (see ``benchmarks/throughput.py``). Every
+tensor handed to a tensordict is a fresh array, never a view of the state, so updating the state
+in place cannot alter data already collected.
+
+The buffers are deep-copied by :meth:`clone`, saved by ``state_dict`` and adopted by
+``load_state_dict`` even in a fresh instance, and carried by pickling (which ``ParallelEnv``
+uses to ship transforms to its spawned workers).
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs.transforms import Transform
 
-__all__ = ["StatefulTransform", "reset_mask", "check_key"]
+__all__ = ["StatefulTransform", "reset_rows", "check_key", "to_numpy", "to_torch"]
 
 
 def check_key(name: str, key):
@@ -26,20 +31,41 @@ def check_key(name: str, key):
     raise TypeError(f"{name} must be a string or a tuple of strings, got {name}={key!r}.")
 
 
-def reset_mask(tensordict: TensorDictBase | None, batch_size: torch.Size, device) -> torch.Tensor:
-    """The rows a reset touches, as a bool tensor of ``batch_size`` (all rows if no ``"_reset"``)."""
+def to_numpy(t: torch.Tensor, shape) -> np.ndarray:
+    """A tensor reshaped to ``shape`` as a NumPy array (zero-copy for contiguous CPU tensors)."""
+    try:
+        a = t.numpy()
+    except (TypeError, RuntimeError):  # on an accelerator, or requires grad
+        a = t.detach().cpu().numpy()
+    return a.reshape(shape)
+
+
+def to_torch(a: np.ndarray, shape, device) -> torch.Tensor:
+    """A NumPy array as a tensor of ``shape`` on ``device``, never sharing memory with a view.
+
+    Arrays that own their data are fresh results and are wrapped without a copy; views (for
+    instance of a state buffer) are copied, so later in-place state updates cannot reach the
+    tensordict.
+    """
+    if a.base is not None or not a.flags.c_contiguous:
+        a = a.copy()
+    out = torch.from_numpy(a.reshape(shape))
+    return out if device is None or device.type == "cpu" else out.to(device)
+
+
+def reset_rows(tensordict: TensorDictBase | None, n: int) -> np.ndarray:
+    """The rows a reset touches, as a bool array ``[N]`` (all rows if there is no ``"_reset"``)."""
     reset = None if tensordict is None else tensordict.get("_reset", None)
     if reset is None:
-        return torch.ones(batch_size, dtype=torch.bool, device=device)
-    if reset.ndim > len(batch_size):
-        reset = reset.flatten(len(batch_size), -1).any(-1)
-    return reset.reshape(batch_size).to(device)
+        return np.ones(n, dtype=bool)
+    return reset.detach().cpu().reshape(n, -1).any(-1).numpy()
 
 
 class StatefulTransform(Transform):
     """A :class:`~torchrl.envs.transforms.Transform` whose state lives in lazily created buffers.
 
-    Subclasses list their buffer names in ``_state_names`` and call :meth:`_set_state`.
+    Subclasses list their buffer names in ``_state_names``, create them with :meth:`_set_state`
+    and read them as NumPy arrays with :meth:`_np`.
 
     Args:
         in_keys, out_keys: as for :class:`~torchrl.envs.transforms.Transform`.
@@ -53,9 +79,10 @@ class StatefulTransform(Transform):
         >>> t.initialized
         False
         >>> t._set_state(count=torch.zeros(3))
+        >>> t._np("count")[1] = 5.0       # in-place, through a zero-copy view
         >>> c = t.clone()
-        >>> c.count is t.count, torch.equal(c.count, t.count)
-        (False, True)
+        >>> c.count is t.count, c.count.tolist()
+        (False, [0.0, 5.0, 0.0])
     """
 
     _state_names: tuple[str, ...] = ()
@@ -69,9 +96,20 @@ class StatefulTransform(Transform):
     def initialized(self) -> bool:
         return all(self._buffers.get(n) is not None for n in self._state_names)
 
-    def _set_state(self, **tensors: torch.Tensor) -> None:
+    def _set_state(self, **tensors) -> None:
         for name, value in tensors.items():
+            if isinstance(value, np.ndarray):
+                value = torch.from_numpy(np.ascontiguousarray(value))
             self._buffers[name] = value
+
+    def _np(self, name: str) -> np.ndarray:
+        """Zero-copy NumPy view of a state buffer (cached: ``Tensor.numpy()`` costs ~1 us a call)."""
+        tensor = self._buffers[name]
+        views = self.__dict__.setdefault("_views", {})
+        hit = views.get(name)
+        if hit is None or hit[0] is not tensor:
+            hit = views[name] = (tensor, tensor.numpy())
+        return hit[1]
 
     def _require_state(self) -> None:
         if not self.initialized:
@@ -79,8 +117,14 @@ class StatefulTransform(Transform):
                 f"{type(self).__name__}: the env was stepped before it was reset; call env.reset() first."
             )
 
+    def __getstate__(self):
+        state = super().__getstate__()
+        state.pop("_views", None)
+        return state
+
     def clone(self):
         copy = super().clone()
+        copy.__dict__.pop("_views", None)
         copy._buffers = {k: (None if v is None else v.clone()) for k, v in self._buffers.items()}
         return copy
 
@@ -88,8 +132,8 @@ class StatefulTransform(Transform):
         # buffers created at the first reset do not exist yet in a fresh instance: adopt them
         for name in self._state_names:
             key = prefix + name
-            if key in state_dict:
-                self._buffers[name] = state_dict[key].clone()
+            if key in state_dict and (self._buffers.get(name) is None or self._buffers[name].shape != state_dict[key].shape):
+                self._buffers[name] = state_dict[key].detach().clone().cpu()
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs)
 
     def forward(self, tensordict):

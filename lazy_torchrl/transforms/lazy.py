@@ -10,7 +10,7 @@ was, so a random-delay MDP becomes a constant-delay one (Proposition 5.1). Outpu
 """
 from __future__ import annotations
 
-import torch
+import numpy as np
 
 from ._retiming import Retiming
 
@@ -34,6 +34,7 @@ class LazyRetiming(Retiming):
         action_key (nested key, optional): the action to record. Defaults to ``"action"``.
         with_reward (bool, optional): also write ``("lazy", "reward")`` (``r_{t-o_max-1}``, the
             reward that produced the used state) and ``("lazy", "terminated")``. Defaults to False.
+        del_keys (bool, optional): remove the consumed inbox keys. Defaults to True.
 
     Examples:
         >>> from torchrl.envs import Compose, TransformedEnv
@@ -50,31 +51,26 @@ class LazyRetiming(Retiming):
     """
 
     kind = "lazy"
-    _extra_state = ("recv",)
+    _extra_state = ("recv_obs", "recv_rew", "recv_term")
 
-    def _blank(self, batch, device):
-        state = super()._blank(batch, device)
-        L = self.layout
-        width = L["d"] + L["r"] + 1
-        state["recv"] = torch.zeros(batch + (L["o"] + 1, width), dtype=L["packed"], device=device)
+    def _allocate(self, n):
+        state = super()._allocate(n)
+        state.update(self._packet_buffers(n, self.layout["o"] + 1, "recv"))
         return state
 
-    def _advance(self, state, action):
-        state = super()._advance(state, action)
-        recv = state["recv"]
-        nb = state["steps"].ndim
-        state["recv"] = torch.cat([torch.zeros_like(recv[..., :1, :]), recv[..., :-1, :]], nb)
-        return state
+    def _advance(self, action):
+        super()._advance(action)
+        self._shift("recv_obs", "recv_rew", "recv_term")
 
-    def _absorb(self, state, packets, mask):
-        state = super()._absorb(state, packets, mask)
-        recv = state["recv"]
-        w = packets.shape[-2]
-        merged = torch.where(mask.unsqueeze(-1), packets, recv[..., :w, :])
-        state["recv"] = torch.cat([merged, recv[..., w:, :]], -2) if recv.shape[-2] > w else merged
-        return state
+    def _absorb(self, rows, inbox):
+        super()._absorb(rows, inbox)
+        w = self.layout["width"]
+        m = inbox["mask"] & rows[:, None]
+        for field in ("obs", "rew", "term"):
+            where = m if field == "term" else m[..., None]
+            np.copyto(self._np(f"recv_{field}")[:, :w], inbox[field], where=where)
 
     def _outputs(self, td):
-        valid = self.steps >= self.layout["o"]
-        obs, rew, term = self._split(self.recv[..., -1, :], valid)
-        return self._write(td, obs, rew, term, valid)
+        valid = self._np("steps") >= self.layout["o"]
+        packet = tuple(self._np(f"recv_{f}")[:, -1] for f in ("obs", "rew", "term"))
+        return self._write(td, packet, valid, self._np("actions"))

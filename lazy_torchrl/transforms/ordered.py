@@ -12,65 +12,21 @@ using ``s_m`` until ``s_{m+1}`` has arrived, so the age ``t - m`` is at most ``o
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
-from torchrl.data import Bounded, Categorical
 
+from ._held import HeldStateMixin
 from ._retiming import Retiming
 
-__all__ = ["OrderedRetiming", "HeldStateMixin"]
-
-
-class HeldStateMixin:
-    """State shared by the re-timers that hold a used packet with an age (ordered, unordered)."""
-
-    _held_state = ("held", "age", "valid", "fresh")
-
-    def _age_cols(self) -> int:
-        return 1
-
-    def _max_age(self, o: int) -> int:
-        return self._slots(o)
-
-    def _extra_specs(self, obs_specs, batch, device):
-        p = self.out_prefix
-        high = self._max_age(self.layout["o"])
-        obs_specs[(p, "age")] = Bounded(low=0, high=high, shape=batch + (1,), dtype=torch.int64, device=device)
-        obs_specs[(p, "fresh")] = Categorical(2, shape=batch + (1,), dtype=torch.bool, device=device)
-
-    def _output_names(self):
-        return list(super()._output_names()) + ["age", "fresh"]
-
-    def _blank_held(self, state, batch, device):
-        L = self.layout
-        state["held"] = torch.zeros(batch + (L["d"] + L["r"] + 1,), dtype=L["packed"], device=device)
-        state["age"] = torch.zeros(batch, dtype=torch.int64, device=device)
-        state["valid"] = torch.zeros(batch, dtype=torch.bool, device=device)
-        state["fresh"] = torch.zeros(batch, dtype=torch.bool, device=device)
-        return state
-
-    def _hold(self, state, switch, packet, age):
-        state["held"] = torch.where(switch.unsqueeze(-1), packet, state["held"])
-        state["age"] = torch.where(switch, age, state["age"])
-        state["valid"] = state["valid"] | switch
-        state["fresh"] = switch
-        return state
-
-    def _outputs(self, td):
-        valid = self.valid
-        age = torch.where(valid, self.age, 0)
-        obs, rew, term = self._split(self.held, valid)
-        slots = self._slots(self.layout["o"])
-        # keep the last `age` action slots: the actions taken since the used state was generated
-        slot_mask = torch.arange(slots, device=age.device) >= (slots - age).unsqueeze(-1)
-        self._write(td, obs, rew, term, valid, extra_cols=age.unsqueeze(-1).to(torch.float32), slot_mask=slot_mask)
-        p = self.out_prefix
-        td.set((p, "age"), age.unsqueeze(-1))
-        td.set((p, "fresh"), self.fresh.unsqueeze(-1))
-        return td
+__all__ = ["OrderedRetiming"]
 
 
 class OrderedRetiming(HeldStateMixin, Retiming):
     """Uses states in the order they were generated, at most one new state per step.
+
+    It keeps the packets received during the last ``o_max + 1`` steps by age and the age of the
+    next state in order (``s_{m+1}``); when that state is among the received ones it becomes the
+    used state.
 
     Args:
         o_max (int, optional): the number of action slots. Defaults to the delay model's ``o_max``;
@@ -82,6 +38,7 @@ class OrderedRetiming(HeldStateMixin, Retiming):
         action_key (nested key, optional): the action to record. Defaults to ``"action"``.
         with_reward (bool, optional): also write the reward and terminated flag carried by the
             used state. Defaults to False.
+        del_keys (bool, optional): remove the consumed inbox keys. Defaults to True.
 
     Examples:
         >>> from torchrl.envs import Compose, TransformedEnv
@@ -101,31 +58,28 @@ class OrderedRetiming(HeldStateMixin, Retiming):
     """
 
     kind = "ordered"
-    _extra_state = ("recv", "cand") + HeldStateMixin._held_state
+    _extra_state = ("recv_obs", "recv_rew", "recv_term", "cand") + HeldStateMixin._held_state
 
-    def _blank(self, batch, device):
-        state = super()._blank(batch, device)
-        L = self.layout
-        state["recv"] = torch.zeros(batch + (L["width"], L["d"] + L["r"] + 1), dtype=L["packed"], device=device)
-        state["cand"] = torch.zeros(batch, dtype=torch.int64, device=device)  # age of s_{m+1}
-        return self._blank_held(state, batch, device)
-
-    def _advance(self, state, action):
-        state = super()._advance(state, action)
-        nb = state["steps"].ndim
-        recv = state["recv"]
-        state["recv"] = torch.cat([torch.zeros_like(recv[..., :1, :]), recv[..., :-1, :]], nb)
-        state["age"] = state["age"] + 1
-        state["cand"] = state["cand"] + 1
+    def _allocate(self, n):
+        state = super()._allocate(n)
+        state.update(self._packet_buffers(n, self.layout["width"], "recv"))
+        state["cand"] = torch.zeros(n, dtype=torch.int64)  # age of s_{m+1}, the next state in order
         return state
 
-    def _absorb(self, state, packets, mask):
-        state = super()._absorb(state, packets, mask)
-        state["recv"] = torch.where(mask.unsqueeze(-1), packets, state["recv"])
-        cand = state["cand"].clamp_max(self.layout["width"] - 1)
-        arrived = state["seen"].gather(-1, cand.unsqueeze(-1)).squeeze(-1)
-        idx = cand.reshape(cand.shape + (1, 1)).expand(cand.shape + (1, state["recv"].shape[-1]))
-        packet = state["recv"].gather(-2, idx).squeeze(-2)
-        state = self._hold(state, arrived, packet, cand)
-        state["cand"] = torch.where(arrived, cand - 1, state["cand"])
-        return state
+    def _advance(self, action):
+        super()._advance(action)
+        self._shift("recv_obs", "recv_rew", "recv_term")
+        self._np("cand")[:] += 1
+
+    def _absorb(self, rows, inbox):
+        super()._absorb(rows, inbox)
+        m = inbox["mask"] & rows[:, None]
+        for field in ("obs", "rew", "term"):
+            np.copyto(self._np(f"recv_{field}"), inbox[field], where=m if field == "term" else m[..., None])
+        # the candidate s_{m+1} has age `cand`; every state arrives by age width-1, so cand < width
+        cand = np.minimum(self._np("cand"), self.layout["width"] - 1)
+        idx = np.arange(len(cand))
+        arrived = self._np("seen")[idx, cand] & rows
+        packet = {f: self._np(f"recv_{f}")[idx, cand] for f in ("obs", "rew", "term")}
+        self._hold(arrived, packet, cand)
+        self._np("cand")[arrived] -= 1  # the next candidate is one step younger

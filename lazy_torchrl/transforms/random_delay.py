@@ -13,14 +13,18 @@ At every step ``t`` the transform writes the packets that arrive exactly at ``t`
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Unbounded
 
 from ..delays import DelayDistribution
-from ._state import StatefulTransform, check_key, reset_mask
+from ._state import StatefulTransform, check_key, reset_rows, to_numpy, to_torch
 
-__all__ = ["RandomDelay"]
+__all__ = ["RandomDelay", "INBOX_KEYS"]
+
+#: the leaf names RandomDelay writes under its prefix
+INBOX_KEYS = ("inbox", "inbox_mask", "inbox_reward", "inbox_terminated")
 
 
 class RandomDelay(StatefulTransform):
@@ -32,13 +36,17 @@ class RandomDelay(StatefulTransform):
     A reset drops the packets still in flight for the rows it resets. Work is vectorised over the
     batch; memory is ``O(batch * (o_max + 1) * |S|)``.
 
+    A re-timer placed after this transform consumes the inbox and, by default (``del_keys=True``),
+    removes it from the output, as TorchRL's ``CatTensors`` does with its inputs.
+
     Args:
         delay (DelayDistribution): the delay model, e.g. :class:`~lazy_torchrl.UniformDelay`.
         in_keys (list of one nested key, optional): the state to delay. Defaults to
             ``["observation"]``.
 
     Keyword Args:
-        out_prefix (str, optional): the sub-tensordict the inbox keys go to. Defaults to ``"delay"``.
+        out_prefix (str, optional): the sub-tensordict the inbox keys go to; the transform owns
+            it and rewrites it whole at every step. Defaults to ``"delay"``.
         reward_key (nested key, optional): the reward travelling with each state. Defaults to ``"reward"``.
         terminated_key (nested key, optional): the flag travelling with each state. Defaults to
             ``"terminated"``.
@@ -46,19 +54,20 @@ class RandomDelay(StatefulTransform):
             which ``ParallelEnv`` seeds per worker.
 
     Examples:
-        >>> import torch
-        >>> from torchrl.envs import GymEnv, TransformedEnv
-        >>> from lazy_torchrl import RandomDelay, UniformDelay
-        >>> env = TransformedEnv(GymEnv("InvertedPendulum-v5"), RandomDelay(UniformDelay(3)))
-        >>> _ = torch.manual_seed(0); _ = env.set_seed(0)
-        >>> td = env.rollout(5)
-        >>> td["next", "delay", "inbox"].shape
-        torch.Size([5, 4, 4])
-        >>> td["next", "delay", "inbox_mask"].dtype
-        torch.bool
+        >>> from torchrl.envs import TransformedEnv
+        >>> from lazy_torchrl import RandomDelay, TraceDelay
+        >>> from lazy_torchrl.envs import StepCountingEnv   # observation = step index
+        >>> env = TransformedEnv(StepCountingEnv(), RandomDelay(TraceDelay([2, 1, 2, 3, 1, 0, 3])))
+        >>> td = env.rollout(4)
+        >>> td["delay", "inbox"].shape   # [time, o_max + 1 slots, obs]
+        torch.Size([4, 4, 1])
+        >>> td["delay", "inbox_mask"][2].tolist()   # at t=2: s_1 (delay 1) in slot 1, s_0 (delay 2) in slot 2
+        [False, True, True, False]
+        >>> td["delay", "inbox"][2].squeeze(-1).tolist()
+        [0.0, 1.0, 0.0, 0.0]
     """
 
-    _state_names = ("packets", "delays", "count", "model_state")
+    _state_names = ("obs_hist", "rew_hist", "term_hist", "delays", "count", "model_state")
 
     def __init__(
         self,
@@ -91,9 +100,8 @@ class RandomDelay(StatefulTransform):
         self.reward_key = check_key("reward_key", reward_key)
         self.terminated_key = check_key("terminated_key", terminated_key)
         self.generator = generator
-        out_keys = [(out_prefix, k) for k in ("inbox", "inbox_mask", "inbox_reward", "inbox_terminated")]
-        super().__init__(in_keys=in_keys, out_keys=out_keys)
-        self._layout = None  # (obs shape, obs dtype, reward shape, reward dtype, packed dtype)
+        super().__init__(in_keys=in_keys, out_keys=[(out_prefix, k) for k in INBOX_KEYS])
+        self._layout = None
 
     # -- specs --------------------------------------------------------------------------------
     def transform_output_spec(self, output_spec):
@@ -108,106 +116,102 @@ class RandomDelay(StatefulTransform):
         reward_specs = output_spec["full_reward_spec"]
         if self.reward_key not in reward_specs.keys(True, True):
             raise ValueError(f"reward_key: {self.reward_key!r} is not a reward key of the env.")
-        done_specs = output_spec["full_done_spec"]
-        if self.terminated_key not in done_specs.keys(True, True):
+        if self.terminated_key not in output_spec["full_done_spec"].keys(True, True):
             raise ValueError(f"terminated_key: {self.terminated_key!r} is not a done key of the env.")
         batch = obs_specs.shape
         nb = len(batch)
-        obs_spec = obs_specs[key]
-        rew_spec = reward_specs[self.reward_key]
+        obs_spec, rew_spec = obs_specs[key], reward_specs[self.reward_key]
         obs_shape, rew_shape = obs_spec.shape[nb:], rew_spec.shape[nb:]
-        packed = torch.promote_types(torch.promote_types(obs_spec.dtype, rew_spec.dtype), torch.float32)
-        self._layout = (obs_shape, obs_spec.dtype, rew_shape, rew_spec.dtype, packed)
-        device = obs_spec.device
-        w = (self.width,)
-        obs_specs[(self.out_prefix, "inbox")] = Unbounded(shape=batch + w + obs_shape, dtype=obs_spec.dtype, device=device)
-        obs_specs[(self.out_prefix, "inbox_mask")] = Categorical(2, shape=batch + w, dtype=torch.bool, device=device)
-        obs_specs[(self.out_prefix, "inbox_reward")] = Unbounded(shape=batch + w + rew_shape, dtype=rew_spec.dtype, device=device)
-        obs_specs[(self.out_prefix, "inbox_terminated")] = Categorical(
-            2, shape=batch + w + (1,), dtype=torch.bool, device=device
+        self._layout = dict(
+            batch=batch, n=batch.numel(), obs_shape=obs_shape, obs_dtype=obs_spec.dtype,
+            rew_shape=rew_shape, rew_dtype=rew_spec.dtype, device=obs_spec.device,
         )
+        device, w = obs_spec.device, (self.width,)
+        p = self.out_prefix
+        obs_specs[(p, "inbox")] = Unbounded(shape=batch + w + obs_shape, dtype=obs_spec.dtype, device=device)
+        obs_specs[(p, "inbox_mask")] = Categorical(2, shape=batch + w, dtype=torch.bool, device=device)
+        obs_specs[(p, "inbox_reward")] = Unbounded(shape=batch + w + rew_shape, dtype=rew_spec.dtype, device=device)
+        obs_specs[(p, "inbox_terminated")] = Categorical(2, shape=batch + w + (1,), dtype=torch.bool, device=device)
         return super().transform_output_spec(output_spec)
 
-    def _ensure_layout(self):
+    @property
+    def layout(self) -> dict:
         if self._layout is None:
             if self.parent is None:
                 raise RuntimeError("RandomDelay must be used inside a TransformedEnv.")
             self.transform_output_spec(self.parent.output_spec.clone())
         return self._layout
 
-    # -- packets ------------------------------------------------------------------------------
-    def _packet(self, td: TensorDictBase, nb: int, first: bool) -> torch.Tensor:
-        obs_shape, _, rew_shape, _, packed = self._ensure_layout()
-        obs = td.get(self.in_keys[0])
-        batch = obs.shape[:nb]
-        parts = [obs.reshape(batch + (-1,)).to(packed)]
-        rew = None if first else td.get(self.reward_key, None)
-        if rew is None:
-            parts.append(torch.zeros(batch + (max(rew_shape.numel(), 1),), dtype=packed, device=obs.device))
-        else:
-            parts.append(rew.reshape(batch + (-1,)).to(packed))
-        term = td.get(self.terminated_key, None)
-        if term is None:
-            parts.append(torch.zeros(batch + (1,), dtype=packed, device=obs.device))
-        else:
-            parts.append(term.reshape(batch + (-1,))[..., :1].to(packed))
-        return torch.cat(parts, -1)
+    # -- state --------------------------------------------------------------------------------
+    def _allocate(self, n: int) -> None:
+        L, w = self.layout, self.width
+        self._set_state(
+            obs_hist=torch.zeros((n, w, L["obs_shape"].numel()), dtype=L["obs_dtype"]),
+            rew_hist=torch.zeros((n, w, max(L["rew_shape"].numel(), 1)), dtype=L["rew_dtype"]),
+            term_hist=torch.zeros((n, w), dtype=torch.bool),
+            delays=torch.full((n, w), -1, dtype=torch.int64),
+            count=torch.zeros(n, dtype=torch.int64),
+            model_state=self.delay.init_state(torch.Size([n]), self.generator).reshape(n).cpu(),
+        )
 
-    def _write(self, td: TensorDictBase, packets: torch.Tensor, delays: torch.Tensor) -> TensorDictBase:
-        obs_shape, obs_dtype, rew_shape, rew_dtype, _ = self._layout
-        batch = delays.shape[:-1]
-        ages = torch.arange(self.width, device=delays.device)
-        mask = delays == ages
-        inbox = torch.where(mask.unsqueeze(-1), packets, 0)
-        d = obs_shape.numel()
-        r = max(rew_shape.numel(), 1)
-        w = (self.width,)
-        p = self.out_prefix
-        td.set((p, "inbox"), inbox[..., :d].reshape(batch + w + obs_shape).to(obs_dtype))
-        td.set((p, "inbox_mask"), mask)
-        td.set((p, "inbox_reward"), inbox[..., d : d + r].reshape(batch + w + rew_shape).to(rew_dtype))
-        td.set((p, "inbox_terminated"), inbox[..., d + r :] != 0)
+    def _draw(self, rows) -> None:
+        """Draw the delay of the newest state (slot 0) for the given rows."""
+        old = self.model_state
+        d, state = self.delay.draw(self.count, old, self.generator)
+        self._np("delays")[rows, 0] = to_numpy(d, -1)[rows]
+        if state is not old:
+            self._np("model_state")[rows] = to_numpy(state, -1)[rows]
+
+    def _store(self, td: TensorDictBase, rows, first: bool) -> None:
+        """Write the newest packet (from ``td``) into slot 0 of the given rows."""
+        L, n = self.layout, self.layout["n"]
+        obs = to_numpy(td.get(self.in_keys[0]), (n, -1))
+        self._np("obs_hist")[rows, 0] = obs[rows]
+        rew = None if first else td.get(self.reward_key, None)
+        self._np("rew_hist")[rows, 0] = 0 if rew is None else to_numpy(rew, (n, -1))[rows]
+        term = td.get(self.terminated_key, None)
+        self._np("term_hist")[rows, 0] = False if term is None else to_numpy(term, (n, -1))[rows, 0]
+
+    def _write(self, td: TensorDictBase) -> TensorDictBase:
+        L, w, p = self.layout, (self.width,), self.out_prefix
+        batch, device = L["batch"], L["device"]
+        mask = self._np("delays") == np.arange(self.width)
+        inbox = {
+            "inbox": to_torch(np.where(mask[..., None], self._np("obs_hist"), 0), batch + w + L["obs_shape"], device),
+            "inbox_mask": to_torch(mask, batch + w, device),
+            "inbox_reward": to_torch(np.where(mask[..., None], self._np("rew_hist"), 0), batch + w + L["rew_shape"], device),
+            "inbox_terminated": to_torch(self._np("term_hist") & mask, batch + w + (1,), device),
+        }
+        # one sub-tensordict set costs less than four nested-key sets
+        td.set(p, TensorDict(inbox, batch_size=batch, device=td.device))
         return td
 
     # -- hooks --------------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        batch = tensordict_reset.batch_size
-        nb = len(batch)
-        packet = self._packet(tensordict_reset, nb, first=True)
-        device = packet.device
-        if not self.initialized or self.packets.shape[:nb] != batch:
-            self._set_state(
-                packets=torch.zeros(batch + (self.width, packet.shape[-1]), dtype=packet.dtype, device=device),
-                delays=torch.full(batch + (self.width,), -1, dtype=torch.int64, device=device),
-                count=torch.zeros(batch, dtype=torch.int64, device=device),
-                model_state=self.delay.init_state(batch, self.generator).to(device),
-            )
-            mask = torch.ones(batch, dtype=torch.bool, device=device)
+        n = self.layout["n"]
+        if not self.initialized or self.count.shape[0] != n:
+            self._allocate(n)
+            rows = np.ones(n, dtype=bool)
         else:
-            mask = reset_mask(tensordict, batch, device)
-        count = torch.zeros(batch, dtype=torch.int64, device=device)
-        d0, model_state = self.delay.draw(count, self.model_state, self.generator)
-        packets = torch.cat([packet.unsqueeze(nb), torch.zeros_like(self.packets[..., 1:, :])], nb)
-        delays = torch.cat([d0.to(device).unsqueeze(-1), torch.full_like(self.delays[..., 1:], -1)], -1)
-        m = mask.unsqueeze(-1)
-        self._set_state(
-            packets=torch.where(m.unsqueeze(-1), packets, self.packets),
-            delays=torch.where(m, delays, self.delays),
-            count=torch.where(mask, count, self.count),
-            model_state=torch.where(mask, model_state.to(device), self.model_state),
-        )
-        return self._write(tensordict_reset, self.packets, self.delays)
+            rows = reset_rows(tensordict, n)
+        for name in ("obs_hist", "rew_hist", "term_hist"):
+            self._np(name)[rows] = 0
+        self._np("delays")[rows] = -1
+        self._np("count")[rows] = 0
+        self._store(tensordict_reset, rows, first=True)
+        self._draw(rows)
+        return self._write(tensordict_reset)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         self._require_state()
-        nb = self.delays.ndim - 1
-        packet = self._packet(next_tensordict, nb, first=False)
-        count = self.count + 1
-        d, model_state = self.delay.draw(count, self.model_state, self.generator)
-        packets = torch.cat([packet.unsqueeze(nb), self.packets[..., :-1, :]], nb)
-        delays = torch.cat([d.to(count.device).unsqueeze(-1), self.delays[..., :-1]], -1)
-        self._set_state(packets=packets, delays=delays, count=count, model_state=model_state)
-        return self._write(next_tensordict, packets, delays)
+        for name in ("obs_hist", "rew_hist", "term_hist", "delays"):
+            a = self._np(name)
+            a[:, 1:] = a[:, :-1]
+        self._np("count")[:] += 1
+        rows = slice(None)
+        self._store(next_tensordict, rows, first=False)
+        self._draw(rows)
+        return self._write(next_tensordict)
 
     def __repr__(self) -> str:
         return f"RandomDelay(delay={self.delay!r}, in_keys={self.in_keys}, out_prefix={self.out_prefix!r})"

@@ -7,10 +7,10 @@ with ``2 * o_max`` action slots.
 """
 from __future__ import annotations
 
-import torch
+import numpy as np
 
+from ._held import HeldStateMixin
 from ._retiming import Retiming
-from .ordered import HeldStateMixin
 
 __all__ = ["UnorderedRetiming"]
 
@@ -28,6 +28,7 @@ class UnorderedRetiming(HeldStateMixin, Retiming):
         action_key (nested key, optional): the action to record. Defaults to ``"action"``.
         with_reward (bool, optional): also write the reward and terminated flag carried by the
             used state. Defaults to False.
+        del_keys (bool, optional): remove the consumed inbox keys. Defaults to True.
 
     Examples:
         >>> from torchrl.envs import Compose, TransformedEnv
@@ -52,18 +53,10 @@ class UnorderedRetiming(HeldStateMixin, Retiming):
     def _slots(self, o: int) -> int:
         return 2 * o
 
-    def _blank(self, batch, device):
-        return self._blank_held(super()._blank(batch, device), batch, device)
-
-    def _advance(self, state, action):
-        state = super()._advance(state, action)
-        state["age"] = state["age"] + 1
-        return state
-
-    def _absorb(self, state, packets, mask):
-        state = super()._absorb(state, packets, mask)
-        arrived = mask.any(-1)
-        newest = mask.to(torch.int8).argmax(-1)  # first True slot = youngest arriving state
-        idx = newest.reshape(newest.shape + (1, 1)).expand(newest.shape + (1, packets.shape[-1]))
-        packet = packets.gather(-2, idx).squeeze(-2)
-        return self._hold(state, arrived, packet, newest)
+    def _absorb(self, rows, inbox):
+        super()._absorb(rows, inbox)
+        mask = inbox["mask"]
+        arrived = mask.any(-1) & rows
+        newest = mask.argmax(-1)  # first True slot = youngest arriving state
+        idx = np.arange(len(newest))
+        self._hold(arrived, {f: inbox[f][idx, newest] for f in ("obs", "rew", "term")}, newest)

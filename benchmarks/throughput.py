@@ -1,0 +1,117 @@
+"""Throughput of the delay transforms against the bare TorchRL env.
+
+Frames per second of ``GymEnv("HalfCheetah-v5")`` bare and wrapped in
+``Compose(RandomDelay(UniformDelay(o)), LazyRetiming())`` for o in {5, 10, 20}, and of each
+re-timer at o = 10, for a single env and for ``ParallelEnv(2)`` with the transforms outside.
+Rollouts use ``break_when_any_done=False`` (episodes reset inside the rollout). Variants run in
+alternation (A/B/C/... then again), ``--reps`` times each, and the medians are compared, so slow
+phases of a shared machine hit every variant alike. The ratio is delayed fps / bare fps of the
+same batch: 1.0 means free.
+
+Usage::
+
+    python benchmarks/throughput.py            # all sections, human-readable table
+    python benchmarks/throughput.py --json     # the ratios as one JSON object
+    python benchmarks/throughput.py --section single --reps 7
+
+The run records the machine's load average before and after: other work running at the same
+time (another benchmark, a build) makes every number slower and the ratios noisier.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+import torch
+
+DELAYS = (5, 10, 20)
+RETIMERS = ("LazyRetiming", "OrderedRetiming", "UnorderedRetiming")
+
+
+def make_base():
+    """The bare env (module-level so that ParallelEnv's spawned workers can import it)."""
+    from torchrl.envs import GymEnv
+
+    return GymEnv("HalfCheetah-v5")
+
+
+def delayed(base, o: int, retimer: str = "LazyRetiming"):
+    """``base`` wrapped in RandomDelay(UniformDelay(o)) + the named re-timer (sharing ``base``)."""
+    import lazy_torchrl
+    from torchrl.envs import Compose, TransformedEnv
+
+    return TransformedEnv(base, Compose(lazy_torchrl.RandomDelay(lazy_torchrl.UniformDelay(o)), getattr(lazy_torchrl, retimer)()))
+
+
+def variants(base):
+    out = {"bare": base}
+    for o in DELAYS:
+        out[f"lazy o={o}"] = delayed(base, o)
+    for r in RETIMERS[1:]:
+        out[f"{r.replace('Retiming', '').lower()} o=10"] = delayed(base, 10, r)
+    return out
+
+
+def time_variants(envs: dict, steps: int, reps: int, frames_per_step: int) -> dict:
+    """Alternating timed rollouts; returns {name: median frames/s}."""
+    for env in envs.values():  # warm-up: specs, caches, first reset
+        env.rollout(50, break_when_any_done=False)
+    samples = {name: [] for name in envs}
+    for _ in range(reps):
+        for name, env in envs.items():
+            t0 = time.perf_counter()
+            env.rollout(steps, break_when_any_done=False)
+            samples[name].append(steps * frames_per_step / (time.perf_counter() - t0))
+    return {name: statistics.median(v) for name, v in samples.items()}
+
+
+def env_section(kind: str, reps: int) -> dict:
+    from torchrl.envs import ParallelEnv
+
+    if kind == "single":
+        base, steps, fps_step = make_base(), 1000, 1
+    else:
+        base, steps, fps_step = ParallelEnv(2, make_base), 500, 2
+    try:
+        fps = time_variants(variants(base), steps, reps, fps_step)
+    finally:
+        if kind != "single":
+            base.close()
+    bare = fps["bare"]
+    return {name: {"fps": round(v, 1), "ratio": round(v / bare, 3), "us_per_frame_added": round((1 / v - 1 / bare) * 1e6, 1)} for name, v in fps.items()}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--section", choices=["single", "parallel", "all"], default="all")
+    parser.add_argument("--reps", type=int, default=7, help="timed rollouts per variant (median taken)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads in this process")
+    parser.add_argument("--json", action="store_true", help="print the results as one JSON object")
+    args = parser.parse_args(argv)
+    if args.reps < 5:
+        parser.error(f"--reps must be >= 5 for a meaningful median, got {args.reps}")
+    torch.set_num_threads(args.threads)
+    results = {"machine": {"cpus": os.cpu_count(), "torch_threads": args.threads, "loadavg_before": os.getloadavg()}}
+    sections = ["single", "parallel"] if args.section == "all" else [args.section]
+    for s in sections:
+        results[s] = env_section(s, args.reps)
+    results["machine"]["loadavg_after"] = os.getloadavg()
+    if args.json:
+        print(json.dumps(results))
+        return results
+    print(f"# throughput, {args.reps} alternating reps per variant, median; load average before "
+          f"{results['machine']['loadavg_before']}, after {results['machine']['loadavg_after']}")
+    for s in sections:
+        print(f"\n## {s} env ({'1 env' if s == 'single' else 'ParallelEnv(2), transforms outside'})")
+        print(f"{'variant':<18}{'frames/s':>10}{'ratio':>8}{'us/frame added':>16}")
+        for name, r in results[s].items():
+            print(f"{name:<18}{r['fps']:>10.0f}{r['ratio']:>8.2f}{r['us_per_frame_added']:>16.1f}")
+    return results
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
