@@ -1,0 +1,124 @@
+"""Env factories shared by the recipes and their tests.
+
+:func:`make_delay` builds a delay model from config values; :func:`make_env` builds one delayed
+env (``GymEnv`` → ``DoubleToFloat`` → ``RandomDelay`` → re-timer → ``RewardSum`` →
+``StepCounter``); :func:`make_parallel_env` runs ``num_workers`` of them in a ``ParallelEnv``
+with the transforms inside the workers (each worker draws its own delays from its own seeded
+RNG). The factories are module-level functions so that ``ParallelEnv``'s spawned workers can
+import them.
+"""
+from __future__ import annotations
+
+from functools import partial
+from typing import Any, Mapping
+
+from torchrl.envs import Compose, DoubleToFloat, EnvCreator, GymEnv, ParallelEnv, RewardSum, StepCounter, TransformedEnv
+
+from .. import delays as D
+from ..transforms import LazyRetiming, OrderedRetiming, RandomDelay, UnorderedRetiming
+
+__all__ = ["DELAY_KINDS", "RETIMERS", "make_delay", "make_env", "make_parallel_env"]
+
+#: the re-timers by config name (``None``: no delay at all, the delay-free MDP)
+RETIMERS = {"lazy": LazyRetiming, "ordered": OrderedRetiming, "unordered": UnorderedRetiming}
+
+#: the delay models by config name
+DELAY_KINDS = ("constant", "uniform", "categorical", "geometric", "trace", "markov")
+
+
+def make_delay(kind: str, o_max: int, *, o_min: int = 0, probs=None, p: float = 0.5, sequence=None, transition=None) -> D.DelayDistribution:
+    """A delay model from config values.
+
+    Args:
+        kind (str): one of :data:`DELAY_KINDS`.
+        o_max (int): the maximum delay (the constant delay for ``"constant"``; ignored by
+            ``"categorical"``, ``"trace"`` and ``"markov"``, whose data define it, except that
+            it must then agree with them).
+
+    Keyword Args:
+        o_min (int): smallest delay of ``"uniform"``.
+        probs: pmf of ``"categorical"``; ``[K, o_max + 1]`` regime pmfs of ``"markov"``.
+        p (float): success probability of ``"geometric"``.
+        sequence: the recorded delays of ``"trace"``.
+        transition: ``[K, K]`` regime transition matrix of ``"markov"``.
+
+    Examples:
+        >>> from lazy_torchrl.training import make_delay
+        >>> make_delay("uniform", 5)
+        UniformDelay(o_max=5, o_min=0)
+        >>> make_delay("trace", 3, sequence=[2, 1, 2, 3]).o_max
+        3
+    """
+    if kind == "constant":
+        model = D.ConstantDelay(o_max)
+    elif kind == "uniform":
+        model = D.UniformDelay(o_max, o_min=o_min)
+    elif kind == "categorical":
+        model = D.CategoricalDelay(_required("probs", probs, kind))
+    elif kind == "geometric":
+        model = D.TruncatedGeometricDelay(o_max, p=p)
+    elif kind == "trace":
+        model = D.TraceDelay(_required("sequence", sequence, kind), o_max=o_max)
+    elif kind == "markov":
+        model = D.MarkovModulatedDelay(_required("probs", probs, kind), _required("transition", transition, kind))
+    else:
+        raise ValueError(f"delay.kind must be one of {DELAY_KINDS}, got kind={kind!r}.")
+    if kind in ("categorical", "markov") and model.o_max != o_max:
+        raise ValueError(f"o_max={o_max} disagrees with the {kind} delay's o_max={model.o_max} (len(probs) - 1).")
+    return model
+
+
+def _required(name, value, kind):
+    if value is None:
+        raise ValueError(f"delay.{name} is required for delay.kind={kind!r}.")
+    return list(value) if not isinstance(value, (list, tuple)) else value
+
+
+def make_env(
+    env_name: str,
+    env_kwargs: Mapping[str, Any] | None = None,
+    delay: Mapping[str, Any] | None = None,
+    retiming: str | None = "lazy",
+    *,
+    with_reward: bool = False,
+) -> TransformedEnv:
+    """One delayed Gymnasium env.
+
+    Args:
+        env_name (str): a Gymnasium id, e.g. ``"InvertedPendulum-v5"``.
+        env_kwargs (mapping, optional): keyword arguments of ``gymnasium.make``.
+        delay (mapping, optional): keyword arguments of :func:`make_delay` (``kind``, ``o_max``, ...);
+            ``None`` builds the delay-free env (no delay transforms).
+        retiming (str, optional): ``"lazy"``, ``"ordered"`` or ``"unordered"``.
+
+    Keyword Args:
+        with_reward (bool): pass ``with_reward`` to the re-timer.
+
+    Examples:
+        >>> from lazy_torchrl.training import make_env
+        >>> env = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 5})
+        >>> td = env.rollout(3)
+        >>> td["lazy", "augmented"].shape, td["observation"].dtype
+        (torch.Size([3, 9]), torch.float32)
+    """
+    base = GymEnv(env_name, **dict(env_kwargs or {}))
+    transforms = [DoubleToFloat()]
+    if delay is not None:
+        if retiming not in RETIMERS:
+            raise ValueError(f"retiming must be one of {sorted(RETIMERS)}, got retiming={retiming!r}.")
+        transforms += [RandomDelay(make_delay(**dict(delay))), RETIMERS[retiming](with_reward=with_reward)]
+    transforms += [RewardSum(), StepCounter()]
+    return TransformedEnv(base, Compose(*transforms))
+
+
+def make_parallel_env(num_workers: int, env_name: str, env_kwargs=None, delay=None, retiming="lazy", **kwargs):
+    """``num_workers`` :func:`make_env` envs in a ``ParallelEnv`` (transforms inside the workers).
+
+    With ``num_workers=1`` the env runs in this process (no worker to talk to).
+    """
+    if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
+        raise ValueError(f"num_workers must be a positive int, got num_workers={num_workers!r}.")
+    factory = partial(make_env, env_name, dict(env_kwargs or {}), None if delay is None else dict(delay), retiming, **kwargs)
+    if num_workers == 1:
+        return factory()
+    return ParallelEnv(num_workers, EnvCreator(factory), mp_start_method="spawn")
