@@ -48,7 +48,10 @@ def delayed(base, o: int, retimer: str = "LazyRetiming"):
 
 
 def variants(base):
-    out = {"bare": base}
+    from torchrl.envs import TransformedEnv
+
+    # "TransformedEnv()" is the floor of any transform: TorchRL's wrapper with nothing inside
+    out = {"bare": base, "TransformedEnv()": TransformedEnv(base)}
     for o in DELAYS:
         out[f"lazy o={o}"] = delayed(base, o)
     for r in RETIMERS[1:]:

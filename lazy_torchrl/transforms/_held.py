@@ -44,7 +44,8 @@ class HeldStateMixin:
 
     def _advance(self, action):
         super()._advance(action)
-        self._np("age")[:] += 1
+        age = self._np("age")
+        age += 1
         self._np("fresh")[:] = False
 
     def _hold(self, switch: np.ndarray, packet: dict, age: np.ndarray) -> None:

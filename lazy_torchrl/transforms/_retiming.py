@@ -19,10 +19,10 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 
-from ._state import StatefulTransform, check_key, reset_rows, to_numpy, to_torch
+from ._state import StatefulTransform, check_key, fast_get, fast_set, reset_rows, sub_tensordict, to_numpy, to_torch
 from .random_delay import INBOX_KEYS
 
 __all__ = ["Retiming"]
@@ -166,19 +166,17 @@ class Retiming(StatefulTransform):
         """The arriving packets as NumPy arrays ``[N, W, ...]``; removes them if ``del_keys``."""
         L, p = self.layout, self.in_prefix
         n, w = L["n"], L["width"]
-        sub = td.get(p)
+        sub = fast_get(td, p)
+        if sub is None:
+            raise KeyError(f"{type(self).__name__}: no {p!r} inbox in the tensordict; is RandomDelay before it?")
         inbox = dict(
-            obs=to_numpy(sub.get("inbox"), (n, w, L["d"])),
-            rew=to_numpy(sub.get("inbox_reward"), (n, w, L["r"])),
-            term=to_numpy(sub.get("inbox_terminated"), (n, w)),
-            mask=to_numpy(sub.get("inbox_mask"), (n, w)),
+            obs=to_numpy(fast_get(sub, "inbox"), (n, w, L["d"])),
+            rew=to_numpy(fast_get(sub, "inbox_reward"), (n, w, L["r"])),
+            term=to_numpy(fast_get(sub, "inbox_terminated"), (n, w)),
+            mask=to_numpy(fast_get(sub, "inbox_mask"), (n, w)),
         )
-        if self.del_keys:
-            if len(sub.keys()) == len(INBOX_KEYS):
-                del td[p]
-            else:
-                for k in INBOX_KEYS:
-                    del sub[k]
+        if self.del_keys:  # the sub-tensordict is RandomDelay's, which rewrites it whole every step
+            del td[p]
         return inbox
 
     # -- state transitions --------------------------------------------------------------------
@@ -209,7 +207,8 @@ class Retiming(StatefulTransform):
             a[:, 0] = 0
 
     def _advance(self, action: np.ndarray) -> None:
-        self._np("steps")[:] += 1
+        steps = self._np("steps")
+        steps += 1
         acts = self._np("actions")
         if acts.shape[1]:
             acts[:, :-1] = acts[:, 1:]
@@ -255,7 +254,7 @@ class Retiming(StatefulTransform):
             out["terminated"] = to_torch(term[:, None] & v, batch + (1,), device)
         out.update(extra_keys or {})
         # one sub-tensordict set costs less than one nested-key set per output
-        td.set(p, TensorDict(out, batch_size=batch, device=td.device))
+        fast_set(td, p, sub_tensordict(out, batch, td.device))
         return td
 
     def _outputs(self, td: TensorDictBase) -> TensorDictBase:
@@ -277,7 +276,7 @@ class Retiming(StatefulTransform):
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         self._require_state()
-        action = tensordict.get(self.action_key, None)
+        action = fast_get(tensordict, self.action_key)
         if action is None:
             raise KeyError(f"{type(self).__name__}: no {self.action_key!r} in the step's tensordict.")
         n = self.layout["n"]

@@ -16,10 +16,10 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.envs.transforms import Transform
 
-__all__ = ["StatefulTransform", "reset_rows", "check_key", "to_numpy", "to_torch"]
+__all__ = ["StatefulTransform", "reset_rows", "check_key", "to_numpy", "to_torch", "sub_tensordict", "fast_get", "fast_set"]
 
 
 def check_key(name: str, key):
@@ -51,6 +51,44 @@ def to_torch(a: np.ndarray, shape, device) -> torch.Tensor:
         a = a.copy()
     out = torch.from_numpy(a.reshape(shape))
     return out if device is None or device.type == "cpu" else out.to(device)
+
+
+def fast_get(td: TensorDictBase, key):
+    """``td.get(key, None)`` for a string or a tuple key, through tensordict's unchecked lookup.
+
+    The public ``get`` re-parses the key on every call (~5 us here); the transforms look up a
+    handful of fixed keys per step. Falls back to the public API for tensordict types without
+    the private method.
+    """
+    getter = getattr(td, "_get_str", None)
+    if getter is None:
+        return td.get(key, None)
+    if isinstance(key, str):
+        return getter(key, None)
+    for k in key:
+        td = td._get_str(k, None) if hasattr(td, "_get_str") else td.get(k, None)
+        if td is None:
+            return None
+    return td
+
+
+def fast_set(td: TensorDictBase, key: str, value) -> None:
+    """``td.set(key, value)`` for a string key whose value the caller has just built and checked."""
+    setter = getattr(td, "_set_str", None)
+    if setter is None:
+        td.set(key, value)
+    else:
+        setter(key, value, validated=True, inplace=False, non_blocking=False)
+
+
+def sub_tensordict(entries: dict, batch_size, device) -> TensorDict:
+    """A tensordict of already validated tensors (``TensorDict._new_unsafe``: no per-entry checks).
+
+    The transforms build their outputs from arrays whose shapes they have just set, so the
+    per-entry validation of the public constructor (about half the cost of a step's writes) is
+    skipped; ``td.set`` still validates the sub-tensordict as a whole.
+    """
+    return TensorDict._new_unsafe(entries, batch_size=batch_size, device=device)
 
 
 def reset_rows(tensordict: TensorDictBase | None, n: int) -> np.ndarray:
@@ -112,7 +150,7 @@ class StatefulTransform(Transform):
         return hit[1]
 
     def _require_state(self) -> None:
-        if not self.initialized:
+        if self._buffers.get(self._state_names[0]) is None:
             raise RuntimeError(
                 f"{type(self).__name__}: the env was stepped before it was reset; call env.reset() first."
             )

@@ -69,7 +69,8 @@ class OrderedRetiming(HeldStateMixin, Retiming):
     def _advance(self, action):
         super()._advance(action)
         self._shift("recv_obs", "recv_rew", "recv_term")
-        self._np("cand")[:] += 1
+        cand = self._np("cand")
+        cand += 1
 
     def _absorb(self, rows, inbox):
         super()._absorb(rows, inbox)

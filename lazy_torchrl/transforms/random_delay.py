@@ -15,11 +15,11 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.data import Categorical, Unbounded
 
 from ..delays import DelayDistribution
-from ._state import StatefulTransform, check_key, reset_rows, to_numpy, to_torch
+from ._state import StatefulTransform, check_key, fast_get, fast_set, reset_rows, sub_tensordict, to_numpy, to_torch
 
 __all__ = ["RandomDelay", "INBOX_KEYS"]
 
@@ -102,6 +102,7 @@ class RandomDelay(StatefulTransform):
         self.generator = generator
         super().__init__(in_keys=in_keys, out_keys=[(out_prefix, k) for k in INBOX_KEYS])
         self._layout = None
+        self._ages = np.arange(self.width)
 
     # -- specs --------------------------------------------------------------------------------
     def transform_output_spec(self, output_spec):
@@ -165,17 +166,17 @@ class RandomDelay(StatefulTransform):
     def _store(self, td: TensorDictBase, rows, first: bool) -> None:
         """Write the newest packet (from ``td``) into slot 0 of the given rows."""
         L, n = self.layout, self.layout["n"]
-        obs = to_numpy(td.get(self.in_keys[0]), (n, -1))
+        obs = to_numpy(fast_get(td, self.in_keys[0]), (n, -1))
         self._np("obs_hist")[rows, 0] = obs[rows]
-        rew = None if first else td.get(self.reward_key, None)
+        rew = None if first else fast_get(td, self.reward_key)
         self._np("rew_hist")[rows, 0] = 0 if rew is None else to_numpy(rew, (n, -1))[rows]
-        term = td.get(self.terminated_key, None)
+        term = fast_get(td, self.terminated_key)
         self._np("term_hist")[rows, 0] = False if term is None else to_numpy(term, (n, -1))[rows, 0]
 
     def _write(self, td: TensorDictBase) -> TensorDictBase:
         L, w, p = self.layout, (self.width,), self.out_prefix
         batch, device = L["batch"], L["device"]
-        mask = self._np("delays") == np.arange(self.width)
+        mask = self._np("delays") == self._ages
         inbox = {
             "inbox": to_torch(np.where(mask[..., None], self._np("obs_hist"), 0), batch + w + L["obs_shape"], device),
             "inbox_mask": to_torch(mask, batch + w, device),
@@ -183,7 +184,7 @@ class RandomDelay(StatefulTransform):
             "inbox_terminated": to_torch(self._np("term_hist") & mask, batch + w + (1,), device),
         }
         # one sub-tensordict set costs less than four nested-key sets
-        td.set(p, TensorDict(inbox, batch_size=batch, device=td.device))
+        fast_set(td, p, sub_tensordict(inbox, batch, td.device))
         return td
 
     # -- hooks --------------------------------------------------------------------------------
@@ -207,7 +208,8 @@ class RandomDelay(StatefulTransform):
         for name in ("obs_hist", "rew_hist", "term_hist", "delays"):
             a = self._np(name)
             a[:, 1:] = a[:, :-1]
-        self._np("count")[:] += 1
+        count = self._np("count")
+        count += 1
         rows = slice(None)
         self._store(next_tensordict, rows, first=False)
         self._draw(rows)

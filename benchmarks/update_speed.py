@@ -1,0 +1,253 @@
+"""Update steps per second of BPQL: ``BPQLUpdater`` against a plain-PyTorch update and stock SACLoss.
+
+One update = the losses on a batch, their backward pass(es), the optimizer step(s) of the actor,
+the critics and the temperature, and the soft target update. Variants, all at HalfCheetah sizes
+(``|S| = 17``, ``|A| = 6``, ``o_max = 5`` so the actor reads 47 numbers; 256-256 ReLU MLPs;
+batch 256) and timed on the same fixed batch (replay-buffer sampling is not timed):
+
+- ``plain``: eqs. 9-10 written in plain PyTorch below, shaped like the official BPQL code: two
+  separate critic ``nn.Sequential``, the critic step, then the actor and temperature steps, each
+  with its own backward pass and its own ``torch.optim.Adam`` (defaults), then the soft update;
+- ``bpql``: :class:`lazy_torchrl.objectives.BPQLUpdater` on :class:`BPQLLoss` (its fast path), the
+  exact code a recipe runs;
+- ``bpql_generic``: the same updater on ``BPQLLoss(fast=False)``, i.e. TorchRL's SACLoss
+  computation with BPQL's single backward and fused Adam (where the gain comes from);
+- ``sac``: stock ``SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2")`` (actor on the
+  augmented key, Q on ``["observation", "action"]``) updated as TorchRL's SAC recipe does: one
+  backward of the summed losses, three default Adams grouped, ``SoftUpdate(eps=0.995)``.
+
+Variants run in alternation in one process (``reps`` rounds of ``updates`` updates each) and the
+medians are compared, so slow phases of a shared machine hit all alike; ratios are against
+``plain``. The run sets torch's thread count (default 1: with torch's default of 2 threads on a
+shared 2-core machine a 256x256 matmul was 30x slower) and records the load average before and
+after, since other work on the machine slows every variant and makes the ratios noisier.
+
+Usage::
+
+    python benchmarks/update_speed.py            # table
+    python benchmarks/update_speed.py --json     # one JSON object
+    python benchmarks/update_speed.py --reps 9 --updates 100
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import os
+import statistics
+import time
+import warnings
+
+import torch
+from torch import nn
+
+OBS_DIM, ACTION_DIM, O_MAX, BATCH, HIDDEN = 17, 6, 5, 256, (256, 256)
+VARIANTS = ("plain", "bpql", "bpql_generic", "sac")
+
+
+def make_batch(batch: int = BATCH, obs_dim: int = OBS_DIM, action_dim: int = ACTION_DIM, o_max: int = O_MAX):
+    """A random batch with the keys the BPQL recipe stores (1 frame per row)."""
+    from tensordict import TensorDict
+
+    aug_dim = obs_dim + o_max * action_dim
+
+    def frame():
+        return {"observation": torch.randn(batch, obs_dim), ("lazy", "augmented"): torch.randn(batch, aug_dim)}
+
+    flags = {k: torch.zeros(batch, 1, dtype=torch.bool) for k in ("terminated", "truncated", "done")}
+    return TensorDict(
+        {**frame(), "action": torch.rand(batch, action_dim) * 2 - 1, "next": {**frame(), **flags, "reward": torch.randn(batch, 1)}},
+        [batch],
+    )
+
+
+class PlainBPQL:
+    """Eqs. 9-10 in plain PyTorch, organised like the official BPQL code (``bpql.py::BPQLAgent.train``).
+
+    Same parametrisation as ``make_bpql_modules``: ``loc, scale = chunk(actor(x))`` with TorchRL's
+    biased softplus scale, a TanhNormal log-probability, target entropy ``-|A|``, ``γ = 0.99``.
+    """
+
+    def __init__(self, obs_dim, aug_dim, action_dim, hidden=HIDDEN, lr=3e-4, gamma=0.99, tau=0.005):
+        def mlp(n_in, n_out):
+            sizes = [n_in, *hidden]
+            layers = []
+            for a, b in zip(sizes[:-1], sizes[1:]):
+                layers += [nn.Linear(a, b), nn.ReLU()]
+            return nn.Sequential(*layers, nn.Linear(sizes[-1], n_out))
+
+        self.actor = mlp(aug_dim, 2 * action_dim)
+        self.q1, self.q2 = mlp(obs_dim + action_dim, 1), mlp(obs_dim + action_dim, 1)
+        self.q1_target, self.q2_target = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
+        for p in [*self.q1_target.parameters(), *self.q2_target.parameters()]:
+            p.requires_grad_(False)
+        self.log_alpha = torch.zeros(1, requires_grad=True)
+        self.target_entropy = -float(action_dim)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr)
+        self.critic_optimizer = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=lr)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=lr)
+        self.gamma, self.tau = gamma, tau
+        self.scale_bias = math.log(math.expm1(1.0 - 0.01))  # NormalParamExtractor's "biased_softplus_1.0"
+
+    def sample(self, x):
+        loc, raw_scale = self.actor(x).chunk(2, -1)
+        scale = (nn.functional.softplus(raw_scale + self.scale_bias) + 0.01).clamp_min(1e-4)
+        normal = torch.distributions.Normal(loc, scale)
+        u = normal.rsample()
+        log_prob = normal.log_prob(u) - 2.0 * (math.log(2.0) - u - nn.functional.softplus(-2.0 * u))
+        return torch.tanh(u), log_prob.sum(-1, keepdim=True)
+
+    def train(self, x, s, a, r, terminated, x_next, s_next):
+        # critic (eq. 9)
+        with torch.no_grad():
+            a_next, log_prob_next = self.sample(x_next)
+            sa_next = torch.cat([s_next, a_next], -1)
+            q_next = torch.min(self.q1_target(sa_next), self.q2_target(sa_next)) - self.log_alpha.exp() * log_prob_next
+            y = r + (1 - terminated.float()) * self.gamma * q_next
+        sa = torch.cat([s, a], -1)
+        critic_loss = ((self.q1(sa) - y) ** 2).mean() + ((self.q2(sa) - y) ** 2).mean()
+        self.critic_optimizer.zero_grad()
+        critic_loss.backward()
+        self.critic_optimizer.step()
+        # actor (eq. 10) and temperature
+        actions, log_prob = self.sample(x)
+        sa_pi = torch.cat([s, actions], -1)
+        actor_loss = (self.log_alpha.exp().detach() * log_prob - torch.min(self.q1(sa_pi), self.q2(sa_pi))).mean()
+        self.actor_optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor_optimizer.step()
+        alpha_loss = -(self.log_alpha * (log_prob + self.target_entropy).detach()).mean()
+        self.alpha_optimizer.zero_grad()
+        alpha_loss.backward()
+        self.alpha_optimizer.step()
+        # target critics
+        with torch.no_grad():
+            for net, target in ((self.q1, self.q1_target), (self.q2, self.q2_target)):
+                for p, p_target in zip(net.parameters(), target.parameters()):
+                    p_target.copy_(p_target * (1.0 - self.tau) + p * self.tau)
+
+
+def _variants(batch_td, obs_dim, aug_dim, action_dim, hidden):
+    """{name: zero-argument update function}."""
+    from torchrl.objectives import group_optimizers, SACLoss, SoftUpdate
+
+    from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, make_bpql_modules
+
+    out = {}
+    plain = PlainBPQL(obs_dim, aug_dim, action_dim, hidden)
+    tensors = [
+        batch_td.get(k)
+        for k in (("lazy", "augmented"), "observation", "action", ("next", "reward"), ("next", "terminated"),
+                  ("next", "lazy", "augmented"), ("next", "observation"))
+    ]
+    out["plain"] = lambda: plain.train(*tensors)
+
+    for name, fast in (("bpql", True), ("bpql_generic", False)):
+        loss = BPQLLoss(*make_bpql_modules(obs_dim, aug_dim, action_dim, hidden=hidden), fast=fast)
+        loss.make_value_estimator(gamma=0.99)
+        updater = BPQLUpdater(loss)
+        out[name] = (lambda u: lambda: u.step(batch_td))(updater)
+
+    actor, qvalue = make_bpql_modules(obs_dim, aug_dim, action_dim, hidden=hidden)
+    sac = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2")
+    sac.make_value_estimator(gamma=0.99)
+    sac_target = SoftUpdate(sac, eps=0.995)
+    sac_optimizer = group_optimizers(
+        torch.optim.Adam(sac.actor_network_params.values(True, True), lr=3e-4),
+        torch.optim.Adam(sac.qvalue_network_params.values(True, True), lr=3e-4),
+        torch.optim.Adam([sac.log_alpha], lr=3e-4),
+    )
+
+    def sac_update():
+        losses = sac(batch_td)
+        (losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]).backward()
+        sac_optimizer.step()
+        sac_optimizer.zero_grad(set_to_none=True)
+        sac_target.step()
+
+    out["sac"] = sac_update
+    return out
+
+
+def run(
+    reps: int = 7,
+    threads: int = 1,
+    *,
+    updates: int = 50,
+    batch: int = BATCH,
+    obs_dim: int = OBS_DIM,
+    action_dim: int = ACTION_DIM,
+    o_max: int = O_MAX,
+    hidden: tuple = HIDDEN,
+    variants: tuple = VARIANTS,
+) -> dict:
+    """Median update steps/s of each variant and the ratios against ``plain``.
+
+    Returns ``{"updates_per_s": {...}, "ratio_vs_plain": {...}, "samples": {...}, "loadavg_before",
+    "loadavg_after", "threads", "config"}``. Restores torch's thread count afterwards.
+    """
+    if reps < 1 or updates < 1:
+        raise ValueError(f"reps and updates must be >= 1, got reps={reps}, updates={updates}")
+    unknown = set(variants) - set(VARIANTS)
+    if unknown or "plain" not in variants:
+        raise ValueError(f"variants must include 'plain' and be among {VARIANTS}, got {variants}")
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        load_before = os.getloadavg()
+        torch.manual_seed(0)
+        aug_dim = obs_dim + o_max * action_dim
+        batch_td = make_batch(batch, obs_dim, action_dim, o_max)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            fns = {k: v for k, v in _variants(batch_td, obs_dim, aug_dim, action_dim, tuple(hidden)).items() if k in variants}
+            for fn in fns.values():  # warm-up: caches, lazy buffers, optimizer state
+                for _ in range(5):
+                    fn()
+            samples = {name: [] for name in fns}
+            for _ in range(reps):
+                for name, fn in fns.items():
+                    t0 = time.perf_counter()
+                    for _ in range(updates):
+                        fn()
+                    samples[name].append(updates / (time.perf_counter() - t0))
+        load_after = os.getloadavg()
+    finally:
+        torch.set_num_threads(previous_threads)
+    speed = {name: statistics.median(v) for name, v in samples.items()}
+    return {
+        "updates_per_s": speed,
+        "ratio_vs_plain": {name: v / speed["plain"] for name, v in speed.items()},
+        "samples": samples,
+        "loadavg_before": load_before,
+        "loadavg_after": load_after,
+        "threads": threads,
+        "config": {"obs_dim": obs_dim, "action_dim": action_dim, "o_max": o_max, "batch": batch,
+                   "hidden": list(hidden), "updates": updates, "reps": reps, "cpu_count": os.cpu_count()},
+    }
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--reps", type=int, default=7)
+    parser.add_argument("--updates", type=int, default=50)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--batch", type=int, default=BATCH)
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args(argv)
+    result = run(args.reps, args.threads, updates=args.updates, batch=args.batch)
+    if args.json:
+        print(json.dumps(result))
+        return
+    print(f"BPQL update steps/s, batch {args.batch}, |S|={OBS_DIM} |A|={ACTION_DIM} o_max={O_MAX}, "
+          f"{args.threads} thread(s), median of {args.reps} x {args.updates} updates")
+    print(f"{'variant':<14}{'updates/s':>10}{'ms/update':>11}{'vs plain':>10}")
+    for name, ups in result["updates_per_s"].items():
+        print(f"{name:<14}{ups:>10.1f}{1e3 / ups:>11.2f}{result['ratio_vs_plain'][name]:>9.2f}x")
+    print("load average (1, 5, 15 min) before: {:.2f} {:.2f} {:.2f}".format(*result["loadavg_before"]),
+          " after: {:.2f} {:.2f} {:.2f}".format(*result["loadavg_after"]), f" on {os.cpu_count()} CPUs")
+
+
+if __name__ == "__main__":
+    main()
