@@ -3,7 +3,8 @@
 Frames per second of ``GymEnv("HalfCheetah-v5")`` bare and wrapped in
 ``Compose(RandomDelay(UniformDelay(o)), LazyRetiming())`` for o in {5, 10, 20}, and of each
 re-timer at o = 10, for a single env and for ``ParallelEnv(2)`` with the transforms outside.
-Rollouts use ``break_when_any_done=False`` (episodes reset inside the rollout). Variants run in
+Rollouts use ``break_when_any_done=False`` (episodes reset inside the rollout) and the same
+uniform random policy (``RandomPolicy``) for every variant. Variants run in
 alternation (A/B/C/... then again), ``--reps`` times each, and the medians are compared, so slow
 phases of a shared machine hit every variant alike. The ratio is delayed fps / bare fps of the
 same batch: 1.0 means free.
@@ -60,14 +61,17 @@ def variants(base):
 
 
 def time_variants(envs: dict, steps: int, reps: int, frames_per_step: int) -> dict:
-    """Alternating timed rollouts; returns {name: median frames/s}."""
+    """Alternating timed rollouts with one uniform random policy; returns {name: median frames/s}."""
+    from torchrl.envs.utils import RandomPolicy
+
+    policy = RandomPolicy(envs["bare"].action_spec)
     for env in envs.values():  # warm-up: specs, caches, first reset
-        env.rollout(50, break_when_any_done=False)
+        env.rollout(50, policy, break_when_any_done=False)
     samples = {name: [] for name in envs}
     for _ in range(reps):
         for name, env in envs.items():
             t0 = time.perf_counter()
-            env.rollout(steps, break_when_any_done=False)
+            env.rollout(steps, policy, break_when_any_done=False)
             samples[name].append(steps * frames_per_step / (time.perf_counter() - t0))
     return {name: statistics.median(v) for name, v in samples.items()}
 

@@ -11,10 +11,15 @@ batch 256) and timed on the same fixed batch (replay-buffer sampling is not time
 - ``bpql``: :class:`lazy_torchrl.objectives.BPQLUpdater` on :class:`BPQLLoss` (its fast path), the
   exact code a recipe runs;
 - ``bpql_generic``: the same updater on ``BPQLLoss(fast=False)``, i.e. TorchRL's SACLoss
-  computation with BPQL's single backward and fused Adam (where the gain comes from);
+  computation with BPQL's single backward and fused Adam (it separates what the fast path's
+  plain-tensor kernels gain from what the single backward and fused Adam gain);
 - ``sac``: stock ``SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2")`` (actor on the
   augmented key, Q on ``["observation", "action"]``) updated as TorchRL's SAC recipe does: one
   backward of the summed losses, three default Adams grouped, ``SoftUpdate(eps=0.995)``.
+
+No ``torch.compile`` variant: compiling a plain-tensor version of this update (inductor, CPU,
+fullgraph) took about 60 s and ran slower than eager (~15 vs ~12.5 ms per update when measured),
+so it is left out.
 
 Variants run in alternation in one process (``reps`` rounds of ``updates`` updates each) and the
 medians are compared, so slow phases of a shared machine hit all alike; ratios are against
@@ -56,10 +61,8 @@ def make_batch(batch: int = BATCH, obs_dim: int = OBS_DIM, action_dim: int = ACT
         return {"observation": torch.randn(batch, obs_dim), ("lazy", "augmented"): torch.randn(batch, aug_dim)}
 
     flags = {k: torch.zeros(batch, 1, dtype=torch.bool) for k in ("terminated", "truncated", "done")}
-    return TensorDict(
-        {**frame(), "action": torch.rand(batch, action_dim) * 2 - 1, "next": {**frame(), **flags, "reward": torch.randn(batch, 1)}},
-        [batch],
-    )
+    nxt = {**frame(), **flags, "reward": torch.randn(batch, 1)}
+    return TensorDict({**frame(), "action": torch.rand(batch, action_dim) * 2 - 1, "next": nxt}, [batch])
 
 
 class PlainBPQL:
@@ -185,14 +188,14 @@ def run(
     """Median update steps/s of each variant and the ratios against ``plain``.
 
     Returns ``{"updates_per_s": {...}, "ratio_vs_plain": {...}, "samples": {...}, "loadavg_before",
-    "loadavg_after", "threads", "config"}``. Restores torch's thread count afterwards.
+    "loadavg_after", "threads", "config"}``. Restores torch's thread count and RNG state afterwards.
     """
     if reps < 1 or updates < 1:
         raise ValueError(f"reps and updates must be >= 1, got reps={reps}, updates={updates}")
     unknown = set(variants) - set(VARIANTS)
     if unknown or "plain" not in variants:
         raise ValueError(f"variants must include 'plain' and be among {VARIANTS}, got {variants}")
-    previous_threads = torch.get_num_threads()
+    previous_threads, rng_state = torch.get_num_threads(), torch.get_rng_state()
     torch.set_num_threads(threads)
     try:
         load_before = os.getloadavg()
@@ -201,7 +204,8 @@ def run(
         batch_td = make_batch(batch, obs_dim, action_dim, o_max)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            fns = {k: v for k, v in _variants(batch_td, obs_dim, aug_dim, action_dim, tuple(hidden)).items() if k in variants}
+            fns = _variants(batch_td, obs_dim, aug_dim, action_dim, tuple(hidden))
+            fns = {k: fns[k] for k in VARIANTS if k in variants}
             for fn in fns.values():  # warm-up: caches, lazy buffers, optimizer state
                 for _ in range(5):
                     fn()
@@ -215,6 +219,7 @@ def run(
         load_after = os.getloadavg()
     finally:
         torch.set_num_threads(previous_threads)
+        torch.set_rng_state(rng_state)
     speed = {name: statistics.median(v) for name, v in samples.items()}
     return {
         "updates_per_s": speed,

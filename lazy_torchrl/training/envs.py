@@ -111,14 +111,15 @@ def make_env(
     return TransformedEnv(base, Compose(*transforms))
 
 
-def make_parallel_env(num_workers: int, env_name: str, env_kwargs=None, delay=None, retiming="lazy", **kwargs):
+def make_parallel_env(num_workers: int, env_name: str, env_kwargs=None, delay=None, retiming="lazy", *, num_threads: int = 1, **kwargs):
     """``num_workers`` :func:`make_env` envs in a ``ParallelEnv`` (transforms inside the workers).
 
-    With ``num_workers=1`` the env runs in this process (no worker to talk to).
+    With ``num_workers=1`` the env runs in this process (no worker to talk to). ``num_threads`` is
+    this process's torch thread count, which ``ParallelEnv`` would otherwise change.
     """
     if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"num_workers must be a positive int, got num_workers={num_workers!r}.")
     factory = partial(make_env, env_name, dict(env_kwargs or {}), None if delay is None else dict(delay), retiming, **kwargs)
     if num_workers == 1:
         return factory()
-    return ParallelEnv(num_workers, EnvCreator(factory), mp_start_method="spawn")
+    return ParallelEnv(num_workers, EnvCreator(factory), mp_start_method="spawn", num_threads=num_threads)

@@ -1,0 +1,7 @@
+"""Losses and update steps: :class:`BPQLLoss` (beta critic on the undelayed state, actor on the
+augmented state), :class:`BPQLUpdater` (one full update step), :func:`make_bpql_optimizer` and
+:func:`make_bpql_modules`.
+"""
+from .bpql import BPQLLoss, BPQLUpdater, make_bpql_modules, make_bpql_optimizer
+
+__all__ = ["BPQLLoss", "BPQLUpdater", "make_bpql_modules", "make_bpql_optimizer"]

@@ -1,0 +1,103 @@
+"""Agent factories: the networks, loss and update step a recipe trains.
+
+:func:`make_sac_agent` builds an actor ``π(a | x)`` on ``actor_key`` and twin critics
+``Q(s, a)`` on ``critic_key``, trained by :class:`~lazy_torchrl.objectives.BPQLLoss`. With
+``actor_key=("lazy", "augmented")`` and ``critic_key="observation"`` that is BPQL (the beta critic
+sees the true state); with both keys equal it is plain SAC on that input (delay-free SAC on
+``"observation"``, lazy-augmented SAC on ``("lazy", "augmented")``), since BPQL's equations
+reduce to SAC's when the critic and the actor read the same input.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+from torchrl.envs import EnvBase
+
+from ..objectives import BPQLLoss, BPQLUpdater, make_bpql_modules
+
+__all__ = ["Agent", "make_sac_agent"]
+
+
+@dataclass
+class Agent:
+    """What the trainer needs from an algorithm: a policy, an update step, state to checkpoint.
+
+    Args:
+        policy: the stochastic acting policy (deterministic under ``ExplorationType.DETERMINISTIC``).
+        loss (BPQLLoss): the loss module (networks, targets, temperature).
+        updater (BPQLUpdater): one gradient step per call of :meth:`step`.
+    """
+
+    policy: torch.nn.Module
+    loss: BPQLLoss
+    updater: BPQLUpdater
+
+    @property
+    def buffer_keys(self) -> list:
+        """The keys the loss reads: the only ones the replay buffer stores."""
+        return list(self.loss.in_keys)
+
+    def step(self, batch):
+        return self.updater.step(batch)
+
+    def state_dict(self) -> dict:
+        return {"loss": self.loss.state_dict(), "updater": self.updater.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loss.load_state_dict(state["loss"])
+        self.updater.load_state_dict(state["updater"])
+
+
+def make_sac_agent(
+    env: EnvBase,
+    *,
+    actor_key=("lazy", "augmented"),
+    critic_key="observation",
+    hidden: Sequence[int] = (256, 256),
+    alpha_init: float = 1.0,
+    fixed_alpha: bool = False,
+    target_entropy="auto",
+    gamma: float = 0.99,
+    lr: float = 3e-4,
+    target_eps: float = 0.995,
+    compile: bool = False,
+) -> Agent:
+    """Actor on ``actor_key``, twin critics on ``critic_key``, BPQL/SAC loss, one-call update.
+
+    Args:
+        env (EnvBase): an unbatched env with the keys (its specs give the sizes).
+
+    Keyword Args:
+        actor_key, critic_key (nested key): the actor's and critics' state inputs.
+        hidden (sequence of int): MLP hidden sizes (paper: 256-256).
+        alpha_init, fixed_alpha, target_entropy: the temperature (see ``BPQLLoss``).
+        gamma (float): discount. lr (float): Adam learning rate. target_eps (float): SoftUpdate decay.
+        compile (bool): ``torch.compile`` the update step.
+
+    Examples:
+        >>> from lazy_torchrl.training import make_env, make_sac_agent
+        >>> env = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 2})
+        >>> agent = make_sac_agent(env, hidden=(32, 32))
+        >>> agent.loss.uses_fast_path, ("next", "lazy", "augmented") in agent.buffer_keys
+        (True, True)
+    """
+    specs = env.observation_spec
+    for name, key in (("actor_key", actor_key), ("critic_key", critic_key)):
+        if key not in specs.keys(True, True):
+            raise ValueError(f"{name}: {key!r} is not an observation of the env.")
+    actor, qvalue = make_bpql_modules(
+        specs[critic_key].shape[-1],
+        specs[actor_key].shape[-1],
+        env.action_spec,
+        hidden=tuple(hidden),
+        augmented_key=actor_key,
+        observation_key=critic_key,
+    )
+    loss = BPQLLoss(actor, qvalue, alpha_init=alpha_init, fixed_alpha=fixed_alpha, target_entropy=target_entropy)
+    loss.make_value_estimator(gamma=gamma)
+    updater = BPQLUpdater(loss, eps=target_eps, lr=lr)
+    if compile:
+        updater.step = torch.compile(updater.step)
+    return Agent(policy=actor, loss=loss, updater=updater)

@@ -1,0 +1,361 @@
+"""``OffPolicyTrainer``: the one training loop every recipe shares.
+
+Recipes differ only in what the agent sees and which update trains it; this loop does the rest:
+collection (a TorchRL ``Collector`` over the delayed env, ``ParallelEnv`` workers by default),
+the warm-up policy, the replay buffer (only frames whose re-timed state is valid, only the keys
+the loss needs), the update schedule (``utd_ratio`` gradient steps per stored frame once
+``update_after`` frames are stored), deterministic evaluation, logging, the progress bar,
+atomic checkpoints and resume, and the run folder's ``summary.json``, ``eval.csv`` and
+``learning_curve.png``.
+
+Reproducible resume: a checkpoint is written between collection batches, after which every
+worker env is re-seeded (``seed + 1000 * k`` for the ``k``-th checkpoint) and reset. A run
+killed after a checkpoint and resumed from it therefore continues exactly as the uninterrupted
+run would have: same frames, same replay buffer, same parameters (CPU, one thread). The price
+is that episodes are cut (truncated, which does not stop bootstrapping) at checkpoints.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
+
+from .policy import WarmupPolicy
+
+__all__ = ["TrainerConfig", "OffPolicyTrainer", "evaluate", "write_learning_curve"]
+
+
+@dataclass
+class TrainerConfig:
+    """Settings of :class:`OffPolicyTrainer` (the recipe config's ``collector``/``optim``/... keys).
+
+    Args:
+        total_frames (int): env frames to collect.
+        frames_per_batch (int): frames per collection batch (all workers together).
+        init_random_frames (int): frames acted with uniform random actions first.
+        batch_size (int): replay samples per gradient step.
+        utd_ratio (float): gradient steps per frame stored in the buffer.
+        update_after (int): stored frames before the first gradient step.
+        buffer_size (int): replay capacity.
+        eval_every (int): frames between evaluations (also run at the end).
+        eval_episodes (int): episodes per evaluation.
+        eval_max_steps (int): step limit of an evaluation episode.
+        checkpoint_every (int): frames between checkpoints (0: never).
+        seed (int): seed of torch, of the train env (workers get ``seed + i``) and eval env.
+    """
+
+    total_frames: int = 30_000
+    frames_per_batch: int = 1000
+    init_random_frames: int = 10_000
+    batch_size: int = 256
+    utd_ratio: float = 1.0
+    update_after: int = 1000
+    buffer_size: int = 1_000_000
+    eval_every: int = 5000
+    eval_episodes: int = 5
+    eval_max_steps: int = 1000
+    checkpoint_every: int = 10_000
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("total_frames", "frames_per_batch", "batch_size", "buffer_size", "eval_every", "eval_episodes", "eval_max_steps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {name}={value!r}.")
+        for name in ("init_random_frames", "update_after", "checkpoint_every"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"{name} must be a non-negative int, got {name}={value!r}.")
+        if not (isinstance(self.utd_ratio, (int, float)) and self.utd_ratio > 0):
+            raise ValueError(f"utd_ratio must be > 0, got utd_ratio={self.utd_ratio!r}.")
+        for name in ("total_frames", "eval_every", "init_random_frames"):
+            if getattr(self, name) % self.frames_per_batch:
+                raise ValueError(
+                    f"{name}={getattr(self, name)} must be a multiple of frames_per_batch={self.frames_per_batch} "
+                    "(budgets are exact, in whole collection batches)."
+                )
+        if self.checkpoint_every and self.checkpoint_every % self.frames_per_batch:
+            raise ValueError(
+                f"checkpoint_every={self.checkpoint_every} must be a multiple of frames_per_batch={self.frames_per_batch}."
+            )
+
+
+@dataclass
+class _Progress:
+    frames: int = 0
+    stored: int = 0
+    updates: int = 0
+    update_credit: float = 0.0
+    checkpoints: int = 0
+    wall_time_s: float = 0.0
+    evals: list = field(default_factory=list)  # [frames, mean, std]
+
+    def state(self) -> dict:
+        return dict(self.__dict__)
+
+
+def evaluate(env: EnvBase, policy, episodes: int, max_steps: int) -> tuple[float, float]:
+    """Mean and std of the undiscounted return of ``episodes`` deterministic episodes."""
+    returns = []
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(episodes):
+            td = env.rollout(max_steps, policy, break_when_any_done=True)
+            returns.append(float(td["next", "reward"].sum()))
+    t = torch.tensor(returns, dtype=torch.float64)
+    return float(t.mean()), float(t.std(unbiased=False)) if len(returns) > 1 else 0.0
+
+
+def write_learning_curve(evals: Sequence[Sequence[float]], path: Path, title: str) -> None:
+    """The evaluation returns (mean ± std) against frames, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    if evals:
+        f, m, s = (torch.tensor([e[i] for e in evals], dtype=torch.float64) for i in range(3))
+        ax.plot(f.numpy(), m.numpy(), marker="o")
+        ax.fill_between(f.numpy(), (m - s).numpy(), (m + s).numpy(), alpha=0.25)
+    ax.set_xlabel("frames")
+    ax.set_ylabel("evaluation return")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+class OffPolicyTrainer:
+    """Collect, store, update, evaluate, checkpoint: the loop shared by all recipes.
+
+    Args:
+        config (TrainerConfig): the loop's settings.
+        train_env (EnvBase): the (usually ``ParallelEnv``) delayed env to collect from.
+        eval_env (EnvBase): a separate env with the same delay model.
+        policy (TensorDictModuleBase): the stochastic acting policy.
+        updater: an object with ``step(batch) -> mapping of scalars`` (one gradient step),
+            ``state_dict()`` and ``load_state_dict()`` (networks, targets, optimizers).
+        buffer_keys (sequence of nested keys): what to store from each frame.
+        run_dir (path): where logs, checkpoints and results go.
+
+    Keyword Args:
+        valid_key (nested key or None): the re-timer's ``valid`` flag; frames where it is False
+            act with no-ops and are not stored. ``None`` for an undelayed env.
+        logger: a TorchRL logger (``log_scalar``) or ``None``.
+        run_config (dict): the resolved config, copied into ``summary.json``.
+        title (str): the learning curve's title.
+        progress (bool): show a tqdm progress bar.
+
+    Examples:
+        See ``recipes/lazy_bpql.py``; the loop's behaviour is tested in ``tests/training``.
+    """
+
+    def __init__(
+        self,
+        config: TrainerConfig,
+        train_env: EnvBase,
+        eval_env: EnvBase,
+        policy,
+        updater,
+        buffer_keys: Sequence,
+        run_dir,
+        *,
+        valid_key=("lazy", "valid"),
+        logger=None,
+        run_config: dict | None = None,
+        title: str = "",
+        progress: bool = True,
+    ):
+        self.cfg = config
+        self.train_env = train_env
+        self.eval_env = eval_env
+        self.updater = updater
+        self.buffer_keys = list(buffer_keys)
+        self.valid_key = valid_key
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.logger = logger
+        self.run_config = run_config or {}
+        self.title = title
+        self.show_progress = progress
+        # the unbatched eval env's action spec: random actions are drawn for the data's batch
+        self.policy = WarmupPolicy(policy, eval_env.action_spec, valid_key=valid_key)
+        self.eval_policy = WarmupPolicy(policy, eval_env.action_spec, valid_key=valid_key)
+        self.buffer = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(config.buffer_size), batch_size=config.batch_size
+        )
+        self.progress = _Progress()
+
+    # -- checkpoints --------------------------------------------------------------------------
+    @property
+    def checkpoint_dir(self) -> Path:
+        return self.run_dir / "checkpoint"
+
+    def save_checkpoint(self) -> None:
+        """Write the checkpoint atomically: into a temporary folder, then swap it in."""
+        tmp, final, old = (self.run_dir / n for n in ("checkpoint.tmp", "checkpoint", "checkpoint.old"))
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
+        state = {
+            "updater": self.updater.state_dict(),
+            "progress": self.progress.state(),
+            "torch_rng": torch.get_rng_state(),
+            "logger": self.logger.state_dict() if hasattr(self.logger, "state_dict") else None,
+        }
+        torch.save(state, tmp / "state.pt")
+        self.buffer.dumps(tmp / "buffer")
+        shutil.rmtree(old, ignore_errors=True)
+        if final.exists():
+            final.rename(old)
+        tmp.rename(final)
+        shutil.rmtree(old, ignore_errors=True)
+
+    def load_checkpoint(self) -> bool:
+        """Restore the last complete checkpoint of ``run_dir``; False if there is none."""
+        for name in ("checkpoint", "checkpoint.old"):  # .old survives a kill during the swap
+            path = self.run_dir / name
+            if (path / "state.pt").exists() and (path / "buffer").exists():
+                break
+        else:
+            return False
+        state = torch.load(path / "state.pt", weights_only=True)
+        self.updater.load_state_dict(state["updater"])
+        self.progress = _Progress(**state["progress"])
+        torch.set_rng_state(state["torch_rng"])
+        self.buffer.loads(path / "buffer")
+        return True
+
+    # -- the loop -----------------------------------------------------------------------------
+    def _reseed(self) -> None:
+        k = self.progress.checkpoints
+        self.train_env.set_seed(self.cfg.seed + 1000 * k)
+
+    def _log(self, values: dict) -> None:
+        if self.logger is not None:
+            for k, v in values.items():
+                self.logger.log_scalar(k, float(v), step=self.progress.frames)
+
+    def _evaluate(self) -> tuple[float, float]:
+        mean, std = evaluate(self.eval_env, self.eval_policy, self.cfg.eval_episodes, self.cfg.eval_max_steps)
+        self.progress.evals.append([self.progress.frames, mean, std])
+        self._log({"eval/return_mean": mean, "eval/return_std": std})
+        self._write_eval_csv()
+        return mean, std
+
+    def _write_eval_csv(self) -> None:
+        with open(self.run_dir / "eval.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["frames", "eval_return_mean", "eval_return_std"])
+            w.writerows(self.progress.evals)
+
+    def _store(self, batch: TensorDictBase) -> int:
+        batch = batch.reshape(-1)
+        if self.valid_key is not None:
+            batch = batch[batch.get(self.valid_key).reshape(-1)]
+        if batch.numel():
+            self.buffer.extend(batch.select(*self.buffer_keys))
+        return batch.numel()
+
+    def _updates(self, new_frames: int) -> dict:
+        p, cfg = self.progress, self.cfg
+        if p.stored < cfg.update_after:
+            return {}
+        p.update_credit += cfg.utd_ratio * new_frames
+        n = int(p.update_credit)
+        p.update_credit -= n
+        logs = None
+        for _ in range(n):
+            logs = self.updater.step(self.buffer.sample())
+        p.updates += n
+        if logs is None:
+            return {}
+        return {k: float(v) for k, v in logs.items() if v.numel() == 1}
+
+    def train(self, resume: bool = False) -> dict:
+        """Run (or, with ``resume``, continue) training; returns the summary."""
+        cfg, p = self.cfg, self.progress
+        torch.manual_seed(cfg.seed)
+        self.eval_env.set_seed(cfg.seed + 10_000)
+        if resume and self.load_checkpoint():
+            p = self.progress
+            self.eval_env.set_seed(cfg.seed + 10_000 + 1000 * p.checkpoints)
+        self._reseed()
+        remaining = cfg.total_frames - p.frames
+        start = time.perf_counter() - p.wall_time_s
+        bar = None
+        if self.show_progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=cfg.total_frames, initial=p.frames, unit="frame", dynamic_ncols=True, disable=None)
+        if remaining > 0:
+            collector = Collector(
+                self.train_env,
+                self.policy,
+                frames_per_batch=cfg.frames_per_batch,
+                total_frames=remaining,
+            )
+            last_eval = p.evals[-1][1] if p.evals else float("nan")
+            t_upd = time.perf_counter()
+            self.policy.random = p.frames < cfg.init_random_frames
+            try:
+                for batch in collector:
+                    new = batch.numel()
+                    stored = self._store(batch)
+                    p.frames += new
+                    p.stored += stored
+                    self.policy.random = p.frames < cfg.init_random_frames  # for the next batch
+                    before = p.updates
+                    t_upd = time.perf_counter()
+                    logs = self._updates(stored)
+                    ups = (p.updates - before) / max(time.perf_counter() - t_upd, 1e-9)
+                    if logs:
+                        logs["train/updates_per_s"] = ups
+                        self._log({f"train/{k}" if "/" not in k else k: v for k, v in logs.items()})
+                    if p.frames % cfg.eval_every < new or p.frames >= cfg.total_frames:
+                        last_eval, _ = self._evaluate()
+                    p.wall_time_s = time.perf_counter() - start
+                    if cfg.checkpoint_every and p.frames % cfg.checkpoint_every == 0 and p.frames < cfg.total_frames:
+                        p.checkpoints += 1
+                        self.save_checkpoint()
+                        self._reseed()
+                        collector.reset()
+                    if bar is not None:
+                        bar.update(new)
+                        bar.set_postfix(eval_return=f"{last_eval:.1f}", updates_per_s=f"{ups:.0f}", refresh=False)
+            finally:
+                collector.shutdown()
+                if bar is not None:
+                    bar.close()
+        if not p.evals or p.evals[-1][0] != p.frames:
+            self._evaluate()
+        p.wall_time_s = time.perf_counter() - start
+        return self._finish()
+
+    def _finish(self) -> dict:
+        p = self.progress
+        summary = {
+            "final_eval_return": p.evals[-1][1],
+            "final_eval_return_std": p.evals[-1][2],
+            "frames": p.frames,
+            "stored_frames": p.stored,
+            "updates": p.updates,
+            "wall_time_s": round(p.wall_time_s, 2),
+            "config": self.run_config,
+        }
+        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+        self._write_eval_csv()
+        write_learning_curve(p.evals, self.run_dir / "learning_curve.png", self.title)
+        return summary
