@@ -1,4 +1,4 @@
-"""Throughput of the delay transforms against the bare TorchRL env.
+"""Throughput: the delay transforms against the bare env, the BPQL update, the training loop.
 
 Frames per second of ``GymEnv("HalfCheetah-v5")`` bare and wrapped in
 ``Compose(RandomDelay(UniformDelay(o)), LazyRetiming())`` for o in {5, 10, 20}, and of each
@@ -14,6 +14,8 @@ Usage::
     python benchmarks/throughput.py            # all sections, human-readable table
     python benchmarks/throughput.py --json     # the ratios as one JSON object
     python benchmarks/throughput.py --section single --reps 7
+    python benchmarks/throughput.py --section update      # BPQL update steps/s (update_speed.py)
+    python benchmarks/throughput.py --section training    # the recipe loop's steady-state frames/s
 
 The run records the machine's load average before and after: other work running at the same
 time (another benchmark, a build) makes every number slower and the ratios noisier.
@@ -30,6 +32,7 @@ import time
 import torch
 
 DELAYS = (5, 10, 20)
+HERE = os.path.dirname(os.path.abspath(__file__))
 RETIMERS = ("LazyRetiming", "OrderedRetiming", "UnorderedRetiming")
 
 
@@ -92,9 +95,45 @@ def env_section(kind: str, reps: int) -> dict:
     return {name: {"fps": round(v, 1), "ratio": round(v / bare, 3), "us_per_frame_added": round((1 / v - 1 / bare) * 1e6, 1)} for name, v in fps.items()}
 
 
+def training_section(frames: int = 12_000, warmup: int = 2000) -> dict:
+    """Steady-state training frames/s of the lazy-BPQL recipe's loop at UTD 1 (default config).
+
+    Runs the recipe's factories and :class:`OffPolicyTrainer` on InvertedPendulum-v5 (uniform
+    delays, o_max 5, 2 ParallelEnv workers, 256-256 networks, batch 256) and reports the median
+    over the collection batches after ``warmup`` frames (each batch: collect 1000 frames, store
+    the valid ones, one update per stored frame). No evaluation inside the timed batches.
+    """
+    import tempfile
+
+    from lazy_torchrl.training import OffPolicyTrainer, TrainerConfig, make_env, make_parallel_env, make_sac_agent
+
+    delay = {"kind": "uniform", "o_max": 5}
+    train_env = make_parallel_env(2, "InvertedPendulum-v5", {}, delay, "lazy", num_threads=torch.get_num_threads())
+    eval_env = make_env("InvertedPendulum-v5", {}, delay, "lazy")
+    agent = make_sac_agent(eval_env)
+    cfg = TrainerConfig(total_frames=frames, frames_per_batch=1000, init_random_frames=warmup, update_after=1000,
+                        eval_every=frames, eval_episodes=1, eval_max_steps=10, checkpoint_every=0)
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = OffPolicyTrainer(cfg, train_env, eval_env, agent.policy, agent, agent.buffer_keys, tmp, progress=False)
+        trainer.train()
+    steady = [(n, u, s) for n, u, s in trainer.batch_times[warmup // 1000 :] if u > 0]
+    fps = statistics.median(n / s for n, u, s in steady)
+    ups = statistics.median(u / s for n, u, s in steady)
+    return {"frames_per_s": round(fps, 1), "updates_per_s": round(ups, 1), "batches": len(steady),
+            "updates_per_frame": round(sum(u for _, u, _ in steady) / sum(n for n, _, _ in steady), 3)}
+
+
+def update_section(reps: int) -> dict:
+    """Update steps/s of ``BPQLUpdater`` vs a plain-PyTorch update and stock SACLoss (update_speed.py)."""
+    sys.path.insert(0, HERE)
+    import update_speed
+
+    return update_speed.run(reps=reps)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--section", choices=["single", "parallel", "all"], default="all")
+    parser.add_argument("--section", choices=["single", "parallel", "update", "training", "all"], default="all")
     parser.add_argument("--reps", type=int, default=7, help="timed rollouts per variant (median taken)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads in this process")
     parser.add_argument("--json", action="store_true", help="print the results as one JSON object")
@@ -103,9 +142,14 @@ def main(argv=None):
         parser.error(f"--reps must be >= 5 for a meaningful median, got {args.reps}")
     torch.set_num_threads(args.threads)
     results = {"machine": {"cpus": os.cpu_count(), "torch_threads": args.threads, "loadavg_before": os.getloadavg()}}
-    sections = ["single", "parallel"] if args.section == "all" else [args.section]
+    sections = ["single", "parallel", "update", "training"] if args.section == "all" else [args.section]
     for s in sections:
-        results[s] = env_section(s, args.reps)
+        if s == "update":
+            results[s] = update_section(args.reps)
+        elif s == "training":
+            results[s] = training_section()
+        else:
+            results[s] = env_section(s, args.reps)
     results["machine"]["loadavg_after"] = os.getloadavg()
     if args.json:
         print(json.dumps(results))
@@ -113,6 +157,17 @@ def main(argv=None):
     print(f"# throughput, {args.reps} alternating reps per variant, median; load average before "
           f"{results['machine']['loadavg_before']}, after {results['machine']['loadavg_after']}")
     for s in sections:
+        if s == "update":
+            r = results[s]
+            print("\n## update steps/s (HalfCheetah sizes, batch 256, one thread)")
+            for name, v in r["updates_per_s"].items():
+                print(f"{name:<18}{v:>10.1f}/s  x{r['ratio_vs_plain'][name]:.2f} vs plain")
+            continue
+        if s == "training":
+            r = results[s]
+            print(f"\n## lazy-BPQL training loop (InvertedPendulum-v5, 2 workers, UTD 1): {r['frames_per_s']:.1f} frames/s, "
+                  f"{r['updates_per_s']:.1f} updates/s, {r['updates_per_frame']} updates per frame ({r['batches']} batches)")
+            continue
         print(f"\n## {s} env ({'1 env' if s == 'single' else 'ParallelEnv(2), transforms outside'})")
         print(f"{'variant':<18}{'frames/s':>10}{'ratio':>8}{'us/frame added':>16}")
         for name, r in results[s].items():

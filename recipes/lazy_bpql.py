@@ -32,6 +32,7 @@ def main(cfg: DictConfig) -> dict:
     )
 
     torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)  # network initialisation and the in-process eval env's delays
     run_config = OmegaConf.to_container(cfg, resolve=True)
     delay = run_config["delay"]
 

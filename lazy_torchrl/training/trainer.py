@@ -198,6 +198,8 @@ class OffPolicyTrainer:
             storage=LazyTensorStorage(config.buffer_size), batch_size=config.batch_size
         )
         self.progress = _Progress()
+        #: (frames, updates, seconds) of every collection batch of this process: steady-state speed
+        self.batch_times: list[tuple[int, int, float]] = []
 
     # -- checkpoints --------------------------------------------------------------------------
     @property
@@ -234,14 +236,16 @@ class OffPolicyTrainer:
         state = torch.load(path / "state.pt", weights_only=True)
         self.updater.load_state_dict(state["updater"])
         self.progress = _Progress(**state["progress"])
-        torch.set_rng_state(state["torch_rng"])
+        self._pending_rng = state["torch_rng"]  # applied once the collector exists (see train)
         self.buffer.loads(path / "buffer")
         return True
 
     # -- the loop -----------------------------------------------------------------------------
     def _reseed(self) -> None:
+        """Seed both envs for the segment after the ``k``-th checkpoint (``k = 0``: the start)."""
         k = self.progress.checkpoints
         self.train_env.set_seed(self.cfg.seed + 1000 * k)
+        self.eval_env.set_seed(self.cfg.seed + 10_000 + 1000 * k)
 
     def _log(self, values: dict) -> None:
         if self.logger is not None:
@@ -286,12 +290,12 @@ class OffPolicyTrainer:
 
     def train(self, resume: bool = False) -> dict:
         """Run (or, with ``resume``, continue) training; returns the summary."""
-        cfg, p = self.cfg, self.progress
+        cfg = self.cfg
         torch.manual_seed(cfg.seed)
-        self.eval_env.set_seed(cfg.seed + 10_000)
-        if resume and self.load_checkpoint():
-            p = self.progress
-            self.eval_env.set_seed(cfg.seed + 10_000 + 1000 * p.checkpoints)
+        self._pending_rng = None
+        if resume:
+            self.load_checkpoint()
+        p = self.progress
         self._reseed()
         remaining = cfg.total_frames - p.frames
         start = time.perf_counter() - p.wall_time_s
@@ -306,10 +310,13 @@ class OffPolicyTrainer:
                 self.policy,
                 frames_per_batch=cfg.frames_per_batch,
                 total_frames=remaining,
+                auto_register_policy_transforms=False,  # the policy needs no extra env transforms
             )
+            if self._pending_rng is not None:  # building the collector may draw from the RNG
+                torch.set_rng_state(self._pending_rng)
             last_eval = p.evals[-1][1] if p.evals else float("nan")
-            t_upd = time.perf_counter()
             self.policy.random = p.frames < cfg.init_random_frames
+            t_batch = time.perf_counter()
             try:
                 for batch in collector:
                     new = batch.numel()
@@ -321,8 +328,11 @@ class OffPolicyTrainer:
                     t_upd = time.perf_counter()
                     logs = self._updates(stored)
                     ups = (p.updates - before) / max(time.perf_counter() - t_upd, 1e-9)
+                    now = time.perf_counter()
+                    self.batch_times.append((new, p.updates - before, now - t_batch))  # collect + store + update
                     if logs:
                         logs["train/updates_per_s"] = ups
+                        logs["train/frames_per_s"] = new / self.batch_times[-1][2]
                         self._log({f"train/{k}" if "/" not in k else k: v for k, v in logs.items()})
                     if p.frames % cfg.eval_every < new or p.frames >= cfg.total_frames:
                         last_eval, _ = self._evaluate()
@@ -335,6 +345,7 @@ class OffPolicyTrainer:
                     if bar is not None:
                         bar.update(new)
                         bar.set_postfix(eval_return=f"{last_eval:.1f}", updates_per_s=f"{ups:.0f}", refresh=False)
+                    t_batch = time.perf_counter()
             finally:
                 collector.shutdown()
                 if bar is not None:
@@ -344,6 +355,13 @@ class OffPolicyTrainer:
         p.wall_time_s = time.perf_counter() - start
         return self._finish()
 
+    def buffer_checksum(self) -> float:
+        """Sum of every stored float entry: equal for equal replay buffers (resume checks)."""
+        if not len(self.buffer):
+            return 0.0
+        data = self.buffer.storage[: len(self.buffer)]
+        return float(sum(v.double().sum() for v in data.values(True, True) if v.is_floating_point()))
+
     def _finish(self) -> dict:
         p = self.progress
         summary = {
@@ -352,6 +370,8 @@ class OffPolicyTrainer:
             "frames": p.frames,
             "stored_frames": p.stored,
             "updates": p.updates,
+            "buffer_frames": len(self.buffer),
+            "buffer_checksum": self.buffer_checksum(),
             "wall_time_s": round(p.wall_time_s, 2),
             "config": self.run_config,
         }

@@ -1,0 +1,88 @@
+"""Smoke tests of ``recipes/lazy_bpql.py``: a tiny run with 2 collection workers, and a run
+killed with SIGKILL after its first checkpoint that resumes and ends exactly as the
+uninterrupted run does (frames, replay buffer, updates, evaluation)."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+RECIPE = ROOT / "recipes" / "lazy_bpql.py"
+
+TINY = [
+    "collector.total_frames=1200",
+    "collector.frames_per_batch=100",
+    "collector.num_workers=2",
+    "collector.init_random_frames=200",
+    "optim.batch_size=32",
+    "optim.update_after=100",
+    "network.hidden=[32,32]",
+    "eval.every=400",
+    "eval.episodes=1",
+    "eval.max_steps=50",
+    "checkpoint.every=200",
+    "delay.o_max=3",
+    "progress=false",
+]
+
+
+def _command(run_dir: Path, *extra: str) -> list[str]:
+    return [sys.executable, str(RECIPE), *TINY, f"hydra.run.dir={run_dir}", *extra]
+
+
+def _run(run_dir: Path, *extra: str) -> dict:
+    out = subprocess.run(_command(run_dir, *extra), capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads((run_dir / "summary.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory) -> tuple[Path, dict]:
+    run_dir = tmp_path_factory.mktemp("full") / "run"
+    return run_dir, _run(run_dir)
+
+
+def test_tiny_run_writes_its_outputs(uninterrupted):
+    run_dir, summary = uninterrupted
+    assert summary["frames"] == 1200
+    assert 0 < summary["buffer_frames"] == summary["stored_frames"] < 1200  # warm-up frames are not stored
+    assert summary["updates"] > 0
+    assert summary["config"]["delay"]["o_max"] == 3
+    rows = (run_dir / "eval.csv").read_text().strip().splitlines()
+    assert rows[0] == "frames,eval_return_mean,eval_return_std"
+    assert [int(r.split(",")[0]) for r in rows[1:]] == [400, 800, 1200]
+    assert float(rows[-1].split(",")[1]) == summary["final_eval_return"]
+    assert (run_dir / "learning_curve.png").stat().st_size > 1000
+    assert list((run_dir / "logs").rglob("*.csv")), "the CSV logger wrote nothing"
+
+
+def test_sigkill_after_first_checkpoint_then_resume_matches_uninterrupted(uninterrupted, tmp_path):
+    _, full = uninterrupted
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen(_command(run_dir), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        deadline = time.time() + 240
+        while not (run_dir / "checkpoint" / "state.pt").exists():
+            assert proc.poll() is None, proc.stderr.read().decode()[-3000:]
+            assert time.time() < deadline, "no checkpoint written"
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGKILL)  # the recipe and its ParallelEnv workers
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == -signal.SIGKILL
+    assert not (run_dir / "summary.json").exists(), "the run finished before it was killed"
+
+    resumed = _run(run_dir, "resume=true")
+    for key in ("frames", "stored_frames", "buffer_frames", "updates"):
+        assert resumed[key] == full[key], key
+    assert resumed["buffer_checksum"] == pytest.approx(full["buffer_checksum"], rel=1e-12)
+    assert resumed["final_eval_return"] == pytest.approx(full["final_eval_return"], rel=1e-9)

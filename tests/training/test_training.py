@@ -1,0 +1,151 @@
+"""Unit tests of the training package: delay factory, env factory, warm-up policy, trainer config,
+agent factory, checkpoint round trip and what the replay buffer stores."""
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.data import Bounded
+
+from lazy_torchrl import CategoricalDelay, ConstantDelay, MarkovModulatedDelay, TraceDelay, TruncatedGeometricDelay, UniformDelay
+from lazy_torchrl.training import (
+    OffPolicyTrainer,
+    TrainerConfig,
+    WarmupPolicy,
+    make_delay,
+    make_env,
+    make_sac_agent,
+)
+
+
+@pytest.mark.parametrize(
+    "kind, kwargs, cls, o_max",
+    [
+        ("constant", {}, ConstantDelay, 4),
+        ("uniform", {"o_min": 1}, UniformDelay, 4),
+        ("categorical", {"probs": [0.5, 0.0, 0.0, 0.0, 0.5]}, CategoricalDelay, 4),
+        ("geometric", {"p": 0.3}, TruncatedGeometricDelay, 4),
+        ("trace", {"sequence": [1, 4, 0]}, TraceDelay, 4),
+        ("markov", {"probs": [[1, 0, 0, 0, 0], [0, 0, 0, 0, 1]], "transition": [[0.9, 0.1], [0.5, 0.5]]}, MarkovModulatedDelay, 4),
+    ],
+)
+def test_make_delay_kinds(kind, kwargs, cls, o_max):
+    model = make_delay(kind, 4, **kwargs)
+    assert type(model) is cls and model.o_max == o_max
+
+
+def test_make_delay_bad_inputs():
+    with pytest.raises(ValueError, match="delay.kind"):
+        make_delay("poisson", 3)
+    with pytest.raises(ValueError, match="delay.probs"):
+        make_delay("categorical", 3)
+    with pytest.raises(ValueError, match="o_max=2"):
+        make_delay("categorical", 2, probs=[0.5, 0.5])
+    with pytest.raises(ValueError, match="delay.sequence"):
+        make_delay("trace", 3)
+
+
+def test_make_env_layouts():
+    env = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 3}, retiming="ordered")
+    td = env.rollout(5, break_when_any_done=False)
+    assert td["ordered", "augmented"].shape == (5, 4 + 3 * 1 + 1)
+    assert td["observation"].dtype == torch.float32  # DoubleToFloat before the delay
+    assert ("next", "episode_reward") in td.keys(True) and ("next", "step_count") in td.keys(True)
+    free = make_env("InvertedPendulum-v5", delay=None)
+    assert "lazy" not in free.observation_spec.keys()
+    with pytest.raises(ValueError, match="retiming"):
+        make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 3}, retiming="eager")
+
+
+def _policy(action_dim=2):
+    return TensorDictModule(lambda x: torch.full((*x.shape[:-1], action_dim), 0.5), in_keys=[("lazy", "augmented")], out_keys=["action"])
+
+
+def test_warmup_policy_noops_while_invalid_and_random_in_bounds():
+    spec = Bounded(torch.tensor([2.0, -3.0]), torch.tensor([4.0, -1.0]), shape=(2,))
+    policy = WarmupPolicy(_policy(), spec)
+    valid = torch.tensor([[False], [True], [True], [False]])
+    td = TensorDict({("lazy", "augmented"): torch.zeros(4, 3), ("lazy", "valid"): valid}, [4])
+    out = policy(td.clone())["action"]
+    assert torch.equal(out[~valid.squeeze(-1)], torch.zeros(2, 2))
+    assert torch.equal(out[valid.squeeze(-1)], torch.full((2, 2), 0.5))
+    policy.random = True
+    out = policy(td.clone())["action"]
+    assert out.shape == (4, 2)
+    assert torch.equal(out[~valid.squeeze(-1)], torch.zeros(2, 2))  # no-ops win over random actions
+    act = out[valid.squeeze(-1)]
+    assert spec.is_in(act[0]) and spec.is_in(act[1]) and not torch.equal(act[0], act[1])
+    free = WarmupPolicy(_policy(), spec, valid_key=None)
+    assert torch.equal(free(td.clone())["action"], torch.full((4, 2), 0.5))
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"total_frames": 0}, "total_frames"),
+        ({"frames_per_batch": -1}, "frames_per_batch"),
+        ({"total_frames": 1500}, "total_frames=1500"),
+        ({"eval_every": 1500}, "eval_every"),
+        ({"checkpoint_every": 1500}, "checkpoint_every"),
+        ({"utd_ratio": 0}, "utd_ratio"),
+        ({"update_after": -1}, "update_after"),
+    ],
+)
+def test_trainer_config_validates(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        TrainerConfig(**kwargs)
+
+
+def test_sac_agent_keys_and_inputs():
+    env = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 2})
+    bpql = make_sac_agent(env, hidden=(16,))
+    assert bpql.policy.in_keys == [("lazy", "augmented")]
+    keys = set(bpql.buffer_keys)
+    assert {("lazy", "augmented"), "observation", ("next", "lazy", "augmented"), ("next", "observation")} <= keys
+    assert ("next", "reward") in keys and ("next", "terminated") in keys
+    free = make_sac_agent(make_env("InvertedPendulum-v5"), actor_key="observation", critic_key="observation", hidden=(16,))
+    assert free.policy.in_keys == ["observation"]
+    assert not any("lazy" in str(k) for k in free.buffer_keys)
+    with pytest.raises(ValueError, match="actor_key"):
+        make_sac_agent(make_env("InvertedPendulum-v5"), hidden=(16,))
+
+
+def _trainer(tmp_path, **cfg):
+    delay = {"kind": "uniform", "o_max": 2}
+    train_env, eval_env = make_env("InvertedPendulum-v5", delay=delay), make_env("InvertedPendulum-v5", delay=delay)
+    agent = make_sac_agent(eval_env, hidden=(16,))
+    config = TrainerConfig(
+        total_frames=400, frames_per_batch=100, init_random_frames=100, batch_size=16, update_after=50,
+        eval_every=200, eval_episodes=1, eval_max_steps=20, checkpoint_every=200, **cfg,
+    )
+    return OffPolicyTrainer(config, train_env, eval_env, agent.policy, agent, agent.buffer_keys, tmp_path, progress=False), agent
+
+
+def test_trainer_stores_only_valid_frames_and_loss_keys(tmp_path):
+    trainer, agent = _trainer(tmp_path)
+    summary = trainer.train()
+    assert summary["frames"] == 400
+    stored = trainer.buffer.storage[: len(trainer.buffer)]
+    assert set(stored.keys(True, True)) - {"index"} == set(agent.buffer_keys)  # "index": the buffer's own
+    assert len(trainer.buffer) == summary["stored_frames"] < 400
+    # every stored frame has a usable lazy state: no warm-up zeros as actor inputs
+    assert (stored["lazy", "augmented"].abs().sum(-1) > 0).all()
+    assert summary["updates"] == pytest.approx(summary["stored_frames"] - 50, abs=100)
+
+
+def test_checkpoint_round_trip_restores_networks_buffer_and_counters(tmp_path):
+    trainer, agent = _trainer(tmp_path)
+    trainer.train()
+    trainer.save_checkpoint()
+    other, other_agent = _trainer(tmp_path)
+    assert other.load_checkpoint()
+    assert other.progress.frames == trainer.progress.frames == 400
+    assert len(other.buffer) == len(trainer.buffer)
+    assert other.buffer_checksum() == trainer.buffer_checksum()
+    for (k, a), b in zip(agent.loss.state_dict().items(), other_agent.loss.state_dict().values()):
+        assert torch.equal(a, b), k
+    # a kill during the swap leaves only checkpoint.old: it is used
+    (tmp_path / "checkpoint").rename(tmp_path / "checkpoint.old")
+    third, _ = _trainer(tmp_path)
+    assert third.load_checkpoint() and third.progress.frames == 400
