@@ -18,13 +18,11 @@ from __future__ import annotations
 
 import csv
 import json
-import math
-import os
 import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -202,10 +200,6 @@ class OffPolicyTrainer:
         self.batch_times: list[tuple[int, int, float]] = []
 
     # -- checkpoints --------------------------------------------------------------------------
-    @property
-    def checkpoint_dir(self) -> Path:
-        return self.run_dir / "checkpoint"
-
     def save_checkpoint(self) -> None:
         """Write the checkpoint atomically: into a temporary folder, then swap it in."""
         tmp, final, old = (self.run_dir / n for n in ("checkpoint.tmp", "checkpoint", "checkpoint.old"))
@@ -215,7 +209,6 @@ class OffPolicyTrainer:
             "updater": self.updater.state_dict(),
             "progress": self.progress.state(),
             "torch_rng": torch.get_rng_state(),
-            "logger": self.logger.state_dict() if hasattr(self.logger, "state_dict") else None,
         }
         torch.save(state, tmp / "state.pt")
         self.buffer.dumps(tmp / "buffer")
@@ -289,7 +282,7 @@ class OffPolicyTrainer:
         return {k: float(v) for k, v in logs.items() if v.numel() == 1}
 
     def train(self, resume: bool = False) -> dict:
-        """Run (or, with ``resume``, continue) training; returns the summary."""
+        """Run (or, with ``resume``, continue from the last checkpoint) training; returns the summary."""
         cfg = self.cfg
         torch.manual_seed(cfg.seed)
         self._pending_rng = None
@@ -297,63 +290,65 @@ class OffPolicyTrainer:
             self.load_checkpoint()
         p = self.progress
         self._reseed()
-        remaining = cfg.total_frames - p.frames
-        start = time.perf_counter() - p.wall_time_s
-        bar = None
+        self._start = time.perf_counter() - p.wall_time_s
+        self._bar = None
         if self.show_progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=cfg.total_frames, initial=p.frames, unit="frame", dynamic_ncols=True, disable=None)
-        if remaining > 0:
+            self._bar = tqdm(total=cfg.total_frames, initial=p.frames, unit="frame", dynamic_ncols=True, disable=None)
+        self._last_eval = p.evals[-1][1] if p.evals else float("nan")
+        if p.frames < cfg.total_frames:
             collector = Collector(
                 self.train_env,
                 self.policy,
                 frames_per_batch=cfg.frames_per_batch,
-                total_frames=remaining,
+                total_frames=cfg.total_frames - p.frames,
                 auto_register_policy_transforms=False,  # the policy needs no extra env transforms
             )
             if self._pending_rng is not None:  # building the collector may draw from the RNG
                 torch.set_rng_state(self._pending_rng)
-            last_eval = p.evals[-1][1] if p.evals else float("nan")
             self.policy.random = p.frames < cfg.init_random_frames
-            t_batch = time.perf_counter()
             try:
+                t_batch = time.perf_counter()
                 for batch in collector:
-                    new = batch.numel()
-                    stored = self._store(batch)
-                    p.frames += new
-                    p.stored += stored
-                    self.policy.random = p.frames < cfg.init_random_frames  # for the next batch
-                    before = p.updates
-                    t_upd = time.perf_counter()
-                    logs = self._updates(stored)
-                    ups = (p.updates - before) / max(time.perf_counter() - t_upd, 1e-9)
-                    now = time.perf_counter()
-                    self.batch_times.append((new, p.updates - before, now - t_batch))  # collect + store + update
-                    if logs:
-                        logs["train/updates_per_s"] = ups
-                        logs["train/frames_per_s"] = new / self.batch_times[-1][2]
-                        self._log({f"train/{k}" if "/" not in k else k: v for k, v in logs.items()})
-                    if p.frames % cfg.eval_every < new or p.frames >= cfg.total_frames:
-                        last_eval, _ = self._evaluate()
-                    p.wall_time_s = time.perf_counter() - start
-                    if cfg.checkpoint_every and p.frames % cfg.checkpoint_every == 0 and p.frames < cfg.total_frames:
-                        p.checkpoints += 1
-                        self.save_checkpoint()
-                        self._reseed()
-                        collector.reset()
-                    if bar is not None:
-                        bar.update(new)
-                        bar.set_postfix(eval_return=f"{last_eval:.1f}", updates_per_s=f"{ups:.0f}", refresh=False)
+                    self._on_batch(batch, collector, t_batch)
                     t_batch = time.perf_counter()
             finally:
                 collector.shutdown()
-                if bar is not None:
-                    bar.close()
+        if self._bar is not None:
+            self._bar.close()
         if not p.evals or p.evals[-1][0] != p.frames:
             self._evaluate()
-        p.wall_time_s = time.perf_counter() - start
+        p.wall_time_s = time.perf_counter() - self._start
         return self._finish()
+
+    def _on_batch(self, batch: TensorDictBase, collector: Collector, t_batch: float) -> None:
+        """Store, update, log, evaluate and checkpoint after one collection batch."""
+        cfg, p = self.cfg, self.progress
+        new = batch.numel()
+        stored = self._store(batch)
+        p.frames += new
+        p.stored += stored
+        self.policy.random = p.frames < cfg.init_random_frames  # for the next batch
+        before, t_upd = p.updates, time.perf_counter()
+        logs = self._updates(stored)
+        now = time.perf_counter()
+        ups = (p.updates - before) / max(now - t_upd, 1e-9)
+        self.batch_times.append((new, p.updates - before, now - t_batch))  # collect + store + update
+        if logs:
+            logs.update(updates_per_s=ups, frames_per_s=new / (now - t_batch))
+            self._log({f"train/{k}": v for k, v in logs.items()})
+        if p.frames % cfg.eval_every == 0 or p.frames >= cfg.total_frames:
+            self._last_eval, _ = self._evaluate()
+        p.wall_time_s = time.perf_counter() - self._start
+        if cfg.checkpoint_every and p.frames % cfg.checkpoint_every == 0 and p.frames < cfg.total_frames:
+            p.checkpoints += 1
+            self.save_checkpoint()
+            self._reseed()  # the next segment starts from seeded resets, as a resumed run does
+            collector.reset()
+        if self._bar is not None:
+            self._bar.update(new)
+            self._bar.set_postfix(eval_return=f"{self._last_eval:.1f}", updates_per_s=f"{ups:.0f}", refresh=False)
 
     def buffer_checksum(self) -> float:
         """Sum of every stored float entry: equal for equal replay buffers (resume checks)."""

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.data import Categorical, Unbounded
 
 from ._state import StatefulTransform, check_key, fast_get, fast_set, reset_rows, sub_tensordict, to_numpy, to_torch
 from .random_delay import INBOX_KEYS

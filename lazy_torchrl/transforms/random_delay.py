@@ -165,7 +165,7 @@ class RandomDelay(StatefulTransform):
 
     def _store(self, td: TensorDictBase, rows, first: bool) -> None:
         """Write the newest packet (from ``td``) into slot 0 of the given rows."""
-        L, n = self.layout, self.layout["n"]
+        n = self.layout["n"]
         obs = to_numpy(fast_get(td, self.in_keys[0]), (n, -1))
         self._np("obs_hist")[rows, 0] = obs[rows]
         rew = None if first else fast_get(td, self.reward_key)

@@ -7,9 +7,8 @@
 * Proposition 5.1: under any delay sequence bounded by ``o_max`` the lazy stream equals, element
   for element, the stream under a constant delay ``o_max`` (hypothesis, and on MuJoCo's
   InvertedPendulum-v5 with a policy that reads only the lazy key);
-* the plain-Python reference of ``_reference.py`` over many random traces with resets;
-* the undelayed observation is never read; a lost packet raises ``RuntimeError`` when overdue;
-  batched and unbatched envs agree row by row.
+The checks every re-timer shares (reference traces, privileged observation, lost packets,
+batches, ``del_keys``) are in ``test_retiming_common.py``.
 """
 from __future__ import annotations
 
@@ -21,15 +20,8 @@ from hypothesis import strategies as st
 from lazy_torchrl import ConstantDelay, LazyRetiming, TraceDelay, UniformDelay
 
 from ._reference import (
-    DropPackets,
     StepPolicy,
-    assert_matches_reference,
-    batched_equals_unbatched,
-    del_keys_behaviour,
     delayed_env,
-    random_reference_check,
-    scrambled_equals_plain,
-    step_of_runtime_error,
 )
 
 TRACE = [2, 1, 2, 3, 1, 0, 3]
@@ -190,48 +182,3 @@ def test_proposition_5_1_on_inverted_pendulum(pendulum, o):
     end = int(rnd["next", "done"].squeeze(-1).nonzero()[0])
     if end > o:
         torch.testing.assert_close(rnd["lazy", "observation"][o : end + 1], rnd["observation"][: end + 1 - o])
-
-
-# -- reference, privileged observation, lost packets, batches -------------------------------
-def test_matches_reference_on_many_random_traces():
-    assert random_reference_check("lazy", LazyRetiming, seed=0) == 200
-
-
-@settings(max_examples=30, deadline=None, database=None)
-@given(data=st.data())
-def test_matches_reference_unbatched(data):
-    o_max = data.draw(st.integers(0, 5), label="o_max")
-    o = o_max + data.draw(st.integers(0, 2), label="extra")
-    trace = data.draw(st.lists(st.integers(0, o_max), min_size=1, max_size=15), label="trace")
-    max_steps = data.draw(st.integers(1, 12), label="max_steps")
-    env = delayed_env(LazyRetiming(o, with_reward=True), TraceDelay(trace, o_max=o_max), max_steps, action_dim=2)
-    policy = StepPolicy(2)
-    td = env.rollout(20, policy, break_when_any_done=False)
-    assert_matches_reference(td, "lazy", trace, max_steps, o, policy.actions, with_reward=True)
-
-
-def test_does_not_read_the_undelayed_observation():
-    scrambled_equals_plain(LazyRetiming, "lazy", lambda: UniformDelay(3))
-
-
-@pytest.mark.parametrize(
-    "delay, generation, step",
-    [
-        (TraceDelay(TRACE), None, 3),  # all packets lost: s_0 is overdue at 0 + 3
-        (ConstantDelay(0), None, 0),  # o_max 0: s_0 is due at the reset itself
-        (TraceDelay([1, 2, 0, 3, 1]), 2, 5),  # s_2 would arrive at 2, overdue at 5 (not at 2, 3, 4)
-        (ConstantDelay(3), 4, 7),
-        (TraceDelay([1, 2, 0, 3, 1]), 40, None),  # no packet lost: no error
-    ],
-)
-def test_lost_packet_raises_when_overdue(delay, generation, step):
-    env = delayed_env(LazyRetiming(), delay, between=[DropPackets(generation)])
-    assert step_of_runtime_error(env) == step
-
-
-def test_batched_equals_unbatched():
-    batched_equals_unbatched(LazyRetiming, "lazy")
-
-
-def test_del_keys():
-    del_keys_behaviour(LazyRetiming, "lazy")

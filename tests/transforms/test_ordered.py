@@ -6,8 +6,8 @@ arrivals are s_0, s_1 at 2; s_2 at 4; s_4, s_5 at 5; s_3 at 6; s_6 at 9, so
 ``tau = 2, 3, 4, 6, 7, 8, 9`` (and s_7, whose delay is ``trace[0]`` = 2, at 10): s_0 at 2, s_1 at 3,
 s_2 at 4 and 5, s_3 at 6, s_4 at 7, s_5 at 8, s_6 at 9. Also: the augmented layout
 ``[s_m, o_max action slots right-aligned, age]`` (at age ``o_max`` the lazy vector plus the age),
-rewards travelling with the state, the plain-Python reference over many random traces, the
-privileged observation never read, lost packets, batched vs unbatched.
+rewards travelling with the state, the tau formula. The checks every re-timer shares are in
+``test_retiming_common.py``.
 """
 from __future__ import annotations
 
@@ -15,23 +15,14 @@ import random
 
 import pytest
 import torch
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
-from lazy_torchrl import ConstantDelay, LazyRetiming, OrderedRetiming, TraceDelay, UniformDelay
+from lazy_torchrl import LazyRetiming, OrderedRetiming, TraceDelay, UniformDelay
 
 from ._reference import (
-    DropPackets,
     StepPolicy,
-    assert_matches_reference,
-    batched_equals_unbatched,
-    del_keys_behaviour,
     delayed_env,
     ordered_schedule,
     ordered_tau,
-    random_reference_check,
-    scrambled_equals_plain,
-    step_of_runtime_error,
 )
 
 TRACE = [2, 1, 2, 3, 1, 0, 3]
@@ -148,47 +139,3 @@ def test_fresh_ages_never_decrease_within_an_episode():
     for r in range(4):
         ages = age[r][fresh[r]].tolist()
         assert ages == sorted(ages) and len(ages) > 40
-
-
-def test_matches_reference_on_many_random_traces():
-    assert random_reference_check("ordered", OrderedRetiming, seed=1) == 200
-
-
-@settings(max_examples=30, deadline=None, database=None)
-@given(data=st.data())
-def test_matches_reference_unbatched(data):
-    o_max = data.draw(st.integers(0, 5), label="o_max")
-    o = o_max + data.draw(st.integers(0, 2), label="extra")
-    trace = data.draw(st.lists(st.integers(0, o_max), min_size=1, max_size=15), label="trace")
-    max_steps = data.draw(st.integers(1, 12), label="max_steps")
-    env = delayed_env(OrderedRetiming(o, with_reward=True), TraceDelay(trace, o_max=o_max), max_steps, action_dim=2)
-    policy = StepPolicy(2)
-    td = env.rollout(20, policy, break_when_any_done=False)
-    assert_matches_reference(td, "ordered", trace, max_steps, o, policy.actions, with_reward=True)
-
-
-def test_does_not_read_the_undelayed_observation():
-    scrambled_equals_plain(OrderedRetiming, "ordered", lambda: UniformDelay(3))
-
-
-@pytest.mark.parametrize(
-    "delay, generation, step",
-    [
-        (TraceDelay(TRACE), None, 3),  # all packets lost: s_0 is overdue at 0 + 3
-        (ConstantDelay(0), None, 0),
-        (TraceDelay([1, 2, 0, 3, 1]), 2, 5),  # s_2 would arrive at 2 and be used at 4; overdue at 5
-        (ConstantDelay(3), 4, 7),
-        (TraceDelay([1, 2, 0, 3, 1]), 40, None),
-    ],
-)
-def test_lost_packet_raises_when_overdue(delay, generation, step):
-    env = delayed_env(OrderedRetiming(), delay, between=[DropPackets(generation)])
-    assert step_of_runtime_error(env) == step
-
-
-def test_batched_equals_unbatched():
-    batched_equals_unbatched(OrderedRetiming, "ordered")
-
-
-def test_del_keys():
-    del_keys_behaviour(OrderedRetiming, "ordered")

@@ -11,28 +11,19 @@ By hand, the state used and its age at steps t = 0 .. 10::
 
 (step 2: s_0 and s_1 tie, the newer s_1 wins; step 5: s_5 beats s_4; step 6: the older s_3 arrives
 and replaces s_5; step 9: s_8 is the newest of three.) Also: ``2 * o_max`` action slots, the
-reward and terminated flag of the used state, the plain-Python reference over many random
-traces, the privileged observation never read, lost packets, batched vs unbatched.
+reward and terminated flag of the used state, the age bound. The checks every re-timer shares
+are in ``test_retiming_common.py``.
 """
 from __future__ import annotations
 
 import pytest
 import torch
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
-from lazy_torchrl import ConstantDelay, TraceDelay, UniformDelay, UnorderedRetiming
+from lazy_torchrl import TraceDelay, UniformDelay, UnorderedRetiming
 
 from ._reference import (
-    DropPackets,
     StepPolicy,
-    assert_matches_reference,
-    batched_equals_unbatched,
-    del_keys_behaviour,
     delayed_env,
-    random_reference_check,
-    scrambled_equals_plain,
-    step_of_runtime_error,
 )
 
 TRACE = [2, 1, 2, 3, 1, 0, 3]
@@ -121,47 +112,3 @@ def test_terminal_state_reward_and_flag():
     assert td["next", "unordered", "observation"].squeeze(-1).tolist() == [0, 1, 1, 2, 5] * 2
     # a reset forgets the held state: warm-up again
     assert td["unordered", "valid"].squeeze(-1).tolist() == [False, False, True, True, True] * 2
-
-
-def test_matches_reference_on_many_random_traces():
-    assert random_reference_check("unordered", UnorderedRetiming, seed=2) == 200
-
-
-@settings(max_examples=30, deadline=None, database=None)
-@given(data=st.data())
-def test_matches_reference_unbatched(data):
-    o_max = data.draw(st.integers(0, 5), label="o_max")
-    o = o_max + data.draw(st.integers(0, 2), label="extra")
-    trace = data.draw(st.lists(st.integers(0, o_max), min_size=1, max_size=15), label="trace")
-    max_steps = data.draw(st.integers(1, 12), label="max_steps")
-    env = delayed_env(UnorderedRetiming(o, with_reward=True), TraceDelay(trace, o_max=o_max), max_steps, action_dim=2)
-    policy = StepPolicy(2)
-    td = env.rollout(20, policy, break_when_any_done=False)
-    assert_matches_reference(td, "unordered", trace, max_steps, o, policy.actions, with_reward=True)
-
-
-def test_does_not_read_the_undelayed_observation():
-    scrambled_equals_plain(UnorderedRetiming, "unordered", lambda: UniformDelay(3))
-
-
-@pytest.mark.parametrize(
-    "delay, generation, step",
-    [
-        (TraceDelay(TRACE), None, 3),  # nothing ever arrives: s_0 is overdue at 3
-        (ConstantDelay(0), None, 0),
-        (TraceDelay([1, 2, 0, 3, 1]), 2, 5),  # s_2 would arrive at 2; overdue at 5 (not at 2, 3, 4)
-        (ConstantDelay(3), 4, 7),
-        (TraceDelay([1, 2, 0, 3, 1]), 40, None),
-    ],
-)
-def test_lost_packet_raises_when_overdue(delay, generation, step):
-    env = delayed_env(UnorderedRetiming(), delay, between=[DropPackets(generation)])
-    assert step_of_runtime_error(env) == step
-
-
-def test_batched_equals_unbatched():
-    batched_equals_unbatched(UnorderedRetiming, "unordered")
-
-
-def test_del_keys():
-    del_keys_behaviour(UnorderedRetiming, "unordered")
