@@ -79,6 +79,15 @@ class DelayDistribution:
     def __init__(self, o_max: int):
         self.o_max = _check_int("o_max", o_max)
 
+    @property
+    def iid(self) -> bool:
+        """Whether delays are i.i.d. over states and rows: :meth:`draw` is not overridden.
+
+        :class:`~lazy_torchrl.RandomDelay` then draws them ahead in blocks with :meth:`sample`
+        (one torch call per block instead of one per step).
+        """
+        return type(self).draw is DelayDistribution.draw
+
     def pmf(self) -> torch.Tensor:
         """Probability of each delay ``0..o_max`` (float64, sums to 1)."""
         raise NotImplementedError

@@ -74,7 +74,10 @@ def make_sac_agent(
         hidden (sequence of int): MLP hidden sizes (paper: 256-256).
         alpha_init, fixed_alpha, target_entropy: the temperature (see ``BPQLLoss``).
         gamma (float): discount. lr (float): Adam learning rate. target_eps (float): SoftUpdate decay.
-        compile (bool): ``torch.compile`` the update step.
+        compile (bool): ``torch.compile`` the loss (TorchRL's generic SAC path: the fast path's
+            hand-written autograd does not trace). On this 2-core CPU it compiled in ~20 s and ran
+            at 43 updates/s against 66 eager generic and ~85 for the default fast path, so it is
+            off by default; it may pay on other machines.
 
     Examples:
         >>> from lazy_torchrl.training import make_env, make_sac_agent
@@ -95,9 +98,13 @@ def make_sac_agent(
         augmented_key=actor_key,
         observation_key=critic_key,
     )
-    loss = BPQLLoss(actor, qvalue, alpha_init=alpha_init, fixed_alpha=fixed_alpha, target_entropy=target_entropy)
+    # the fast path's hand-written autograd does not trace; compile runs TorchRL's generic path
+    loss = BPQLLoss(
+        actor, qvalue, alpha_init=alpha_init, fixed_alpha=fixed_alpha, target_entropy=target_entropy,
+        fast=False if compile else "auto",
+    )
     loss.make_value_estimator(gamma=gamma)
     updater = BPQLUpdater(loss, eps=target_eps, lr=lr)
     if compile:
-        updater.step = torch.compile(updater.step)
+        updater.loss_module = torch.compile(loss)
     return Agent(policy=actor, loss=loss, updater=updater)

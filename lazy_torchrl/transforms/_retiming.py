@@ -221,7 +221,10 @@ class Retiming(StatefulTransform):
 
     def _check(self) -> None:
         w = self.layout["width"]
-        late = (self._np("steps") >= w - 1) & ~self._np("seen")[:, -1]
+        arrived = self._np("seen")[:, -1]
+        if arrived.all():  # the common case: nothing overdue anywhere
+            return
+        late = (self._np("steps") >= w - 1) & ~arrived
         if late.any():
             raise RuntimeError(
                 f"{type(self).__name__}: a state generated {w - 1} steps ago never arrived (lost packet) "

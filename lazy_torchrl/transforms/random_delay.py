@@ -67,7 +67,9 @@ class RandomDelay(StatefulTransform):
         [0.0, 1.0, 0.0, 0.0]
     """
 
-    _state_names = ("obs_hist", "rew_hist", "term_hist", "delays", "count", "model_state")
+    _state_names = ("obs_hist", "rew_hist", "term_hist", "delays", "count", "model_state", "block", "block_pos")
+    #: steps of i.i.d. delays drawn at once (one torch call per block instead of one per step)
+    block_steps = 256
 
     def __init__(
         self,
@@ -153,10 +155,24 @@ class RandomDelay(StatefulTransform):
             delays=torch.full((n, w), -1, dtype=torch.int64),
             count=torch.zeros(n, dtype=torch.int64),
             model_state=self.delay.init_state(torch.Size([n]), self.generator).reshape(n).cpu(),
+            block=torch.zeros((0, n), dtype=torch.int64),  # i.i.d. delays drawn ahead, one row per step
+            block_pos=torch.zeros(1, dtype=torch.int64),
         )
 
     def _draw(self, rows) -> None:
         """Draw the delay of the newest state (slot 0) for the given rows."""
+        if self.delay.iid:
+            pos = self._np("block_pos")
+            block = self._np("block")
+            if pos[0] >= block.shape[0]:
+                n = self.layout["n"]
+                fresh = self.delay.sample((self.block_steps, n), generator=self.generator)
+                self._set_state(block=fresh.to(torch.int64).cpu().contiguous())
+                block, pos = self._np("block"), self._np("block_pos")
+                pos[0] = 0
+            self._np("delays")[rows, 0] = block[pos[0]][rows]
+            pos[0] += 1
+            return
         old = self.model_state
         d, state = self.delay.draw(self.count, old, self.generator)
         self._np("delays")[rows, 0] = to_numpy(d, -1)[rows]
@@ -195,6 +211,8 @@ class RandomDelay(StatefulTransform):
             rows = np.ones(n, dtype=bool)
         else:
             rows = reset_rows(tensordict, n)
+        if rows.all():  # a full reset draws new delays: torch.manual_seed before it reproduces them
+            self._np("block_pos")[0] = self._np("block").shape[0]
         for name in ("obs_hist", "rew_hist", "term_hist"):
             self._np(name)[rows] = 0
         self._np("delays")[rows] = -1

@@ -53,6 +53,6 @@ checkpoint:
 
 seed: 0                           # seeds torch, the train env workers (seed + i) and the eval env
 threads: 1                        # torch threads of the learner (2 threads on this 2-core machine are slower)
-compile: false                    # torch.compile the update step (pays only on some machines)
+compile: false                    # torch.compile the loss (generic path; slower than the default fast path on this CPU)
 progress: true                    # show the tqdm progress bar
 resume: false                     # true: continue the run in logger.dir from its last checkpoint
