@@ -35,6 +35,8 @@ from lazy_torchrl import RandomDelay, TraceDelay
 from lazy_torchrl.envs import StepCountingEnv
 
 __all__ = [
+    "TRACE",
+    "steps_view",
     "Used",
     "episode_delays",
     "lazy_schedule",
@@ -55,6 +57,15 @@ __all__ = [
     "batched_equals_unbatched",
     "del_keys_behaviour",
 ]
+
+
+#: the paper's Appendix E delays of s_0 .. s_6 (o_max = 3)
+TRACE = [2, 1, 2, 3, 1, 0, 3]
+
+
+def steps_view(td, key):
+    """Values at steps 0..N of an N-frame rollout of one episode: roots then the last "next"."""
+    return torch.cat([td[key], td["next", key][-1:]], 0)
 
 
 @dataclass(frozen=True)

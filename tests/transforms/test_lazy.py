@@ -20,17 +20,11 @@ from hypothesis import strategies as st
 from lazy_torchrl import ConstantDelay, LazyRetiming, TraceDelay, UniformDelay
 
 from ._reference import (
+    TRACE,
+    steps_view,
     StepPolicy,
     delayed_env,
 )
-
-TRACE = [2, 1, 2, 3, 1, 0, 3]
-
-
-def steps_view(td, key):
-    """Values at steps 0..N of an N-frame rollout of one episode: roots then the last "next"."""
-    return torch.cat([td[key], td["next", key][-1:]], 0)
-
 
 def a(j):
     """The action StepPolicy(2) applies at step j of the first episode."""

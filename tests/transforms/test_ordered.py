@@ -19,19 +19,13 @@ import torch
 from lazy_torchrl import LazyRetiming, OrderedRetiming, TraceDelay, UniformDelay
 
 from ._reference import (
+    TRACE,
+    steps_view,
     StepPolicy,
     delayed_env,
     ordered_schedule,
     ordered_tau,
 )
-
-TRACE = [2, 1, 2, 3, 1, 0, 3]
-
-
-def steps_view(td, key):
-    """Values at steps 0..N of an N-frame rollout of one episode: roots then the last "next"."""
-    return torch.cat([td[key], td["next", key][-1:]], 0)
-
 
 def a(j):
     """The action StepPolicy(1) applies at step j of the first episode."""

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from lazy_torchrl import ConstantDelay, LazyRetiming, OrderedRetiming, TraceDelay, UniformDelay, UnorderedRetiming
 
 from ._reference import (
+    TRACE,
     DropPackets,
     StepPolicy,
     assert_matches_reference,
@@ -25,7 +26,6 @@ from ._reference import (
     step_of_runtime_error,
 )
 
-TRACE = [2, 1, 2, 3, 1, 0, 3]
 RETIMERS = pytest.mark.parametrize(
     "cls, prefix, seed", [(LazyRetiming, "lazy", 0), (OrderedRetiming, "ordered", 1), (UnorderedRetiming, "unordered", 2)]
 )
