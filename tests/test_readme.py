@@ -1,0 +1,35 @@
+"""The README stays true: its composition example runs, and its Appendix E timeline is what
+``python -m lazy_torchrl`` prints."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from lazy_torchrl.__main__ import main, timeline
+
+README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+
+
+def _block(after: str, lang: str) -> str:
+    start = README.index(after)
+    match = re.compile(rf"```{lang}\n(.*?)```", re.S).search(README, start)
+    return match.group(1)
+
+
+def test_composition_example_runs_and_shows_a_constant_delay():
+    code = _block("## Composition", "python")
+    lines = code.strip().splitlines()
+    namespace: dict = {}
+    exec("\n".join(lines[:-3]), namespace)  # everything up to the three inspected expressions
+    td = namespace["td"]
+    assert tuple(td["lazy", "augmented"].shape) == (1000, 47)
+    assert td["lazy", "valid"][:6].squeeze(-1).tolist() == [False] * 5 + [True]
+    assert eval(lines[-1].split("#")[0], namespace) is True
+
+
+def test_readme_timeline_is_the_printed_one(capsys):
+    printed = _block("## Timeline", "")
+    assert [line.rstrip() for line in printed.strip().splitlines()] == [line.rstrip() for line in timeline().splitlines()]
+    main()
+    out = capsys.readouterr().out
+    assert "for every t: True" in out
