@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import torch
 from torchrl.envs import Compose, GymEnv, StepCounter, TransformedEnv
+from torchrl.envs.utils import step_mdp
 
 from lazy_torchrl import (
     LazyRetiming,
@@ -106,3 +107,17 @@ def delayed_pendulum_env(retimers=("lazy",), o_max: int = 3, trace=None, keep_in
     """InvertedPendulum-v5 with ``StepCounter``, ``RandomDelay`` and re-timers, built in the worker."""
     t = make_transforms(retimers, trace=trace, o_max=o_max, keep_inbox=keep_inbox)
     return TransformedEnv(GymEnv("InvertedPendulum-v5"), Compose(StepCounter(), *t.transforms))
+
+
+def step_manually(env, td, steps, policy, stack_dim=0):
+    """Step ``env`` ``steps`` times from ``td`` (not modified) with ``policy``.
+
+    Returns the step outputs stacked along ``stack_dim`` and the tensordict for the next step.
+    """
+    out = []
+    td = td.clone()
+    for _ in range(steps):
+        td = env.step(policy(td))
+        out.append(td.clone())
+        td = step_mdp(td, keep_other=True)
+    return torch.stack(out, stack_dim), td

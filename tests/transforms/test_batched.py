@@ -26,10 +26,11 @@ import functools
 import pytest
 import torch
 from torchrl.envs import ParallelEnv, SerialEnv, TransformedEnv
-from torchrl.envs.utils import check_env_specs, step_mdp
+from torchrl.envs.utils import check_env_specs
 
 from lazy_torchrl.envs import StepCountingEnv
 from tests._factories import (
+    step_manually,
     RETIMERS,
     TRACE,
     counting_env,
@@ -248,14 +249,8 @@ def test_two_dim_trace_outside_equals_per_worker_traces():
 
 # -- a direct partial reset -------------------------------------------------------------------
 def _run(env, td, steps):
-    """Step manually; returns the stacked step outputs and the tensordict for the next step."""
-    out = []
-    td = td.clone()
-    for _ in range(steps):
-        td = env.step(policy(td))
-        out.append(td.clone())
-        td = step_mdp(td, keep_other=True)
-    return torch.stack(out, -1), td
+    """Step manually; returns the step outputs stacked on the last dim and the next input."""
+    return step_manually(env, td, steps, policy, stack_dim=-1)
 
 
 @pytest.mark.parametrize("kind", KINDS)

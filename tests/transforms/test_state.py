@@ -21,10 +21,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.envs import Compose, ParallelEnv, TransformedEnv
-from torchrl.envs.utils import step_mdp
 
 from lazy_torchrl import RandomDelay, UniformDelay
-from tests._factories import RETIMERS, counting_env, delayed_counting_env, make_transforms
+from tests._factories import RETIMERS, counting_env, delayed_counting_env, make_transforms, step_manually
 
 KINDS = list(RETIMERS)
 ALL = tuple(KINDS)
@@ -44,13 +43,7 @@ def zero_policy(td):
 
 def run(env, td, steps):
     """Step ``steps`` times from ``td`` (not modified); returns (stacked outputs, next input td)."""
-    out = []
-    td = td.clone()
-    for _ in range(steps):
-        td = env.step(policy(td))
-        out.append(td.clone())
-        td = step_mdp(td, keep_other=True)
-    return torch.stack(out, 0), td
+    return step_manually(env, td, steps, policy)
 
 
 def assert_td_equal(a, b, what=""):
