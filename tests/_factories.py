@@ -13,14 +13,12 @@ from torchrl.envs import Compose, GymEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import step_mdp
 
 from lazy_torchrl import (
-    LazyRetiming,
-    OrderedRetiming,
     RandomDelay,
     TraceDelay,
     UniformDelay,
-    UnorderedRetiming,
 )
 from lazy_torchrl.envs import StepCountingEnv
+from lazy_torchrl.training import RETIMERS  # the re-timers by name, shared with the recipes
 
 __all__ = [
     "RETIMERS",
@@ -33,7 +31,6 @@ __all__ = [
 ]
 
 #: re-timer classes by name (their names are also their default output prefixes)
-RETIMERS = {"lazy": LazyRetiming, "ordered": OrderedRetiming, "unordered": UnorderedRetiming}
 
 #: a fixed delay trace used across the batched tests (o_max = 3); the n-th state of every
 #: episode gets TRACE[n % len(TRACE)]

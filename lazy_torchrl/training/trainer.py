@@ -112,7 +112,7 @@ def evaluate(env: EnvBase, policy, episodes: int, max_steps: int) -> tuple[float
             td = env.rollout(max_steps, policy, break_when_any_done=True)
             returns.append(float(td["next", "reward"].sum()))
     t = torch.tensor(returns, dtype=torch.float64)
-    return float(t.mean()), float(t.std(unbiased=False)) if len(returns) > 1 else 0.0
+    return float(t.mean()), float(t.std(unbiased=False))
 
 
 def write_learning_curve(evals: Sequence[Sequence[float]], path: Path, title: str) -> None:

@@ -5,11 +5,10 @@ import numpy as np
 import torch
 from torchrl.data import Bounded, Categorical
 
+from ._retiming import PACKET_FIELDS
 from ._state import to_torch
 
 __all__ = ["HeldStateMixin"]
-
-_FIELDS = ("obs", "rew", "term")
 
 
 class HeldStateMixin:
@@ -50,7 +49,7 @@ class HeldStateMixin:
 
     def _hold(self, switch: np.ndarray, packet: dict, age: np.ndarray) -> None:
         """Rows in ``switch`` start using ``packet`` (arrays ``[N, ...]``), whose age is ``age``."""
-        for f in _FIELDS:
+        for f in PACKET_FIELDS:
             self._np(f"held_{f}")[switch] = packet[f][switch]
         self._np("age")[switch] = age[switch]
         self._np("valid")[switch] = True
@@ -63,7 +62,7 @@ class HeldStateMixin:
         # keep the last `age` action slots: the actions taken since the used state was generated
         keep = np.arange(slots) >= (slots - age)[:, None]
         actions = self._np("actions") * keep[..., None]
-        packet = tuple(self._np(f"held_{f}") for f in _FIELDS)
+        packet = tuple(self._np(f"held_{f}") for f in PACKET_FIELDS)
         L = self.layout
         extra_keys = {
             "age": to_torch(age[:, None], L["batch"] + (1,), L["device"]),

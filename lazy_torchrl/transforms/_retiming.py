@@ -25,7 +25,10 @@ from torchrl.data import Categorical, Unbounded
 from ._state import StatefulTransform, check_key, fast_get, fast_set, reset_rows, sub_tensordict, to_numpy, to_torch
 from .random_delay import INBOX_KEYS
 
-__all__ = ["Retiming"]
+__all__ = ["Retiming", "PACKET_FIELDS"]
+
+#: the fields of a packet as the re-timers store them: state, reward, terminated flag
+PACKET_FIELDS = ("obs", "rew", "term")
 
 
 class Retiming(StatefulTransform):
@@ -82,7 +85,6 @@ class Retiming(StatefulTransform):
             in_keys=[(in_prefix, k) for k in INBOX_KEYS],
             out_keys=[(self.out_prefix, n) for n in self._output_names()],
         )
-        self._layout = None
 
     @property
     def _state_names(self):  # type: ignore[override]
@@ -152,14 +154,6 @@ class Retiming(StatefulTransform):
             obs_specs[(p, "terminated")] = Categorical(2, shape=batch + (1,), dtype=torch.bool, device=device)
         self._extra_specs(obs_specs, batch, device)
         return super().transform_output_spec(output_spec)
-
-    @property
-    def layout(self) -> dict:
-        if self._layout is None:
-            if self.parent is None:
-                raise RuntimeError(f"{type(self).__name__} must be used inside a TransformedEnv.")
-            self.transform_output_spec(self.parent.output_spec.clone())
-        return self._layout
 
     # -- inbox --------------------------------------------------------------------------------
     def _read_inbox(self, td: TensorDictBase) -> dict:

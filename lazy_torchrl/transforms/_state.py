@@ -60,13 +60,9 @@ def fast_get(td: TensorDictBase, key):
     handful of fixed keys per step. Falls back to the public API for tensordict types without
     the private method.
     """
-    getter = getattr(td, "_get_str", None)
-    if getter is None:
-        return td.get(key, None)
-    if isinstance(key, str):
-        return getter(key, None)
-    for k in key:
-        td = td._get_str(k, None) if hasattr(td, "_get_str") else td.get(k, None)
+    for k in (key,) if isinstance(key, str) else key:
+        getter = getattr(td, "_get_str", None)
+        td = td.get(k, None) if getter is None else getter(k, None)
         if td is None:
             return None
     return td
@@ -129,15 +125,23 @@ class StatefulTransform(Transform):
         super().__init__(in_keys=in_keys, out_keys=out_keys)
         for name in self._state_names:
             self.register_buffer(name, None)
+        self._layout = None  # shapes and dtypes, recorded by transform_output_spec
+
+    @property
+    def layout(self) -> dict:
+        """Shapes and dtypes of the data, recorded when the env's specs are built."""
+        if self._layout is None:
+            if self.parent is None:
+                raise RuntimeError(f"{type(self).__name__} must be used inside a TransformedEnv.")
+            self.transform_output_spec(self.parent.output_spec.clone())
+        return self._layout
 
     @property
     def initialized(self) -> bool:
         return all(self._buffers.get(n) is not None for n in self._state_names)
 
-    def _set_state(self, **tensors) -> None:
+    def _set_state(self, **tensors: torch.Tensor) -> None:
         for name, value in tensors.items():
-            if isinstance(value, np.ndarray):
-                value = torch.from_numpy(np.ascontiguousarray(value))
             self._buffers[name] = value
 
     def _np(self, name: str) -> np.ndarray:

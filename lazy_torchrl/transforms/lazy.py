@@ -10,14 +10,13 @@ was, so a random-delay MDP becomes a constant-delay one (Proposition 5.1). Outpu
 """
 from __future__ import annotations
 
-import numpy as np
-
-from ._retiming import Retiming
+from ._received import ReceivedPacketsMixin
+from ._retiming import PACKET_FIELDS, Retiming
 
 __all__ = ["LazyRetiming"]
 
 
-class LazyRetiming(Retiming):
+class LazyRetiming(ReceivedPacketsMixin, Retiming):
     """Uses every state exactly ``o_max`` steps after it was generated.
 
     The transform keeps the packets received during the last ``o_max + 1`` steps, indexed by
@@ -51,26 +50,12 @@ class LazyRetiming(Retiming):
     """
 
     kind = "lazy"
-    _extra_state = ("recv_obs", "recv_rew", "recv_term")
+    _extra_state = ReceivedPacketsMixin._recv_state
 
-    def _allocate(self, n):
-        state = super()._allocate(n)
-        state.update(self._packet_buffers(n, self.layout["o"] + 1, "recv"))
-        return state
-
-    def _advance(self, action):
-        super()._advance(action)
-        self._shift("recv_obs", "recv_rew", "recv_term")
-
-    def _absorb(self, rows, inbox):
-        super()._absorb(rows, inbox)
-        w = self.layout["width"]
-        m = inbox["mask"] & rows[:, None]
-        for field in ("obs", "rew", "term"):
-            where = m if field == "term" else m[..., None]
-            np.copyto(self._np(f"recv_{field}")[:, :w], inbox[field], where=where)
+    def _recv_slots(self) -> int:
+        return self.layout["o"] + 1  # ages 0..o: the used state is the oldest
 
     def _outputs(self, td):
         valid = self._np("steps") >= self.layout["o"]
-        packet = tuple(self._np(f"recv_{f}")[:, -1] for f in ("obs", "rew", "term"))
+        packet = tuple(self._np(f"recv_{f}")[:, -1] for f in PACKET_FIELDS)
         return self._write(td, packet, valid, self._np("actions"))

@@ -16,12 +16,13 @@ import numpy as np
 import torch
 
 from ._held import HeldStateMixin
-from ._retiming import Retiming
+from ._received import ReceivedPacketsMixin
+from ._retiming import PACKET_FIELDS, Retiming
 
 __all__ = ["OrderedRetiming"]
 
 
-class OrderedRetiming(HeldStateMixin, Retiming):
+class OrderedRetiming(HeldStateMixin, ReceivedPacketsMixin, Retiming):
     """Uses states in the order they were generated, at most one new state per step.
 
     It keeps the packets received during the last ``o_max + 1`` steps by age and the age of the
@@ -58,29 +59,27 @@ class OrderedRetiming(HeldStateMixin, Retiming):
     """
 
     kind = "ordered"
-    _extra_state = ("recv_obs", "recv_rew", "recv_term", "cand") + HeldStateMixin._held_state
+    _extra_state = ReceivedPacketsMixin._recv_state + ("cand",) + HeldStateMixin._held_state
+
+    def _recv_slots(self) -> int:
+        return self.layout["width"]  # the next state in order is at most width - 1 steps old
 
     def _allocate(self, n):
         state = super()._allocate(n)
-        state.update(self._packet_buffers(n, self.layout["width"], "recv"))
         state["cand"] = torch.zeros(n, dtype=torch.int64)  # age of s_{m+1}, the next state in order
         return state
 
     def _advance(self, action):
         super()._advance(action)
-        self._shift("recv_obs", "recv_rew", "recv_term")
         cand = self._np("cand")
         cand += 1
 
     def _absorb(self, rows, inbox):
-        super()._absorb(rows, inbox)
-        m = inbox["mask"] & rows[:, None]
-        for field in ("obs", "rew", "term"):
-            np.copyto(self._np(f"recv_{field}"), inbox[field], where=m if field == "term" else m[..., None])
+        super()._absorb(rows, inbox)  # the arriving packets are now in recv_*
         # the candidate s_{m+1} has age `cand`; every state arrives by age width-1, so cand < width
         cand = np.minimum(self._np("cand"), self.layout["width"] - 1)
         idx = np.arange(len(cand))
         arrived = self._np("seen")[idx, cand] & rows
-        packet = {f: self._np(f"recv_{f}")[idx, cand] for f in ("obs", "rew", "term")}
+        packet = {f: self._np(f"recv_{f}")[idx, cand] for f in PACKET_FIELDS}
         self._hold(arrived, packet, cand)
         self._np("cand")[arrived] -= 1  # the next candidate is one step younger

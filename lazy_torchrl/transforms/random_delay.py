@@ -103,7 +103,6 @@ class RandomDelay(StatefulTransform):
         self.terminated_key = check_key("terminated_key", terminated_key)
         self.generator = generator
         super().__init__(in_keys=in_keys, out_keys=[(out_prefix, k) for k in INBOX_KEYS])
-        self._layout = None
         self._ages = np.arange(self.width)
 
     # -- specs --------------------------------------------------------------------------------
@@ -136,14 +135,6 @@ class RandomDelay(StatefulTransform):
         obs_specs[(p, "inbox_reward")] = Unbounded(shape=batch + w + rew_shape, dtype=rew_spec.dtype, device=device)
         obs_specs[(p, "inbox_terminated")] = Categorical(2, shape=batch + w + (1,), dtype=torch.bool, device=device)
         return super().transform_output_spec(output_spec)
-
-    @property
-    def layout(self) -> dict:
-        if self._layout is None:
-            if self.parent is None:
-                raise RuntimeError("RandomDelay must be used inside a TransformedEnv.")
-            self.transform_output_spec(self.parent.output_spec.clone())
-        return self._layout
 
     # -- state --------------------------------------------------------------------------------
     def _allocate(self, n: int) -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._held import HeldStateMixin
-from ._retiming import Retiming
+from ._retiming import PACKET_FIELDS, Retiming
 
 __all__ = ["UnorderedRetiming"]
 
@@ -59,4 +59,4 @@ class UnorderedRetiming(HeldStateMixin, Retiming):
         arrived = mask.any(-1) & rows
         newest = mask.argmax(-1)  # first True slot = youngest arriving state
         idx = np.arange(len(newest))
-        self._hold(arrived, {f: inbox[f][idx, newest] for f in ("obs", "rew", "term")}, newest)
+        self._hold(arrived, {f: inbox[f][idx, newest] for f in PACKET_FIELDS}, newest)

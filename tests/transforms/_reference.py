@@ -33,6 +33,7 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 
 from lazy_torchrl import RandomDelay, TraceDelay
 from lazy_torchrl.envs import StepCountingEnv
+from tests._factories import TRACE as _FACTORY_TRACE
 
 __all__ = [
     "TRACE",
@@ -60,7 +61,7 @@ __all__ = [
 
 
 #: the paper's Appendix E delays of s_0 .. s_6 (o_max = 3)
-TRACE = [2, 1, 2, 3, 1, 0, 3]
+TRACE = list(_FACTORY_TRACE)
 
 
 def steps_view(td, key):

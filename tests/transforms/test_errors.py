@@ -14,19 +14,18 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import Compose, TransformedEnv
 
+from lazy_torchrl.training import RETIMERS as RETIMER_BY_NAME
 from lazy_torchrl import (
     ConstantDelay,
     DelayDistribution,
     LazyRetiming,
-    OrderedRetiming,
     RandomDelay,
     TraceDelay,
     UniformDelay,
-    UnorderedRetiming,
 )
 from lazy_torchrl.envs import StepCountingEnv
 
-RETIMERS = [LazyRetiming, OrderedRetiming, UnorderedRetiming]
+RETIMERS = list(RETIMER_BY_NAME.values())
 ids = [r.__name__ for r in RETIMERS]
 
 
