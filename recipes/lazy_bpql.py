@@ -6,41 +6,27 @@ actor on the augmented state ``x_t = (s_{t-o_max}, a_{t-o_max}, ..., a_{t-1})`` 
 critics on the true state ``s_t``.
 
     python recipes/lazy_bpql.py                                   # InvertedPendulum-v5, uniform delays <= 5
-    python recipes/lazy_bpql.py delay.kind=constant               # BPQL under a constant delay of o_max
+    python recipes/lazy_bpql.py preset=constant_delay             # BPQL under a constant delay of o_max
     python recipes/lazy_bpql.py env=halfcheetah delay.o_max=10 preset=paper seed=1
     python recipes/lazy_bpql.py resume=true hydra.run.dir=<run folder>   # continue a killed run
 
-Every config key is described in ``recipes/config/lazy_bpql.yaml``.
+Every config key is described in ``recipes/config/common.yaml`` (shared by all recipes).
 """
 from __future__ import annotations
 
 import hydra
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 
 @hydra.main(config_path="config", config_name="lazy_bpql", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    import torch
+    from lazy_torchrl.training import make_envs, make_sac_agent, setup, train
 
-    from lazy_torchrl.training import (
-        OffPolicyTrainer,
-        make_env,
-        make_logger,
-        make_parallel_env,
-        make_sac_agent,
-        trainer_config,
-    )
+    run_config = setup(cfg)
 
-    torch.set_num_threads(cfg.threads)
-    torch.manual_seed(cfg.seed)  # network initialisation and the in-process eval env's delays
-    run_config = OmegaConf.to_container(cfg, resolve=True)
-    delay = run_config["delay"]
-
-    # 1. Envs: collection in ParallelEnv workers and a separate evaluation env, same random delays.
-    train_env = make_parallel_env(
-        cfg.collector.num_workers, cfg.env.name, run_config["env"]["kwargs"], delay, "lazy", num_threads=cfg.threads
-    )
-    eval_env = make_env(cfg.env.name, run_config["env"]["kwargs"], delay, "lazy")
+    # 1. Envs: collection in ParallelEnv workers and a separate evaluation env, same random delays,
+    #    seen by the lazy agent: every state used exactly o_max steps after it was generated.
+    train_env, eval_env = make_envs(cfg, "lazy")
 
     # 2. Agent: actor pi(a | x) on ("lazy", "augmented"), twin beta critics Q(s, a) on "observation".
     agent = make_sac_agent(
@@ -58,28 +44,11 @@ def main(cfg: DictConfig) -> dict:
     )
 
     # 3. Train: collect, store valid frames, update, evaluate, checkpoint.
-    trainer = OffPolicyTrainer(
-        trainer_config(cfg),
-        train_env,
-        eval_env,
-        agent.policy,
-        agent,
-        agent.buffer_keys,
-        cfg.logger.dir,
+    return train(
+        cfg, run_config, agent, train_env, eval_env,
         valid_key=("lazy", "valid"),
-        logger=make_logger(cfg.logger.backend, cfg.logger.dir, cfg.logger.project),
-        run_config=run_config,
         title=f"lazy-BPQL, {cfg.env.name}, {cfg.delay.kind} delays, o_max={cfg.delay.o_max}",
-        progress=cfg.progress,
     )
-    summary = trainer.train(resume=cfg.resume)
-    eval_env.close()
-    print(
-        f"final evaluation return {summary['final_eval_return']:.1f} ± {summary['final_eval_return_std']:.1f} "
-        f"after {summary['frames']} frames, {summary['updates']} updates, {summary['wall_time_s']:.0f} s "
-        f"-> {cfg.logger.dir}"
-    )
-    return summary
 
 
 if __name__ == "__main__":

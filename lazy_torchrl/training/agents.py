@@ -10,7 +10,7 @@ reduce to SAC's when the critic and the actor read the same input.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import torch
 from torchrl.envs import EnvBase
@@ -24,20 +24,39 @@ __all__ = ["Agent", "make_sac_agent"]
 class Agent:
     """What the trainer needs from an algorithm: a policy, an update step, state to checkpoint.
 
+    The trainer (:class:`~lazy_torchrl.training.OffPolicyTrainer`, through
+    :func:`~lazy_torchrl.training.train`) uses exactly this: ``policy``, ``buffer_keys``,
+    ``step(batch)``, ``state_dict()``/``load_state_dict()``, and, where present, ``sampler``
+    and ``prepare(batch)``. Other algorithms provide the same attributes.
+
     Args:
         policy: the stochastic acting policy (deterministic under ``ExplorationType.DETERMINISTIC``).
         loss (BPQLLoss): the loss module (networks, targets, temperature).
         updater (BPQLUpdater): one gradient step per call of :meth:`step`.
+        prepare (callable, optional): applied to every collected batch before it is stored, to
+            derive keys the loss reads (e.g. the normal SAC agent's reward). Defaults to none.
+        stored_keys (sequence of nested keys, optional): the keys to store; defaults to the
+            loss's ``in_keys``.
+        sampler (Sampler, optional): the replay buffer's sampler; defaults to uniform frames.
+
+    Examples:
+        >>> from lazy_torchrl.training import make_env, make_sac_agent
+        >>> agent = make_sac_agent(make_env("InvertedPendulum-v5"), actor_key="observation", hidden=(8,))
+        >>> sorted(k for k in agent.buffer_keys if isinstance(k, str))
+        ['action', 'observation']
     """
 
     policy: torch.nn.Module
     loss: BPQLLoss
     updater: BPQLUpdater
+    prepare: Callable | None = None
+    stored_keys: Sequence | None = None
+    sampler: object = None
 
     @property
     def buffer_keys(self) -> list:
         """The keys the loss reads: the only ones the replay buffer stores."""
-        return list(self.loss.in_keys)
+        return list(self.loss.in_keys if self.stored_keys is None else self.stored_keys)
 
     def step(self, batch):
         return self.updater.step(batch)

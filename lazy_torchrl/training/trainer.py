@@ -25,14 +25,20 @@ from pathlib import Path
 from typing import Sequence
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDictBase, unravel_key
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
 from .policy import WarmupPolicy
 
-__all__ = ["TrainerConfig", "OffPolicyTrainer", "evaluate", "write_learning_curve"]
+__all__ = ["EPISODE_KEY", "TrainerConfig", "OffPolicyTrainer", "evaluate", "write_learning_curve"]
+
+#: a per-frame episode id the trainer writes when an agent lists it in its buffer keys: unique
+#: over workers, episodes and checkpoint segments, and the same in a resumed run, so that a
+#: ``SliceSampler(traj_key=EPISODE_KEY)`` samples sub-trajectories that never cross episodes
+EPISODE_KEY = ("collector", "episode")
 
 
 @dataclass
@@ -97,6 +103,7 @@ class _Progress:
     updates: int = 0
     update_credit: float = 0.0
     checkpoints: int = 0
+    episodes: list = field(default_factory=list)  # per worker: episodes begun (EPISODE_KEY)
     wall_time_s: float = 0.0
     evals: list = field(default_factory=list)  # [frames, mean, std]
 
@@ -145,14 +152,22 @@ class OffPolicyTrainer:
         eval_env (EnvBase): a separate env with the same delay model.
         policy (TensorDictModuleBase): the stochastic acting policy.
         updater: an object with ``step(batch) -> mapping of scalars`` (one gradient step),
-            ``state_dict()`` and ``load_state_dict()`` (networks, targets, optimizers).
-        buffer_keys (sequence of nested keys): what to store from each frame.
+            ``state_dict()`` and ``load_state_dict()`` (networks, targets, optimizers), and
+            optionally ``prepare(batch) -> batch``, applied to every collected batch before it
+            is stored (an :class:`~lazy_torchrl.training.Agent`).
+        buffer_keys (sequence of nested keys): what to store from each frame; with
+            :data:`EPISODE_KEY` among them the trainer also writes each frame's episode id.
         run_dir (path): where logs, checkpoints and results go.
 
     Keyword Args:
         valid_key (nested key or None): the re-timer's ``valid`` flag; frames where it is False
             act with no-ops and are not stored. ``None`` for an undelayed env.
         logger: a TorchRL logger (``log_scalar``) or ``None``.
+        sampler (Sampler, optional): the replay buffer's sampler, e.g. a ``SliceSampler`` over
+            :data:`EPISODE_KEY` for an agent that learns from sub-trajectories. Defaults to
+            uniform sampling of frames.
+        slice_len (int, optional): frames per sampled sub-trajectory (with a ``SliceSampler``):
+            each sample holds ``batch_size`` slices, ``batch_size * slice_len`` frames. Defaults to 1.
         run_config (dict): the resolved config, copied into ``summary.json``.
         title (str): the learning curve's title.
         progress (bool): show a tqdm progress bar.
@@ -173,6 +188,8 @@ class OffPolicyTrainer:
         *,
         valid_key=("lazy", "valid"),
         logger=None,
+        sampler: Sampler | None = None,
+        slice_len: int = 1,
         run_config: dict | None = None,
         title: str = "",
         progress: bool = True,
@@ -193,8 +210,9 @@ class OffPolicyTrainer:
         self.policy = WarmupPolicy(policy, eval_env.action_spec, valid_key=valid_key)
         self.eval_policy = WarmupPolicy(policy, eval_env.action_spec, valid_key=valid_key)
         self.buffer = TensorDictReplayBuffer(
-            storage=LazyTensorStorage(config.buffer_size), batch_size=config.batch_size
+            storage=LazyTensorStorage(config.buffer_size), sampler=sampler, batch_size=config.batch_size * slice_len
         )
+        self._episode_ids = EPISODE_KEY in [unravel_key(k) for k in self.buffer_keys]
         self.progress = _Progress()
         #: (frames, updates, seconds) of every collection batch of this process: steady-state speed
         self.batch_times: list[tuple[int, int, float]] = []
@@ -258,7 +276,28 @@ class OffPolicyTrainer:
             w.writerow(["frames", "eval_return_mean", "eval_return_std"])
             w.writerows(self.progress.evals)
 
+    def _label_episodes(self, batch: TensorDictBase) -> None:
+        """Write :data:`EPISODE_KEY`: ``episode * workers + worker``, counted per worker."""
+        done = batch.get(("next", "done")).reshape(*batch.shape, -1).any(-1)
+        if done.ndim == 1:  # a single env: one worker
+            done = done.unsqueeze(0)
+        workers = done.shape[0]
+        p = self.progress
+        if not p.episodes:
+            p.episodes = [0] * workers
+        begun = torch.tensor(p.episodes, dtype=torch.int64).unsqueeze(-1)
+        # an episode ends at a done frame: the next frame belongs to the next episode
+        count = begun + torch.cumsum(done.long(), -1) - done.long()
+        ids = count * workers + torch.arange(workers).unsqueeze(-1)
+        batch.set(EPISODE_KEY, ids.reshape(batch.shape))
+        p.episodes = (begun.squeeze(-1) + done.long().sum(-1)).tolist()
+
     def _store(self, batch: TensorDictBase) -> int:
+        prepare = getattr(self.updater, "prepare", None)
+        if prepare is not None:
+            batch = prepare(batch)
+        if self._episode_ids:
+            self._label_episodes(batch)
         batch = batch.reshape(-1)
         if self.valid_key is not None:
             batch = batch[batch.get(self.valid_key).reshape(-1)]
@@ -343,6 +382,7 @@ class OffPolicyTrainer:
         p.wall_time_s = time.perf_counter() - self._start
         if cfg.checkpoint_every and p.frames % cfg.checkpoint_every == 0 and p.frames < cfg.total_frames:
             p.checkpoints += 1
+            p.episodes = [e + 1 for e in p.episodes]  # the envs are reset below: new episodes
             self.save_checkpoint()
             self._reseed()  # the next segment starts from seeded resets, as a resumed run does
             collector.reset()

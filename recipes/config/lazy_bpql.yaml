@@ -1,58 +1,11 @@
 # Lazy-BPQL (the paper's Algorithm 1): the lazy agent under random delays, trained with BPQL.
 # `python recipes/lazy_bpql.py` runs this default: InvertedPendulum-v5, uniform delays up to 5.
 # Paper settings: `python recipes/lazy_bpql.py env=halfcheetah delay.o_max=10 preset=paper seed=1`.
+# BPQL under a constant delay (the paper's "BPQL (constant-delay)" rows): `preset=constant_delay`
+# (with the paper's budget: `preset=[paper,constant_delay]`).
+# Every shared key is described in common.yaml.
 defaults:
+  - common                        # the shared keys (common.yaml)
   - env: inverted_pendulum        # which task (recipes/config/env/*.yaml)
   - _self_
-  - optional preset: null         # `preset=paper`: the paper's 1M-frame budget (recipes/config/preset/)
-
-delay:
-  kind: uniform                   # uniform | constant | categorical | geometric | trace | markov
-  o_max: 5                        # maximum observation delay; the lazy agent's constant delay
-  o_min: 0                        # smallest delay of `uniform`
-  probs: null                     # pmf for `categorical`; [K, o_max+1] regime pmfs for `markov`
-  p: 0.5                          # success probability of `geometric` (larger: shorter delays)
-  sequence: null                  # recorded delays for `trace` (the n-th state of an episode gets sequence[n])
-  transition: null                # [K, K] regime transition matrix for `markov`
-
-collector:
-  total_frames: 30000             # env frames to collect (all workers together)
-  frames_per_batch: 1000          # frames per collection batch; updates run between batches
-  num_workers: 2                  # ParallelEnv workers collecting in parallel (1: in this process)
-  init_random_frames: 5000        # first frames acted with uniform random actions (official BPQL: 10000)
-
-optim:
-  batch_size: 256                 # replay samples per gradient step (paper: 256)
-  utd_ratio: 1.0                  # gradient steps per stored frame (paper: 1)
-  lr: 3.0e-4                      # Adam learning rate of actor, critics and temperature (paper: 3e-4)
-  update_after: 1000              # stored frames before the first update (official code's update_after)
-  gamma: 0.99                     # discount (paper: 0.99)
-  target_eps: 0.995               # SoftUpdate decay of the target critics (paper's xi = 0.995)
-  buffer_size: 1000000            # replay capacity (paper: 1e6)
-
-network:
-  hidden: [256, 256]              # hidden sizes of actor and critic MLPs (paper: 256-256)
-
-loss:
-  alpha_init: 1.0                 # initial temperature when tuned
-  fixed_alpha: false              # true: keep alpha = alpha_init (the paper's table lists 0.2)
-  target_entropy: auto            # auto: -|A|
-
-eval:
-  every: 5000                     # frames between evaluations (and one at the end)
-  episodes: 5                     # deterministic-policy episodes per evaluation
-  max_steps: 1000                 # step limit of an evaluation episode
-
-logger:
-  backend: csv                    # csv | tensorboard | wandb (TorchRL loggers)
-  dir: ${hydra:runtime.output_dir}  # the run folder: logs, checkpoint, summary.json, eval.csv, learning_curve.png
-  project: lazy_torchrl           # experiment / project name for the logger
-
-checkpoint:
-  every: 10000                    # frames between checkpoints (0: none); resume continues from the last one
-
-seed: 0                           # seeds torch, the train env workers (seed + i) and the eval env
-threads: 1                        # torch threads of the learner (2 threads on this 2-core machine are slower)
-compile: false                    # torch.compile the loss (generic path; slower than the default fast path on this CPU)
-progress: true                    # show the tqdm progress bar
-resume: false                     # true: continue the run in logger.dir from its last checkpoint
+  - optional preset: null         # `preset=paper`, `preset=constant_delay` (recipes/config/preset/)

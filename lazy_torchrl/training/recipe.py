@@ -1,0 +1,123 @@
+"""What every recipe does around its agent: set up, build the envs, train, report.
+
+A recipe (``recipes/*.py``) reads top to bottom: :func:`setup` (threads, seed, the resolved
+config), :func:`make_envs` (parallel collection envs and an evaluation env with the same delay
+model, seen through one re-timer or none), its own agent factory, then :func:`train` (the shared
+:class:`~lazy_torchrl.training.OffPolicyTrainer`, with the recipe config's ``collector``,
+``optim``, ``eval``, ``logger`` and ``checkpoint`` keys). The agent is any object with
+``policy``, ``buffer_keys``, ``step(batch)``, ``state_dict()`` and ``load_state_dict()``, and
+optionally ``sampler``, ``slice_len`` and ``prepare`` (see :class:`~lazy_torchrl.training.Agent`).
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import torch
+
+from .envs import make_env, make_parallel_env
+from .logging import make_logger
+from .trainer import OffPolicyTrainer, TrainerConfig
+
+if TYPE_CHECKING:  # hydra/omegaconf come with the ``recipes`` extra
+    from omegaconf import DictConfig
+
+__all__ = ["make_envs", "setup", "train", "trainer_config"]
+
+
+def _resolved(cfg) -> dict:
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def trainer_config(cfg) -> TrainerConfig:
+    """The :class:`TrainerConfig` of a recipe config (``collector``, ``optim``, ``eval``, ``checkpoint``, ``seed``)."""
+    return TrainerConfig(
+        total_frames=int(cfg.collector.total_frames),
+        frames_per_batch=int(cfg.collector.frames_per_batch),
+        init_random_frames=int(cfg.collector.init_random_frames),
+        batch_size=int(cfg.optim.batch_size),
+        utd_ratio=float(cfg.optim.utd_ratio),
+        update_after=int(cfg.optim.update_after),
+        buffer_size=int(cfg.optim.buffer_size),
+        eval_every=int(cfg.eval.every),
+        eval_episodes=int(cfg.eval.episodes),
+        eval_max_steps=int(cfg.eval.max_steps),
+        checkpoint_every=int(cfg.checkpoint.every),
+        seed=int(cfg.seed),
+    )
+
+
+def setup(cfg: DictConfig) -> dict:
+    """Set the learner's torch threads and seed; return the resolved config as a plain dict."""
+    torch.set_num_threads(int(cfg.threads))
+    torch.manual_seed(int(cfg.seed))  # network initialisation and the in-process eval env's delays
+    return _resolved(cfg)
+
+
+def make_envs(cfg: DictConfig, retiming: str | None = "lazy", *, with_reward: bool = False, delayed: bool = True):
+    """The collection env (``cfg.collector.num_workers`` workers) and an evaluation env.
+
+    Args:
+        cfg (DictConfig): the recipe config (``env``, ``delay``, ``collector``, ``threads``).
+        retiming (str, optional): ``"lazy"``, ``"ordered"`` or ``"unordered"``: which re-timed
+            stream the agent sees.
+
+    Keyword Args:
+        with_reward (bool): the re-timer also writes the reward and terminated flag of the used state.
+        delayed (bool): ``False`` builds the delay-free env (no delay transforms; ``delay`` unused).
+
+    Returns:
+        ``(train_env, eval_env)``: both with the same delay model (each draws its own delays).
+    """
+    run_config = _resolved(cfg)
+    delay = run_config["delay"] if delayed else None
+    env_kwargs = run_config["env"]["kwargs"]
+    train_env = make_parallel_env(
+        int(cfg.collector.num_workers), cfg.env.name, env_kwargs, delay, retiming, num_threads=int(cfg.threads),
+        with_reward=with_reward,
+    )
+    eval_env = make_env(cfg.env.name, env_kwargs, delay, retiming, with_reward=with_reward)
+    return train_env, eval_env
+
+
+def train(cfg: DictConfig, run_config: dict, agent, train_env, eval_env, *, valid_key, title: str) -> dict:
+    """Train ``agent`` with the shared :class:`OffPolicyTrainer`; print and return the summary.
+
+    Args:
+        cfg (DictConfig): the recipe config.
+        run_config (dict): the resolved config (:func:`setup`), written into ``summary.json``.
+        agent: the algorithm (``policy``, ``buffer_keys``, ``step``, ``state_dict``,
+            ``load_state_dict``, optionally ``sampler``, ``slice_len`` and ``prepare``).
+        train_env, eval_env: from :func:`make_envs`.
+
+    Keyword Args:
+        valid_key (nested key or None): frames where it is False act with no-ops and are not stored.
+        title (str): the learning curve's title.
+    """
+    trainer = OffPolicyTrainer(
+        trainer_config(cfg),
+        train_env,
+        eval_env,
+        agent.policy,
+        agent,
+        agent.buffer_keys,
+        cfg.logger.dir,
+        valid_key=valid_key,
+        logger=make_logger(cfg.logger.backend, cfg.logger.dir, cfg.logger.project),
+        sampler=getattr(agent, "sampler", None),
+        slice_len=getattr(agent, "slice_len", 1),
+        run_config=run_config,
+        title=title,
+        progress=bool(cfg.progress),
+    )
+    try:
+        summary = trainer.train(resume=bool(cfg.resume))
+    finally:
+        eval_env.close()
+    print(
+        f"final evaluation return {summary['final_eval_return']:.1f} ± {summary['final_eval_return_std']:.1f} "
+        f"after {summary['frames']} frames, {summary['updates']} updates, {summary['wall_time_s']:.0f} s "
+        f"-> {cfg.logger.dir}"
+    )
+    return summary
