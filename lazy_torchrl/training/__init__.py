@@ -1,34 +1,43 @@
 """Factories and the training loop shared by the recipes (``recipes/*.py``) and their tests.
 
 * envs: :func:`make_delay`, :func:`make_env`, :func:`make_parallel_env`;
-* agents: :func:`make_sac_agent` (BPQL and the SAC variants), :class:`Agent`;
+* agents: :func:`make_sac_agent` (BPQL and plain SAC), :class:`Agent`; the SAC baselines
+  :data:`SAC_VARIANTS` and :func:`make_sac_variant_agent`;
 * the loop: :class:`OffPolicyTrainer` with :class:`TrainerConfig`, :class:`WarmupPolicy`;
 * :func:`make_logger`; what every recipe does around its agent: :func:`setup`,
   :func:`make_envs`, :func:`train`, :func:`trainer_config` (from a recipe config).
 """
 from .agents import Agent, make_sac_agent
+from .delayed_sac import DelayedSACAgent, make_delayed_sac_agent
 from .envs import DELAY_KINDS, RETIMERS, make_delay, make_env, make_parallel_env
 from .logging import LOGGER_BACKENDS, make_logger
 from .policy import WarmupPolicy
 from .recipe import make_envs, setup, train, trainer_config
+from .sac_variants import SAC_VARIANTS, SACVariant, make_sac_variant_agent, sac_variant
 from .trainer import EPISODE_KEY, OffPolicyTrainer, TrainerConfig, evaluate, write_learning_curve
 
 __all__ = [
     "Agent",
     "DELAY_KINDS",
+    "DelayedSACAgent",
     "EPISODE_KEY",
     "LOGGER_BACKENDS",
     "OffPolicyTrainer",
     "RETIMERS",
+    "SACVariant",
+    "SAC_VARIANTS",
     "TrainerConfig",
     "WarmupPolicy",
     "evaluate",
     "make_delay",
+    "make_delayed_sac_agent",
     "make_env",
     "make_envs",
     "make_logger",
     "make_parallel_env",
     "make_sac_agent",
+    "make_sac_variant_agent",
+    "sac_variant",
     "setup",
     "train",
     "trainer_config",

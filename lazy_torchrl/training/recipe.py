@@ -55,23 +55,23 @@ def setup(cfg: DictConfig) -> dict:
     return _resolved(cfg)
 
 
-def make_envs(cfg: DictConfig, retiming: str | None = "lazy", *, with_reward: bool = False, delayed: bool = True):
+def make_envs(cfg: DictConfig, retiming: str | None = "lazy", *, with_reward: bool = False):
     """The collection env (``cfg.collector.num_workers`` workers) and an evaluation env.
 
     Args:
         cfg (DictConfig): the recipe config (``env``, ``delay``, ``collector``, ``threads``).
-        retiming (str, optional): ``"lazy"``, ``"ordered"`` or ``"unordered"``: which re-timed
-            stream the agent sees.
+        retiming (str or None): ``"lazy"``, ``"ordered"`` or ``"unordered"``: which re-timed
+            stream the agent sees; ``None`` builds the delay-free env (no delay transforms, the
+            config's ``delay`` unused).
 
     Keyword Args:
         with_reward (bool): the re-timer also writes the reward and terminated flag of the used state.
-        delayed (bool): ``False`` builds the delay-free env (no delay transforms; ``delay`` unused).
 
     Returns:
         ``(train_env, eval_env)``: both with the same delay model (each draws its own delays).
     """
     run_config = _resolved(cfg)
-    delay = run_config["delay"] if delayed else None
+    delay = None if retiming is None else run_config["delay"]
     env_kwargs = run_config["env"]["kwargs"]
     train_env = make_parallel_env(
         int(cfg.collector.num_workers), cfg.env.name, env_kwargs, delay, retiming, num_threads=int(cfg.threads),

@@ -172,3 +172,30 @@ def test_compiled_agent_computes_the_same_numbers(monkeypatch):
         outs.append(agent.step(batch.select(*agent.buffer_keys).clone()))
     for key in ("loss_actor", "loss_qvalue", "loss_alpha"):
         torch.testing.assert_close(outs[0][key], outs[1][key], rtol=1e-4, atol=1e-5)
+
+
+def test_episode_ids_are_unique_per_worker_and_episode_and_survive_checkpoints(tmp_path):
+    from tensordict import TensorDict
+
+    from lazy_torchrl.training import EPISODE_KEY
+
+    trainer, _ = _trainer(tmp_path)
+    trainer._episode_ids = True
+
+    def batch(done_steps):  # [2 workers, 5 steps]; done_steps: (worker, step) pairs
+        done = torch.zeros(2, 5, 1, dtype=torch.bool)
+        for w, t in done_steps:
+            done[w, t] = True
+        return TensorDict({("next", "done"): done}, [2, 5])
+
+    first = batch([(0, 1), (1, 4)])
+    trainer._label_episodes(first)
+    # id = episode * workers + worker; worker 0's episode ends at step 1, worker 1's at step 4
+    assert first[EPISODE_KEY].tolist() == [[0, 0, 2, 2, 2], [1, 1, 1, 1, 1]]
+    second = batch([])
+    trainer._label_episodes(second)
+    assert second[EPISODE_KEY].tolist() == [[2, 2, 2, 2, 2], [3, 3, 3, 3, 3]]
+    trainer.progress.episodes = [e + 1 for e in trainer.progress.episodes]  # what a checkpoint does
+    third = batch([])
+    trainer._label_episodes(third)
+    assert third[EPISODE_KEY].tolist() == [[4, 4, 4, 4, 4], [5, 5, 5, 5, 5]]

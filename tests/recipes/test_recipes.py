@@ -1,6 +1,6 @@
-"""Smoke tests of ``recipes/lazy_bpql.py``: a tiny run with 2 collection workers, and a run
-killed with SIGKILL after its first checkpoint that resumes and ends exactly as the
-uninterrupted run does (frames, replay buffer, updates, evaluation)."""
+"""Smoke tests of every recipe (``recipes/*.py``, each SAC variant): a tiny run with 2 collection
+workers, and a run killed with SIGKILL after its first checkpoint that resumes and ends exactly
+as the uninterrupted run does (frames, replay buffer, updates, evaluation)."""
 from __future__ import annotations
 
 import json
@@ -14,7 +14,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-RECIPE = ROOT / "recipes" / "lazy_bpql.py"
+
+#: name -> (script, extra overrides, whether every frame after warm-up is stored)
+RECIPES = {
+    "lazy_bpql": ("lazy_bpql.py", [], False),
+    "lazy_bpql_constant": ("lazy_bpql.py", ["preset=constant_delay"], False),
+    "sac_delay_free": ("sac.py", ["variant=delay_free"], True),
+    "sac_normal": ("sac.py", ["variant=normal"], False),
+    "sac_lazy_augmented": ("sac.py", ["variant=lazy_augmented"], False),
+}
 
 TINY = [
     "collector.total_frames=1200",
@@ -33,28 +41,33 @@ TINY = [
 ]
 
 
-def _command(run_dir: Path, *extra: str) -> list[str]:
-    return [sys.executable, str(RECIPE), *TINY, f"hydra.run.dir={run_dir}", *extra]
+def _command(recipe: str, run_dir: Path, *extra: str) -> list[str]:
+    script, overrides, _ = RECIPES[recipe]
+    return [sys.executable, str(ROOT / "recipes" / script), *TINY, *overrides, f"hydra.run.dir={run_dir}", *extra]
 
 
-def _run(run_dir: Path, *extra: str) -> dict:
-    out = subprocess.run(_command(run_dir, *extra), capture_output=True, text=True, timeout=300, cwd=ROOT)
+def _run(recipe: str, run_dir: Path, *extra: str) -> dict:
+    out = subprocess.run(_command(recipe, run_dir, *extra), capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]
     return json.loads((run_dir / "summary.json").read_text())
 
 
-@pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory) -> tuple[Path, dict]:
-    run_dir = tmp_path_factory.mktemp("full") / "run"
-    return run_dir, _run(run_dir)
+@pytest.fixture(scope="module", params=sorted(RECIPES))
+def uninterrupted(request, tmp_path_factory) -> tuple[str, Path, dict]:
+    run_dir = tmp_path_factory.mktemp(request.param) / "run"
+    return request.param, run_dir, _run(request.param, run_dir)
 
 
 def test_tiny_run_writes_its_outputs(uninterrupted):
-    run_dir, summary = uninterrupted
+    recipe, run_dir, summary = uninterrupted
     assert summary["frames"] == 1200
-    assert 0 < summary["buffer_frames"] == summary["stored_frames"] < 1200  # warm-up frames are not stored
+    if RECIPES[recipe][2]:
+        assert summary["buffer_frames"] == summary["stored_frames"] == 1200
+    else:
+        assert 0 < summary["buffer_frames"] == summary["stored_frames"] < 1200  # warm-up frames are not stored
     assert summary["updates"] > 0
     assert summary["config"]["delay"]["o_max"] == 3
+    assert summary["config"]["delay"]["kind"] == ("constant" if recipe == "lazy_bpql_constant" else "uniform")
     rows = (run_dir / "eval.csv").read_text().strip().splitlines()
     assert rows[0] == "frames,eval_return_mean,eval_return_std"
     assert [int(r.split(",")[0]) for r in rows[1:]] == [400, 800, 1200]
@@ -64,9 +77,9 @@ def test_tiny_run_writes_its_outputs(uninterrupted):
 
 
 def test_sigkill_after_first_checkpoint_then_resume_matches_uninterrupted(uninterrupted, tmp_path):
-    _, full = uninterrupted
+    recipe, _, full = uninterrupted
     run_dir = tmp_path / "run"
-    proc = subprocess.Popen(_command(run_dir), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    proc = subprocess.Popen(_command(recipe, run_dir), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     try:
         deadline = time.time() + 240
         while not (run_dir / "checkpoint" / "state.pt").exists():
@@ -81,7 +94,7 @@ def test_sigkill_after_first_checkpoint_then_resume_matches_uninterrupted(uninte
     assert proc.returncode == -signal.SIGKILL
     assert not (run_dir / "summary.json").exists(), "the run finished before it was killed"
 
-    resumed = _run(run_dir, "resume=true")
+    resumed = _run(recipe, run_dir, "resume=true")
     for key in ("frames", "stored_frames", "buffer_frames", "updates"):
         assert resumed[key] == full[key], key
     assert resumed["buffer_checksum"] == pytest.approx(full["buffer_checksum"], rel=1e-12)

@@ -1,0 +1,18 @@
+# Delayed-SAC (delayed-Q adapted to continuous control): SAC on true states, acting on the state
+# a learned forward model predicts from the re-timed state and the actions taken since.
+# `python recipes/delayed_sac.py` runs this default: InvertedPendulum-v5, uniform delays up to 5.
+# Paper settings: `python recipes/delayed_sac.py env=halfcheetah delay.o_max=10 preset=paper seed=1`.
+# The Appendix C.3 ablation: `retiming=ordered` vs `retiming=unordered` (InvertedPendulum, o_max 10, 20).
+# Every shared key is described in common.yaml.
+defaults:
+  - common                        # the shared keys (common.yaml)
+  - env: inverted_pendulum        # which task (recipes/config/env/*.yaml)
+  - _self_
+  - optional preset: null         # `preset=paper` (recipes/config/preset/)
+
+retiming: ordered                 # ordered | unordered | lazy: which re-timed state the model rolls forward from
+
+model:
+  hidden: ${network.hidden}       # hidden sizes of the forward model f(s, a) -> s' (default: the SAC networks', 256-256)
+  lr: 3.0e-4                      # Adam learning rate of the model (one model step per SAC step, same batch)
+  normalize: true                 # standardize model inputs and predicted state changes with running data statistics

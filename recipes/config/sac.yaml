@@ -1,0 +1,9 @@
+# SAC baselines (recipes/sac.py): `variant=delay_free | normal | lazy_augmented`.
+# Every shared key is described in common.yaml; `delay` is unused by `variant=delay_free`.
+defaults:
+  - common                        # the shared keys (common.yaml)
+  - env: inverted_pendulum        # which task (recipes/config/env/*.yaml)
+  - _self_
+  - optional preset: null         # `preset=paper`: the paper's 1M-frame budget (recipes/config/preset/)
+
+variant: delay_free               # delay_free: no delays | normal: naive agent on the ordered stream | lazy_augmented: SAC on the lazy augmented state
