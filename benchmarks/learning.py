@@ -71,7 +71,9 @@ def parse_args(argv=None):
 
 
 def run_dir(out: Path, alg: str, env: str, o_max: int, seed: int) -> Path:
-    return out / "runs" / f"{alg}_{env}_o{o_max}_s{seed}"
+    """A run's folder; the delay-free run does not depend on o_max (one run serves them all)."""
+    o = "x" if alg == "delay_free_sac" else o_max
+    return out / "runs" / f"{alg}_{env}_o{o}_s{seed}"
 
 
 def run_one(args, alg: str, env: str, o_max: int, seed: int) -> dict:

@@ -20,7 +20,7 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="lazy_bpql", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    from lazy_torchrl.training import make_envs, make_sac_agent, setup, train
+    from lazy_torchrl.training import make_envs, make_sac_agent, sac_kwargs, setup, train
 
     run_config = setup(cfg)
 
@@ -29,19 +29,8 @@ def main(cfg: DictConfig) -> dict:
     train_env, eval_env = make_envs(cfg, "lazy")
 
     # 2. Agent: actor pi(a | x) on ("lazy", "augmented"), twin beta critics Q(s, a) on "observation".
-    agent = make_sac_agent(
-        eval_env,
-        actor_key=("lazy", "augmented"),
-        critic_key="observation",
-        hidden=cfg.network.hidden,
-        alpha_init=cfg.loss.alpha_init,
-        fixed_alpha=cfg.loss.fixed_alpha,
-        target_entropy=cfg.loss.target_entropy,
-        gamma=cfg.optim.gamma,
-        lr=cfg.optim.lr,
-        target_eps=cfg.optim.target_eps,
-        compile=cfg.compile,
-    )
+    #    (network sizes, temperature, discount, learning rate, target decay: sac_kwargs(cfg))
+    agent = make_sac_agent(eval_env, actor_key=("lazy", "augmented"), critic_key="observation", **sac_kwargs(cfg))
 
     # 3. Train: collect, store valid frames, update, evaluate, checkpoint.
     return train(

@@ -22,7 +22,7 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="sac", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    from lazy_torchrl.training import make_envs, make_sac_variant_agent, sac_variant, setup, train
+    from lazy_torchrl.training import make_envs, make_sac_variant_agent, sac_kwargs, sac_variant, setup, train
 
     run_config = setup(cfg)
     variant = sac_variant(cfg.variant)  # what the agent sees, when it acts
@@ -31,18 +31,8 @@ def main(cfg: DictConfig) -> dict:
     train_env, eval_env = make_envs(cfg, variant.retiming, with_reward=variant.with_reward)
 
     # 2. Agent: SAC with actor and critics on the variant's state.
-    agent = make_sac_variant_agent(
-        variant,
-        eval_env,
-        hidden=cfg.network.hidden,
-        alpha_init=cfg.loss.alpha_init,
-        fixed_alpha=cfg.loss.fixed_alpha,
-        target_entropy=cfg.loss.target_entropy,
-        gamma=cfg.optim.gamma,
-        lr=cfg.optim.lr,
-        target_eps=cfg.optim.target_eps,
-        compile=cfg.compile,
-    )
+    #    (network sizes, temperature, discount, learning rate, target decay: sac_kwargs(cfg))
+    agent = make_sac_variant_agent(variant, eval_env, **sac_kwargs(cfg))
 
     # 3. Train: acts (and stores frames) only where the variant's valid flag is set.
     delays = "no delays" if variant.retiming is None else f"{cfg.delay.kind} delays, o_max={cfg.delay.o_max}"

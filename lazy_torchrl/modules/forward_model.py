@@ -320,7 +320,10 @@ class ModelRolloutPolicy(TensorDictModuleBase):
         return self.model.rollout(state, actions, None if not self.has_age else age)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        pred = self.predict(tensordict.get(self.in_keys[0]))
+        x = tensordict.get(self.in_keys[0], None)
+        if x is None:
+            raise ValueError(f"{self.in_keys[0]!r} (the re-timed augmented state) is missing from the tensordict.")
+        pred = self.predict(x)
         inner = TensorDict(batch_size=pred.shape[:-1], device=pred.device)
         inner.set(self.state_key, pred)
         inner = self.actor(inner)

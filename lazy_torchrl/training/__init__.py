@@ -12,7 +12,7 @@ from .delayed_sac import DelayedSACAgent, make_delayed_sac_agent
 from .envs import DELAY_KINDS, RETIMERS, make_delay, make_env, make_parallel_env
 from .logging import LOGGER_BACKENDS, make_logger
 from .policy import WarmupPolicy
-from .recipe import make_envs, setup, train, trainer_config
+from .recipe import make_envs, sac_kwargs, setup, train, trainer_config
 from .sac_variants import SAC_VARIANTS, SACVariant, make_sac_variant_agent, sac_variant
 from .trainer import EPISODE_KEY, OffPolicyTrainer, TrainerConfig, evaluate, write_learning_curve
 
@@ -37,6 +37,7 @@ __all__ = [
     "make_parallel_env",
     "make_sac_agent",
     "make_sac_variant_agent",
+    "sac_kwargs",
     "sac_variant",
     "setup",
     "train",

@@ -21,7 +21,7 @@ from .trainer import OffPolicyTrainer, TrainerConfig
 if TYPE_CHECKING:  # hydra/omegaconf come with the ``recipes`` extra
     from omegaconf import DictConfig
 
-__all__ = ["make_envs", "setup", "train", "trainer_config"]
+__all__ = ["make_envs", "sac_kwargs", "setup", "train", "trainer_config"]
 
 
 def _resolved(cfg) -> dict:
@@ -45,6 +45,21 @@ def trainer_config(cfg) -> TrainerConfig:
         eval_max_steps=int(cfg.eval.max_steps),
         checkpoint_every=int(cfg.checkpoint.every),
         seed=int(cfg.seed),
+    )
+
+
+def sac_kwargs(cfg) -> dict:
+    """The SAC settings of a recipe config (``network``, ``loss``, ``optim``, ``compile``), as keyword
+    arguments of :func:`~lazy_torchrl.training.make_sac_agent` and the agent factories built on it."""
+    return dict(
+        hidden=list(cfg.network.hidden),
+        alpha_init=float(cfg.loss.alpha_init),
+        fixed_alpha=bool(cfg.loss.fixed_alpha),
+        target_entropy=cfg.loss.target_entropy,
+        gamma=float(cfg.optim.gamma),
+        lr=float(cfg.optim.lr),
+        target_eps=float(cfg.optim.target_eps),
+        compile=bool(cfg.compile),
     )
 
 

@@ -203,3 +203,5 @@ def test_bad_inputs_raise_value_errors_naming_the_argument():
     assert policy.num_slots == 3
     with pytest.raises(ValueError, match="ordered"):
         policy(TensorDict({("ordered", "augmented"): torch.zeros(4, 7)}, [4]))
+    with pytest.raises(ValueError, match="missing"):
+        policy(TensorDict({"observation": torch.zeros(4, 2)}, [4]))
