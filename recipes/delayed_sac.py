@@ -21,7 +21,7 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="delayed_sac", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    from lazy_torchrl.training import make_delayed_sac_agent, make_envs, setup, train
+    from lazy_torchrl.training import make_delayed_sac_agent, make_envs, sac_kwargs, setup, train
 
     run_config = setup(cfg)
 
@@ -31,19 +31,14 @@ def main(cfg: DictConfig) -> dict:
 
     # 2. Agent: SAC (actor and twin critics) on the true "observation", a forward model trained on
     #    true transitions, and a policy acting on the model's prediction of the current state.
+    #    (network sizes, temperature, discount, learning rate, target decay: sac_kwargs(cfg))
     agent = make_delayed_sac_agent(
         eval_env,
         retiming=cfg.retiming,
-        hidden=cfg.network.hidden,
-        model_hidden=cfg.model.hidden,
-        model_lr=cfg.model.lr,
-        model_normalize=cfg.model.normalize,
-        alpha_init=cfg.loss.alpha_init,
-        fixed_alpha=cfg.loss.fixed_alpha,
-        target_entropy=cfg.loss.target_entropy,
-        gamma=cfg.optim.gamma,
-        lr=cfg.optim.lr,
-        target_eps=cfg.optim.target_eps,
+        model_hidden=list(cfg.model.hidden),
+        model_lr=float(cfg.model.lr),
+        model_normalize=bool(cfg.model.normalize),
+        **sac_kwargs(cfg),
     )
 
     # 3. Train: collect, store valid frames, one SAC and one model update per step, evaluate, checkpoint.

@@ -80,6 +80,7 @@ def make_delayed_sac_agent(
     gamma: float = 0.99,
     lr: float = 3e-4,
     target_eps: float = 0.995,
+    compile: bool = False,
 ) -> DelayedSACAgent:
     """SAC on true states, a forward model, and a policy acting on the model's predictions.
 
@@ -94,8 +95,8 @@ def make_delayed_sac_agent(
         model_hidden (sequence of int): the forward model's hidden sizes.
         model_lr (float): Adam learning rate of the model.
         model_normalize (bool): standardize the model's inputs and targets (see :class:`ForwardModel`).
-        alpha_init, fixed_alpha, target_entropy, gamma, lr, target_eps: SAC's, as in
-            :func:`~lazy_torchrl.training.make_sac_agent`.
+        alpha_init, fixed_alpha, target_entropy, gamma, lr, target_eps, compile: SAC's, as in
+            :func:`~lazy_torchrl.training.make_sac_agent` (so ``**sac_kwargs(cfg)`` fits).
 
     Examples:
         >>> from lazy_torchrl.training import make_env, make_delayed_sac_agent
@@ -128,6 +129,7 @@ def make_delayed_sac_agent(
         gamma=gamma,
         lr=lr,
         target_eps=target_eps,
+        compile=compile,
     )
     state_dim, action_dim = specs["observation"].shape[-1], env.action_spec.shape[-1]
     model = ForwardModel(state_dim, action_dim, hidden=model_hidden, normalize=model_normalize)

@@ -22,6 +22,7 @@ RECIPES = {
     "sac_delay_free": ("sac.py", ["variant=delay_free"], True),
     "sac_normal": ("sac.py", ["variant=normal"], False),
     "sac_lazy_augmented": ("sac.py", ["variant=lazy_augmented"], False),
+    "delayed_sac": ("delayed_sac.py", ["retiming=ordered"], False),
 }
 
 TINY = [
