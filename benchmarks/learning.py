@@ -200,7 +200,7 @@ def main(argv=None):
                       for a in args.algorithms}
             free = mean_std(by_alg["delay_free_sac"])[0] if by_alg.get("delay_free_sac") else None
             lines += [f"## {gym_id}, o_max = {o_max} (R_random here = {r_random:.1f}; paper {paper_id}: {p_random})", "",
-                      "| algorithm | ours: return | paper (1M frames) | ours: normalised | paper: normalised |",
+                      f"| algorithm | ours: return (mean ± std over {len(args.seeds)} seed{'s' * (len(args.seeds) > 1)}) | paper (1M frames, 5 seeds) | ours: normalised | paper: normalised |",
                       "| --- | --- | --- | --- | --- |"]
             for alg, values in by_alg.items():
                 m, s = mean_std(values)

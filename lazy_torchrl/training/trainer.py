@@ -143,6 +143,19 @@ def write_learning_curve(evals: Sequence[Sequence[float]], path: Path, title: st
     plt.close(fig)
 
 
+def _keep_threads(threads: int) -> None:
+    """Restore the learner's torch thread count.
+
+    TorchRL 0.14's ``ParallelEnv.close()`` (which the collector calls when its frame budget is
+    reached, before the last batch is handed out) raises this process's thread count to
+    ``min(initial, threads + num_workers)``: 2 here. On a shared 2-core machine a 2-thread
+    learner's matmuls collapse (measured: the last batch of a delayed-SAC run took 517 s instead
+    of ~15 s and its final evaluation 16 minutes), so the trainer sets it back after every batch.
+    """
+    if torch.get_num_threads() != threads:
+        torch.set_num_threads(threads)
+
+
 class OffPolicyTrainer:
     """Collect, store, update, evaluate, checkpoint: the loop shared by all recipes.
 
@@ -323,6 +336,7 @@ class OffPolicyTrainer:
     def train(self, resume: bool = False) -> dict:
         """Run (or, with ``resume``, continue from the last checkpoint) training; returns the summary."""
         cfg = self.cfg
+        threads = torch.get_num_threads()  # the learner's; see _keep_threads
         torch.manual_seed(cfg.seed)
         self._pending_rng = None
         if resume:
@@ -350,10 +364,12 @@ class OffPolicyTrainer:
             try:
                 t_batch = time.perf_counter()
                 for batch in collector:
+                    _keep_threads(threads)
                     self._on_batch(batch, collector, t_batch)
                     t_batch = time.perf_counter()
             finally:
                 collector.shutdown()
+                _keep_threads(threads)
         if self._bar is not None:
             self._bar.close()
         if not p.evals or p.evals[-1][0] != p.frames:

@@ -199,3 +199,27 @@ def test_episode_ids_are_unique_per_worker_and_episode_and_survive_checkpoints(t
     third = batch([])
     trainer._label_episodes(third)
     assert third[EPISODE_KEY].tolist() == [[4, 4, 4, 4, 4], [5, 5, 5, 5, 5]]
+
+
+def test_trainer_keeps_the_learner_threads_when_the_collector_closes_its_parallel_env(tmp_path):
+    """TorchRL's ParallelEnv.close() (run when the collector's budget is spent) changes this
+    process's thread count; the last batch's updates and the final evaluation must not see it."""
+    from lazy_torchrl.training import make_parallel_env
+
+    delay = {"kind": "uniform", "o_max": 2}
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        train_env = make_parallel_env(2, "InvertedPendulum-v5", None, delay, "lazy", num_threads=1)
+        eval_env = make_env("InvertedPendulum-v5", delay=delay)
+        agent = make_sac_agent(eval_env, hidden=(8,))
+        seen = []
+        step = agent.step
+        agent.step = lambda batch: (seen.append(torch.get_num_threads()), step(batch))[1]
+        config = TrainerConfig(total_frames=300, frames_per_batch=100, init_random_frames=0, batch_size=8, update_after=10,
+                               eval_every=300, eval_episodes=1, eval_max_steps=10, checkpoint_every=0)
+        OffPolicyTrainer(config, train_env, eval_env, agent.policy, agent, agent.buffer_keys, tmp_path, progress=False).train()
+        assert seen and set(seen) == {1}
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
