@@ -41,7 +41,8 @@ ALGORITHMS = {
     "delayed_sac_unordered": ("delayed_sac.py", ["retiming=unordered"], "Unordered agent (delayed-SAC)"),
     "normal_sac": ("sac.py", ["variant=normal"], "Normal SAC"),
     "lazy_augmented_sac": ("sac.py", ["variant=lazy_augmented"], "Lazy-augmented-SAC"),
-    "dcac": ("dcac.py", [], "DC/AC"),
+    "dcac": ("dcac.py", ["dcac.retiming=ordered"], "DC/AC"),
+    "dcac_unordered": ("dcac.py", ["dcac.retiming=unordered"], "DC/AC"),
 }
 
 #: config env name -> (Gymnasium id, the paper's id)
@@ -200,8 +201,8 @@ def main(argv=None):
                       for a in args.algorithms}
             free = mean_std(by_alg["delay_free_sac"])[0] if by_alg.get("delay_free_sac") else None
             lines += [f"## {gym_id}, o_max = {o_max} (R_random here = {r_random:.1f}; paper {paper_id}: {p_random})", "",
-                      f"| algorithm | ours: return (mean ± std over {len(args.seeds)} seed{'s' * (len(args.seeds) > 1)}) | paper (1M frames, 5 seeds) | ours: normalised | paper: normalised |",
-                      "| --- | --- | --- | --- | --- |"]
+                      f"| run | paper's row | ours: return (mean ± std over {len(args.seeds)} seed{'s' * (len(args.seeds) > 1)}) | paper (1M frames, 5 seeds) | ours: normalised | paper: normalised |",
+                      "| --- | --- | --- | --- | --- | --- |"]
             for alg, values in by_alg.items():
                 m, s = mean_std(values)
                 label = ALGORITHMS[alg][2]
@@ -210,7 +211,7 @@ def main(argv=None):
                     p = paper.get((paper_id, str(o_max), "Ordered agent (delayed-SAC)"))
                 paper_txt = f"{p[0]:.1f} ± {p[1]:.0f}" if p else "–"
                 paper_norm = f"{normalized(p[0], p_random, p_free):.2f}" if p and p_free is not None else "–"
-                lines.append(f"| {label} | {m:.1f} ± {s:.1f} | {paper_txt} | {normalized(m, r_random, free):.2f} | {paper_norm} |")
+                lines.append(f"| {alg} | {label} | {m:.1f} ± {s:.1f} | {paper_txt} | {normalized(m, r_random, free):.2f} | {paper_norm} |")
             lines.append("")
             lines.append(f"![curves]({write_curves(args, env, o_max).name})")
             lines.append("")

@@ -3,5 +3,9 @@ augmented state), :class:`BPQLUpdater` (one full update step), :func:`make_bpql_
 :func:`make_bpql_modules`.
 """
 from .bpql import BPQLLoss, BPQLUpdater, make_bpql_modules, make_bpql_optimizer
+from .dcac import AgeOneHot, DCACLoss, DCACUpdater, make_dcac_modules, multistep_length, resample_trajectory
 
-__all__ = ["BPQLLoss", "BPQLUpdater", "make_bpql_modules", "make_bpql_optimizer"]
+__all__ = [
+    "BPQLLoss", "BPQLUpdater", "make_bpql_modules", "make_bpql_optimizer",
+    "AgeOneHot", "DCACLoss", "DCACUpdater", "make_dcac_modules", "multistep_length", "resample_trajectory",
+]

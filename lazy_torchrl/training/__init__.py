@@ -8,6 +8,7 @@
   :func:`make_envs`, :func:`train`, :func:`trainer_config` (from a recipe config).
 """
 from .agents import Agent, make_sac_agent
+from .dcac import make_dcac_agent
 from .delayed_sac import DelayedSACAgent, make_delayed_sac_agent
 from .envs import DELAY_KINDS, RETIMERS, make_delay, make_env, make_parallel_env
 from .logging import LOGGER_BACKENDS, make_logger
@@ -29,6 +30,7 @@ __all__ = [
     "TrainerConfig",
     "WarmupPolicy",
     "evaluate",
+    "make_dcac_agent",
     "make_delay",
     "make_delayed_sac_agent",
     "make_env",

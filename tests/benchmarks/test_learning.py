@@ -34,9 +34,9 @@ def test_table_normalises_by_our_delay_free_run_and_quotes_the_paper(tmp_path, m
     assert [(r["algorithm"], float(r["final_eval_return"])) for r in rows] == [
         ("delay_free_sac", 1000.0), ("delay_free_sac", 900.0), ("lazy_bpql", 800.0), ("lazy_bpql", 600.0)]
     table = (tmp_path / "results.md").read_text()
-    lazy_row = next(line for line in table.splitlines() if line.startswith("| Lazy-BPQL"))
+    lazy_row = next(line for line in table.splitlines() if line.startswith("| lazy_bpql |"))
     cells = [c.strip() for c in lazy_row.strip("|").split("|")]
-    assert cells[1] == "700.0 ± 100.0"
-    assert float(cells[3]) == pytest.approx((700 - 10) / (950 - 10), abs=0.005)
-    assert cells[2] == "936.9 ± 38"  # the paper's Table 1 row for InvertedPendulum-v2, o_max 10
+    assert cells[1] == "Lazy-BPQL" and cells[2] == "700.0 ± 100.0"
+    assert float(cells[4]) == pytest.approx((700 - 10) / (950 - 10), abs=0.005)
+    assert cells[3] == "936.9 ± 38"  # the paper's Table 1 row for InvertedPendulum-v2, o_max 10
     assert (tmp_path / "curves_inverted_pendulum_o10.png").stat().st_size > 1000

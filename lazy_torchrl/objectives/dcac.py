@@ -1,0 +1,769 @@
+"""DC/AC: the delay-correcting actor-critic of Bouteiller et al. (ICLR 2021), a baseline of §6.1.
+
+DC/AC learns a state-value critic ``V(x)`` (twin networks, their minimum, target copies) and an
+actor ``π(a | x)`` on the augmented state ``x`` (the used state, the actions taken since it was
+generated, its delay), from sub-trajectories ``x_0, …, x_K`` of the replay buffer. The actions of
+the sub-trajectory are **resampled** from the current policy, ``ã_i ~ π(·|x̃_i)``, and written
+into the action buffers of the later augmented states ``x̃_{i+1}``; as long as a reward that
+arrives along the sub-trajectory was produced by an action taken *before* it (which the delays
+tell), that reward is also what the resampled actions would have received, so the multi-step
+estimate below is an on-policy one built from off-policy data.
+
+- :func:`multistep_length`: for each sub-trajectory, the number ``L`` of rewards the resampled
+  actions did not influence (from the ages of ``x_1, …, x_K`` and the termination flags).
+- :func:`resample_trajectory`: the resampled actions, their log-probabilities and the rebuilt
+  augmented states ``x̃_0, …, x̃_H``.
+- :class:`DCACLoss`: the losses (a TorchRL ``LossModule``); :class:`DCACUpdater`: one update step.
+- :func:`make_dcac_modules`: the actor and the state-value critic; :class:`AgeOneHot`: their input
+  encoding (the age as a one-hot vector, as rlrd encodes its delays).
+
+**Our setting and its mapping to rlrd** (``rmst/rlrd``, ``rlrd/dcac.py``, ``rlrd/wrappers_rd.py``,
+``rlrd/memory.py``), as read from that code:
+
+* *Stream.* DC/AC reads the ordered stream (:class:`~lazy_torchrl.OrderedRetiming`,
+  ``with_reward=True``): ``x_t = [s_m, a_m … a_{t-1} right-aligned in o_max slots, age t − m]``.
+  rlrd's wrapper gives the agent, among the observations that have arrived, the most recently
+  *generated* one, and as reward the difference of the cumulated rewards carried by that
+  observation and by the previous used one: the rewards of the transitions between the two used
+  states, each counted once, 0 when the same state is used again. The ordered agent uses every
+  state once, in generation order (``fresh`` the step it is first used), so its stream reward
+  ``ρ_t = fresh_t · ("ordered", "reward")_t = r_{m-1}`` is exactly that cumulated-reward
+  difference for an agent that never skips a state (the re-timer repeats the held reward on the
+  steps that are not fresh: they count 0 here). rlrd's agent may skip ahead several generations
+  (summing their rewards); neither of our streams does that. The unordered stream can go back to
+  an older state, which this reward convention cannot express (its rewards do not add up to the
+  return), so it is supported but not the default.
+* *Delays.* rlrd's ``α + β`` is the index, in the action buffer (newest first, index 0 = the last
+  action sent), of the last action that influenced the observation; rlrd's wrapper adds one step
+  of action delay, so ``α + β ≥ 1``. Here the action acts at once: ``s_m`` was produced by
+  ``a_{m-1}``, at index ``t − m = age`` of ``x_t``'s buffer. So ``α + β`` maps to the age, and our
+  age can be 0.
+* *Which actions are replaced.* In window time (``x_0`` first), the state and the reward that
+  arrive at ``x_j`` were produced by ``a_{j-1-age_j}``. The window's actions ``a_0 … a_{j-1}`` sit
+  in the last ``min(j, age_j)`` slots of ``x_j``; those slots are overwritten by ``ã_0 … ã_{j-1}``.
+* *n.* ``x_j`` is the first state influenced by a resampled action when ``age_j < j`` (rlrd's
+  test ``obs_del + act_del <= i`` with ``j = i + 1``). ``L`` is that ``j`` minus 1 (``K`` if there
+  is none), capped after a terminated transition: the rewards ``ρ_0 … ρ_{L-1}`` are kept and the
+  bootstrap is ``V̄(x̃_L)``. rlrd's ``nstep_len`` is ``L − 1``: rlrd always has ``L ≥ 1``; here
+  ``L = 0`` when ``x_1`` has age 0 (the undelayed ``a_0`` already shaped ``ρ_0``). Such samples
+  carry nothing a state-value critic can learn from and are left out of the losses (masked
+  means). On the ordered stream the age never decreases within an episode, so this only happens
+  at the start of an episode whose first states arrive undelayed; with ``o_max = 0`` it is every
+  sample (DC/AC then needs an action delay that our env does not have).
+* *Window.* rlrd samples ``K + 1`` consecutive augmented states with ``K`` its action-buffer
+  length (the largest total delay); here a window is ``K`` consecutive frames of one episode,
+  ``K = num_slots`` (``o_max`` on the ordered stream, its largest age), each frame holding
+  ``x_i`` and ``x_{i+1}``: the same ``K + 1`` states. A window may be cut at the end of its
+  episode (the ``mask`` key, written by :class:`~lazy_torchrl.training.dcac.WindowSampler`):
+  ``L`` is then at most the number of frames before the cut.
+* *Losses* (``c`` the reward scale, ``α`` the temperature, ``term`` the ``("next", "terminated")``
+  flag of transition ``L − 1``; all log-probabilities are of the resampled actions):
+
+  - target ``G = Σ_{i<L} γ^i (c ρ_i − α log π(ã_i|x̃_i)) + γ^L (1 − term) min_k V̄_k(x̃_L)``, no gradient;
+  - ``loss_value = (1 − w) Σ_k mean((V_k(x_0) − G)²)``;
+  - ``loss_actor = −w · mean(Σ_{i<L} γ^i (−α log π(ã_i|x̃_i)) + γ^L (1 − term) min_k V_k(x̃_L))`` with the
+    critics' parameters held fixed: the gradient reaches the actor through the reparametrised
+    ``ã_i`` in the buffers of ``x̃_{i+1} … x̃_L`` and through the log-probabilities;
+  - ``loss_alpha = mean(−log α (log π(ã_0|x_0) + H̄))`` when the temperature is tuned.
+
+  ``w`` is ``actor_weight``, rlrd's ``loss_alpha`` (its total loss is
+  ``loss_alpha · L_π + (1 − loss_alpha) · L_V`` under one Adam; TorchRL's ``loss_alpha`` is the
+  temperature loss, hence the other name). The actor and the critics share no parameter and Adam
+  is invariant to a constant scale of a parameter's gradient (up to its ``eps``), so ``w`` barely
+  matters; it is kept for fidelity. rlrd's temperature is fixed: ``reward_scale=5`` with
+  ``entropy_scale=1``, the same objective as ``α = 0.2`` with values 5 times larger; the
+  defaults here are ``α = 0.2`` fixed and ``reward_scale=1`` (``fixed_alpha=False`` tunes ``α``
+  to the target entropy ``−|A|`` as our BPQL does).
+
+Where this differs from rlrd's code, on purpose:
+
+* rlrd's backward loop over ``i = max_n … 0`` does not clear the running value of a sample whose
+  own ``n`` is below the batch maximum before discounting it in, so such a sample's target (and
+  actor objective) carries one extra term ``γ (r_{n+1} − α log π_{n+1})``; here every sample gets
+  exactly its own ``L``-step sum.
+* rlrd multiplies the bootstrap by the terminal flag of the *last* state of the window even when
+  the bootstrap state comes earlier; here the flag is that of the last kept transition (windows
+  never cross an episode end, so only a window's last frame can be terminated).
+* rlrd drops windows that end at a time-limit truncation; here they bootstrap (truncation never
+  stops bootstrapping).
+* rlrd's memory holds only full windows, so the last ``K`` states of an episode never start one:
+  their values are never regressed, yet they are the bootstrap states of the windows before them,
+  and only one window per episode sees its termination. With the short episodes of a task still
+  being learnt this made the value overshoot the return and the critic diverge in our
+  InvertedPendulum runs (even with a frozen actor). By default every stored frame starts a window
+  here (uniformly, as frames are drawn in SAC), cut at the end of its episode.
+* Episodes end when the base env ends (``DESIGN.md``: no drain phase): the last ``age`` rewards of
+  a terminated episode never reach the stream, and termination is read from the env's
+  ``("next", "terminated")``, since the terminal state itself is not used before the end.
+* rlrd one-hot encodes its two delays; here the age column is one-hot encoded
+  (:class:`AgeOneHot`, ``num_slots + 1`` classes), the rest of ``x`` is fed as it is.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from numbers import Real
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import InteractionType, NormalParamExtractor, ProbabilisticTensorDictSequential, TensorDictModule
+from tensordict.utils import NestedKey, unravel_key
+from torch import nn
+from torchrl.data import Bounded, TensorSpec
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
+from torchrl.modules.distributions.utils import rsample_and_log_prob
+from torchrl.objectives import LossModule, SoftUpdate
+from torchrl.objectives.utils import _vmap_func
+
+__all__ = [
+    "AgeOneHot",
+    "DCACLoss",
+    "DCACUpdater",
+    "make_dcac_modules",
+    "multistep_length",
+    "resample_trajectory",
+]
+
+
+def _is_real(value) -> bool:
+    return isinstance(value, Real) and not isinstance(value, bool)
+
+
+def _is_count(value, minimum: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= minimum
+
+
+def _squeeze_last(t: torch.Tensor, name: str, ndim: int) -> torch.Tensor:
+    """``t`` with a trailing singleton dimension removed, checked to have ``ndim`` dimensions."""
+    if t.ndim == ndim + 1 and t.shape[-1] == 1:
+        t = t.squeeze(-1)
+    if t.ndim != ndim:
+        raise ValueError(f"{name} must have shape [batch, time] or [batch, time, 1], got {tuple(t.shape)}")
+    return t
+
+
+def multistep_length(
+    next_age: torch.Tensor, terminated: torch.Tensor | None = None, mask: torch.Tensor | None = None
+) -> torch.Tensor:
+    """``L``: how many rewards of each sub-trajectory the resampled actions did not influence.
+
+    Frame ``i`` of a sub-trajectory holds the transition ``x_i → x_{i+1}``; ``next_age[:, i]`` is
+    the age of ``x_{i+1}``. The state and reward arriving at ``x_j`` were produced by the action of
+    window step ``j − 1 − age_j``, so ``x_j`` is the first state shaped by a resampled action when
+    ``age_j < j``; ``L`` is that ``j`` minus 1, or the window length ``K`` if there is none, at
+    most one past the first terminated transition, and at most the number of leading frames that
+    belong to the sub-trajectory (``mask``). rlrd's ``nstep_len`` is ``L − 1``.
+
+    Args:
+        next_age (Tensor): ``[B, K]`` (or ``[B, K, 1]``) integer ages of ``x_1 … x_K``.
+        terminated (Tensor, optional): ``[B, K]`` (or ``[B, K, 1]``) bool, transition ``i`` ended
+            the episode. Defaults to no termination.
+        mask (Tensor, optional): ``[B, K]`` (or ``[B, K, 1]``) bool, frame ``i`` belongs to the
+            sub-trajectory (a window cut at the end of its episode is False after it). Defaults to
+            all frames.
+
+    Returns:
+        An int64 tensor ``[B]`` with values in ``0 … K``.
+
+    Examples:
+        >>> import torch
+        >>> from lazy_torchrl.objectives import multistep_length
+        >>> ages = torch.tensor([[3, 3, 3], [1, 1, 2], [0, 1, 1], [2, 2, 2]])
+        >>> terminated = torch.tensor([[False] * 3, [False] * 3, [False] * 3, [False, True, False]])
+        >>> multistep_length(ages, terminated).tolist()
+        [3, 1, 0, 2]
+    """
+    if not torch.is_tensor(next_age) or next_age.is_floating_point() or next_age.dtype == torch.bool:
+        raise TypeError(f"next_age must be an integer tensor, got {next_age!r}")
+    age = _squeeze_last(next_age, "next_age", 2)
+    K = age.shape[-1]
+    j = torch.arange(1, K + 1, device=age.device)
+    influenced = age < j
+    length = torch.where(influenced.any(-1), influenced.int().argmax(-1), K)
+    if terminated is not None:
+        if not torch.is_tensor(terminated) or terminated.dtype != torch.bool:
+            raise TypeError(f"terminated must be a bool tensor, got {terminated!r}")
+        term = _squeeze_last(terminated, "terminated", 2)
+        if term.shape != age.shape:
+            raise ValueError(f"terminated has shape {tuple(term.shape)}, next_age {tuple(age.shape)}")
+        length = torch.minimum(length, torch.where(term.any(-1), term.int().argmax(-1) + 1, K))
+    if mask is not None:
+        if not torch.is_tensor(mask) or mask.dtype != torch.bool:
+            raise TypeError(f"mask must be a bool tensor, got {mask!r}")
+        inside = _squeeze_last(mask, "mask", 2)
+        if inside.shape != age.shape:
+            raise ValueError(f"mask has shape {tuple(inside.shape)}, next_age {tuple(age.shape)}")
+        length = torch.minimum(length, inside.long().cumprod(-1).sum(-1))
+    return length.long()
+
+
+def resample_trajectory(
+    actor: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
+    x0: torch.Tensor,
+    next_augmented: torch.Tensor,
+    next_age: torch.Tensor,
+    *,
+    num_slots: int,
+    action_dim: int,
+    horizon: int | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Resample the actions of sub-trajectories from ``actor`` and rebuild their augmented states.
+
+    ``x̃_0 = x_0``; for ``i = 0 … H − 1``: ``ã_i, log π(ã_i|x̃_i) = actor(x̃_i)``, and ``x̃_{i+1}`` is
+    ``x_{i+1}`` whose last ``min(i + 1, age_{i+1})`` action slots (the window's actions
+    ``a_{i+1-m} … a_i`` still in its buffer) hold ``ã_{i+1-m} … ã_i`` instead. The augmented layout
+    is ``[state (d), num_slots × action_dim slots (newest last), age]``; the state part and the
+    age are kept.
+
+    Args:
+        actor (callable): ``x [B, D] -> (action [B, A], log_prob [B])``, e.g. a reparametrised draw.
+        x0 (Tensor): ``[B, D]``, the first augmented state.
+        next_augmented (Tensor): ``[B, K, D]``, ``x_1 … x_K`` as stored.
+        next_age (Tensor): ``[B, K]`` (or ``[B, K, 1]``), their ages.
+
+    Keyword Args:
+        num_slots (int): action slots of the augmented vector.
+        action_dim (int): ``|A|``.
+        horizon (int, optional): ``H``, how many actions to draw (``1 … K``). Defaults to ``K``.
+
+    Returns:
+        ``(states [B, H + 1, D], actions [B, H, A], log_probs [B, H])``: ``x̃_0 … x̃_H``, ``ã_0 …
+        ã_{H-1}`` and their log-probabilities, differentiable through ``actor``.
+
+    Examples:
+        >>> import torch
+        >>> from lazy_torchrl.objectives import resample_trajectory
+        >>> # state size 1, 2 slots, |A| = 1, then the age: x = [s, slot0, slot1, age]
+        >>> x0 = torch.tensor([[5.0, 1.0, 2.0, 2.0]])
+        >>> x_next = torch.tensor([[[6.0, 2.0, 3.0, 2.0], [7.0, 3.0, 4.0, 2.0]]])
+        >>> age = torch.tensor([[2, 2]])
+        >>> actor = lambda x: (10 * x[:, :1], torch.zeros(x.shape[0]))  # ã = 10 s
+        >>> states, actions, _ = resample_trajectory(actor, x0, x_next, age, num_slots=2, action_dim=1)
+        >>> actions.squeeze(-1).tolist(), states[0, 1].tolist(), states[0, 2].tolist()
+        ([[50.0, 60.0]], [6.0, 2.0, 50.0, 2.0], [7.0, 50.0, 60.0, 2.0])
+    """
+    if not _is_count(num_slots, 1):
+        raise ValueError(f"num_slots must be an integer >= 1, got {num_slots!r}")
+    if not _is_count(action_dim, 1):
+        raise ValueError(f"action_dim must be an integer >= 1, got {action_dim!r}")
+    if x0.ndim != 2 or next_augmented.ndim != 3 or next_augmented.shape[0] != x0.shape[0] or next_augmented.shape[-1] != x0.shape[-1]:
+        raise ValueError(
+            f"x0 must be [B, D] and next_augmented [B, K, D], got {tuple(x0.shape)} and {tuple(next_augmented.shape)}"
+        )
+    B, K, D = next_augmented.shape
+    age = _squeeze_last(next_age, "next_age", 2)
+    if age.shape != (B, K):
+        raise ValueError(f"next_age must be [B, K] = {[B, K]}, got {tuple(age.shape)}")
+    horizon = K if horizon is None else horizon
+    if not _is_count(horizon, 1) or horizon > K:
+        raise ValueError(f"horizon must be an integer in 1 … {K}, got {horizon!r}")
+    d = D - num_slots * action_dim - 1
+    if d < 0:
+        raise ValueError(f"augmented size {D} is below num_slots * action_dim + 1 = {num_slots * action_dim + 1}")
+    slot = torch.arange(num_slots, device=x0.device)
+    recent = x0.new_zeros(B, num_slots, action_dim)  # the resampled actions, right-aligned, newest last
+    states, actions, log_probs = [x0], [], []
+    x = x0
+    for i in range(horizon):
+        a, lp = actor(x)
+        actions.append(a)
+        log_probs.append(lp)
+        recent = torch.cat([recent[:, 1:], a.unsqueeze(1)], 1)
+        nxt = next_augmented[:, i]
+        replaced = torch.clamp(age[:, i], max=i + 1)  # the window's actions still in x_{i+1}'s buffer
+        mask = (slot >= num_slots - replaced.unsqueeze(-1)).unsqueeze(-1)  # [B, slots, 1]
+        old = nxt[:, d : d + num_slots * action_dim].reshape(B, num_slots, action_dim)
+        new_slots = torch.where(mask, recent, old).reshape(B, num_slots * action_dim)
+        x = torch.cat([nxt[:, :d], new_slots, nxt[:, d + num_slots * action_dim :]], -1)
+        states.append(x)
+    return torch.stack(states, 1), torch.stack(actions, 1), torch.stack(log_probs, 1)
+
+
+class AgeOneHot(nn.Module):
+    """Replaces the last column of ``x`` (the age) by its one-hot encoding over ``0 … max_age``.
+
+    rlrd feeds its delays one-hot encoded; an age near ``o_max`` (e.g. 20) fed as a number would
+    also dominate the first layer's input scale.
+
+    Args:
+        max_age (int): the largest age (``o_max`` for the ordered stream); larger ages are clamped.
+
+    Examples:
+        >>> import torch
+        >>> from lazy_torchrl.objectives import AgeOneHot
+        >>> AgeOneHot(3)(torch.tensor([[0.5, 2.0], [0.25, 0.0]])).tolist()
+        [[0.5, 0.0, 0.0, 1.0, 0.0], [0.25, 1.0, 0.0, 0.0, 0.0]]
+    """
+
+    def __init__(self, max_age: int):
+        super().__init__()
+        if not _is_count(max_age, 0):
+            raise ValueError(f"max_age must be an integer >= 0, got {max_age!r}")
+        self.max_age = max_age
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        age = x[..., -1].round().clamp(0, self.max_age).long()
+        return torch.cat([x[..., :-1], nn.functional.one_hot(age, self.max_age + 1).to(x.dtype)], -1)
+
+    def extra_repr(self) -> str:
+        return f"max_age={self.max_age}"
+
+
+def make_dcac_modules(
+    aug_dim: int,
+    action_spec: TensorSpec | int,
+    num_slots: int,
+    *,
+    hidden: Sequence[int] = (256, 256),
+    activation: type[nn.Module] = nn.ReLU,
+    augmented_key: NestedKey = ("ordered", "augmented"),
+    action_key: NestedKey = "action",
+    value_key: NestedKey = "state_value",
+    age_one_hot: bool = True,
+    device: torch.device | str | None = None,
+) -> tuple[ProbabilisticActor, TensorDictModule]:
+    """The DC/AC actor ``π(a|x)`` and state-value critic ``V(x)``, both on the augmented state only.
+
+    Actor: ``[AgeOneHot] → MLP(→ hidden → 2|A|) → NormalParamExtractor`` giving ``loc, scale``, then a
+    ``TanhNormal`` on the action bounds (a ``ProbabilisticActor``, random by default; deterministic
+    ``tanh(loc)`` under ``ExplorationType.DETERMINISTIC``). Critic: ``[AgeOneHot] → MLP(→ hidden → 1)``
+    writing ``value_key``. Neither reads anything but ``augmented_key``.
+
+    Args:
+        aug_dim (int): size of the augmented vector (``|S| + num_slots·|A| + 1``, the age last).
+        action_spec (TensorSpec or int): a 1-D ``Bounded`` action spec, or ``|A|`` for ``[-1, 1]^|A|``.
+        num_slots (int): action slots of the augmented vector (``o_max`` for the ordered stream),
+            also the largest age.
+
+    Keyword Args:
+        hidden (sequence of int, optional): hidden sizes of both networks. Defaults to ``(256, 256)``.
+        activation (type, optional): activation class. Defaults to ``nn.ReLU``.
+        augmented_key (NestedKey, optional): the input. Defaults to ``("ordered", "augmented")``.
+        action_key (NestedKey, optional): the actor's output. Defaults to ``"action"``.
+        value_key (NestedKey, optional): the critic's output. Defaults to ``"state_value"``.
+        age_one_hot (bool, optional): one-hot encode the age column. Defaults to ``True``.
+        device (torch.device, optional): where the parameters live.
+
+    Examples:
+        >>> from lazy_torchrl.objectives import make_dcac_modules
+        >>> actor, value = make_dcac_modules(4 + 3 * 1 + 1, 1, 3, hidden=(8,))
+        >>> actor.in_keys, value.in_keys, value.out_keys
+        ([('ordered', 'augmented')], [('ordered', 'augmented')], ['state_value'])
+    """
+    if not _is_count(num_slots, 1):
+        raise ValueError(f"num_slots must be an integer >= 1, got {num_slots!r}")
+    if isinstance(action_spec, int) and not isinstance(action_spec, bool):
+        if action_spec < 1:
+            raise ValueError(f"action_spec must be a positive integer or a Bounded spec, got {action_spec!r}")
+        action_spec = Bounded(-torch.ones(action_spec), torch.ones(action_spec), (action_spec,), device=device)
+    elif not isinstance(action_spec, Bounded) or len(action_spec.shape) != 1:
+        raise ValueError(f"action_spec must be a positive integer or a 1-D Bounded spec, got {action_spec!r}")
+    action_dim = action_spec.shape[-1]
+    if not _is_count(aug_dim, num_slots * action_dim + 2):
+        raise ValueError(
+            f"aug_dim must be an integer >= num_slots * |A| + 2 = {num_slots * action_dim + 2} "
+            f"(a state, the action slots, the age), got {aug_dim!r}"
+        )
+    hidden = list(hidden) if isinstance(hidden, Sequence) and not isinstance(hidden, str) else hidden
+    if not isinstance(hidden, list) or not hidden or not all(_is_count(h, 1) for h in hidden):
+        raise ValueError(f"hidden must be a non-empty sequence of positive integers, got {hidden!r}")
+    if not isinstance(age_one_hot, bool):
+        raise TypeError(f"age_one_hot must be a bool, got {age_one_hot!r}")
+    in_dim = aug_dim - 1 + (num_slots + 1) if age_one_hot else aug_dim
+
+    def net(out_features, *tail):
+        layers = [AgeOneHot(num_slots)] if age_one_hot else []
+        layers.append(MLP(in_features=in_dim, out_features=out_features, num_cells=hidden,
+                          activation_class=activation, device=device))
+        return nn.Sequential(*layers, *tail)
+
+    actor = ProbabilisticActor(
+        TensorDictModule(net(2 * action_dim, NormalParamExtractor()), in_keys=[augmented_key], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        out_keys=[action_key],
+        spec=action_spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high, "tanh_loc": False},
+        default_interaction_type=InteractionType.RANDOM,
+    )
+    value = TensorDictModule(net(1), in_keys=[augmented_key], out_keys=[value_key])
+    return actor, value
+
+
+class DCACLoss(LossModule):
+    """DC/AC losses on sub-trajectories: multi-step state-value target with partial resampling.
+
+    The input is a ``[B, K]`` tensordict of ``B`` windows of ``K`` consecutive frames of one
+    episode (more leading dims are flattened); frame ``i`` holds ``x_i`` (``augmented``), and under
+    ``"next"``: ``x_{i+1}``, its ``age``, the stream's ``reward`` and ``fresh`` flag (the reward
+    counts only on fresh steps) and the env's ``terminated`` flag; an optional per-frame ``mask``
+    (False after the end of the window's episode) cuts a window. Per window, :func:`multistep_length`
+    gives ``L``, :func:`resample_trajectory` the resampled actions ``ã_i`` and states ``x̃_i``, and
+    (see the module docstring for the mapping to rlrd)
+
+    - ``G = Σ_{i<L} γ^i (c ρ_i − α log π(ã_i|x̃_i)) + γ^L (1 − term_{L-1}) min_k V̄_k(x̃_L)``;
+    - ``loss_value = (1 − w) Σ_k mean((V_k(x_0) − G)²)``;
+    - ``loss_actor = −w · mean(Σ_{i<L} −γ^i α log π(ã_i|x̃_i) + γ^L (1 − term_{L-1}) min_k V_k(x̃_L))``,
+      gradients to the actor only;
+    - ``loss_alpha = mean(−log α (log π(ã_0|x_0) + H̄))``, present only when ``α`` is tuned.
+
+    Means run over the windows with ``L ≥ 1`` (``loss_alpha`` over all). Each loss reaches only its
+    own parameters, so one backward of their sum gives each network its gradient. ``V̄`` is the
+    target copy of the ``num_value_nets`` critics, updated by ``SoftUpdate(loss, eps=0.995)``
+    (:class:`DCACUpdater` does it). The output also holds ``alpha``, ``entropy``
+    (``−mean log π(ã_0|x_0)``) and ``multistep_len`` (the mean ``L``).
+
+    Args:
+        actor_network (ProbabilisticTensorDictSequential): ``π(a|x)`` reading one key (the augmented
+            state), e.g. from :func:`make_dcac_modules`.
+        value_network (TensorDictModule): ``V(x)`` reading one key and writing ``state_value``; its
+            parameters are copied ``num_value_nets`` times (resampled, as ``SACLoss`` does).
+
+    Keyword Args:
+        num_slots (int): action slots of the augmented vector (``o_max`` on the ordered stream);
+            the augmented layout is ``[state, num_slots·|A| slots, age]``.
+        num_value_nets (int, optional): critics whose minimum is used. Defaults to ``2``.
+        gamma (float, optional): discount in ``[0, 1]``. Defaults to ``0.99``.
+        alpha_init (float, optional): the (initial) temperature, ``> 0``. Defaults to ``0.2``.
+        fixed_alpha (bool, optional): keep ``α = alpha_init`` (no ``loss_alpha``). Defaults to
+            ``True`` (DC/AC's fixed temperature).
+        target_entropy (float or "auto", optional): the target entropy when tuned; ``"auto"`` is ``−|A|``.
+        action_spec (TensorSpec, optional): the action spec; defaults to the actor's.
+        actor_weight (float, optional): ``w`` in ``(0, 1)``, rlrd's ``loss_alpha``. Defaults to ``0.2``.
+        reward_scale (float, optional): ``c > 0``. Defaults to ``1.0`` (rlrd: 5 with ``α = 1``).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from lazy_torchrl.objectives import DCACLoss, DCACUpdater, make_dcac_modules
+        >>> _ = torch.manual_seed(0)
+        >>> S, A, o_max, B = 3, 1, 2, 4
+        >>> D = S + o_max * A + 1
+        >>> loss = DCACLoss(*make_dcac_modules(D, A, o_max, hidden=(8,)), num_slots=o_max)
+        >>> def aug(age):
+        ...     return torch.cat([torch.randn(B, o_max, S + o_max * A), age.float()], -1)
+        >>> age = torch.full((B, o_max, 1), o_max)
+        >>> data = TensorDict({("ordered", "augmented"): aug(age), "next": {
+        ...     ("ordered", "augmented"): aug(age), ("ordered", "age"): age,
+        ...     ("ordered", "reward"): torch.ones(B, o_max, 1), ("ordered", "fresh"): torch.ones(B, o_max, 1, dtype=torch.bool),
+        ...     "terminated": torch.zeros(B, o_max, 1, dtype=torch.bool)}}, [B, o_max])
+        >>> out = DCACUpdater(loss).step(data)
+        >>> sorted(out.keys())
+        ['alpha', 'entropy', 'loss_actor', 'loss_value', 'multistep_len']
+        >>> out["multistep_len"].item()  # age o_max everywhere: all o_max rewards are kept
+        2.0
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys (``set_keys``).
+
+        Attributes:
+            augmented (NestedKey): the augmented state ``x`` (and its ``"next"`` version).
+                Defaults to ``("ordered", "augmented")``.
+            age (NestedKey): the age of ``x`` (read under ``"next"``). Defaults to ``("ordered", "age")``.
+            reward (NestedKey): the reward carried by the used state (under ``"next"``). Defaults
+                to ``("ordered", "reward")``.
+            fresh (NestedKey): whether the used state is new this step (under ``"next"``); the
+                reward counts only then. Defaults to ``("ordered", "fresh")``.
+            terminated (NestedKey): the env's termination flag (under ``"next"``). Defaults to
+                ``"terminated"``.
+            value (NestedKey): the critic's output. Defaults to ``"state_value"``.
+            mask (NestedKey): optional, which frames of a window belong to its sub-trajectory
+                (written by :class:`~lazy_torchrl.training.dcac.WindowSampler` for windows cut at
+                the end of an episode; TorchRL's ``SliceSampler`` uses the same key for padding).
+                Absent: every frame. Defaults to ``("collector", "mask")``.
+        """
+
+        augmented: NestedKey = ("ordered", "augmented")
+        age: NestedKey = ("ordered", "age")
+        reward: NestedKey = ("ordered", "reward")
+        fresh: NestedKey = ("ordered", "fresh")
+        terminated: NestedKey = "terminated"
+        value: NestedKey = "state_value"
+        mask: NestedKey = ("collector", "mask")
+
+    default_keys = _AcceptedKeys
+    actor_network: TensorDictModule
+    value_network: TensorDictModule
+    actor_network_params: TensorDictParams
+    value_network_params: TensorDictParams
+    target_actor_network_params: TensorDictParams
+    target_value_network_params: TensorDictParams
+
+    def __init__(
+        self,
+        actor_network: ProbabilisticTensorDictSequential,
+        value_network: TensorDictModule,
+        *,
+        num_slots: int,
+        num_value_nets: int = 2,
+        gamma: float = 0.99,
+        alpha_init: float = 0.2,
+        fixed_alpha: bool = True,
+        target_entropy: float | str = "auto",
+        action_spec: TensorSpec | None = None,
+        actor_weight: float = 0.2,
+        reward_scale: float = 1.0,
+    ) -> None:
+        if not isinstance(actor_network, ProbabilisticTensorDictSequential):
+            raise TypeError(
+                "actor_network must be a ProbabilisticTensorDictSequential (e.g. a ProbabilisticActor), "
+                f"got {type(actor_network).__name__}"
+            )
+        if not isinstance(value_network, TensorDictModule):
+            raise TypeError(f"value_network must be a TensorDictModule, got {type(value_network).__name__}")
+        for name, net in (("actor_network", actor_network), ("value_network", value_network)):
+            if len(net.in_keys) != 1:
+                raise ValueError(f"{name} must read exactly one key (the augmented state), got in_keys={net.in_keys}")
+        if not _is_count(num_slots, 1):
+            raise ValueError(f"num_slots must be an integer >= 1, got {num_slots!r}")
+        if not _is_count(num_value_nets, 1):
+            raise ValueError(f"num_value_nets must be an integer >= 1, got {num_value_nets!r}")
+        if not (_is_real(gamma) and 0.0 <= gamma <= 1.0):
+            raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
+        if not (_is_real(alpha_init) and math.isfinite(alpha_init) and alpha_init > 0):
+            raise ValueError(f"alpha_init must be a finite number > 0, got {alpha_init!r}")
+        if not isinstance(fixed_alpha, bool):
+            raise TypeError(f"fixed_alpha must be a bool, got {fixed_alpha!r}")
+        if target_entropy != "auto" and not (_is_real(target_entropy) and math.isfinite(target_entropy)):
+            raise ValueError(f"target_entropy must be 'auto' or a finite number, got {target_entropy!r}")
+        if not (_is_real(actor_weight) and 0.0 < actor_weight < 1.0):
+            raise ValueError(f"actor_weight must be a number in (0, 1), got {actor_weight!r}")
+        if not (_is_real(reward_scale) and math.isfinite(reward_scale) and reward_scale > 0):
+            raise ValueError(f"reward_scale must be a finite number > 0, got {reward_scale!r}")
+        super().__init__()
+        spec = action_spec if action_spec is not None else getattr(actor_network, "spec", None)
+        if spec is not None and not isinstance(spec, Bounded):
+            action_key = actor_network.out_keys[-1] if actor_network.out_keys else "action"
+            try:
+                spec = spec[action_key]
+            except (KeyError, TypeError):
+                spec = None
+        if spec is None or len(spec.shape) < 1:
+            raise ValueError("action_spec: the actor has no action spec; pass action_spec=")
+        self.action_dim = int(spec.shape[-1])
+        self.num_slots = num_slots
+        self.num_value_nets = num_value_nets
+        self.actor_weight = float(actor_weight)
+        self.reward_scale = float(reward_scale)
+        self.fixed_alpha = fixed_alpha
+        self.convert_to_functional(actor_network, "actor_network")
+        self.convert_to_functional(
+            value_network, "value_network", num_value_nets, create_target_params=True,
+            compare_against=list(actor_network.parameters()),
+        )
+        self.register_buffer("gamma", torch.tensor(float(gamma)))
+        log_alpha = torch.tensor(math.log(alpha_init))
+        if fixed_alpha:
+            self.register_buffer("log_alpha", log_alpha)
+        else:
+            self.log_alpha = nn.Parameter(log_alpha)
+        entropy = -float(self.action_dim) if target_entropy == "auto" else float(target_entropy)
+        self.register_buffer("target_entropy", torch.tensor(entropy))
+        self._vmap_value = _vmap_func(self.value_network, (None, 0), randomness="error")
+        self._set_in_keys()
+
+    # ----------------------------------------------------------------------------------- keys
+    def _set_in_keys(self) -> None:
+        tk = self.tensor_keys
+        keys = [tk.augmented] + [("next", k) for k in (tk.augmented, tk.age, tk.reward, tk.fresh, tk.terminated)]
+        self._in_keys = list(dict.fromkeys(unravel_key(k) for k in keys))
+
+    @property
+    def in_keys(self) -> list:
+        """Every key the loss reads (what a replay buffer must store)."""
+        return list(self._in_keys)
+
+    @in_keys.setter
+    def in_keys(self, value) -> None:  # LossModule/TensorDictModuleBase may assign it
+        self._in_keys = list(value)
+
+    @property
+    def out_keys(self) -> list:
+        keys = ["loss_actor", "loss_value", "alpha", "entropy", "multistep_len"]
+        return keys if self.fixed_alpha else keys[:2] + ["loss_alpha"] + keys[2:]
+
+    @out_keys.setter
+    def out_keys(self, value) -> None:
+        pass
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        self._set_in_keys()
+
+    def make_value_estimator(self, value_type=None, **hyperparams):
+        """Set the discount, ``loss.make_value_estimator(gamma=0.99)``; the estimator itself is DC/AC's own."""
+        if value_type is not None:
+            raise ValueError(f"value_type: DC/AC uses its own multi-step estimate, got value_type={value_type!r}")
+        unknown = set(hyperparams) - {"gamma", "device"}
+        if unknown:
+            raise ValueError(f"make_value_estimator accepts gamma only, got {sorted(unknown)}")
+        gamma = hyperparams.get("gamma", None)
+        if gamma is not None:
+            if not (_is_real(gamma) and 0.0 <= gamma <= 1.0):
+                raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
+            self.gamma.fill_(float(gamma))
+        return self
+
+    # ------------------------------------------------------------------------------ the loss
+    @property
+    def alpha(self) -> torch.Tensor:
+        """The temperature ``α = exp(log α)`` (no gradient)."""
+        return self.log_alpha.detach().exp()
+
+    def _get(self, td: TensorDictBase, key, what: str) -> torch.Tensor:
+        value = td.get(key, None)
+        if value is None:
+            raise KeyError(f"DCACLoss reads {key!r} ({what}), which is missing from the data")
+        return value
+
+    def _values(self, x: torch.Tensor, params) -> torch.Tensor:
+        """``V_k(x)`` for every critic ``k``: ``[num_value_nets, B]``."""
+        td = TensorDict({self.value_network.in_keys[0]: x}, batch_size=x.shape[:1])
+        out = self._vmap_value(td, params).get(self.value_network.out_keys[0])
+        return out.squeeze(-1)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The losses of a batch of ``[B, K]`` windows (see the class docstring)."""
+        if not isinstance(tensordict, TensorDictBase):
+            raise TypeError(f"tensordict must be a TensorDictBase, got {type(tensordict).__name__}")
+        if tensordict.batch_dims < 2:
+            raise ValueError(
+                f"DCACLoss needs [batch, time] windows of consecutive frames, got batch_size={tuple(tensordict.batch_size)}"
+            )
+        td = tensordict.reshape(-1, tensordict.shape[-1])
+        B, K = td.shape
+        tk = self.tensor_keys
+        x = self._get(td, tk.augmented, "the augmented state")
+        def flat(key):
+            return unravel_key(("next", key))
+
+        x_next = self._get(td, flat(tk.augmented), "the next augmented state")
+        age = self._get(td, flat(tk.age), "the age of the next state").reshape(B, K)
+        fresh = self._get(td, flat(tk.fresh), "whether the next state is new").reshape(B, K)
+        reward = self._get(td, flat(tk.reward), "the stream's reward").reshape(B, K)
+        terminated = self._get(td, flat(tk.terminated), "the env's termination").reshape(B, K)
+        expected = x.shape[-1] - self.num_slots * self.action_dim - 1
+        if expected < 0:
+            raise ValueError(
+                f"the augmented state has size {x.shape[-1]}, below num_slots * |A| + 1 = {self.num_slots * self.action_dim + 1}"
+            )
+        reward = reward.to(x.dtype) * fresh.to(x.dtype)
+        mask = td.get(tk.mask, None)
+        length = multistep_length(age, terminated, None if mask is None else mask.reshape(B, K).bool())  # [B]
+        horizon = max(int(length.max()), 1)
+        gamma, alpha = self.gamma.to(x.dtype), self.alpha.to(x.dtype)
+
+        actor, actor_key = self.actor_network, self.actor_network.in_keys[0]
+
+        def policy(state):
+            dist = actor.get_dist(TensorDict({actor_key: state}, batch_size=state.shape[:1]))
+            return rsample_and_log_prob(dist)
+
+        with set_exploration_type(ExplorationType.RANDOM), self.actor_network_params.to_module(actor):
+            states, _, log_prob = resample_trajectory(
+                policy, x[:, 0], x_next[:, :horizon], age[:, :horizon],
+                num_slots=self.num_slots, action_dim=self.action_dim, horizon=horizon,
+            )
+        steps = torch.arange(horizon, device=x.device)
+        kept = (steps < length.unsqueeze(-1)).to(x.dtype)  # [B, H]
+        discount = gamma ** steps.to(x.dtype)
+        entropy_sum = (kept * discount * log_prob).sum(-1)
+        reward_sum = (kept * discount * reward[:, :horizon]).sum(-1)
+        rows = torch.arange(B, device=x.device)
+        x_boot = states[rows, length]
+        alive = ~terminated[rows, (length - 1).clamp_min(0)]
+        boot_discount = gamma ** length.to(x.dtype) * alive.to(x.dtype)
+        with torch.no_grad():
+            v_boot = self._values(x_boot.detach(), self.target_value_network_params).min(0)[0]
+            target = self.reward_scale * reward_sum - alpha * entropy_sum.detach() + boot_discount * v_boot
+        valid = (length > 0).to(x.dtype)
+        count = valid.sum().clamp_min(1.0)
+        values = self._values(x[:, 0], self.value_network_params)  # [N, B]
+        loss_value = (((values - target) ** 2 * valid).sum(-1) / count).sum()
+        v_actor = self._values(x_boot, self.value_network_params.detach()).min(0)[0]
+        objective = -alpha * entropy_sum + boot_discount * v_actor
+        loss_actor = -(objective * valid).sum() / count
+        log_prob0 = log_prob[:, 0].detach()
+        out = {
+            "loss_actor": self.actor_weight * loss_actor,
+            "loss_value": (1.0 - self.actor_weight) * loss_value,
+        }
+        if not self.fixed_alpha:
+            out["loss_alpha"] = (-self.log_alpha * (log_prob0 + self.target_entropy)).mean()
+        out.update(alpha=alpha.detach(), entropy=-log_prob0.mean(), multistep_len=length.to(x.dtype).mean())
+        return TensorDict(out, batch_size=[])
+
+
+class DCACUpdater:
+    """One DC/AC update step: losses, one backward of their sum, Adam, the target update.
+
+    ``step(batch)`` computes ``loss_module(batch)``, back-propagates the sum of its ``loss_*``
+    entries once (each reaches only its own parameters), steps ``optimizer`` and then the target
+    critics, ``θ̄ ← eps·θ̄ + (1 − eps)·θ`` (``SoftUpdate(loss_module, eps=eps)``, rlrd's
+    ``target_update = 1 − eps = 0.005``). Building it copies the critics into their targets:
+    build the updater before loading a checkpoint.
+
+    Args:
+        loss_module (DCACLoss): the loss.
+        optimizer (torch.optim.Optimizer, optional): defaults to one Adam with a group per network
+            (``"actor"``, ``"value"``, ``"alpha"`` when tuned), learning rate ``lr``.
+
+    Keyword Args:
+        eps (float, optional): the SoftUpdate decay in ``[0, 1]``. Defaults to ``0.995``.
+        lr (float, optional): learning rate of the default optimizer. Defaults to ``3e-4``.
+
+    Examples:
+        >>> from lazy_torchrl.objectives import DCACLoss, DCACUpdater, make_dcac_modules
+        >>> loss = DCACLoss(*make_dcac_modules(6, 1, 2, hidden=(8,)), num_slots=2, fixed_alpha=False)
+        >>> [g["name"] for g in DCACUpdater(loss).optimizer.param_groups]
+        ['actor', 'value', 'alpha']
+    """
+
+    def __init__(self, loss_module: DCACLoss, optimizer: torch.optim.Optimizer | None = None, *, eps: float = 0.995, lr: float = 3e-4):
+        if not isinstance(loss_module, DCACLoss):
+            raise TypeError(f"loss_module must be a DCACLoss, got {type(loss_module).__name__}")
+        if not (_is_real(eps) and 0.0 <= eps <= 1.0):
+            raise ValueError(f"eps must be a number in [0, 1], got {eps!r}")
+        if not (_is_real(lr) and math.isfinite(lr) and lr > 0):
+            raise ValueError(f"lr must be a finite number > 0, got {lr!r}")
+        if optimizer is not None and not isinstance(optimizer, torch.optim.Optimizer):
+            raise TypeError(f"optimizer must be a torch.optim.Optimizer, got {type(optimizer).__name__}")
+        self.loss_module = loss_module
+        if optimizer is None:
+            def trainable(params):
+                return [p for p in params.values(True, True) if isinstance(p, nn.Parameter) and p.requires_grad]
+
+            groups = [
+                {"params": trainable(loss_module.actor_network_params), "name": "actor"},
+                {"params": trainable(loss_module.value_network_params), "name": "value"},
+            ]
+            if isinstance(loss_module.log_alpha, nn.Parameter):
+                groups.append({"params": [loss_module.log_alpha], "name": "alpha"})
+            optimizer = torch.optim.Adam(groups, lr=lr)
+        self.optimizer = optimizer
+        self.eps = eps
+        self.target_updater = SoftUpdate(loss_module, eps=eps)
+
+    def step(self, batch: TensorDictBase) -> TensorDictBase:
+        """One update on ``batch`` (``[B, K]`` windows); returns the detached loss tensordict."""
+        losses = self.loss_module(batch)
+        total = sum(v for k, v in losses.items() if k.startswith("loss_"))
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        self.optimizer.step()
+        self.target_updater.step()
+        return losses.detach()
+
+    __call__ = step
+
+    def state_dict(self) -> dict:
+        """The optimizer's and target updater's state (the networks are in ``loss_module.state_dict()``)."""
+        return {"optimizer": self.optimizer.state_dict(), "target_updater": self.target_updater.state_dict()}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        """Restore :meth:`state_dict`."""
+        self.optimizer.load_state_dict(state_dict["optimizer"])
+        self.target_updater.load_state_dict(state_dict["target_updater"])

@@ -1,0 +1,302 @@
+"""The DC/AC agent (Bouteiller et al., ICLR 2021) for the shared trainer: :func:`make_dcac_agent`.
+
+DC/AC (:class:`~lazy_torchrl.objectives.DCACLoss`) learns from windows of ``K`` consecutive frames
+of one episode (``K = o_max`` on the ordered stream). :class:`WindowSampler` draws them from the
+trainer's replay buffer using the per-frame episode id the trainer writes
+(:data:`~lazy_torchrl.training.EPISODE_KEY`): by default every stored frame starts a window with
+the same probability, a window that reaches the end of its episode being cut there by a mask;
+:class:`DCACAgent` is what the trainer drives (``policy``, ``buffer_keys``, ``sampler``,
+``slice_len``, ``step``, ``state_dict``/``load_state_dict``).
+
+Why not ``SliceSampler(slice_len=K, traj_key=EPISODE_KEY, strict_length=True)``: it is correct
+(checked: with a nested ``traj_key`` it cuts the storage wherever the id changes, so the runs of
+one episode that are not adjacent in storage, as with several workers, are separate runs and no
+slice crosses them), but it first draws a run uniformly and then a start in it, so a frame of a
+10-frame run is drawn about 50 times as often as one of a 500-frame run, and with
+``strict_length=True`` the last ``K − 1`` frames of every run never start a slice (with
+``strict_length=False`` it returns ragged batches instead). It also rewrites
+``("next", "truncated")`` to mark slice ends unless ``truncated_key=None``, and recomputes the
+boundaries of the whole storage at every sample unless ``cache_values=True`` (meant for static
+data); :class:`WindowSampler` recomputes them once per ``extend``.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase, unravel_key
+from torchrl.data.replay_buffers.samplers import Sampler
+from torchrl.envs import EnvBase
+
+from ..objectives import DCACLoss, DCACUpdater, make_dcac_modules
+from .trainer import EPISODE_KEY
+
+__all__ = ["DCACAgent", "WindowSampler", "make_dcac_agent"]
+
+#: the re-timed streams DC/AC can read (they have an age and a fresh flag)
+DCAC_RETIMINGS = ("ordered", "unordered")
+
+
+class WindowSampler(Sampler):
+    """Samples windows of ``window`` consecutive stored frames of one trajectory, uniformly.
+
+    A *run* is a maximal block of adjacent storage positions holding the same trajectory id;
+    its frames are consecutive steps of one episode as long as they are stored in time order with
+    none left out in between (the trainer stores only valid frames, and a re-timer's ``valid``
+    flag stays True from the first usable state to the end of the episode). Runs of one id that
+    are not adjacent in storage (an episode spread over two collection batches with several
+    workers) are separate: no window crosses another id.
+
+    With ``partial=True`` (default) every stored frame starts a window with the same probability
+    (as frames are drawn in SAC); a window that reaches the end of its run holds frames of other
+    runs after it, which the sampled data's ``mask_key`` entry flags False (the loss cuts the
+    sub-trajectory there: bootstrapping stops at a terminated end and goes on at a truncated or
+    cut one). With ``partial=False`` only full windows are drawn, uniformly, as rlrd's memory
+    keeps them; the last ``window − 1`` frames of every run then never start a window. Windows do
+    not wrap around the end of a full circular storage. ``sample(storage, batch_size)`` returns
+    ``batch_size // window`` windows, flattened in order (reshape to ``[-1, window]``), drawn with
+    replacement from the replay buffer's generator (torch's global RNG by default).
+
+    Args:
+        window (int): frames per window (``>= 1``).
+
+    Keyword Args:
+        traj_key (NestedKey, optional): the per-frame trajectory id. Defaults to :data:`EPISODE_KEY`.
+        partial (bool, optional): also draw windows cut at the end of their run. Defaults to ``True``.
+        mask_key (NestedKey, optional): where the sampled data flags the frames of each window's
+            own run. Defaults to ``("collector", "mask")`` (the key TorchRL's ``SliceSampler`` uses
+            for its padding mask).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        >>> from lazy_torchrl.training.dcac import WindowSampler
+        >>> rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100), sampler=WindowSampler(3, partial=False), batch_size=6)
+        >>> ids = torch.tensor([0, 0, 0, 0, 1, 1, 2, 2, 2])  # full windows start at 0, 1 and 6
+        >>> _ = rb.extend(TensorDict({("collector", "episode"): ids, "t": torch.arange(9)}, [9]))
+        >>> rb.sampler.starts(rb.storage).tolist()
+        [0, 1, 6]
+        >>> t = rb.sample()["t"].view(-1, 3)  # 2 windows of 3 consecutive frames
+        >>> set(t[:, 0].tolist()) <= {0, 1, 6}, bool((t[:, 1:] - t[:, :-1] == 1).all())
+        (True, True)
+        >>> rb.sampler.partial = True  # every frame starts a window; the mask cuts it at its run's end
+        >>> rb.sampler.starts(rb.storage).tolist() == list(range(9))
+        True
+    """
+
+    def __init__(self, window: int, *, traj_key=EPISODE_KEY, partial: bool = True, mask_key=("collector", "mask")):
+        if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+            raise ValueError(f"window must be an integer >= 1, got window={window!r}")
+        if not isinstance(partial, bool):
+            raise TypeError(f"partial must be a bool, got partial={partial!r}")
+        self.window = window
+        self.traj_key = unravel_key(traj_key)
+        self.partial = partial
+        self.mask_key = unravel_key(mask_key)
+        self._runs = None
+
+    def extend(self, index) -> None:
+        self._runs = None
+
+    def add(self, index) -> None:
+        self._runs = None
+
+    def _empty(self) -> None:
+        self._runs = None
+
+    def _ids(self, storage) -> torch.Tensor:
+        n = len(storage)
+        data = getattr(storage, "_storage", None)
+        if isinstance(data, TensorDictBase):
+            ids = data.get(self.traj_key, None)
+            ids = None if ids is None else ids[:n]
+        else:
+            ids = storage[:n].get(self.traj_key, None) if n else torch.zeros(0, dtype=torch.int64)
+        if ids is None:
+            raise KeyError(
+                f"WindowSampler: the storage holds no {self.traj_key!r}; store the trainer's EPISODE_KEY "
+                "(list it in the agent's buffer_keys)"
+            )
+        return ids.reshape(n, -1)[:, 0] if n else ids.reshape(0)
+
+    def run_ends(self, storage) -> torch.Tensor:
+        """For every stored position, the last position of its run (recomputed after every write)."""
+        key = (id(storage), len(storage))
+        if self._runs is None or self._runs[0] != key:
+            ids = self._ids(storage)
+            n = ids.shape[0]
+            if n == 0:
+                ends = torch.zeros(0, dtype=torch.int64)
+            else:
+                last = torch.cat([ids[1:] != ids[:-1], torch.ones(1, dtype=torch.bool)])  # a run ends here
+                run = torch.cat([torch.zeros(1, dtype=torch.int64), last[:-1].long().cumsum(0)])
+                ends = torch.nonzero(last).squeeze(-1)[run]
+            self._runs = (key, ends)
+        return self._runs[1]
+
+    def starts(self, storage) -> torch.Tensor:
+        """The storage positions that start a window (all of them with ``partial=True``)."""
+        ends = self.run_ends(storage)
+        positions = torch.arange(ends.shape[0])
+        return positions if self.partial else positions[ends - positions + 1 >= self.window]
+
+    def _sampleable_count(self, storage, batch_size: int) -> int:
+        return int(self.starts(storage).numel()) if len(storage) else 0
+
+    def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict[str, Any]]:
+        if batch_size % self.window:
+            raise ValueError(f"batch_size={batch_size} must be a multiple of window={self.window}")
+        if len(storage) == 0:
+            raise RuntimeError("Cannot sample from an empty storage.")
+        starts = self.starts(storage)
+        if not starts.numel():
+            raise RuntimeError(
+                f"WindowSampler: no stored window of {self.window} consecutive frames of one episode yet "
+                f"({len(storage)} frames stored); store more frames before sampling (optim.update_after)"
+            )
+        pick = starts[torch.randint(starts.numel(), (batch_size // self.window,), generator=self._rng)]
+        index = pick.unsqueeze(-1) + torch.arange(self.window)
+        mask = index <= self.run_ends(storage)[pick].unsqueeze(-1)
+        index = index.clamp_max(len(storage) - 1).reshape(-1)
+        return index, {self.mask_key: mask.reshape(-1)}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self._runs = None
+
+    def dumps(self, path) -> None:  # everything is derived from the storage
+        return None
+
+    def loads(self, path) -> None:
+        self._runs = None
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(window={self.window}, traj_key={self.traj_key!r}, partial={self.partial})"
+
+
+class DCACAgent:
+    """What the trainer drives for DC/AC: the actor, the loss and its updater, the window sampler.
+
+    Args:
+        policy (ProbabilisticActor): the acting actor ``π(a|x)`` (reads only the augmented state).
+        loss (DCACLoss): the loss (networks, targets, temperature).
+        updater (DCACUpdater): one gradient step per :meth:`step`.
+        sampler (WindowSampler): the replay buffer's sampler; :attr:`slice_len` is its window.
+
+    Examples:
+        >>> from lazy_torchrl.training import make_dcac_agent, make_env
+        >>> env = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 2}, retiming="ordered", with_reward=True)
+        >>> agent = make_dcac_agent(env, hidden=(8,))
+        >>> agent.slice_len, ("collector", "episode") in agent.buffer_keys
+        (2, True)
+    """
+
+    def __init__(self, policy, loss: DCACLoss, updater: DCACUpdater, sampler: WindowSampler):
+        self.policy = policy
+        self.loss = loss
+        self.updater = updater
+        self.sampler = sampler
+
+    @property
+    def slice_len(self) -> int:
+        """Frames per sampled window: the trainer samples ``batch_size * slice_len`` frames."""
+        return self.sampler.window
+
+    @property
+    def buffer_keys(self) -> list:
+        """The keys the loss reads and the per-frame episode id: the only ones stored."""
+        return list(self.loss.in_keys) + [EPISODE_KEY]
+
+    def step(self, batch: TensorDictBase):
+        """One gradient step on a flat sample of windows (reshaped to ``[-1, slice_len]``)."""
+        return self.updater.step(batch.reshape(-1, self.slice_len))
+
+    def state_dict(self) -> dict:
+        return {"loss": self.loss.state_dict(), "updater": self.updater.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loss.load_state_dict(state["loss"])
+        self.updater.load_state_dict(state["updater"])
+
+
+def make_dcac_agent(
+    env: EnvBase,
+    *,
+    retiming: str = "ordered",
+    hidden: Sequence[int] = (256, 256),
+    gamma: float = 0.99,
+    lr: float = 3e-4,
+    target_eps: float = 0.995,
+    alpha_init: float = 0.2,
+    fixed_alpha: bool = True,
+    target_entropy="auto",
+    actor_weight: float = 0.2,
+    reward_scale: float = 1.0,
+    age_one_hot: bool = True,
+    compile: bool = False,
+) -> DCACAgent:
+    """DC/AC on a re-timed stream: actor ``π(a|x)``, twin critics ``V(x)``, windows of ``K`` frames.
+
+    ``K`` is the number of action slots of the stream (``o_max`` for ``"ordered"``, ``2·o_max`` for
+    ``"unordered"``), the largest age. The networks read only ``(retiming, "augmented")``.
+
+    Args:
+        env (EnvBase): an unbatched env with the re-timer's keys, built with ``with_reward=True``
+            (e.g. ``make_env(..., retiming="ordered", with_reward=True)``); its specs give the sizes.
+
+    Keyword Args:
+        retiming (str): ``"ordered"`` (default: every reward reaches the stream once, see
+            :mod:`lazy_torchrl.objectives.dcac`) or ``"unordered"``.
+        hidden (sequence of int): MLP hidden sizes of the actor and the critics (rlrd: 256-256).
+        gamma (float): discount. lr (float): Adam learning rate. target_eps (float): SoftUpdate decay.
+        alpha_init, fixed_alpha, target_entropy: the temperature (see ``DCACLoss``; default
+            ``α = 0.2`` fixed, rlrd's ``entropy_scale / reward_scale``).
+        actor_weight (float): rlrd's ``loss_alpha``, the actor's weight in the total loss.
+        reward_scale (float): multiplies the stream's rewards in the critic target.
+        age_one_hot (bool): one-hot encode the age for the networks.
+        compile (bool): ``torch.compile`` the loss (off by default: ~30 s to compile here, one graph
+            break at the window's horizon; not measured to pay on CPU).
+
+    Examples:
+        >>> from lazy_torchrl.training import make_dcac_agent, make_env
+        >>> env = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 3}, retiming="ordered", with_reward=True)
+        >>> agent = make_dcac_agent(env, hidden=(16, 16))
+        >>> agent.policy.in_keys, agent.slice_len
+        ([('ordered', 'augmented')], 3)
+    """
+    if retiming not in DCAC_RETIMINGS:
+        raise ValueError(f"retiming must be one of {DCAC_RETIMINGS} (a stream with an age), got retiming={retiming!r}")
+    if not isinstance(env, EnvBase):
+        raise TypeError(f"env must be a TorchRL EnvBase, got {type(env).__name__}")
+    specs = env.observation_spec
+    have = set(specs.keys(True, True))
+    keys = {name: (retiming, name) for name in ("augmented", "age", "reward", "fresh")}
+    missing = [k for k in keys.values() if k not in have]
+    if missing:
+        raise ValueError(
+            f"env: missing {missing}; build it with retiming={retiming!r} and with_reward=True "
+            "(DC/AC needs the reward carried by the used state)"
+        )
+    num_slots = int(specs[keys["age"]].space.high.max())
+    if num_slots < 1:
+        raise ValueError(
+            "env: DC/AC needs o_max >= 1 here (with o_max = 0 the undelayed action shapes every next reward, "
+            f"so a state-value critic learns nothing from resampled actions); the env's largest age is {num_slots}"
+        )
+    actor, value = make_dcac_modules(
+        specs[keys["augmented"]].shape[-1], env.action_spec, num_slots,
+        hidden=tuple(hidden), augmented_key=keys["augmented"], age_one_hot=age_one_hot,
+    )
+    loss = DCACLoss(
+        actor, value, num_slots=num_slots, gamma=gamma, alpha_init=alpha_init, fixed_alpha=fixed_alpha,
+        target_entropy=target_entropy, actor_weight=actor_weight, reward_scale=reward_scale,
+    )
+    loss.set_keys(**keys)
+    updater = DCACUpdater(loss, eps=target_eps, lr=lr)
+    if compile:
+        updater.loss_module = torch.compile(loss)
+    return DCACAgent(actor, loss, updater, WindowSampler(num_slots, traj_key=EPISODE_KEY))

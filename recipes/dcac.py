@@ -1,0 +1,54 @@
+"""DC/AC: the delay-correcting actor-critic of Bouteiller et al. (ICLR 2021), a baseline of section 6.1.
+
+The agent sees the ordered stream (states used in generation order, one new state per step, with
+the actions taken since and the age); a state-value critic V(x) is trained with a multi-step
+target on sub-trajectories of o_max frames whose actions are resampled from the current policy
+(partial trajectory resampling), and the actor through the same resampled estimate. See
+``lazy_torchrl/objectives/dcac.py`` for the algorithm and its mapping to the authors' code (rlrd).
+
+    python recipes/dcac.py                                        # InvertedPendulum-v5, uniform delays <= 5
+    python recipes/dcac.py loss.fixed_alpha=false loss.alpha_init=1.0   # tune the temperature to -|A|
+    python recipes/dcac.py env=halfcheetah delay.o_max=10 preset=paper seed=1
+    python recipes/dcac.py resume=true hydra.run.dir=<run folder>      # continue a killed run
+
+Every shared config key is described in ``recipes/config/common.yaml``; DC/AC's own under ``dcac``
+in ``recipes/config/dcac.yaml``.
+"""
+from __future__ import annotations
+
+import hydra
+from omegaconf import DictConfig
+
+
+@hydra.main(config_path="config", config_name="dcac", version_base="1.3")
+def main(cfg: DictConfig) -> dict:
+    from lazy_torchrl.training import make_dcac_agent, make_envs, sac_kwargs, setup, train
+
+    run_config = setup(cfg)
+
+    # 1. Envs: collection in ParallelEnv workers and a separate evaluation env, same random delays,
+    #    seen through the ordered re-timer, which also passes on the reward carried by the used state.
+    train_env, eval_env = make_envs(cfg, cfg.dcac.retiming, with_reward=True)
+
+    # 2. Agent: actor pi(a | x) and twin state-value critics V(x) on the augmented state only,
+    #    trained on windows of o_max consecutive frames with resampled actions.
+    #    (network sizes, temperature, discount, learning rate, target decay: sac_kwargs(cfg))
+    agent = make_dcac_agent(
+        eval_env,
+        retiming=cfg.dcac.retiming,
+        actor_weight=float(cfg.dcac.actor_weight),
+        reward_scale=float(cfg.dcac.reward_scale),
+        age_one_hot=bool(cfg.dcac.age_one_hot),
+        **sac_kwargs(cfg),
+    )
+
+    # 3. Train: collect, store valid frames, sample windows, update, evaluate, checkpoint.
+    return train(
+        cfg, run_config, agent, train_env, eval_env,
+        valid_key=(cfg.dcac.retiming, "valid"),
+        title=f"DC/AC ({cfg.dcac.retiming}), {cfg.env.name}, {cfg.delay.kind} delays, o_max={cfg.delay.o_max}",
+    )
+
+
+if __name__ == "__main__":
+    main()
