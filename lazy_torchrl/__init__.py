@@ -3,6 +3,9 @@
 Delay models (:mod:`lazy_torchrl.delays`) draw a delay for every generated state;
 :class:`RandomDelay` turns states into delayed packets; the re-timers :class:`LazyRetiming`,
 :class:`OrderedRetiming` and :class:`UnorderedRetiming` decide which arrived state an agent uses.
+Losses (:mod:`lazy_torchrl.objectives`): :class:`BPQLLoss` and :class:`DCACLoss`; delayed-SAC's
+:class:`ForwardModel` (:mod:`lazy_torchrl.modules`); the recipes' factories and training loop are
+in :mod:`lazy_torchrl.training`.
 """
 from .delays import (
     CategoricalDelay,
@@ -13,6 +16,8 @@ from .delays import (
     TruncatedGeometricDelay,
     UniformDelay,
 )
+from .modules import ForwardModel, ModelRolloutPolicy
+from .objectives import BPQLLoss, BPQLUpdater, DCACLoss, DCACUpdater
 from .transforms import LazyRetiming, OrderedRetiming, RandomDelay, Retiming, UnorderedRetiming
 
 __version__ = "0.1.0"
@@ -30,4 +35,10 @@ __all__ = [
     "LazyRetiming",
     "OrderedRetiming",
     "UnorderedRetiming",
+    "BPQLLoss",
+    "BPQLUpdater",
+    "DCACLoss",
+    "DCACUpdater",
+    "ForwardModel",
+    "ModelRolloutPolicy",
 ]

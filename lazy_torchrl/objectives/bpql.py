@@ -22,17 +22,17 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import (
     dispatch,
-    InteractionType,
     NormalParamExtractor,
     ProbabilisticTensorDictSequential,
     TensorDictModule,
 )
 from tensordict.utils import NestedKey, unravel_key
 from torch import nn
-from torchrl.data import Bounded, TensorSpec
-from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
+from torchrl.data import TensorSpec
+from torchrl.modules import MLP, ProbabilisticActor
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
+from ._modules import action_bounds, hidden_sizes, tanh_normal_actor
 from ._fast import actor_loc_scale, build_fast_plan, critic_pass, stacked_mlp, tanh_normal, Workspace
 
 __all__ = ["BPQLLoss", "BPQLUpdater", "make_bpql_optimizer", "make_bpql_modules"]
@@ -615,32 +615,15 @@ def make_bpql_modules(
     for name, value in (("obs_dim", obs_dim), ("aug_dim", aug_dim)):
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    if isinstance(action_spec, int) and not isinstance(action_spec, bool):
-        if action_spec < 1:
-            raise ValueError(f"action_spec must be a positive integer or a Bounded spec, got {action_spec!r}")
-        action_spec = Bounded(-torch.ones(action_spec), torch.ones(action_spec), (action_spec,), device=device)
-    elif not isinstance(action_spec, Bounded) or len(action_spec.shape) != 1:
-        raise ValueError(f"action_spec must be a positive integer or a 1-D Bounded spec, got {action_spec!r}")
-    hidden = list(hidden) if isinstance(hidden, Sequence) else hidden
-    if not isinstance(hidden, list) or not hidden or not all(
-        isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in hidden
-    ):
-        raise ValueError(f"hidden must be a non-empty sequence of positive integers, got {hidden!r}")
+    action_spec = action_bounds(action_spec, device)
+    hidden = hidden_sizes(hidden)
     action_dim = action_spec.shape[-1]
     def mlp(in_features, out_features):
         return MLP(in_features=in_features, out_features=out_features, num_cells=hidden,
                    activation_class=activation, device=device)
 
     actor_net = nn.Sequential(mlp(aug_dim, 2 * action_dim), NormalParamExtractor())
-    actor = ProbabilisticActor(
-        TensorDictModule(actor_net, in_keys=[augmented_key], out_keys=["loc", "scale"]),
-        in_keys=["loc", "scale"],
-        out_keys=[action_key],
-        spec=action_spec,
-        distribution_class=TanhNormal,
-        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high, "tanh_loc": False},
-        default_interaction_type=InteractionType.RANDOM,
-    )
+    actor = tanh_normal_actor(actor_net, augmented_key, action_key, action_spec)
     qvalue = TensorDictModule(
         mlp(obs_dim + action_dim, 1),
         in_keys=[observation_key, action_key],

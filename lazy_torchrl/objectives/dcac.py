@@ -107,15 +107,17 @@ from numbers import Real
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
-from tensordict.nn import InteractionType, NormalParamExtractor, ProbabilisticTensorDictSequential, TensorDictModule
+from tensordict.nn import NormalParamExtractor, ProbabilisticTensorDictSequential, TensorDictModule
 from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 from torchrl.data import Bounded, TensorSpec
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
+from torchrl.modules import MLP, ProbabilisticActor
 from torchrl.modules.distributions.utils import rsample_and_log_prob
 from torchrl.objectives import LossModule, SoftUpdate
 from torchrl.objectives.utils import _vmap_func
+
+from ._modules import action_bounds, hidden_sizes, tanh_normal_actor
 
 __all__ = [
     "AgeOneHot",
@@ -183,20 +185,22 @@ def multistep_length(
     influenced = age < j
     length = torch.where(influenced.any(-1), influenced.int().argmax(-1), K)
     if terminated is not None:
-        if not torch.is_tensor(terminated) or terminated.dtype != torch.bool:
-            raise TypeError(f"terminated must be a bool tensor, got {terminated!r}")
-        term = _squeeze_last(terminated, "terminated", 2)
-        if term.shape != age.shape:
-            raise ValueError(f"terminated has shape {tuple(term.shape)}, next_age {tuple(age.shape)}")
+        term = _window_flags(terminated, "terminated", age)
         length = torch.minimum(length, torch.where(term.any(-1), term.int().argmax(-1) + 1, K))
     if mask is not None:
-        if not torch.is_tensor(mask) or mask.dtype != torch.bool:
-            raise TypeError(f"mask must be a bool tensor, got {mask!r}")
-        inside = _squeeze_last(mask, "mask", 2)
-        if inside.shape != age.shape:
-            raise ValueError(f"mask has shape {tuple(inside.shape)}, next_age {tuple(age.shape)}")
+        inside = _window_flags(mask, "mask", age)
         length = torch.minimum(length, inside.long().cumprod(-1).sum(-1))
     return length.long()
+
+
+def _window_flags(flags, name: str, age: torch.Tensor) -> torch.Tensor:
+    """``flags`` (bool ``[B, K]`` or ``[B, K, 1]``) as ``[B, K]``, checked against ``age``'s shape."""
+    if not torch.is_tensor(flags) or flags.dtype != torch.bool:
+        raise TypeError(f"{name} must be a bool tensor, got {flags!r}")
+    out = _squeeze_last(flags, name, 2)
+    if out.shape != age.shape:
+        raise ValueError(f"{name} has shape {tuple(out.shape)}, next_age {tuple(age.shape)}")
+    return out
 
 
 def resample_trajectory(
@@ -354,21 +358,14 @@ def make_dcac_modules(
     """
     if not _is_count(num_slots, 1):
         raise ValueError(f"num_slots must be an integer >= 1, got {num_slots!r}")
-    if isinstance(action_spec, int) and not isinstance(action_spec, bool):
-        if action_spec < 1:
-            raise ValueError(f"action_spec must be a positive integer or a Bounded spec, got {action_spec!r}")
-        action_spec = Bounded(-torch.ones(action_spec), torch.ones(action_spec), (action_spec,), device=device)
-    elif not isinstance(action_spec, Bounded) or len(action_spec.shape) != 1:
-        raise ValueError(f"action_spec must be a positive integer or a 1-D Bounded spec, got {action_spec!r}")
+    action_spec = action_bounds(action_spec, device)
     action_dim = action_spec.shape[-1]
     if not _is_count(aug_dim, num_slots * action_dim + 2):
         raise ValueError(
             f"aug_dim must be an integer >= num_slots * |A| + 2 = {num_slots * action_dim + 2} "
             f"(a state, the action slots, the age), got {aug_dim!r}"
         )
-    hidden = list(hidden) if isinstance(hidden, Sequence) and not isinstance(hidden, str) else hidden
-    if not isinstance(hidden, list) or not hidden or not all(_is_count(h, 1) for h in hidden):
-        raise ValueError(f"hidden must be a non-empty sequence of positive integers, got {hidden!r}")
+    hidden = hidden_sizes(hidden)
     if not isinstance(age_one_hot, bool):
         raise TypeError(f"age_one_hot must be a bool, got {age_one_hot!r}")
     in_dim = aug_dim - 1 + (num_slots + 1) if age_one_hot else aug_dim
@@ -379,15 +376,7 @@ def make_dcac_modules(
                           activation_class=activation, device=device))
         return nn.Sequential(*layers, *tail)
 
-    actor = ProbabilisticActor(
-        TensorDictModule(net(2 * action_dim, NormalParamExtractor()), in_keys=[augmented_key], out_keys=["loc", "scale"]),
-        in_keys=["loc", "scale"],
-        out_keys=[action_key],
-        spec=action_spec,
-        distribution_class=TanhNormal,
-        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high, "tanh_loc": False},
-        default_interaction_type=InteractionType.RANDOM,
-    )
+    actor = tanh_normal_actor(net(2 * action_dim, NormalParamExtractor()), augmented_key, action_key, action_spec)
     value = TensorDictModule(net(1), in_keys=[augmented_key], out_keys=[value_key])
     return actor, value
 

@@ -70,17 +70,10 @@ def make_delayed_sac_agent(
     env: EnvBase,
     *,
     retiming: str = "ordered",
-    hidden: Sequence[int] = (256, 256),
     model_hidden: Sequence[int] = (256, 256),
     model_lr: float = 3e-4,
     model_normalize: bool = True,
-    alpha_init: float = 1.0,
-    fixed_alpha: bool = False,
-    target_entropy="auto",
-    gamma: float = 0.99,
-    lr: float = 3e-4,
-    target_eps: float = 0.995,
-    compile: bool = False,
+    **sac_kwargs,
 ) -> DelayedSACAgent:
     """SAC on true states, a forward model, and a policy acting on the model's predictions.
 
@@ -91,12 +84,12 @@ def make_delayed_sac_agent(
     Keyword Args:
         retiming (str): ``"ordered"`` (default), ``"unordered"`` or ``"lazy"``: the stream the
             policy reads.
-        hidden (sequence of int): actor and critic hidden sizes (paper: 256-256).
         model_hidden (sequence of int): the forward model's hidden sizes.
         model_lr (float): Adam learning rate of the model.
         model_normalize (bool): standardize the model's inputs and targets (see :class:`ForwardModel`).
-        alpha_init, fixed_alpha, target_entropy, gamma, lr, target_eps, compile: SAC's, as in
-            :func:`~lazy_torchrl.training.make_sac_agent` (so ``**sac_kwargs(cfg)`` fits).
+        sac_kwargs: SAC's settings (``hidden``, ``alpha_init``, ``fixed_alpha``, ``target_entropy``,
+            ``gamma``, ``lr``, ``target_eps``, ``compile``), passed to
+            :func:`~lazy_torchrl.training.make_sac_agent` (a recipe passes ``**sac_kwargs(cfg)``).
 
     Examples:
         >>> from lazy_torchrl.training import make_env, make_delayed_sac_agent
@@ -118,19 +111,7 @@ def make_delayed_sac_agent(
         raise ValueError(f"retiming={retiming!r}: the env has no {aug_key!r} (is it wrapped in that re-timer?).")
     if "observation" not in specs.keys():
         raise ValueError("env: it has no 'observation' (the true state SAC and the model train on).")
-    sac = make_sac_agent(
-        env,
-        actor_key="observation",
-        critic_key="observation",
-        hidden=hidden,
-        alpha_init=alpha_init,
-        fixed_alpha=fixed_alpha,
-        target_entropy=target_entropy,
-        gamma=gamma,
-        lr=lr,
-        target_eps=target_eps,
-        compile=compile,
-    )
+    sac = make_sac_agent(env, actor_key="observation", critic_key="observation", **sac_kwargs)
     state_dim, action_dim = specs["observation"].shape[-1], env.action_spec.shape[-1]
     model = ForwardModel(state_dim, action_dim, hidden=model_hidden, normalize=model_normalize)
     policy = ModelRolloutPolicy.from_stream(model, sac.policy, retiming, specs[aug_key].shape[-1])

@@ -23,6 +23,7 @@ RECIPES = {
     "sac_normal": ("sac.py", ["variant=normal"], False),
     "sac_lazy_augmented": ("sac.py", ["variant=lazy_augmented"], False),
     "delayed_sac": ("delayed_sac.py", ["retiming=ordered"], False),
+    "dcac": ("dcac.py", [], False),
 }
 
 TINY = [

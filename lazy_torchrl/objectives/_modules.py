@@ -1,0 +1,49 @@
+"""Network pieces shared by the loss factories (``make_bpql_modules``, ``make_dcac_modules``):
+argument checks for the action spec and hidden sizes, and the TanhNormal actor TorchRL's SAC
+recipe builds."""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from tensordict.nn import InteractionType, TensorDictModule
+from torch import nn
+from torchrl.data import Bounded, TensorSpec
+from torchrl.modules import ProbabilisticActor, TanhNormal
+
+__all__ = ["action_bounds", "hidden_sizes", "tanh_normal_actor"]
+
+
+def action_bounds(action_spec: TensorSpec | int, device=None) -> Bounded:
+    """A 1-D ``Bounded`` action spec: ``action_spec`` itself, or ``[-1, 1]^n`` for an int ``n``."""
+    if isinstance(action_spec, int) and not isinstance(action_spec, bool):
+        if action_spec < 1:
+            raise ValueError(f"action_spec must be a positive integer or a Bounded spec, got {action_spec!r}")
+        return Bounded(-torch.ones(action_spec), torch.ones(action_spec), (action_spec,), device=device)
+    if not isinstance(action_spec, Bounded) or len(action_spec.shape) != 1:
+        raise ValueError(f"action_spec must be a positive integer or a 1-D Bounded spec, got {action_spec!r}")
+    return action_spec
+
+
+def hidden_sizes(hidden: Sequence[int]) -> list[int]:
+    """``hidden`` as a list, checked to be a non-empty sequence of positive ints."""
+    sizes = list(hidden) if isinstance(hidden, Sequence) and not isinstance(hidden, str) else hidden
+    if not isinstance(sizes, list) or not sizes or not all(
+        isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in sizes
+    ):
+        raise ValueError(f"hidden must be a non-empty sequence of positive integers, got {hidden!r}")
+    return sizes
+
+
+def tanh_normal_actor(net: nn.Module, in_key, action_key, action_spec: Bounded) -> ProbabilisticActor:
+    """``net`` (ending in ``NormalParamExtractor``) on ``in_key`` as a TanhNormal ``ProbabilisticActor``
+    on the spec's bounds, random by default (deterministic: ``tanh(loc)``)."""
+    return ProbabilisticActor(
+        TensorDictModule(net, in_keys=[in_key], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        out_keys=[action_key],
+        spec=action_spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high, "tanh_loc": False},
+        default_interaction_type=InteractionType.RANDOM,
+    )
