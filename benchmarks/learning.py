@@ -135,7 +135,10 @@ def mean_std(values):
 
 
 def normalized(r, r_random, r_free):
-    return (r - r_random) / (r_free - r_random) if r_free is not None and r_free != r_random else float("nan")
+    """The delay-free normalised score, rounded to 2 decimals (no negative zero)."""
+    if r_free is None or r_free == r_random:
+        return float("nan")
+    return round((r - r_random) / (r_free - r_random), 2) + 0.0
 
 
 def write_curves(args, env: str, o_max: int) -> Path:
