@@ -242,6 +242,14 @@ def stacked_mlp(x: torch.Tensor, params: list, workspace: Workspace | None = Non
     return _forward(h, params, _buffers(workspace, "target", h))[0]
 
 
+def _saved_layers(ctx):
+    """What a pass's forward saved: every layer's input, every weight, the split row ``n``, and an
+    empty list of parameter gradients (weight, bias per layer)."""
+    saved = ctx.saved_tensors
+    n_layers = len(saved) // 2
+    return saved[:n_layers], saved[n_layers:], ctx.n, [None] * (2 * n_layers)
+
+
 class _CriticPass(torch.autograd.Function):
     """``stacked_mlp(cat([x_data, x_pi]), params)`` with a split backward (see the module docstring)."""
 
@@ -256,11 +264,8 @@ class _CriticPass(torch.autograd.Function):
     @staticmethod
     @once_differentiable
     def backward(ctx, grad):
-        saved = ctx.saved_tensors
-        n_layers = len(saved) // 2
-        inputs, weights = saved[:n_layers], saved[n_layers:]
-        n = ctx.n
-        grads = [None] * (2 * n_layers)
+        inputs, weights, n, grads = _saved_layers(ctx)
+        n_layers = len(inputs)
         grad_x_pi = None
         buffer = _buffers(ctx.workspace, "critic_grad", grad)
         for i in reversed(range(n_layers)):
@@ -303,11 +308,8 @@ class _ActorPass(torch.autograd.Function):
     @staticmethod
     @once_differentiable
     def backward(ctx, grad):
-        saved = ctx.saved_tensors
-        n_layers = len(saved) // 2
-        inputs, weights = saved[:n_layers], saved[n_layers:]
-        n = ctx.n
-        grads = [None] * (2 * n_layers)
+        inputs, weights, n, grads = _saved_layers(ctx)
+        n_layers = len(inputs)
         grad = grad[n:]
         buffer = _buffers(ctx.workspace, "actor_grad", grad)
         for i in reversed(range(n_layers)):

@@ -1,8 +1,9 @@
-"""Network pieces shared by the loss factories (``make_bpql_modules``, ``make_dcac_modules``):
-argument checks for the action spec and hidden sizes, and the TanhNormal actor TorchRL's SAC
-recipe builds."""
+"""Pieces shared by the losses and their factories (``bpql``, ``dcac``): argument checks (real
+numbers, counts, the action spec, hidden sizes) and the TanhNormal actor TorchRL's SAC recipe
+builds."""
 from __future__ import annotations
 
+from numbers import Real
 from typing import Sequence
 
 import torch
@@ -11,7 +12,17 @@ from torch import nn
 from torchrl.data import Bounded, TensorSpec
 from torchrl.modules import ProbabilisticActor, TanhNormal
 
-__all__ = ["action_bounds", "hidden_sizes", "tanh_normal_actor"]
+__all__ = ["action_bounds", "hidden_sizes", "is_count", "is_real", "tanh_normal_actor"]
+
+
+def is_real(value) -> bool:
+    """A real number, not a bool."""
+    return isinstance(value, Real) and not isinstance(value, bool)
+
+
+def is_count(value, minimum: int) -> bool:
+    """An int (not a bool) of at least ``minimum``."""
+    return isinstance(value, int) and not isinstance(value, bool) and value >= minimum
 
 
 def action_bounds(action_spec: TensorSpec | int, device=None) -> Bounded:
@@ -28,9 +39,7 @@ def action_bounds(action_spec: TensorSpec | int, device=None) -> Bounded:
 def hidden_sizes(hidden: Sequence[int]) -> list[int]:
     """``hidden`` as a list, checked to be a non-empty sequence of positive ints."""
     sizes = list(hidden) if isinstance(hidden, Sequence) and not isinstance(hidden, str) else hidden
-    if not isinstance(sizes, list) or not sizes or not all(
-        isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in sizes
-    ):
+    if not isinstance(sizes, list) or not sizes or not all(is_count(h, 1) for h in sizes):
         raise ValueError(f"hidden must be a non-empty sequence of positive integers, got {hidden!r}")
     return sizes
 

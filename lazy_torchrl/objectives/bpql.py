@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from numbers import Real
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -32,7 +31,8 @@ from torchrl.data import TensorSpec
 from torchrl.modules import MLP, ProbabilisticActor
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
-from ._modules import action_bounds, hidden_sizes, tanh_normal_actor
+from ._modules import action_bounds, hidden_sizes, is_count, tanh_normal_actor
+from ._modules import is_real as _is_real
 from ._fast import actor_loc_scale, build_fast_plan, critic_pass, stacked_mlp, tanh_normal, Workspace
 
 __all__ = ["BPQLLoss", "BPQLUpdater", "make_bpql_optimizer", "make_bpql_modules"]
@@ -43,10 +43,6 @@ _LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
 def _as_tuple(key: NestedKey) -> tuple:
     key = unravel_key(key)
     return (key,) if isinstance(key, str) else key
-
-
-def _is_real(value) -> bool:
-    return isinstance(value, Real) and not isinstance(value, bool)
 
 
 class BPQLLoss(SACLoss):
@@ -613,7 +609,7 @@ def make_bpql_modules(
         ([('lazy', 'augmented')], ['observation', 'action'])
     """
     for name, value in (("obs_dim", obs_dim), ("aug_dim", aug_dim)):
-        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        if not is_count(value, 1):
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
     action_spec = action_bounds(action_spec, device)
     hidden = hidden_sizes(hidden)

@@ -103,7 +103,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from numbers import Real
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
@@ -118,6 +117,7 @@ from torchrl.objectives import LossModule, SoftUpdate
 from torchrl.objectives.utils import _vmap_func
 
 from ._modules import action_bounds, hidden_sizes, tanh_normal_actor
+from ._modules import is_count as _is_count, is_real as _is_real
 
 __all__ = [
     "AgeOneHot",
@@ -127,14 +127,6 @@ __all__ = [
     "multistep_length",
     "resample_trajectory",
 ]
-
-
-def _is_real(value) -> bool:
-    return isinstance(value, Real) and not isinstance(value, bool)
-
-
-def _is_count(value, minimum: int) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= minimum
 
 
 def _squeeze_last(t: torch.Tensor, name: str, ndim: int) -> torch.Tensor:

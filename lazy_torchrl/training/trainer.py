@@ -74,14 +74,12 @@ class TrainerConfig:
     seed: int = 0
 
     def __post_init__(self):
-        for name in ("total_frames", "frames_per_batch", "batch_size", "buffer_size", "eval_every", "eval_episodes", "eval_max_steps"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {name}={value!r}.")
-        for name in ("init_random_frames", "update_after", "checkpoint_every"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"{name} must be a non-negative int, got {name}={value!r}.")
+        positive = ("total_frames", "frames_per_batch", "batch_size", "buffer_size", "eval_every", "eval_episodes", "eval_max_steps")
+        for name in positive + ("init_random_frames", "update_after", "checkpoint_every"):
+            value, minimum = getattr(self, name), 1 if name in positive else 0
+            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+                kind = "a positive" if minimum else "a non-negative"
+                raise ValueError(f"{name} must be {kind} int, got {name}={value!r}.")
         if not (isinstance(self.utd_ratio, (int, float)) and self.utd_ratio > 0):
             raise ValueError(f"utd_ratio must be > 0, got utd_ratio={self.utd_ratio!r}.")
         for name in ("total_frames", "eval_every", "init_random_frames"):
