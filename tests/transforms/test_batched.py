@@ -81,26 +81,26 @@ def _factories(kinds=None, trace=TRACE):
 
 
 # -- fixtures ---------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def bare_parallel():
-    """ParallelEnv(2) of StepCountingEnv(5) and StepCountingEnv(8), no transforms (wrap it outside)."""
-    env = ParallelEnv(2, _factories())
+def _parallel(kinds=None):
+    """A ``ParallelEnv(2)`` of the two counting envs, closed when the fixture ends."""
+    env = ParallelEnv(2, _factories(kinds))
     try:
         yield env
     finally:
         if not env.is_closed:
             env.close()
+
+
+@pytest.fixture(scope="module")
+def bare_parallel():
+    """ParallelEnv(2) of StepCountingEnv(5) and StepCountingEnv(8), no transforms (wrap it outside)."""
+    yield from _parallel()
 
 
 @pytest.fixture(scope="module")
 def inside_parallel():
     """ParallelEnv(2) whose workers hold RandomDelay(TraceDelay) + all three re-timers."""
-    env = ParallelEnv(2, _factories(ALL))
-    try:
-        yield env
-    finally:
-        if not env.is_closed:
-            env.close()
+    yield from _parallel(ALL)
 
 
 @pytest.fixture(scope="module")
