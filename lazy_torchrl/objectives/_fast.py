@@ -31,11 +31,15 @@ from torch.autograd.function import once_differentiable
 from torchrl.modules import MLP, TanhNormal
 from torchrl.modules.distributions.utils import safetanh_noeps
 
-__all__ = ["FastPlan", "Workspace", "build_fast_plan", "actor_loc_scale", "tanh_normal", "stacked_mlp", "critic_pass"]
+__all__ = [
+    "FastPlan", "Workspace", "build_fast_plan", "actor_loc_scale", "tanh_normal", "stacked_mlp", "critic_pass",
+    "relu_mlp_backward", "tanh_normal_draw",
+]
 
 _LOG2 = math.log(2.0)
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 # TanhNormal options the fast path reproduces; any other keyword keeps the generic path.
+_ADD_RELU = getattr(getattr(torch.ops.aten, "_add_relu_", None), "Tensor", None)  # a private aten kernel
 _TANH_NORMAL_KWARGS = {"low", "high", "tanh_loc", "safe_tanh", "event_dims", "upscale"}
 
 
@@ -201,7 +205,8 @@ class Workspace:
 
 
 def _forward(h, params, buffer):
-    """Stacked ReLU MLP layers (weights ``[N, out, in]``) on ``h`` ``[N, rows, in]``.
+    """ReLU MLP layers on ``h``: plain (weights ``[out, in]``, ``h`` ``[rows, in]``, :func:`torch.addmm`)
+    or stacked (weights ``[N, out, in]``, ``h`` ``[N, rows, in]``, :func:`torch.baddbmm`).
 
     ``buffer(i, shape)`` gives hidden layer ``i``'s output tensor; returns the output and the
     input of every layer (for the backward pass).
@@ -211,12 +216,25 @@ def _forward(h, params, buffer):
     for i in range(last + 1):
         inputs.append(h)
         weight, bias = params[2 * i], params[2 * i + 1]
-        shape = (h.shape[0], h.shape[1], weight.shape[1])
-        out = buffer(i, shape) if i < last else h.new_empty(shape)
-        h = torch.baddbmm(bias.unsqueeze(1), h, weight.transpose(1, 2), out=out)
-        if i < last:
-            h.relu_()
+        shape = (*h.shape[:-1], weight.shape[-2])
+        stacked = h.dim() == 3
+        if stacked:
+            bias = bias.unsqueeze(1)
+        if i == last:
+            h = torch.baddbmm(bias, h, weight.transpose(1, 2)) if stacked else torch.addmm(bias, h, weight.t())
+        else:  # the product into the buffer, then bias and ReLU in one pass (not a bias copy first)
+            out = buffer(i, shape)
+            h = torch.bmm(h, weight.transpose(1, 2), out=out) if stacked else torch.mm(h, weight.t(), out=out)
+            _add_relu_(h, bias)
     return h, inputs
+
+
+def _add_relu_(h, bias):
+    """``h = relu(h + bias)`` in place, in one pass where torch has the fused kernel."""
+    if _ADD_RELU is None:
+        h.add_(bias).relu_()
+    else:
+        _ADD_RELU(h, bias)
 
 
 def _buffers(workspace, name, like, owner=None):
@@ -232,6 +250,29 @@ def _hidden_grad(grad, weight, hidden, out):
     else:
         torch.matmul(grad, weight, out=out)
     return torch.ops.aten.threshold_backward.grad_input(out, hidden, 0, grad_input=out)
+
+
+def relu_mlp_backward(grad, inputs, weights, weight_rows: slice, buffer, grads: list):
+    """Back-propagate ``grad``, the gradient at a ReLU MLP's output, through its layers.
+
+    ``inputs[i]`` is layer ``i``'s input (rows on dim ``-2``, like ``grad``; stacked ``[N, rows, in]``
+    or plain ``[rows, in]``), ``weights[i]`` its weight. The weight and bias gradients use the rows
+    ``weight_rows`` only and go into ``grads`` (``[w0, b0, w1, b1, ...]``): an entry that is a
+    tensor is written into, ``None`` is replaced by a new tensor. ``buffer(i, shape)`` gives the
+    tensor for the gradient at layer ``i``'s input. Returns the gradient at the first layer's
+    output, for every row (the caller multiplies it by ``weights[0]`` for the input's gradient).
+    """
+    for i in reversed(range(len(inputs))):
+        g = grad[..., weight_rows, :]
+        for k, fn, args in ((2 * i, torch.matmul, (g.transpose(-1, -2), inputs[i][..., weight_rows, :])),
+                            (2 * i + 1, torch.sum, (g, -2))):
+            if grads[k] is None:
+                grads[k] = fn(*args)
+            else:
+                fn(*args, out=grads[k])
+        if i > 0:
+            grad = _hidden_grad(grad, weights[i], inputs[i], buffer(i, inputs[i].shape))
+    return grad
 
 
 def stacked_mlp(x: torch.Tensor, params: list, workspace: Workspace | None = None) -> torch.Tensor:
@@ -265,17 +306,8 @@ class _CriticPass(torch.autograd.Function):
     @once_differentiable
     def backward(ctx, grad):
         inputs, weights, n, grads = _saved_layers(ctx)
-        n_layers = len(inputs)
-        grad_x_pi = None
-        buffer = _buffers(ctx.workspace, "critic_grad", grad)
-        for i in reversed(range(n_layers)):
-            g_data = grad[:, :n]
-            grads[2 * i] = torch.bmm(g_data.transpose(1, 2), inputs[i][:, :n])
-            grads[2 * i + 1] = g_data.sum(1)
-            if i > 0:
-                grad = _hidden_grad(grad, weights[i], inputs[i], buffer(i, inputs[i].shape))
-            elif ctx.needs_input_grad[2]:
-                grad_x_pi = torch.bmm(grad[:, n:], weights[0]).sum(0)
+        grad = relu_mlp_backward(grad, inputs, weights, slice(0, n), _buffers(ctx.workspace, "critic_grad", grad), grads)
+        grad_x_pi = torch.bmm(grad[:, n:], weights[0]).sum(0) if ctx.needs_input_grad[2] else None
         return None, None, grad_x_pi, *grads
 
 
@@ -291,16 +323,7 @@ class _ActorPass(torch.autograd.Function):
     @staticmethod
     def forward(ctx, workspace, x_next, x, *params):
         h = torch.cat([x_next, x])
-        buffer = _buffers(workspace, "actor", h, ctx)
-        inputs = []
-        last = len(params) // 2 - 1
-        for i in range(last + 1):
-            inputs.append(h)
-            weight = params[2 * i]
-            out = buffer(i, (h.shape[0], weight.shape[0])) if i < last else None
-            h = torch.addmm(params[2 * i + 1], h, weight.t(), out=out)
-            if i < last:
-                h.relu_()
+        h, inputs = _forward(h, params, _buffers(workspace, "actor", h, ctx))
         ctx.n, ctx.workspace = x_next.shape[0], workspace
         ctx.save_for_backward(*inputs, *params[0::2])
         return h
@@ -309,15 +332,9 @@ class _ActorPass(torch.autograd.Function):
     @once_differentiable
     def backward(ctx, grad):
         inputs, weights, n, grads = _saved_layers(ctx)
-        n_layers = len(inputs)
         grad = grad[n:]
         buffer = _buffers(ctx.workspace, "actor_grad", grad)
-        for i in reversed(range(n_layers)):
-            hidden = inputs[i][n:]
-            grads[2 * i] = torch.mm(grad.t(), hidden)
-            grads[2 * i + 1] = grad.sum(0)
-            if i > 0:
-                grad = _hidden_grad(grad, weights[i], hidden, buffer(i, hidden.shape))
+        relu_mlp_backward(grad, [h[n:] for h in inputs], weights, slice(None), buffer, grads)
         return None, None, None, *grads
 
 
@@ -328,6 +345,27 @@ def actor_loc_scale(plan: FastPlan, params: list, x_next, x, workspace: Workspac
     return plan.actor_extractor(_ActorPass.apply(workspace, x_next, x, *params))
 
 
+def tanh_normal_draw(plan: FastPlan, loc, scale, n_next: int):
+    """``eps, u, tanh(u), log π``: the noise, the Normal draw ``loc + eps·scale``, its squashed value
+    in ``[-1, 1]`` (before the action bounds) and the log-probability (see :func:`tanh_normal`)."""
+    eps = torch.empty_like(loc)
+    eps[:n_next].normal_()
+    eps[n_next:].normal_()
+    u = torch.addcmul(loc, eps, scale)
+    if not plan.safe_tanh:
+        squashed = u.tanh()
+    elif torch.is_grad_enabled():
+        squashed = safetanh_noeps(u)
+    else:  # safetanh_noeps's numbers without its autograd.Function
+        lim = 1.0 - torch.finfo(u.dtype).resolution
+        squashed = u.tanh().clamp_(-lim, lim)
+    # log N(u; loc, scale) - log|d tanh(u)/du|, summed over the action, with (u - loc) / scale = eps
+    # and TanhTransform's 2 (log 2 - u - softplus(-2u)).
+    log_prob = torch.addcmul(2.0 * (u + nn.functional.softplus(-2.0 * u)) - scale.log(), eps, eps, value=-0.5)
+    log_prob = log_prob.sum(-1) - (loc.shape[-1] * (_HALF_LOG_2PI + 2.0 * _LOG2) + plan.log_half_range_sum)
+    return eps, u, squashed, log_prob
+
+
 def tanh_normal(plan: FastPlan, loc, scale, n_next: int):
     """Reparametrised TanhNormal actions and log-probabilities, as ``TanhNormal.rsample_and_log_prob``.
 
@@ -335,15 +373,7 @@ def tanh_normal(plan: FastPlan, loc, scale, n_next: int):
     ``Normal.rsample`` draws it (``empty(...).normal_()``), so the same RNG state gives the same
     actions as SACLoss (which samples the target action first).
     """
-    eps = torch.empty_like(loc)
-    eps[:n_next].normal_()
-    eps[n_next:].normal_()
-    u = torch.addcmul(loc, eps, scale)
-    squashed = safetanh_noeps(u) if plan.safe_tanh else u.tanh()
-    # log N(u; loc, scale) - log|d tanh(u)/du|, summed over the action, with (u - loc) / scale = eps
-    # and TanhTransform's 2 (log 2 - u - softplus(-2u)).
-    log_prob = torch.addcmul(2.0 * (u + nn.functional.softplus(-2.0 * u)) - scale.log(), eps, eps, value=-0.5)
-    log_prob = log_prob.sum(-1) - (loc.shape[-1] * (_HALF_LOG_2PI + 2.0 * _LOG2) + plan.log_half_range_sum)
+    _, _, squashed, log_prob = tanh_normal_draw(plan, loc, scale, n_next)
     if plan.center is None:
         return squashed, log_prob
-    return torch.addcmul(plan.center.to(u.device), plan.half_range.to(u.device), squashed), log_prob
+    return torch.addcmul(plan.center.to(loc.device), plan.half_range.to(loc.device), squashed), log_prob

@@ -34,6 +34,7 @@ from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 from ._modules import action_bounds, hidden_sizes, is_count, tanh_normal_actor
 from ._modules import is_real as _is_real
 from ._fast import actor_loc_scale, build_fast_plan, critic_pass, stacked_mlp, tanh_normal, Workspace
+from ._fused import FusedGradients, fused_unsupported
 
 __all__ = ["BPQLLoss", "BPQLUpdater", "make_bpql_optimizer", "make_bpql_modules"]
 
@@ -389,31 +390,46 @@ class BPQLLoss(SACLoss):
         i, j = plan.loc_index, plan.scale_index
         return torch.cat([out_next[i], out[i]]), torch.cat([out_next[j], out[j]])
 
-    def _fast_forward(self, tensordict: TensorDictBase, terminated: torch.Tensor):
-        plan, tk, workspace = self._plan, self.tensor_keys, self._workspace
-        online, target, actor_params = self._fast_tensors()
-        batch_size, data = tensordict.batch_size, tensordict
-        if len(batch_size) != 1:
+    def _fast_batch(self, tensordict: TensorDictBase, terminated: torch.Tensor):
+        """What both fast computations read: the batch with one batch dimension, its terminated
+        flags, and ``critic_input(prefix, action)``, the critic's in-keys concatenated with
+        ``action`` in the action's place."""
+        data = tensordict
+        if tensordict.ndim != 1:
             data = tensordict.reshape(-1)
-            terminated = terminated.reshape(-1, *terminated.shape[len(batch_size):])
+            terminated = terminated.reshape(-1, *terminated.shape[tensordict.ndim:])
 
         def critic_input(prefix, action):
             parts = [data.get(prefix + k) for k in self._critic_keys]
             parts[self._action_pos] = action
             return torch.cat(parts, -1)
 
+        return data, terminated, critic_input
+
+    @torch.no_grad()
+    def _fast_target(self, data, terminated, critic_input, next_action, next_log_prob, alpha, target):
+        """``y = r + γ (1 − terminated) (min_i Q̄_i(s', a') − α log π(a'|x'))`` (eq. 9), shape ``[B]``."""
+        next_q = stacked_mlp(critic_input(("next",), next_action), target, self._workspace).min(0)[0]
+        next_value = next_q - alpha * next_log_prob.unsqueeze(-1)
+        reward = data.get(("next", *_as_tuple(self.tensor_keys.reward)))
+        gamma = self.value_estimator.gamma
+        return (reward + gamma * (~terminated).int() * next_value).squeeze(-1)
+
+    def _set_priority(self, tensordict: TensorDictBase, error: torch.Tensor) -> None:
+        """Write ``td_error = max_i |Q_i(s, a) − y|`` (``error``: ``[N, B]``) into ``tensordict``."""
+        tensordict.set(self.tensor_keys.priority, error.detach().abs().amax(0).reshape(tensordict.batch_size))
+
+    def _fast_forward(self, tensordict: TensorDictBase, terminated: torch.Tensor):
+        plan, workspace = self._plan, self._workspace
+        online, target, actor_params = self._fast_tensors()
+        data, terminated, critic_input = self._fast_batch(tensordict, terminated)
         alpha = self._alpha
         # the actor on x' (rows :n, for the target) and x (rows n:), x' sampled first as in SACLoss
         x = data.get(self._actor_keys[0])
         n = x.shape[0]
         loc, scale = self._actor_loc_scale(data.get(("next", *self._actor_keys[0])), x, actor_params)
         actions, log_probs = tanh_normal(plan, loc, scale, n)
-        with torch.no_grad():  # the target y (eq. 9)
-            next_q = stacked_mlp(critic_input(("next",), actions[:n]), target, workspace).min(0)[0]
-            next_value = next_q - alpha * log_probs[:n].unsqueeze(-1)
-            reward = data.get(("next", *_as_tuple(tk.reward)))
-            gamma = self.value_estimator.gamma
-            target_value = (reward + gamma * (~terminated).int() * next_value).squeeze(-1)
+        target_value = self._fast_target(data, terminated, critic_input, actions[:n], log_probs[:n], alpha, target)
         log_prob = log_probs[n:]
         data_action = data.get(self._critic_keys[self._action_pos])
         q = critic_pass(critic_input((), data_action), critic_input((), actions[n:]), online, workspace).squeeze(-1)
@@ -422,10 +438,7 @@ class BPQLLoss(SACLoss):
         loss_actor = (alpha * log_prob - q[:, n:].min(0)[0]).mean()  # min(0): SACLoss's tie rule
         log_prob = log_prob.detach()
         loss_alpha = self._alpha_loss(log_prob).mean()
-        td_error = error.detach().abs().amax(0)
-        if len(batch_size) != 1:
-            td_error = td_error.reshape(batch_size)
-        tensordict.set(tk.priority, td_error)
+        self._set_priority(tensordict, error)
         return loss_actor, loss_qvalue, loss_alpha, -log_prob.mean()
 
 
@@ -494,6 +507,15 @@ class BPQLUpdater:
     :attr:`target_updater`; like any ``SoftUpdate``, building it copies the critics into their
     targets, so build the updater before loading a checkpoint (``loss.load_state_dict``).
 
+    Fused gradients: when the loss is on its fast path with a ReLU ``MLP`` +
+    ``NormalParamExtractor`` actor (as :func:`make_bpql_modules` builds it), the losses and their
+    gradients are computed by hand, without autograd, and written into the parameters' ``.grad``
+    (overwritten, not accumulated): the same numbers as ``forward`` + ``backward()`` from the
+    same noise, in fewer operations. :attr:`uses_fused` says whether it runs
+    (:attr:`fused_reason` why not). Gradient hooks on the parameters are not called on this path,
+    and it reads ``requires_grad`` when the updater is built: build the updater after freezing
+    any parameter, or pass ``fused=False``.
+
     Args:
         loss_module (BPQLLoss): the loss.
         optimizer (torch.optim.Optimizer, optional): defaults to ``make_bpql_optimizer(loss_module, lr=lr)``.
@@ -501,6 +523,9 @@ class BPQLUpdater:
     Keyword Args:
         eps (float, optional): the SoftUpdate decay, in ``[0, 1]``. Defaults to ``0.995``.
         lr (float, optional): learning rate of the default optimizer. Defaults to ``3e-4``.
+        fused (bool or "auto", optional): ``"auto"`` (default) uses the fused gradients when the
+            loss allows them, ``True`` requires them (``ValueError`` with the reason otherwise),
+            ``False`` always back-propagates with autograd.
 
     Examples:
         >>> import torch
@@ -517,6 +542,8 @@ class BPQLUpdater:
         ['alpha', 'entropy', 'loss_actor', 'loss_alpha', 'loss_qvalue']
         >>> loss.log_alpha.item() != 0.0  # alpha_init=1 has moved
         True
+        >>> updater.uses_fused, BPQLUpdater(loss, fused=False).uses_fused
+        (True, False)
     """
 
     def __init__(
@@ -526,9 +553,12 @@ class BPQLUpdater:
         *,
         eps: float = 0.995,
         lr: float = 3e-4,
+        fused: bool | str = "auto",
     ):
         if not isinstance(loss_module, BPQLLoss):
             raise TypeError(f"loss_module must be a BPQLLoss, got {type(loss_module).__name__}")
+        if fused not in ("auto", True, False):
+            raise ValueError(f"fused must be 'auto', True or False, got {fused!r}")
         if not (_is_real(eps) and 0.0 <= eps <= 1.0):
             raise ValueError(f"eps must be a number in [0, 1], got {eps!r}")
         if optimizer is not None and not isinstance(optimizer, torch.optim.Optimizer):
@@ -541,13 +571,24 @@ class BPQLUpdater:
         online, target = loss_module.qvalue_network_params, loss_module.target_qvalue_network_params
         keys = list(online.keys(True, True))
         self._soft_pairs = ([target.get(k) for k in keys], [online.get(k) for k in keys])
+        self.fused_reason = fused_unsupported(loss_module) if fused else "fused=False"
+        if fused is True and self.fused_reason:
+            raise ValueError(f"fused=True but {self.fused_reason}")
+        self._fused = None if self.fused_reason else FusedGradients(loss_module)
+
+    @property
+    def uses_fused(self) -> bool:
+        """Whether :meth:`step` computes the gradients by hand (see :attr:`fused_reason` if not)."""
+        return self._fused is not None
 
     def step(self, batch: TensorDictBase) -> TensorDictBase:
         """One update on ``batch``; returns the (detached) loss tensordict for logging."""
-        losses = self.loss_module(batch)
-        total = losses.get("loss_actor") + losses.get("loss_qvalue") + losses.get("loss_alpha")
         self.optimizer.zero_grad(set_to_none=True)
-        total.backward()
+        if self._fused is not None:
+            losses = self._fused(batch)
+        else:
+            losses = self.loss_module(batch)
+            (losses.get("loss_actor") + losses.get("loss_qvalue") + losses.get("loss_alpha")).backward()
         self.optimizer.step()
         self.update_targets()
         return losses.detach()

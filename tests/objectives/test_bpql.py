@@ -4,17 +4,20 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 import warnings
 
 import pytest
 import torch
 from tensordict import TensorDict
+from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.data import Bounded
 from torchrl.modules import MLP
 from torchrl.objectives import SoftUpdate
 
 from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, make_bpql_modules, make_bpql_optimizer
+from lazy_torchrl.objectives._fused import FusedGradients
 
 S, A, O_MAX, B = 4, 2, 3, 32
 AUG = S + O_MAX * A
@@ -66,12 +69,16 @@ def twin(loss, **kwargs):
     return other
 
 
-def run(loss, td, seed=1):
-    """Losses and the gradients of ONE backward of their sum (the updater's way)."""
+def run(loss, td, seed=1, fused=False):
+    """Losses and the gradients of ONE backward of their sum (the updater's way), or those of the
+    updater's hand-written gradients (``fused``)."""
     torch.manual_seed(seed)
-    out = loss(td)
     loss.zero_grad(set_to_none=True)
-    (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
+    if fused:
+        out = FusedGradients(loss)(td)
+    else:
+        out = loss(td)
+        (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
     grads = {k: None if p.grad is None else p.grad.clone() for k, p in loss.named_parameters()}
     return out.detach(), grads
 
@@ -170,10 +177,10 @@ def test_fast_equals_generic_equals_plain_reference(fixed_alpha, bounded):
     td = make_batch()
     low, high = (BOUNDS.space.low, BOUNDS.space.high) if bounded else (-1.0, 1.0)
     ref, ref_grads, _ = reference(fast, td, low=low, high=high)
-    for loss in (fast, generic):
-        out, grads = run(loss, td.clone())
+    for loss, fused in ((fast, False), (generic, False), (fast, True)):
+        out, grads = run(loss, td.clone(), fused=fused)
         for key, value in ref.items():
-            assert out[key].item() == pytest.approx(value, rel=1e-5, abs=1e-5), (loss.uses_fast_path, key)
+            assert out[key].item() == pytest.approx(value, rel=1e-5, abs=1e-5), (loss.uses_fast_path, fused, key)
         assert out["alpha"].item() == pytest.approx(0.2 if fixed_alpha else 0.7, rel=1e-6)
         q, actor, log_alpha = _loss_grads(loss, grads)
         for got, want in zip(q + actor, list(ref_grads["q"]) + list(ref_grads["actor"])):
@@ -189,13 +196,67 @@ def test_fast_equals_generic_other_critic_counts_and_batch_dims(num_qvalue_nets)
     fast = make_loss(num_qvalue_nets=num_qvalue_nets)
     generic = twin(fast, num_qvalue_nets=num_qvalue_nets)
     td = make_batch(batch=(4, 8))
-    (out_f, g_f), (out_g, g_g) = run(fast, tdf := td.clone()), run(generic, tdg := td.clone())
+    out_g, g_g = run(generic, tdg := td.clone())
+    for fused in (False, True):
+        out_f, g_f = run(fast, tdf := td.clone(), fused=fused)
+        for key in out_f.keys():
+            torch.testing.assert_close(out_f[key], out_g[key], rtol=1e-5, atol=1e-6)
+        for key in g_f:
+            torch.testing.assert_close(g_f[key], g_g[key], rtol=1e-4, atol=1e-6)
+        assert tdf["td_error"].shape == (4, 8)
+        torch.testing.assert_close(tdf["td_error"], tdg["td_error"], rtol=1e-5, atol=1e-6)
+
+
+def test_fused_gradients_with_the_action_first_and_a_custom_scale_mapping():
+    """A critic reading [action, observation] and a biased softplus of other constants: the fused
+    gradients still equal autograd's on the generic path."""
+    torch.manual_seed(0)
+    actor, _ = make_bpql_modules(S, AUG, A, hidden=HIDDEN)
+    actor.module[0].module[1].scale_mapping = NormalParamExtractor("biased_softplus_0.5_0.05").scale_mapping
+    actor.module[0].module[1].scale_lb = 0.06  # active for some rows: their scale gets no gradient
+    critic = TensorDictModule(MLP(in_features=S + A, out_features=1, num_cells=HIDDEN, activation_class=nn.ReLU),
+                              in_keys=["action", "observation"], out_keys=["state_action_value"])
+    fast = BPQLLoss(actor, critic)
+    fast.make_value_estimator(gamma=GAMMA)
+    generic = twin(fast)
+    td = make_batch(3)
+    (out_f, g_f), (out_g, g_g) = run(fast, td.clone(), fused=True), run(generic, td.clone())
     for key in out_f.keys():
         torch.testing.assert_close(out_f[key], out_g[key], rtol=1e-5, atol=1e-6)
     for key in g_f:
         torch.testing.assert_close(g_f[key], g_g[key], rtol=1e-4, atol=1e-6)
-    assert tdf["td_error"].shape == (4, 8)
-    torch.testing.assert_close(tdf["td_error"], tdg["td_error"], rtol=1e-5, atol=1e-6)
+
+
+def test_fused_gradients_overwrite_and_updater_fused_option():
+    loss = make_loss()
+    td = make_batch()
+    _, once = run(loss, td, fused=True)
+    fused = FusedGradients(loss)
+    for _ in range(2):  # .grad is overwritten, not accumulated
+        torch.manual_seed(1)
+        fused(td)
+    for key, p in loss.named_parameters():
+        assert torch.equal(p.grad, once[key]), key
+    assert BPQLUpdater(loss).uses_fused and BPQLUpdater(loss, fused=True).uses_fused
+    off = BPQLUpdater(loss, fused=False)
+    assert not off.uses_fused and off.fused_reason == "fused=False"
+    with pytest.raises(ValueError, match="fused must be 'auto', True or False, got 'yes'"):
+        BPQLUpdater(loss, fused="yes")
+    # outside what the fused gradients compute: auto falls back to autograd, True says why
+    tanh_actor, _ = make_bpql_modules(S, AUG, A, hidden=HIDDEN, activation=nn.Tanh)
+    other = BPQLLoss(tanh_actor, make_bpql_modules(S, AUG, A, hidden=HIDDEN)[1])
+    generic = make_loss(fast=False)
+    frozen = make_loss()
+    frozen.actor_network_params.get(("module", "0", "module", "0", "0", "weight")).requires_grad_(False)
+    for bad, reason in ((other, "the actor is not a ReLU MLP followed by a NormalParamExtractor"),
+                        (generic, r"the loss is not on its fast path \(fast=False\)"),
+                        (frozen, "the actor's trainable parameters are not exactly")):
+        updater = BPQLUpdater(bad)
+        assert not updater.uses_fused and re.search(reason, updater.fused_reason), updater.fused_reason
+        with pytest.raises(ValueError, match="fused=True but " + reason):
+            BPQLUpdater(bad, fused=True)
+        with pytest.raises(ValueError, match="the fused gradients cannot be computed: " + reason):
+            FusedGradients(bad)
 
 
 def test_fast_path_with_another_actor_architecture():

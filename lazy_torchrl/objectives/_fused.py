@@ -1,0 +1,157 @@
+"""BPQL's gradients written by hand, for :class:`~lazy_torchrl.objectives.BPQLUpdater` (no autograd).
+
+Nothing here is public. On the loss's fast path with a ReLU ``MLP`` + ``NormalParamExtractor``
+actor (what :func:`~lazy_torchrl.objectives.make_bpql_modules` builds), :class:`FusedGradients`
+computes the same losses as ``BPQLLoss.forward`` and writes ``∂(loss_actor + loss_qvalue +
+loss_alpha)/∂θ`` straight into every parameter's ``.grad``: what ``forward`` followed by
+``backward()`` gives, to float rounding, from the same noise draws. Autograd, which BPQL's update
+does not need (it is one fixed graph), cost about a third of the update's time outside the
+matrix products: its engine, the graph's bookkeeping and the ~100 small ops it records.
+
+With ``B`` rows, ``N`` critics, ``y`` the target and ``a~ = c + h·tanh(u)``,
+``u = loc + eps·scale`` (``c, h``: the action box's centre and half-range) the gradients are:
+
+- critics: ``∂/∂Q_i(s, a) = 2 (Q_i(s, a) − y) / B`` on the data rows;
+  ``∂/∂Q_i(s, a~) = −1/B`` where ``i`` is the row's minimum (``min``'s tie rule), else ``0``; both
+  blocks go back through the critic in one pass, the weights taking the data rows' gradient only;
+- actor: ``g_a = ∂/∂a~`` from that pass, ``k = α / B``;
+  ``∂/∂u = g_a·h·(1 − tanh²u) + 2k·tanh(u)`` (the Jacobian term ``2(u + softplus(−2u))``);
+  ``∂/∂loc = ∂/∂u``; ``∂/∂scale = ∂/∂u·eps − k / scale``; through
+  ``scale = max(softplus(raw + b) + m, lb)``: ``∂/∂raw = ∂/∂scale·σ(raw + b)`` where the
+  bound is not active; then back through the actor on the rows of ``x`` only;
+- temperature: ``∂/∂log α = −mean(log π(a~|x) + H̄)`` (none with ``fixed_alpha``).
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn.utils import biased_softplus
+from torch import nn
+
+from ._fast import relu_mlp_backward, tanh_normal_draw, Workspace, _buffers, _forward
+
+__all__ = ["FusedGradients", "fused_unsupported"]
+
+
+def _trainable(params) -> list:
+    return [p for p in params.values(True, True) if isinstance(p, nn.Parameter) and p.requires_grad]
+
+
+def fused_unsupported(loss) -> str:
+    """Why :class:`FusedGradients` cannot compute ``loss``'s gradients, or ``""`` if it can."""
+    plan = loss._plan
+    if plan is None:
+        return f"the loss is not on its fast path ({loss.fast_path_reason})"
+    if plan.actor_names is None:
+        return "the actor is not a ReLU MLP followed by a NormalParamExtractor"
+    mapping = plan.actor_extractor.scale_mapping
+    if not isinstance(mapping, biased_softplus):
+        return f"the actor's scale mapping is {mapping!r}, not a biased softplus"
+    online, _, actor = loss._fast_tensors()
+    for name, params, used in (("actor", loss.actor_network_params, actor),
+                               ("critic", loss.qvalue_network_params, online)):
+        if {id(p) for p in _trainable(params)} != {id(p) for p in used}:
+            return f"the {name}'s trainable parameters are not exactly its MLP's weights and biases"
+    return ""
+
+
+class FusedGradients:
+    """``fused(tensordict)``: the losses of ``loss`` on a batch (detached), gradients in ``.grad``.
+
+    The gradients overwrite each parameter's ``.grad`` (they are not accumulated); they live in
+    tensors reused from call to call, so keep no reference to them across calls.
+    """
+
+    def __init__(self, loss):
+        reason = fused_unsupported(loss)
+        if reason:
+            raise ValueError(f"the fused gradients cannot be computed: {reason}")
+        self.loss = loss
+        self._workspace = Workspace()
+        self._grads = {}  # id(parameter) -> (parameter, its gradient buffer)
+
+    def _grad_buffers(self, params: list) -> list:
+        out = []
+        for p in params:
+            entry = self._grads.get(id(p))
+            if entry is None or entry[0] is not p or entry[1].shape != p.shape or entry[1].device != p.device:
+                entry = self._grads[id(p)] = (p, torch.empty_like(p, memory_format=torch.contiguous_format))
+            out.append(entry[1])
+        return out
+
+    @torch.no_grad()
+    def __call__(self, tensordict: TensorDictBase) -> TensorDict:
+        loss, workspace = self.loss, self._workspace
+        plan = loss._plan
+        online, target, actor_params = loss._fast_tensors()
+        data, terminated, critic_input = loss._fast_batch(tensordict, loss._terminated(tensordict))
+        alpha = loss._alpha
+        x = data.get(loss._actor_keys[0])
+        n = x.shape[0]
+
+        # actor on cat([x', x]): loc, scale, the draws (x' first, as the loss does)
+        actor_in = torch.cat([data.get(("next", *loss._actor_keys[0])), x])
+        actor_out, actor_inputs = _forward(actor_in, actor_params, _buffers(workspace, "actor", actor_in))
+        n_act = actor_out.shape[-1] // 2
+        loc, raw = actor_out[:, :n_act], actor_out[:, n_act:]
+        mapping, scale_lb = plan.actor_extractor.scale_mapping, plan.actor_extractor.scale_lb
+        shifted = raw + mapping.bias
+        unclamped = nn.functional.softplus(shifted) + mapping.min_val
+        scale = unclamped.clamp_min(scale_lb)
+        eps, u, squashed, log_probs = tanh_normal_draw(plan, loc, scale, n)
+        actions = squashed if plan.center is None else torch.addcmul(
+            plan.center.to(u.device), plan.half_range.to(u.device), squashed)
+
+        # critic: the target, then Q(s, a) (rows :n) and Q(s, a~) (rows n:) in one stacked pass
+        target_value = loss._fast_target(data, terminated, critic_input, actions[:n], log_probs[:n], alpha, target)
+        data_action = data.get(loss._critic_keys[loss._action_pos])
+        pi_in = critic_input((), actions[n:])
+        critic_in = torch.cat([critic_input((), data_action), pi_in]).expand(online[0].shape[0], -1, -1)
+        q, critic_inputs = _forward(critic_in, online, _buffers(workspace, "critic", critic_in))
+        q = q.squeeze(-1)
+        error = q[:, :n] - target_value
+        min_q, argmin = q[:, n:].min(0)
+        log_prob = log_probs[n:]
+        losses = {
+            "loss_actor": (alpha * log_prob - min_q).mean(),
+            "loss_qvalue": error.square().sum(0).mean(),
+            "loss_alpha": loss._alpha_loss(log_prob).mean(),
+            "alpha": alpha,
+            "entropy": -log_prob.mean(),
+        }
+        loss._set_priority(tensordict, error)
+
+        # critic backward: both blocks at once, weight gradients from the data rows only
+        grad_q = workspace.get("grad_q", q.shape, q)
+        torch.mul(error, 2.0 / n, out=grad_q[:, :n])
+        grad_q[:, n:].zero_().scatter_(0, argmin.unsqueeze(0), -1.0 / n)
+        critic_grads = self._grad_buffers(online)
+        buffer = _buffers(workspace, "critic_grad", critic_in)
+        grad_h = relu_mlp_backward(grad_q.unsqueeze(-1), critic_inputs, online[0::2], slice(0, n), buffer, critic_grads)
+        start = sum(data.get(k).shape[-1] for k in loss._critic_keys[:loss._action_pos])
+        w_action = online[0][:, :, start:start + n_act]
+        grad_action = torch.bmm(grad_h[:, n:], w_action).sum(0)
+
+        # actor backward: through the squashing, the draw and the scale mapping, then the MLP
+        k = alpha / n
+        if plan.half_range is not None:
+            grad_action = grad_action * plan.half_range.to(u.device)
+        sq = squashed[n:]
+        grad_u = torch.addcmul(grad_action, grad_action, sq * sq, value=-1.0).addcmul_(sq, k, value=2.0)
+        grad_out = workspace.get("grad_actor_out", (n, 2 * n_act), u)
+        grad_out[:, :n_act] = grad_u
+        grad_scale = torch.addcmul(-k / scale[n:], grad_u, eps[n:])
+        grad_scale.mul_(torch.sigmoid(shifted[n:]))
+        grad_scale.masked_fill_(unclamped[n:] < scale_lb, 0.0)
+        grad_out[:, n_act:] = grad_scale
+        actor_grads = self._grad_buffers(actor_params)
+        buffer = _buffers(workspace, "actor_grad", u)
+        relu_mlp_backward(grad_out, [h[n:] for h in actor_inputs], actor_params[0::2], slice(None), buffer,
+                          actor_grads)
+
+        for p, g in zip((*online, *actor_params), (*critic_grads, *actor_grads)):
+            p.grad = g
+        log_alpha = loss.log_alpha
+        if isinstance(log_alpha, nn.Parameter) and log_alpha.requires_grad:
+            log_alpha.grad = (-(log_prob.mean() + loss.target_entropy)).reshape(log_alpha.shape)
+        return TensorDict(losses, batch_size=[])
