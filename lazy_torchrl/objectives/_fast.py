@@ -218,6 +218,10 @@ def _forward(h, params, buffer):
         weight, bias = params[2 * i], params[2 * i + 1]
         shape = (*h.shape[:-1], weight.shape[-2])
         stacked = h.dim() == 3
+        if stacked and i == last and weight.shape[-2] == 1:
+            # one output (a critic): N matrix-vector products, 2-3x faster here than one baddbmm
+            h = torch.stack([torch.addmv(bias[c], h[c], weight[c, 0]) for c in range(h.shape[0])]).unsqueeze(-1)
+            break
         if stacked:
             bias = bias.unsqueeze(1)
         if i == last:

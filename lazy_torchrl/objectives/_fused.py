@@ -11,9 +11,10 @@ matrix products: its engine, the graph's bookkeeping and the ~100 small ops it r
 With ``B`` rows, ``N`` critics, ``y`` the target and ``a~ = c + h·tanh(u)``,
 ``u = loc + eps·scale`` (``c, h``: the action box's centre and half-range) the gradients are:
 
-- critics: ``∂/∂Q_i(s, a) = 2 (Q_i(s, a) − y) / B`` on the data rows;
-  ``∂/∂Q_i(s, a~) = −1/B`` where ``i`` is the row's minimum (``min``'s tie rule), else ``0``; both
-  blocks go back through the critic in one pass, the weights taking the data rows' gradient only;
+- critics: ``∂/∂Q_i(s, a) = 2 (Q_i(s, a) − y) / B`` on the data rows, back through every critic
+  to its weights; ``∂/∂Q_i(s, a~) = −1/B`` where ``i`` is the row's minimum (``min``'s tie rule),
+  else ``0``, so each such row goes back through that one critic only, to ``a~`` (half the work of
+  back-propagating both critics' rows when ``N = 2``);
 - actor: ``g_a = ∂/∂a~`` from that pass, ``k = α / B``;
   ``∂/∂u = g_a·h·(1 − tanh²u) + 2k·tanh(u)`` (the Jacobian term ``2(u + softplus(−2u))``);
   ``∂/∂loc = ∂/∂u``; ``∂/∂scale = ∂/∂u·eps − k / scale``; through
@@ -53,6 +54,28 @@ def fused_unsupported(loss) -> str:
         if {id(p) for p in _trainable(params)} != {id(p) for p in used}:
             return f"the {name}'s trainable parameters are not exactly its MLP's weights and biases"
     return ""
+
+
+def _min_critic_action_grad(argmin, inputs, weights, action_cols: slice, grad_value: float):
+    """``∂/∂a`` of ``grad_value · Σ_b min_i Q_i(s_b, a_b)``: each row back through its minimum critic.
+
+    ``inputs[l]`` ``[N, B, in]`` is layer ``l``'s input for every critic, ``weights[l]`` ``[N, out, in]``,
+    ``argmin`` ``[B]`` each row's minimum critic, ``action_cols`` where the action sits in the input.
+    Rows are grouped by critic, so each row costs one critic's backward pass, not ``N``.
+    """
+    n_critics, rows = weights[0].shape[0], argmin.shape[0]
+    grad = inputs[0].new_empty(rows, action_cols.stop - action_cols.start)
+    groups = torch.argsort(argmin, stable=True).split(torch.bincount(argmin, minlength=n_critics).tolist())
+    for c, index in enumerate(groups):
+        if index.numel() == 0:
+            continue
+        g = (weights[-1][c] * grad_value).expand(index.numel(), -1)  # through the one-output layer
+        for i in reversed(range(1, len(weights))):
+            if i < len(weights) - 1:
+                g = torch.mm(g, weights[i][c])
+            g = torch.ops.aten.threshold_backward(g, inputs[i][c].index_select(0, index), 0)
+        grad.index_copy_(0, index, torch.mm(g, weights[0][c][:, action_cols]))
+    return grad
 
 
 class FusedGradients:
@@ -121,16 +144,14 @@ class FusedGradients:
         }
         loss._set_priority(tensordict, error)
 
-        # critic backward: both blocks at once, weight gradients from the data rows only
-        grad_q = workspace.get("grad_q", q.shape, q)
-        torch.mul(error, 2.0 / n, out=grad_q[:, :n])
-        grad_q[:, n:].zero_().scatter_(0, argmin.unsqueeze(0), -1.0 / n)
-        critic_grads = self._grad_buffers(online)
-        buffer = _buffers(workspace, "critic_grad", critic_in)
-        grad_h = relu_mlp_backward(grad_q.unsqueeze(-1), critic_inputs, online[0::2], slice(0, n), buffer, critic_grads)
+        # critic backward: the data rows give the critics' weights their gradient; a row of
+        # Q(s, a~) reaches a~ through its minimum critic only, so those rows go back critic by critic
+        weights, critic_grads = online[0::2], self._grad_buffers(online)
+        relu_mlp_backward(torch.mul(error, 2.0 / n).unsqueeze(-1), [h[:, :n] for h in critic_inputs], weights,
+                          slice(None), _buffers(workspace, "critic_grad", critic_in), critic_grads)
         start = sum(data.get(k).shape[-1] for k in loss._critic_keys[:loss._action_pos])
-        w_action = online[0][:, :, start:start + n_act]
-        grad_action = torch.bmm(grad_h[:, n:], w_action).sum(0)
+        grad_action = _min_critic_action_grad(argmin, [h[:, n:] for h in critic_inputs], weights,
+                                              slice(start, start + n_act), -1.0 / n)
 
         # actor backward: through the squashing, the draw and the scale mapping, then the MLP
         k = alpha / n

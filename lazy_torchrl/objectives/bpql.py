@@ -34,6 +34,7 @@ from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 from ._modules import action_bounds, hidden_sizes, is_count, tanh_normal_actor
 from ._modules import is_real as _is_real
 from ._fast import actor_loc_scale, build_fast_plan, critic_pass, stacked_mlp, tanh_normal, Workspace
+from ._adam import adam_step
 from ._fused import FusedGradients, fused_unsupported
 
 __all__ = ["BPQLLoss", "BPQLUpdater", "make_bpql_optimizer", "make_bpql_modules"]
@@ -589,7 +590,7 @@ class BPQLUpdater:
         else:
             losses = self.loss_module(batch)
             (losses.get("loss_actor") + losses.get("loss_qvalue") + losses.get("loss_alpha")).backward()
-        self.optimizer.step()
+        adam_step(self.optimizer)  # optimizer.step(), calling the fused Adam kernel directly where it can
         self.update_targets()
         return losses.detach()
 
