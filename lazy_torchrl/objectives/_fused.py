@@ -119,8 +119,11 @@ class FusedGradients:
         loc, raw = actor_out[:, :n_act], actor_out[:, n_act:]
         mapping, scale_lb = plan.actor_extractor.scale_mapping, plan.actor_extractor.scale_lb
         shifted = raw + mapping.bias
-        unclamped = nn.functional.softplus(shifted) + mapping.min_val
-        scale = unclamped.clamp_min(scale_lb)
+        scale = nn.functional.softplus(shifted) + mapping.min_val
+        # softplus >= 0, so the lower bound can bind (and then stop the gradient) only below min_val
+        unclamped = scale if mapping.min_val < scale_lb else None
+        if unclamped is not None:
+            scale = unclamped.clamp_min(scale_lb)
         eps, u, squashed, log_probs = tanh_normal_draw(plan, loc, scale, n)
         actions = squashed if plan.center is None else torch.addcmul(
             plan.center.to(u.device), plan.half_range.to(u.device), squashed)
@@ -134,13 +137,16 @@ class FusedGradients:
         q = q.squeeze(-1)
         error = q[:, :n] - target_value
         min_q, argmin = q[:, n:].min(0)
-        log_prob = log_probs[n:]
+        mean_log_prob = log_probs[n:].mean()
+        fixed = loss.fixed_alpha or loss.target_entropy is None
+        # loss_alpha = mean(−log α (log π + H̄)), whose gradient in log α is alpha_grad
+        alpha_grad = None if fixed else -(mean_log_prob + loss.target_entropy)
         losses = {
-            "loss_actor": (alpha * log_prob - min_q).mean(),
-            "loss_qvalue": error.square().sum(0).mean(),
-            "loss_alpha": loss._alpha_loss(log_prob).mean(),
+            "loss_actor": alpha * mean_log_prob - min_q.mean(),
+            "loss_qvalue": error.square().sum() / n,
+            "loss_alpha": torch.zeros_like(mean_log_prob) if fixed else loss.log_alpha.detach() * alpha_grad,
             "alpha": alpha,
-            "entropy": -log_prob.mean(),
+            "entropy": -mean_log_prob,
         }
         loss._set_priority(tensordict, error)
 
@@ -158,13 +164,12 @@ class FusedGradients:
         if plan.half_range is not None:
             grad_action = grad_action * plan.half_range.to(u.device)
         sq = squashed[n:]
-        grad_u = torch.addcmul(grad_action, grad_action, sq * sq, value=-1.0).addcmul_(sq, k, value=2.0)
         grad_out = workspace.get("grad_actor_out", (n, 2 * n_act), u)
-        grad_out[:, :n_act] = grad_u
-        grad_scale = torch.addcmul(-k / scale[n:], grad_u, eps[n:])
-        grad_scale.mul_(torch.sigmoid(shifted[n:]))
-        grad_scale.masked_fill_(unclamped[n:] < scale_lb, 0.0)
-        grad_out[:, n_act:] = grad_scale
+        grad_u, grad_scale = grad_out[:, :n_act], grad_out[:, n_act:]  # ∂/∂loc = ∂/∂u, then ∂/∂raw
+        torch.addcmul(grad_action, grad_action, sq * sq, value=-1.0, out=grad_u).addcmul_(sq, k, value=2.0)
+        torch.addcmul(-k / scale[n:], grad_u, eps[n:], out=grad_scale).mul_(torch.sigmoid(shifted[n:]))
+        if unclamped is not None:
+            grad_scale.masked_fill_(unclamped[n:] < scale_lb, 0.0)
         actor_grads = self._grad_buffers(actor_params)
         buffer = _buffers(workspace, "actor_grad", u)
         relu_mlp_backward(grad_out, [h[n:] for h in actor_inputs], actor_params[0::2], slice(None), buffer,
@@ -173,6 +178,6 @@ class FusedGradients:
         for p, g in zip((*online, *actor_params), (*critic_grads, *actor_grads)):
             p.grad = g
         log_alpha = loss.log_alpha
-        if isinstance(log_alpha, nn.Parameter) and log_alpha.requires_grad:
-            log_alpha.grad = (-(log_prob.mean() + loss.target_entropy)).reshape(log_alpha.shape)
+        if alpha_grad is not None and isinstance(log_alpha, nn.Parameter) and log_alpha.requires_grad:
+            log_alpha.grad = alpha_grad.reshape(log_alpha.shape)
         return TensorDict(losses, batch_size=[])

@@ -414,7 +414,7 @@ class BPQLLoss(SACLoss):
         next_value = next_q - alpha * next_log_prob.unsqueeze(-1)
         reward = data.get(("next", *_as_tuple(self.tensor_keys.reward)))
         gamma = self.value_estimator.gamma
-        return (reward + gamma * (~terminated).int() * next_value).squeeze(-1)
+        return (reward + gamma * next_value.masked_fill_(terminated, 0.0)).squeeze(-1)
 
     def _set_priority(self, tensordict: TensorDictBase, error: torch.Tensor) -> None:
         """Write ``td_error = max_i |Q_i(s, a) − y|`` (``error``: ``[N, B]``) into ``tensordict``."""

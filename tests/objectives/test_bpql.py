@@ -213,13 +213,16 @@ def test_fused_gradients_with_the_action_first_and_a_custom_scale_mapping():
     torch.manual_seed(0)
     actor, _ = make_bpql_modules(S, AUG, A, hidden=HIDDEN)
     actor.module[0].module[1].scale_mapping = NormalParamExtractor("biased_softplus_0.5_0.05").scale_mapping
-    actor.module[0].module[1].scale_lb = 0.06  # active for some rows: their scale gets no gradient
+    actor.module[0].module[1].scale_lb = 0.52  # binds on some entries: their scale gets no gradient
     critic = TensorDictModule(MLP(in_features=S + A, out_features=1, num_cells=HIDDEN, activation_class=nn.ReLU),
                               in_keys=["action", "observation"], out_keys=["state_action_value"])
     fast = BPQLLoss(actor, critic)
     fast.make_value_estimator(gamma=GAMMA)
     generic = twin(fast)
     td = make_batch(3)
+    extractor = actor.module[0].module[1]
+    unbounded = extractor.scale_mapping(actor.module[0].module[0](td["lazy", "augmented"]).chunk(2, -1)[1])
+    assert 0.2 < (unbounded < extractor.scale_lb).float().mean() < 0.8  # both branches are tested
     (out_f, g_f), (out_g, g_g) = run(fast, td.clone(), fused=True), run(generic, td.clone())
     for key in out_f.keys():
         torch.testing.assert_close(out_f[key], out_g[key], rtol=1e-5, atol=1e-6)
