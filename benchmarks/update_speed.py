@@ -8,8 +8,11 @@ batch 256) and timed on the same fixed batch (replay-buffer sampling is not time
 - ``plain``: eqs. 9-10 written in plain PyTorch below, shaped like the official BPQL code: two
   separate critic ``nn.Sequential``, the critic step, then the actor and temperature steps, each
   with its own backward pass and its own ``torch.optim.Adam`` (defaults), then the soft update;
-- ``bpql``: :class:`lazy_torchrl.objectives.BPQLUpdater` on :class:`BPQLLoss` (its fast path), the
-  exact code a recipe runs;
+- ``bpql``: :class:`lazy_torchrl.objectives.BPQLUpdater` on :class:`BPQLLoss`, the exact code a
+  recipe runs: the loss's fast path with the updater's hand-written gradients (no autograd);
+- ``bpql_autograd``: the same with ``BPQLUpdater(fused=False)``: the loss's fast path (stacked
+  critics, plain-tensor kernels) back-propagated by autograd, once (it separates what the
+  hand-written gradients gain);
 - ``bpql_generic``: the same updater on ``BPQLLoss(fast=False)``, i.e. TorchRL's SACLoss
   computation with BPQL's single backward and fused Adam (it separates what the fast path's
   plain-tensor kernels gain from what the single backward and fused Adam gain);
@@ -48,7 +51,7 @@ import torch
 from torch import nn
 
 OBS_DIM, ACTION_DIM, O_MAX, BATCH, HIDDEN = 17, 6, 5, 256, (256, 256)
-VARIANTS = ("plain", "bpql", "bpql_generic", "sac")
+VARIANTS = ("plain", "bpql", "bpql_autograd", "bpql_generic", "sac")
 
 
 def make_batch(batch: int = BATCH, obs_dim: int = OBS_DIM, action_dim: int = ACTION_DIM, o_max: int = O_MAX):
@@ -146,10 +149,10 @@ def _variants(batch_td, obs_dim, aug_dim, action_dim, hidden):
     ]
     out["plain"] = lambda: plain.train(*tensors)
 
-    for name, fast in (("bpql", True), ("bpql_generic", False)):
+    for name, fast, fused in (("bpql", True, True), ("bpql_autograd", True, False), ("bpql_generic", False, False)):
         loss = BPQLLoss(*make_bpql_modules(obs_dim, aug_dim, action_dim, hidden=hidden), fast=fast)
         loss.make_value_estimator(gamma=0.99)
-        updater = BPQLUpdater(loss)
+        updater = BPQLUpdater(loss, fused=fused)
         out[name] = (lambda u: lambda: u.step(batch_td))(updater)
 
     actor, qvalue = make_bpql_modules(obs_dim, aug_dim, action_dim, hidden=hidden)
