@@ -91,16 +91,16 @@ class FusedGradients:
             raise ValueError(f"the fused gradients cannot be computed: {reason}")
         self.loss = loss
         self._workspace = Workspace()
-        self._grads = {}  # id(parameter) -> (parameter, its gradient buffer)
+        self._grads = {}  # "critic" / "actor": [(parameter, its gradient tensor)]
 
-    def _grad_buffers(self, params: list) -> list:
-        out = []
-        for p in params:
-            entry = self._grads.get(id(p))
-            if entry is None or entry[0] is not p or entry[1].shape != p.shape or entry[1].device != p.device:
-                entry = self._grads[id(p)] = (p, torch.empty_like(p, memory_format=torch.contiguous_format))
-            out.append(entry[1])
-        return out
+    def _grad_buffers(self, name: str, params: list) -> list:
+        """One gradient tensor per parameter, reused while the parameters are the same tensors."""
+        cached = self._grads.get(name)
+        if cached is None or len(cached) != len(params) or any(
+                q is not p or g.shape != p.shape or g.device != p.device for (q, g), p in zip(cached, params)):
+            cached = self._grads[name] = [(p, torch.empty_like(p, memory_format=torch.contiguous_format))
+                                          for p in params]
+        return [g for _, g in cached]
 
     @torch.no_grad()
     def __call__(self, tensordict: TensorDictBase) -> TensorDict:
@@ -152,7 +152,7 @@ class FusedGradients:
 
         # critic backward: the data rows give the critics' weights their gradient; a row of
         # Q(s, a~) reaches a~ through its minimum critic only, so those rows go back critic by critic
-        weights, critic_grads = online[0::2], self._grad_buffers(online)
+        weights, critic_grads = online[0::2], self._grad_buffers("critic", online)
         relu_mlp_backward(torch.mul(error, 2.0 / n).unsqueeze(-1), [h[:, :n] for h in critic_inputs], weights,
                           slice(None), _buffers(workspace, "critic_grad", critic_in), critic_grads)
         start = sum(data.get(k).shape[-1] for k in loss._critic_keys[:loss._action_pos])
@@ -170,7 +170,7 @@ class FusedGradients:
         torch.addcmul(-k / scale[n:], grad_u, eps[n:], out=grad_scale).mul_(torch.sigmoid(shifted[n:]))
         if unclamped is not None:
             grad_scale.masked_fill_(unclamped[n:] < scale_lb, 0.0)
-        actor_grads = self._grad_buffers(actor_params)
+        actor_grads = self._grad_buffers("actor", actor_params)
         buffer = _buffers(workspace, "actor_grad", u)
         relu_mlp_backward(grad_out, [h[n:] for h in actor_inputs], actor_params[0::2], slice(None), buffer,
                           actor_grads)

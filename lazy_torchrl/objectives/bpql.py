@@ -6,8 +6,9 @@ undelayed state ``s`` (``"observation"``), the actor ``π(a | x)`` on the augmen
 (``("lazy", "augmented")``); only the actor acts.
 
 - :class:`BPQLLoss`: the loss, a TorchRL ``LossModule`` built on :class:`~torchrl.objectives.SACLoss`.
-- :class:`BPQLUpdater`: one full update step (losses, one backward, optimizer, target update),
-  shared by the recipe and ``benchmarks/update_speed.py``.
+- :class:`BPQLUpdater`: one full update step (losses, their gradients in one pass, written by
+  hand on the fast path, the optimizer, the target update), shared by the recipe and
+  ``benchmarks/update_speed.py``.
 - :func:`make_bpql_optimizer`: Adam (fused where available) with one group per network.
 - :func:`make_bpql_modules`: the actor and critic with the default keys.
 """

@@ -458,7 +458,7 @@ def test_deepcopy_trains_its_own_parameters():
     loss = make_loss()
     run(loss, make_batch())  # fill the caches first
     clone = copy.deepcopy(loss)
-    (out, grads), (out_c, grads_c) = run(loss, make_batch(3)), run(clone, make_batch(3))
+    (out, grads), (out_c, _) = run(loss, make_batch(3)), run(clone, make_batch(3))
     for key in out.keys():
         assert torch.equal(out[key], out_c[key])
     for key, p in clone.named_parameters():
@@ -545,3 +545,4 @@ def test_bad_arguments_elsewhere():
     for (obs_dim, aug_dim, action_spec, hidden), match in bad_modules:
         with pytest.raises(ValueError, match=match):
             make_bpql_modules(obs_dim, aug_dim, action_spec, hidden=hidden)
+
