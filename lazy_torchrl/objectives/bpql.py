@@ -587,13 +587,14 @@ class BPQLUpdater:
         """One update on ``batch``; returns the (detached) loss tensordict for logging."""
         self.optimizer.zero_grad(set_to_none=True)
         if self._fused is not None:
-            losses = self._fused(batch)
+            losses = self._fused(batch)  # computed without autograd: nothing to detach
         else:
             losses = self.loss_module(batch)
             (losses.get("loss_actor") + losses.get("loss_qvalue") + losses.get("loss_alpha")).backward()
+            losses = losses.detach()
         adam_step(self.optimizer)  # optimizer.step(), calling the fused Adam kernel directly where it can
         self.update_targets()
-        return losses.detach()
+        return losses
 
     __call__ = step
 

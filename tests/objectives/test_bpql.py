@@ -241,6 +241,8 @@ def test_fused_gradients_overwrite_and_updater_fused_option():
     for key, p in loss.named_parameters():
         assert torch.equal(p.grad, once[key]), key
     assert BPQLUpdater(loss).uses_fused and BPQLUpdater(loss, fused=True).uses_fused
+    for fused in (True, False):  # the logged losses carry no graph either way
+        assert not any(v.requires_grad for v in BPQLUpdater(loss, fused=fused).step(td.clone()).values())
     off = BPQLUpdater(loss, fused=False)
     assert not off.uses_fused and off.fused_reason == "fused=False"
     with pytest.raises(ValueError, match="fused must be 'auto', True or False, got 'yes'"):

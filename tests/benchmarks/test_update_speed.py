@@ -1,0 +1,41 @@
+"""``benchmarks/update_speed.py`` runs every variant on one batch and reports them against the
+plain update (tiny networks, one timed rep: what is checked is the wiring, not the speed)."""
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[2]
+spec = importlib.util.spec_from_file_location("update_speed_benchmark", ROOT / "benchmarks" / "update_speed.py")
+update_speed = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(update_speed)
+
+
+def test_every_variant_runs_and_the_thread_count_and_rng_are_restored():
+    threads, rng = torch.get_num_threads(), torch.get_rng_state()
+    result = update_speed.run(reps=1, updates=2, batch=8, hidden=(8, 8))
+    assert list(result["updates_per_s"]) == list(update_speed.VARIANTS)
+    assert all(v > 0 for v in result["updates_per_s"].values())
+    assert result["ratio_vs_plain"]["plain"] == 1.0 and result["threads"] == 1
+    assert torch.get_num_threads() == threads and torch.equal(torch.get_rng_state(), rng)
+
+
+def test_the_timed_bpql_variants_are_the_paths_they_name():
+    batch = update_speed.make_batch(8)
+    obs, act = update_speed.OBS_DIM, update_speed.ACTION_DIM
+    fns = update_speed._variants(batch, obs, obs + update_speed.O_MAX * act, act, (8, 8))
+    def updater(fn):  # the BPQLUpdater a variant's closure steps
+        return dict(zip(fn.__code__.co_freevars, (c.cell_contents for c in fn.__closure__)))["u"]
+
+    paths = {name: (updater(fn).uses_fused, updater(fn).loss_module.uses_fast_path)
+             for name, fn in fns.items() if name.startswith("bpql")}
+    assert paths == {"bpql": (True, True), "bpql_autograd": (False, True), "bpql_generic": (False, False)}
+
+
+@pytest.mark.parametrize("kwargs", [{"reps": 0}, {"variants": ("bpql",)}, {"variants": ("plain", "nope")}])
+def test_bad_arguments(kwargs):
+    with pytest.raises(ValueError):
+        update_speed.run(**{"updates": 1, **kwargs})
