@@ -6,7 +6,7 @@ computes, in which case the loss keeps TorchRL's generic ``SACLoss`` computation
 gives the same numbers (to float rounding) with fewer, larger operations:
 
 - the ``N`` critics are one stack of weights (``[N, out, in]``, TorchRL's own layout of
-  ``qvalue_network_params``) evaluated with :func:`torch.baddbmm`;
+  ``qvalue_network_params``) evaluated with batched matrix products (:func:`torch.bmm`);
 - :class:`_CriticPass` evaluates ``Q_i(s, a)`` (critic loss) and ``Q_i(s, a~)`` (actor loss) in
   one batched pass whose backward gives the weights the gradient of the first block only and the
   actions that of the second block only: what SACLoss's two passes with live and detached
@@ -205,8 +205,10 @@ class Workspace:
 
 
 def _forward(h, params, buffer):
-    """ReLU MLP layers on ``h``: plain (weights ``[out, in]``, ``h`` ``[rows, in]``, :func:`torch.addmm`)
-    or stacked (weights ``[N, out, in]``, ``h`` ``[N, rows, in]``, :func:`torch.baddbmm`).
+    """ReLU MLP layers on ``h``: plain (weights ``[out, in]``, ``h`` ``[rows, in]``, :func:`torch.mm`)
+    or stacked (weights ``[N, out, in]``, ``h`` ``[N, rows, in]``, :func:`torch.bmm`); each hidden
+    layer's bias and ReLU in one pass after its product, a one-output last layer as ``N``
+    matrix-vector products.
 
     ``buffer(i, shape)`` gives hidden layer ``i``'s output tensor; returns the output and the
     input of every layer (for the backward pass).

@@ -88,14 +88,15 @@ class BPQLLoss(SACLoss):
     Fast path: when the critic is a ReLU ``MLP`` (Linear/ReLU layers) reading its in-keys
     concatenated, the actor a module giving ``loc, scale`` followed by a ``TanhNormal`` and
     ``loss_function="l2"``, the loss is computed on plain tensors: the critics as one stack of
-    weights (:func:`torch.baddbmm`), ``Q(s, a)`` and ``Q(s, a~)`` in one batched pass whose
+    weights (batched matrix products), ``Q(s, a)`` and ``Q(s, a~)`` in one batched pass whose
     backward splits their gradients, the actor on ``x'`` and ``x`` in one pass (when it is a ReLU
     ``MLP`` + ``NormalParamExtractor``, as :func:`make_bpql_modules` builds it), the TanhNormal
     written out, activations kept in buffers reused across updates. It draws the same noise in the
     same order and gives the same numbers as the generic ``SACLoss`` computation (to float
     rounding); ``fast=False`` keeps the generic one (any critic/actor modules), and
     :attr:`uses_fast_path` says which one runs (:attr:`fast_path_reason` why not). One loss
-    module should not be run from several threads at once.
+    module should not be run from several threads at once. :class:`BPQLUpdater` goes one step
+    further on this path: it writes the gradients by hand, without autograd.
 
     Args:
         actor_network (ProbabilisticTensorDictSequential): the actor ``π(a|x)``, typically a
@@ -586,7 +587,7 @@ class BPQLUpdater:
     def step(self, batch: TensorDictBase) -> TensorDictBase:
         """One update on ``batch``; returns the (detached) loss tensordict for logging."""
         self.optimizer.zero_grad(set_to_none=True)
-        if self._fused is not None:
+        if self._fused is not None and self._fused.loss is self.loss_module:  # (not if loss_module was replaced)
             losses = self._fused(batch)  # computed without autograd: nothing to detach
         else:
             losses = self.loss_module(batch)

@@ -243,6 +243,12 @@ def test_fused_gradients_overwrite_and_updater_fused_option():
     assert BPQLUpdater(loss).uses_fused and BPQLUpdater(loss, fused=True).uses_fused
     for fused in (True, False):  # the logged losses carry no graph either way
         assert not any(v.requires_grad for v in BPQLUpdater(loss, fused=fused).step(td.clone()).values())
+    replaced = BPQLUpdater(loss)  # a loss_module replaced after building is back-propagated by autograd
+    replaced.loss_module = other = make_loss(seed=5)
+    before = [p.detach().clone() for p in loss.parameters()]
+    replaced.step(td.clone())
+    assert all(p.grad is not None for p in other.parameters())  # autograd's, on the new loss
+    assert all(torch.equal(p, q) for p, q in zip(loss.parameters(), before))  # the old loss got no gradient
     off = BPQLUpdater(loss, fused=False)
     assert not off.uses_fused and off.fused_reason == "fused=False"
     with pytest.raises(ValueError, match="fused must be 'auto', True or False, got 'yes'"):
