@@ -4,9 +4,10 @@ Nothing here is public. On the loss's fast path with a ReLU ``MLP`` + ``NormalPa
 actor (what :func:`~lazy_torchrl.objectives.make_bpql_modules` builds), :class:`FusedGradients`
 computes the same losses as ``BPQLLoss.forward`` and writes ``∂(loss_actor + loss_qvalue +
 loss_alpha)/∂θ`` straight into every parameter's ``.grad``: what ``forward`` followed by
-``backward()`` gives, to float rounding, from the same noise draws. Autograd, which BPQL's update
-does not need (it is one fixed graph), cost about a third of the update's time outside the
-matrix products: its engine, the graph's bookkeeping and the ~100 small ops it records.
+``backward()`` gives, to float rounding, from the same noise draws. BPQL's update is one fixed
+graph, so autograd's engine and bookkeeping buy nothing here; in ``benchmarks/update_speed.py``
+the same fast path with one autograd backward ran at 1.35× the plain-PyTorch update, this one at
+1.53–1.58×.
 
 With ``B`` rows, ``N`` critics, ``y`` the target and ``a~ = c + h·tanh(u)``,
 ``u = loc + eps·scale`` (``c, h``: the action box's centre and half-range) the gradients are:
@@ -69,12 +70,12 @@ def _min_critic_action_grad(argmin, inputs, weights, action_cols: slice, grad_va
     for c, index in enumerate(groups):
         if index.numel() == 0:
             continue
-        g = (weights[-1][c] * grad_value).expand(index.numel(), -1)  # through the one-output layer
+        g = (weights[-1][c] * grad_value).expand(index.numel(), -1)  # at the one-output layer's input
         for i in reversed(range(1, len(weights))):
-            if i < len(weights) - 1:
-                g = torch.mm(g, weights[i][c])
-            g = torch.ops.aten.threshold_backward(g, inputs[i][c].index_select(0, index), 0)
-        grad.index_copy_(0, index, torch.mm(g, weights[0][c][:, action_cols]))
+            g = torch.ops.aten.threshold_backward(g, inputs[i][c].index_select(0, index), 0)  # layer i-1's output
+            w = weights[i - 1][c]
+            g = torch.mm(g, w if i > 1 else w[:, action_cols])  # layer i-1's input (only the action's at i = 1)
+        grad.index_copy_(0, index, g if len(weights) > 1 else g[:, action_cols])
     return grad
 
 

@@ -207,17 +207,19 @@ def test_fast_equals_generic_other_critic_counts_and_batch_dims(num_qvalue_nets)
         torch.testing.assert_close(tdf["td_error"], tdg["td_error"], rtol=1e-5, atol=1e-6)
 
 
-def test_fused_gradients_with_the_action_first_and_a_custom_scale_mapping():
-    """A critic reading [action, observation] and a biased softplus of other constants: the fused
-    gradients still equal autograd's on the generic path."""
+@pytest.mark.parametrize("critic_hidden", [HIDDEN, (16,), ()])
+def test_fused_gradients_with_the_action_first_and_a_custom_scale_mapping(critic_hidden):
+    """A critic reading [action, observation] (with 2, 1 or no hidden layers) and a biased softplus
+    of other constants: the fused gradients still equal autograd's on the generic path."""
     torch.manual_seed(0)
     actor, _ = make_bpql_modules(S, AUG, A, hidden=HIDDEN)
     actor.module[0].module[1].scale_mapping = NormalParamExtractor("biased_softplus_0.5_0.05").scale_mapping
     actor.module[0].module[1].scale_lb = 0.52  # binds on some entries: their scale gets no gradient
-    critic = TensorDictModule(MLP(in_features=S + A, out_features=1, num_cells=HIDDEN, activation_class=nn.ReLU),
+    critic = TensorDictModule(MLP(in_features=S + A, out_features=1, num_cells=critic_hidden, activation_class=nn.ReLU),
                               in_keys=["action", "observation"], out_keys=["state_action_value"])
     fast = BPQLLoss(actor, critic)
     fast.make_value_estimator(gamma=GAMMA)
+    assert BPQLUpdater(fast).uses_fused
     generic = twin(fast)
     td = make_batch(3)
     extractor = actor.module[0].module[1]
