@@ -39,7 +39,7 @@ __all__ = [
 _LOG2 = math.log(2.0)
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 # TanhNormal options the fast path reproduces; any other keyword keeps the generic path.
-_ADD_RELU = getattr(getattr(torch.ops.aten, "_add_relu_", None), "Tensor", None)  # a private aten kernel
+_ADD_RELU = getattr(getattr(torch.ops.aten, "_add_relu_", None), "Tensor", None)  # a private aten kernel, CPU only
 _TANH_NORMAL_KWARGS = {"low", "high", "tanh_loc", "safe_tanh", "event_dims", "upscale"}
 
 
@@ -236,8 +236,8 @@ def _forward(h, params, buffer):
 
 
 def _add_relu_(h, bias):
-    """``h = relu(h + bias)`` in place, in one pass where torch has the fused kernel."""
-    if _ADD_RELU is None:
+    """``h = relu(h + bias)`` in place, in one pass where torch has the fused kernel (CPU only)."""
+    if _ADD_RELU is None or h.device.type != "cpu":
         h.add_(bias).relu_()
     else:
         _ADD_RELU(h, bias)
