@@ -6,8 +6,8 @@ computes the same losses as ``BPQLLoss.forward`` and writes ``∂(loss_actor + l
 loss_alpha)/∂θ`` straight into every parameter's ``.grad``: what ``forward`` followed by
 ``backward()`` gives, to float rounding, from the same noise draws. BPQL's update is one fixed
 graph, so autograd's engine and bookkeeping buy nothing here; in ``benchmarks/update_speed.py``
-the same fast path with one autograd backward ran at 1.35× the plain-PyTorch update, this one at
-1.53–1.58×.
+the same fast path with one autograd backward ran at 1.29–1.37× the plain-PyTorch update, this
+one at 1.48–1.59× (median 1.52×).
 
 With ``B`` rows, ``N`` critics, ``y`` the target and ``a~ = c + h·tanh(u)``,
 ``u = loc + eps·scale`` (``c, h``: the action box's centre and half-range) the gradients are:
