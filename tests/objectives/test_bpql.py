@@ -83,6 +83,15 @@ def run(loss, td, seed=1, fused=False):
     return out.detach(), grads
 
 
+def assert_same(first, second):
+    """Two ``run`` results agree: the losses to 1e-5, the gradients to 1e-4 (relative)."""
+    (out_a, grads_a), (out_b, grads_b) = first, second
+    for key in out_a.keys():
+        torch.testing.assert_close(out_a[key], out_b[key], rtol=1e-5, atol=1e-6)
+    for key in grads_a:
+        torch.testing.assert_close(grads_a[key], grads_b[key], rtol=1e-4, atol=1e-6)
+
+
 # --------------------------------------------------------------- plain reference (eqs. 9-10)
 def _linear_names(loss):
     return [n for n, m in loss.qvalue_network.module.named_children() if isinstance(m, nn.Linear)]
@@ -199,12 +208,22 @@ def test_fast_equals_generic_other_critic_counts_and_batch_dims(num_qvalue_nets)
     out_g, g_g = run(generic, tdg := td.clone())
     for fused in (False, True):
         out_f, g_f = run(fast, tdf := td.clone(), fused=fused)
-        for key in out_f.keys():
-            torch.testing.assert_close(out_f[key], out_g[key], rtol=1e-5, atol=1e-6)
-        for key in g_f:
-            torch.testing.assert_close(g_f[key], g_g[key], rtol=1e-4, atol=1e-6)
+        assert_same((out_f, g_f), (out_g, g_g))
         assert tdf["td_error"].shape == (4, 8)
         torch.testing.assert_close(tdf["td_error"], tdg["td_error"], rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("hidden", [(16,), (16, 8, 4)])
+def test_fused_gradients_for_other_depths(hidden):
+    """Actor and critic with one or three hidden layers: the fused gradients equal the generic path's."""
+    torch.manual_seed(0)
+    fast = BPQLLoss(*make_bpql_modules(S, AUG, A, hidden=hidden))
+    fast.make_value_estimator(gamma=GAMMA)
+    assert BPQLUpdater(fast).uses_fused
+    generic = twin(fast)
+    td = make_batch(4)
+    (out_f, g_f), (out_g, g_g) = run(fast, td.clone(), fused=True), run(generic, td.clone())
+    assert_same((out_f, g_f), (out_g, g_g))
 
 
 @pytest.mark.parametrize("critic_hidden", [HIDDEN, (16,), ()])
@@ -226,10 +245,7 @@ def test_fused_gradients_with_the_action_first_and_a_custom_scale_mapping(critic
     unbounded = extractor.scale_mapping(actor.module[0].module[0](td["lazy", "augmented"]).chunk(2, -1)[1])
     assert 0.2 < (unbounded < extractor.scale_lb).float().mean() < 0.8  # both branches are tested
     (out_f, g_f), (out_g, g_g) = run(fast, td.clone(), fused=True), run(generic, td.clone())
-    for key in out_f.keys():
-        torch.testing.assert_close(out_f[key], out_g[key], rtol=1e-5, atol=1e-6)
-    for key in g_f:
-        torch.testing.assert_close(g_f[key], g_g[key], rtol=1e-4, atol=1e-6)
+    assert_same((out_f, g_f), (out_g, g_g))
 
 
 def test_fused_gradients_overwrite_and_updater_fused_option():
@@ -282,10 +298,7 @@ def test_fast_path_with_another_actor_architecture():
     assert fast.uses_fast_path and fast._plan.actor_names is None
     generic = twin(fast)
     (out_f, g_f), (out_g, g_g) = run(fast, make_batch()), run(generic, make_batch())
-    for key in out_f.keys():
-        torch.testing.assert_close(out_f[key], out_g[key], rtol=1e-5, atol=1e-6)
-    for key in g_f:
-        torch.testing.assert_close(g_f[key], g_g[key], rtol=1e-4, atol=1e-6)
+    assert_same((out_f, g_f), (out_g, g_g))
 
 
 def test_critic_never_reads_augmented_and_actor_never_reads_observation():
