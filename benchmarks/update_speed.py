@@ -13,16 +13,15 @@ batch 256) and timed on the same fixed batch (replay-buffer sampling is not time
 - ``bpql_autograd``: the same with ``BPQLUpdater(fused=False)``: the loss's fast path (stacked
   critics, plain-tensor kernels) back-propagated by autograd, once (it separates what the
   hand-written gradients gain);
+- ``bpql_compiled``: ``BPQLUpdater(compile=True)``, the hand-written gradients compiled with
+  ``torch.compile`` (what a recipe runs with ``compile=true``; compiled during the warm-up, which
+  is not timed);
 - ``bpql_generic``: the same updater on ``BPQLLoss(fast=False)``, i.e. TorchRL's SACLoss
   computation with BPQL's single backward and fused Adam (it separates what the fast path's
   plain-tensor kernels gain from what the single backward and fused Adam gain);
 - ``sac``: stock ``SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2")`` (actor on the
   augmented key, Q on ``["observation", "action"]``) updated as TorchRL's SAC recipe does: one
   backward of the summed losses, three default Adams grouped, ``SoftUpdate(eps=0.995)``.
-
-No ``torch.compile`` variant: compiling a plain-tensor version of this update (inductor, CPU,
-fullgraph) took about 60 s and ran slower than eager (~15 vs ~12.5 ms per update when measured),
-so it is left out.
 
 Variants run in alternation in one process (``reps`` rounds of ``updates`` updates each) and the
 medians are compared, so slow phases of a shared machine hit all alike; ratios are against
@@ -51,7 +50,7 @@ import torch
 from torch import nn
 
 OBS_DIM, ACTION_DIM, O_MAX, BATCH, HIDDEN = 17, 6, 5, 256, (256, 256)
-VARIANTS = ("plain", "bpql", "bpql_autograd", "bpql_generic", "sac")
+VARIANTS = ("plain", "bpql", "bpql_autograd", "bpql_compiled", "bpql_generic", "sac")
 
 
 def make_batch(batch: int = BATCH, obs_dim: int = OBS_DIM, action_dim: int = ACTION_DIM, o_max: int = O_MAX):
@@ -149,10 +148,11 @@ def _variants(batch_td, obs_dim, aug_dim, action_dim, hidden):
     ]
     out["plain"] = lambda: plain.train(*tensors)
 
-    for name, fast, fused in (("bpql", True, True), ("bpql_autograd", True, False), ("bpql_generic", False, False)):
+    for name, fast, fused, compile in (("bpql", True, True, False), ("bpql_autograd", True, False, False),
+                                       ("bpql_compiled", True, True, True), ("bpql_generic", False, False, False)):
         loss = BPQLLoss(*make_bpql_modules(obs_dim, aug_dim, action_dim, hidden=hidden), fast=fast)
         loss.make_value_estimator(gamma=0.99)
-        updater = BPQLUpdater(loss, fused=fused)
+        updater = BPQLUpdater(loss, fused=fused, compile=compile)
         out[name] = (lambda u: lambda: u.step(batch_td))(updater)
 
     actor, qvalue = make_bpql_modules(obs_dim, aug_dim, action_dim, hidden=hidden)

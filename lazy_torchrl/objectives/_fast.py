@@ -33,7 +33,7 @@ from torchrl.modules.distributions.utils import safetanh_noeps
 
 __all__ = [
     "FastPlan", "Workspace", "build_fast_plan", "actor_loc_scale", "tanh_normal", "stacked_mlp", "critic_pass",
-    "relu_mlp_backward", "tanh_normal_draw",
+    "relu_mlp_backward", "tanh_normal_draw", "critic_input", "bootstrap_target", "draw_noise",
 ]
 
 _LOG2 = math.log(2.0)
@@ -237,24 +237,25 @@ def _forward(h, params, buffer):
 
 def _add_relu_(h, bias):
     """``h = relu(h + bias)`` in place, in one pass where torch has the fused kernel (CPU only)."""
-    if _ADD_RELU is None or h.device.type != "cpu":
-        h.add_(bias).relu_()
+    if _ADD_RELU is None or h.device.type != "cpu" or torch.compiler.is_compiling():
+        h.add_(bias).relu_()  # (what the compiler fuses itself)
     else:
         _ADD_RELU(h, bias)
 
 
 def _buffers(workspace, name, like, owner=None):
     if workspace is None:
-        return lambda i, shape: like.new_empty(shape)
+        return lambda i, shape: None if torch.compiler.is_compiling() else like.new_empty(shape)
     return lambda i, shape: workspace.get((name, i), shape, like, owner)
 
 
 def _hidden_grad(grad, weight, hidden, out):
-    """``(grad @ weight)`` masked by ReLU's derivative at ``hidden`` (its output), into ``out``."""
+    """``(grad @ weight)`` masked by ReLU's derivative at ``hidden`` (its output), into ``out``
+    (``None``: a new tensor)."""
     if weight.shape[-2] == 1:  # a one-row weight (the critic's output layer): a plain product
-        torch.mul(grad, weight, out=out)
+        out = torch.mul(grad, weight, out=out) if out is not None else grad * weight
     else:
-        torch.matmul(grad, weight, out=out)
+        out = torch.matmul(grad, weight, out=out) if out is not None else grad @ weight
     return torch.ops.aten.threshold_backward.grad_input(out, hidden, 0, grad_input=out)
 
 
@@ -279,6 +280,20 @@ def relu_mlp_backward(grad, inputs, weights, weight_rows: slice, buffer, grads: 
         if i > 0:
             grad = _hidden_grad(grad, weights[i], inputs[i], buffer(i, inputs[i].shape))
     return grad
+
+
+def critic_input(parts: list, action_pos: int, action: torch.Tensor) -> torch.Tensor:
+    """The critic's input: its in-keys' tensors ``parts`` concatenated, ``action`` at ``action_pos``."""
+    return torch.cat([action if i == action_pos else part for i, part in enumerate(parts)], -1)
+
+
+def bootstrap_target(next_in, reward, terminated, next_log_prob, alpha, gamma: float, target: list,
+                     workspace: Workspace | None = None) -> torch.Tensor:
+    """``y = r + γ (1 − terminated) (min_i Q̄_i(s', a') − α log π(a'|x'))`` (eq. 9), shape ``[B]``,
+    with ``next_in`` the target critics' input ``[s', a']``; no gradient."""
+    next_q = stacked_mlp(next_in, target, workspace).min(0)[0]
+    next_value = next_q - alpha * next_log_prob.unsqueeze(-1)
+    return (reward + gamma * next_value.masked_fill_(terminated, 0.0)).squeeze(-1)
 
 
 def stacked_mlp(x: torch.Tensor, params: list, workspace: Workspace | None = None) -> torch.Tensor:
@@ -351,12 +366,21 @@ def actor_loc_scale(plan: FastPlan, params: list, x_next, x, workspace: Workspac
     return plan.actor_extractor(_ActorPass.apply(workspace, x_next, x, *params))
 
 
-def tanh_normal_draw(plan: FastPlan, loc, scale, n_next: int):
-    """``eps, u, tanh(u), log π``: the noise, the Normal draw ``loc + eps·scale``, its squashed value
-    in ``[-1, 1]`` (before the action bounds) and the log-probability (see :func:`tanh_normal`)."""
-    eps = torch.empty_like(loc)
+def draw_noise(like: torch.Tensor, n_next: int) -> torch.Tensor:
+    """Standard normal noise shaped like ``like``: rows ``:n_next`` first, then the others, each as
+    ``Normal.rsample`` draws it (``empty(...).normal_()``)."""
+    eps = torch.empty_like(like)
     eps[:n_next].normal_()
     eps[n_next:].normal_()
+    return eps
+
+
+def tanh_normal_draw(plan: FastPlan, loc, scale, n_next: int, eps: torch.Tensor | None = None):
+    """``eps, u, tanh(u), log π``: the noise (``draw_noise(loc, n_next)`` unless given), the Normal
+    draw ``loc + eps·scale``, its squashed value in ``[-1, 1]`` (before the action bounds) and the
+    log-probability (see :func:`tanh_normal`)."""
+    if eps is None:
+        eps = draw_noise(loc, n_next)
     u = torch.addcmul(loc, eps, scale)
     if not plan.safe_tanh:
         squashed = u.tanh()

@@ -30,9 +30,10 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn.utils import biased_softplus
 from torch import nn
 
-from ._fast import relu_mlp_backward, tanh_normal_draw, Workspace, _buffers, _forward
+from ._fast import (bootstrap_target, critic_input, draw_noise, relu_mlp_backward, tanh_normal_draw, Workspace,
+                    _buffers, _forward, _hidden_grad)
 
-__all__ = ["FusedGradients", "fused_unsupported"]
+__all__ = ["FusedGradients", "fused_core", "fused_unsupported"]
 
 
 def _trainable(params) -> list:
@@ -62,9 +63,17 @@ def _min_critic_action_grad(argmin, inputs, weights, action_cols: slice, grad_va
 
     ``inputs[l]`` ``[N, B, in]`` is layer ``l``'s input for every critic, ``weights[l]`` ``[N, out, in]``,
     ``argmin`` ``[B]`` each row's minimum critic, ``action_cols`` where the action sits in the input.
-    Rows are grouped by critic, so each row costs one critic's backward pass, not ``N``.
+    Rows are grouped by critic, so each row costs one critic's backward pass, not ``N``. Under
+    ``torch.compile`` (whose graphs cannot have group sizes that depend on the data) every row goes
+    back through every critic, with a zero gradient where that critic is not the minimum: the
+    same numbers.
     """
     n_critics, rows = weights[0].shape[0], argmin.shape[0]
+    if torch.compiler.is_compiling():
+        g = (nn.functional.one_hot(argmin, n_critics).t().to(inputs[0].dtype) * grad_value).unsqueeze(-1)
+        for i in reversed(range(1, len(weights))):
+            g = _hidden_grad(g, weights[i], inputs[i], None)
+        return torch.bmm(g, weights[0][:, :, action_cols]).sum(0)
     grad = inputs[0].new_empty(rows, action_cols.stop - action_cols.start)
     groups = torch.argsort(argmin, stable=True).split(torch.bincount(argmin, minlength=n_critics).tolist())
     for c, index in enumerate(groups):
@@ -79,18 +88,91 @@ def _min_critic_action_grad(argmin, inputs, weights, action_cols: slice, grad_va
     return grad
 
 
+def fused_core(plan, x_next, x, parts, next_parts, action_pos: int, reward, terminated, eps, alpha, log_alpha,
+               target_entropy, gamma: float, actor: list, online: list, target: list, workspace, grads):
+    """The losses and every gradient of one batch, from plain tensors (the formulas: module docstring).
+
+    ``parts``/``next_parts``: the critic's in-key tensors now and next; ``eps``: the noise of the
+    actor's draws on ``cat([x', x])``; ``target_entropy`` ``None`` for a fixed temperature.
+    ``workspace`` and ``grads`` (a list of gradient tensors, critics' then actor's, written into)
+    make it reuse memory from call to call; with both ``None`` it is a pure function, as
+    ``torch.compile`` traces it. Returns ``(loss_actor, loss_qvalue, loss_alpha, entropy)``, the
+    critics' errors ``Q_i(s, a) − y`` ``[N, B]``, the critics' and the actor's gradients (each a
+    list) and that of ``log α`` (``None`` when fixed).
+    """
+    n = x.shape[0]
+    # actor on cat([x', x]): loc, scale, the draws (x' first, as the loss does)
+    actor_in = torch.cat([x_next, x])
+    actor_out, actor_inputs = _forward(actor_in, actor, _buffers(workspace, "actor", actor_in))
+    n_act = actor_out.shape[-1] // 2
+    loc, raw = actor_out[:, :n_act], actor_out[:, n_act:]
+    mapping, scale_lb = plan.actor_extractor.scale_mapping, plan.actor_extractor.scale_lb
+    shifted = raw + mapping.bias
+    scale = nn.functional.softplus(shifted) + mapping.min_val
+    # softplus >= 0, so the lower bound can bind (and then stop the gradient) only below min_val
+    unclamped = scale if mapping.min_val < scale_lb else None
+    if unclamped is not None:
+        scale = unclamped.clamp_min(scale_lb)
+    eps, u, squashed, log_probs = tanh_normal_draw(plan, loc, scale, n, eps)
+    actions = squashed if plan.center is None else torch.addcmul(
+        plan.center.to(u.device), plan.half_range.to(u.device), squashed)
+
+    # critic: the target, then Q(s, a) (rows :n) and Q(s, a~) (rows n:) in one stacked pass
+    target_value = bootstrap_target(critic_input(next_parts, action_pos, actions[:n]), reward, terminated,
+                                    log_probs[:n], alpha, gamma, target, workspace)
+    critic_in = torch.cat([torch.cat(parts, -1), critic_input(parts, action_pos, actions[n:])])
+    critic_in = critic_in.expand(online[0].shape[0], -1, -1)
+    q, critic_inputs = _forward(critic_in, online, _buffers(workspace, "critic", critic_in))
+    q = q.squeeze(-1)
+    error = q[:, :n] - target_value
+    min_q, argmin = q[:, n:].min(0)
+    mean_log_prob = log_probs[n:].mean()
+    # loss_alpha = mean(−log α (log π + H̄)), whose gradient in log α is alpha_grad
+    alpha_grad = None if target_entropy is None else -(mean_log_prob + target_entropy)
+    losses = (alpha * mean_log_prob - min_q.mean(), error.square().sum() / n,
+              torch.zeros_like(mean_log_prob) if alpha_grad is None else log_alpha * alpha_grad, -mean_log_prob)
+
+    # critic backward: the data rows give the critics' weights their gradient; a row of
+    # Q(s, a~) reaches a~ through its minimum critic only
+    weights = online[0::2]
+    critic_grads = [None] * len(online) if grads is None else grads[:len(online)]
+    relu_mlp_backward(torch.mul(error, 2.0 / n).unsqueeze(-1), [h[:, :n] for h in critic_inputs], weights,
+                      slice(None), _buffers(workspace, "critic_grad", critic_in), critic_grads)
+    start = sum(part.shape[-1] for part in parts[:action_pos])
+    grad_action = _min_critic_action_grad(argmin, [h[:, n:] for h in critic_inputs], weights,
+                                          slice(start, start + n_act), -1.0 / n)
+
+    # actor backward: through the squashing, the draw and the scale mapping, then the MLP
+    k = alpha / n
+    if plan.half_range is not None:
+        grad_action = grad_action * plan.half_range.to(u.device)
+    sq = squashed[n:]
+    grad_u = torch.addcmul(grad_action, grad_action, sq * sq, value=-1.0).addcmul_(sq, k, value=2.0)  # = ∂/∂loc
+    grad_raw = torch.addcmul(-k / scale[n:], grad_u, eps[n:]).mul_(torch.sigmoid(shifted[n:]))
+    if unclamped is not None:
+        grad_raw.masked_fill_(unclamped[n:] < scale_lb, 0.0)
+    actor_grads = [None] * len(actor) if grads is None else grads[len(online):]
+    relu_mlp_backward(torch.cat([grad_u, grad_raw], -1), [h[n:] for h in actor_inputs], actor[0::2], slice(None),
+                      _buffers(workspace, "actor_grad", u), actor_grads)
+    return losses, error, critic_grads, actor_grads, alpha_grad
+
+
 class FusedGradients:
     """``fused(tensordict)``: the losses of ``loss`` on a batch (detached), gradients in ``.grad``.
 
-    The gradients overwrite each parameter's ``.grad`` (they are not accumulated); they live in
-    tensors reused from call to call, so keep no reference to them across calls.
+    The gradients overwrite each parameter's ``.grad`` (they are not accumulated). Eagerly they
+    live in tensors reused from call to call, so keep no reference to them across calls. With
+    ``compile=True`` the computation (:func:`fused_core`, the noise drawn outside it) is
+    ``torch.compile``-d on its first call, which takes seconds and needs a C++ compiler on CPU.
     """
 
-    def __init__(self, loss):
+    def __init__(self, loss, compile: bool = False):
         reason = fused_unsupported(loss)
         if reason:
             raise ValueError(f"the fused gradients cannot be computed: {reason}")
         self.loss = loss
+        self.compiled = bool(compile)
+        self._core = torch.compile(fused_core, dynamic=False, fullgraph=True) if compile else fused_core
         self._workspace = Workspace()
         self._grads = {}  # "critic" / "actor": [(parameter, its gradient tensor)]
 
@@ -105,80 +187,23 @@ class FusedGradients:
 
     @torch.no_grad()
     def __call__(self, tensordict: TensorDictBase) -> TensorDict:
-        loss, workspace = self.loss, self._workspace
-        plan = loss._plan
-        online, target, actor_params = loss._fast_tensors()
-        data, terminated, critic_input = loss._fast_batch(tensordict, loss._terminated(tensordict))
-        alpha = loss._alpha
+        loss = self.loss
+        online, target, actor = loss._fast_tensors()
+        data, terminated, parts, next_parts, reward = loss._fast_batch(tensordict, loss._terminated(tensordict))
         x = data.get(loss._actor_keys[0])
-        n = x.shape[0]
-
-        # actor on cat([x', x]): loc, scale, the draws (x' first, as the loss does)
-        actor_in = torch.cat([data.get(("next", *loss._actor_keys[0])), x])
-        actor_out, actor_inputs = _forward(actor_in, actor_params, _buffers(workspace, "actor", actor_in))
-        n_act = actor_out.shape[-1] // 2
-        loc, raw = actor_out[:, :n_act], actor_out[:, n_act:]
-        mapping, scale_lb = plan.actor_extractor.scale_mapping, plan.actor_extractor.scale_lb
-        shifted = raw + mapping.bias
-        scale = nn.functional.softplus(shifted) + mapping.min_val
-        # softplus >= 0, so the lower bound can bind (and then stop the gradient) only below min_val
-        unclamped = scale if mapping.min_val < scale_lb else None
-        if unclamped is not None:
-            scale = unclamped.clamp_min(scale_lb)
-        eps, u, squashed, log_probs = tanh_normal_draw(plan, loc, scale, n)
-        actions = squashed if plan.center is None else torch.addcmul(
-            plan.center.to(u.device), plan.half_range.to(u.device), squashed)
-
-        # critic: the target, then Q(s, a) (rows :n) and Q(s, a~) (rows n:) in one stacked pass
-        target_value = loss._fast_target(data, terminated, critic_input, actions[:n], log_probs[:n], alpha, target)
-        data_action = data.get(loss._critic_keys[loss._action_pos])
-        pi_in = critic_input((), actions[n:])
-        critic_in = torch.cat([critic_input((), data_action), pi_in]).expand(online[0].shape[0], -1, -1)
-        q, critic_inputs = _forward(critic_in, online, _buffers(workspace, "critic", critic_in))
-        q = q.squeeze(-1)
-        error = q[:, :n] - target_value
-        min_q, argmin = q[:, n:].min(0)
-        mean_log_prob = log_probs[n:].mean()
-        fixed = loss.fixed_alpha or loss.target_entropy is None
-        # loss_alpha = mean(−log α (log π + H̄)), whose gradient in log α is alpha_grad
-        alpha_grad = None if fixed else -(mean_log_prob + loss.target_entropy)
-        losses = {
-            "loss_actor": alpha * mean_log_prob - min_q.mean(),
-            "loss_qvalue": error.square().sum() / n,
-            "loss_alpha": torch.zeros_like(mean_log_prob) if fixed else loss.log_alpha.detach() * alpha_grad,
-            "alpha": alpha,
-            "entropy": -mean_log_prob,
-        }
+        n, n_act = x.shape[0], actor[-1].shape[0] // 2
+        eps = draw_noise(x.new_empty(2 * n, n_act), n)  # x' first, as the loss draws them
+        fixed, alpha = loss.fixed_alpha or loss.target_entropy is None, loss._alpha
+        buffers = None if self.compiled else self._grad_buffers("critic", online) + self._grad_buffers("actor", actor)
+        losses, error, critic_grads, actor_grads, alpha_grad = self._core(
+            loss._plan, data.get(("next", *loss._actor_keys[0])), x, parts, next_parts, loss._action_pos, reward,
+            terminated, eps, alpha, loss.log_alpha.detach(), None if fixed else loss.target_entropy,
+            loss.value_estimator.gamma, actor, online, target, None if self.compiled else self._workspace, buffers)
         loss._set_priority(tensordict, error)
-
-        # critic backward: the data rows give the critics' weights their gradient; a row of
-        # Q(s, a~) reaches a~ through its minimum critic only, so those rows go back critic by critic
-        weights, critic_grads = online[0::2], self._grad_buffers("critic", online)
-        relu_mlp_backward(torch.mul(error, 2.0 / n).unsqueeze(-1), [h[:, :n] for h in critic_inputs], weights,
-                          slice(None), _buffers(workspace, "critic_grad", critic_in), critic_grads)
-        start = sum(data.get(k).shape[-1] for k in loss._critic_keys[:loss._action_pos])
-        grad_action = _min_critic_action_grad(argmin, [h[:, n:] for h in critic_inputs], weights,
-                                              slice(start, start + n_act), -1.0 / n)
-
-        # actor backward: through the squashing, the draw and the scale mapping, then the MLP
-        k = alpha / n
-        if plan.half_range is not None:
-            grad_action = grad_action * plan.half_range.to(u.device)
-        sq = squashed[n:]
-        grad_out = workspace.get("grad_actor_out", (n, 2 * n_act), u)
-        grad_u, grad_scale = grad_out[:, :n_act], grad_out[:, n_act:]  # ∂/∂loc = ∂/∂u, then ∂/∂raw
-        torch.addcmul(grad_action, grad_action, sq * sq, value=-1.0, out=grad_u).addcmul_(sq, k, value=2.0)
-        torch.addcmul(-k / scale[n:], grad_u, eps[n:], out=grad_scale).mul_(torch.sigmoid(shifted[n:]))
-        if unclamped is not None:
-            grad_scale.masked_fill_(unclamped[n:] < scale_lb, 0.0)
-        actor_grads = self._grad_buffers("actor", actor_params)
-        buffer = _buffers(workspace, "actor_grad", u)
-        relu_mlp_backward(grad_out, [h[n:] for h in actor_inputs], actor_params[0::2], slice(None), buffer,
-                          actor_grads)
-
-        for p, g in zip((*online, *actor_params), (*critic_grads, *actor_grads)):
+        for p, g in zip((*online, *actor), (*critic_grads, *actor_grads)):
             p.grad = g
         log_alpha = loss.log_alpha
         if alpha_grad is not None and isinstance(log_alpha, nn.Parameter) and log_alpha.requires_grad:
             log_alpha.grad = alpha_grad.reshape(log_alpha.shape)
-        return TensorDict(losses, batch_size=[])
+        names = ("loss_actor", "loss_qvalue", "loss_alpha", "entropy")
+        return TensorDict({**dict(zip(names, losses)), "alpha": alpha}, batch_size=[])

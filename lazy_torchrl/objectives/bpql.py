@@ -34,7 +34,7 @@ from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from ._modules import action_bounds, hidden_sizes, is_count, tanh_normal_actor
 from ._modules import is_real as _is_real
-from ._fast import actor_loc_scale, build_fast_plan, critic_pass, stacked_mlp, tanh_normal, Workspace
+from ._fast import actor_loc_scale, bootstrap_target, build_fast_plan, critic_input, critic_pass, tanh_normal, Workspace
 from ._adam import adam_step
 from ._fused import FusedGradients, fused_unsupported
 
@@ -394,29 +394,16 @@ class BPQLLoss(SACLoss):
         return torch.cat([out_next[i], out[i]]), torch.cat([out_next[j], out[j]])
 
     def _fast_batch(self, tensordict: TensorDictBase, terminated: torch.Tensor):
-        """What both fast computations read: the batch with one batch dimension, its terminated
-        flags, and ``critic_input(prefix, action)``, the critic's in-keys concatenated with
-        ``action`` in the action's place."""
+        """What both fast computations read, with one batch dimension: the terminated flags, the
+        critic's in-key tensors now and next (for :func:`critic_input`, the action's slot
+        included), the reward."""
         data = tensordict
         if tensordict.ndim != 1:
             data = tensordict.reshape(-1)
             terminated = terminated.reshape(-1, *terminated.shape[tensordict.ndim:])
-
-        def critic_input(prefix, action):
-            parts = [data.get(prefix + k) for k in self._critic_keys]
-            parts[self._action_pos] = action
-            return torch.cat(parts, -1)
-
-        return data, terminated, critic_input
-
-    @torch.no_grad()
-    def _fast_target(self, data, terminated, critic_input, next_action, next_log_prob, alpha, target):
-        """``y = r + γ (1 − terminated) (min_i Q̄_i(s', a') − α log π(a'|x'))`` (eq. 9), shape ``[B]``."""
-        next_q = stacked_mlp(critic_input(("next",), next_action), target, self._workspace).min(0)[0]
-        next_value = next_q - alpha * next_log_prob.unsqueeze(-1)
-        reward = data.get(("next", *_as_tuple(self.tensor_keys.reward)))
-        gamma = self.value_estimator.gamma
-        return (reward + gamma * next_value.masked_fill_(terminated, 0.0)).squeeze(-1)
+        parts = [data.get(k) for k in self._critic_keys]
+        next_parts = [data.get(("next", *k)) for k in self._critic_keys]
+        return data, terminated, parts, next_parts, data.get(("next", *_as_tuple(self.tensor_keys.reward)))
 
     def _set_priority(self, tensordict: TensorDictBase, error: torch.Tensor) -> None:
         """Write ``td_error = max_i |Q_i(s, a) − y|`` (``error``: ``[N, B]``) into ``tensordict``."""
@@ -425,17 +412,19 @@ class BPQLLoss(SACLoss):
     def _fast_forward(self, tensordict: TensorDictBase, terminated: torch.Tensor):
         plan, workspace = self._plan, self._workspace
         online, target, actor_params = self._fast_tensors()
-        data, terminated, critic_input = self._fast_batch(tensordict, terminated)
+        data, terminated, parts, next_parts, reward = self._fast_batch(tensordict, terminated)
+        pos = self._action_pos
         alpha = self._alpha
         # the actor on x' (rows :n, for the target) and x (rows n:), x' sampled first as in SACLoss
         x = data.get(self._actor_keys[0])
         n = x.shape[0]
         loc, scale = self._actor_loc_scale(data.get(("next", *self._actor_keys[0])), x, actor_params)
         actions, log_probs = tanh_normal(plan, loc, scale, n)
-        target_value = self._fast_target(data, terminated, critic_input, actions[:n], log_probs[:n], alpha, target)
+        with torch.no_grad():
+            target_value = bootstrap_target(critic_input(next_parts, pos, actions[:n]), reward, terminated,
+                                            log_probs[:n], alpha, self.value_estimator.gamma, target, workspace)
         log_prob = log_probs[n:]
-        data_action = data.get(self._critic_keys[self._action_pos])
-        q = critic_pass(critic_input((), data_action), critic_input((), actions[n:]), online, workspace).squeeze(-1)
+        q = critic_pass(torch.cat(parts, -1), critic_input(parts, pos, actions[n:]), online, workspace).squeeze(-1)
         error = q[:, :n] - target_value
         loss_qvalue = error.square().sum(0).mean()
         loss_actor = (alpha * log_prob - q[:, n:].min(0)[0]).mean()  # min(0): SACLoss's tie rule
@@ -529,6 +518,10 @@ class BPQLUpdater:
         fused (bool or "auto", optional): ``"auto"`` (default) uses the fused gradients when the
             loss allows them, ``True`` requires them (``ValueError`` with the reason otherwise),
             ``False`` always back-propagates with autograd.
+        compile (bool, optional): ``torch.compile`` the fused gradients' computation (it needs
+            them: ``ValueError`` otherwise). The first step then compiles for seconds (on CPU with
+            a C++ compiler); the noise is still drawn eagerly, so the numbers stay those of
+            ``forward`` + ``backward()``. Defaults to ``False``.
 
     Examples:
         >>> import torch
@@ -557,11 +550,14 @@ class BPQLUpdater:
         eps: float = 0.995,
         lr: float = 3e-4,
         fused: bool | str = "auto",
+        compile: bool = False,
     ):
         if not isinstance(loss_module, BPQLLoss):
             raise TypeError(f"loss_module must be a BPQLLoss, got {type(loss_module).__name__}")
         if fused not in ("auto", True, False):
             raise ValueError(f"fused must be 'auto', True or False, got {fused!r}")
+        if not isinstance(compile, bool):
+            raise TypeError(f"compile must be a bool, got {compile!r}")
         if not (_is_real(eps) and 0.0 <= eps <= 1.0):
             raise ValueError(f"eps must be a number in [0, 1], got {eps!r}")
         if optimizer is not None and not isinstance(optimizer, torch.optim.Optimizer):
@@ -577,7 +573,9 @@ class BPQLUpdater:
         self.fused_reason = fused_unsupported(loss_module) if fused else "fused=False"
         if fused is True and self.fused_reason:
             raise ValueError(f"fused=True but {self.fused_reason}")
-        self._fused = None if self.fused_reason else FusedGradients(loss_module)
+        if compile and self.fused_reason:
+            raise ValueError(f"compile=True compiles the fused gradients, which this loss cannot use: {self.fused_reason}")
+        self._fused = None if self.fused_reason else FusedGradients(loss_module, compile=compile)
 
     @property
     def uses_fused(self) -> bool:

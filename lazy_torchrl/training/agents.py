@@ -93,10 +93,10 @@ def make_sac_agent(
         hidden (sequence of int): MLP hidden sizes (paper: 256-256).
         alpha_init, fixed_alpha, target_entropy: the temperature (see ``BPQLLoss``).
         gamma (float): discount. lr (float): Adam learning rate. target_eps (float): SoftUpdate decay.
-        compile (bool): ``torch.compile`` the loss (TorchRL's generic SAC path: the fast path's
-            hand-written autograd does not trace). On this 2-core CPU it compiled in ~20 s and ran
-            at 43 updates/s against 66 eager generic and ~85 for the default fast path, so it is
-            off by default; it may pay on other machines.
+        compile (bool): ``torch.compile`` the update's hand-written gradients
+            (``BPQLUpdater(compile=True)``): about 10 s to compile on the first update, then about
+            10% faster at HalfCheetah sizes on this 2-core CPU (``benchmarks/update_speed.py``);
+            off by default, since the default job's updates are a fraction of its time.
 
     Examples:
         >>> from lazy_torchrl.training import make_env, make_sac_agent
@@ -117,13 +117,7 @@ def make_sac_agent(
         augmented_key=actor_key,
         observation_key=critic_key,
     )
-    # the fast path's hand-written autograd does not trace; compile runs TorchRL's generic path
-    loss = BPQLLoss(
-        actor, qvalue, alpha_init=alpha_init, fixed_alpha=fixed_alpha, target_entropy=target_entropy,
-        fast=False if compile else "auto",
-    )
+    loss = BPQLLoss(actor, qvalue, alpha_init=alpha_init, fixed_alpha=fixed_alpha, target_entropy=target_entropy)
     loss.make_value_estimator(gamma=gamma)
-    updater = BPQLUpdater(loss, eps=target_eps, lr=lr)
-    if compile:
-        updater.loss_module = torch.compile(loss)
+    updater = BPQLUpdater(loss, eps=target_eps, lr=lr, compile=bool(compile))
     return Agent(policy=actor, loss=loss, updater=updater)

@@ -49,6 +49,6 @@ checkpoint:
 
 seed: 0                           # seeds torch, the train env workers (seed + i) and the eval env
 threads: 1                        # torch threads of the learner (2 threads on this 2-core machine are slower)
-compile: false                    # torch.compile the loss (generic path; slower than the default fast path on this CPU)
+compile: false                    # torch.compile the update: BPQL/SAC its hand-written gradients (~10 s once, then ~10% faster), DC/AC its loss
 progress: true                    # show the tqdm progress bar
 resume: false                     # true: continue the run in logger.dir from its last checkpoint

@@ -16,8 +16,9 @@ spec.loader.exec_module(update_speed)
 
 def test_every_variant_runs_and_the_thread_count_and_rng_are_restored():
     threads, rng = torch.get_num_threads(), torch.get_rng_state()
-    result = update_speed.run(reps=1, updates=2, batch=8, hidden=(8, 8))
-    assert list(result["updates_per_s"]) == list(update_speed.VARIANTS)
+    eager = tuple(v for v in update_speed.VARIANTS if v != "bpql_compiled")  # (compiling is tested elsewhere)
+    result = update_speed.run(reps=1, updates=2, batch=8, hidden=(8, 8), variants=eager)
+    assert list(result["updates_per_s"]) == list(eager)
     assert all(v > 0 for v in result["updates_per_s"].values())
     assert result["ratio_vs_plain"]["plain"] == 1.0 and result["threads"] == 1
     assert torch.get_num_threads() == threads and torch.equal(torch.get_rng_state(), rng)
@@ -32,7 +33,11 @@ def test_the_timed_bpql_variants_are_the_paths_they_name():
 
     paths = {name: (updater(fn).uses_fused, updater(fn).loss_module.uses_fast_path)
              for name, fn in fns.items() if name.startswith("bpql")}
-    assert paths == {"bpql": (True, True), "bpql_autograd": (False, True), "bpql_generic": (False, False)}
+    compiled = {name: updater(fn)._fused is not None and updater(fn)._fused.compiled
+                for name, fn in fns.items() if name.startswith("bpql")}
+    assert paths == {"bpql": (True, True), "bpql_autograd": (False, True), "bpql_compiled": (True, True),
+                     "bpql_generic": (False, False)}
+    assert compiled == {"bpql": False, "bpql_autograd": False, "bpql_compiled": True, "bpql_generic": False}
 
 
 @pytest.mark.parametrize("kwargs", [{"reps": 0}, {"variants": ("bpql",)}, {"variants": ("plain", "nope")}])

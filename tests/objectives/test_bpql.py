@@ -277,6 +277,10 @@ def test_fused_gradients_overwrite_and_updater_fused_option():
     generic = make_loss(fast=False)
     frozen = make_loss()
     frozen.actor_network_params.get(("module", "0", "module", "0", "0", "weight")).requires_grad_(False)
+    with pytest.raises(TypeError, match="compile must be a bool, got 'yes'"):
+        BPQLUpdater(loss, compile="yes")
+    with pytest.raises(ValueError, match="compile=True compiles the fused gradients, which this loss cannot use: fused=False"):
+        BPQLUpdater(loss, fused=False, compile=True)
     for bad, reason in ((other, "the actor is not a ReLU MLP followed by a NormalParamExtractor"),
                         (generic, r"the loss is not on its fast path \(fast=False\)"),
                         (frozen, "the actor's trainable parameters are not exactly")):
@@ -569,3 +573,20 @@ def test_bad_arguments_elsewhere():
         with pytest.raises(ValueError, match=match):
             make_bpql_modules(obs_dim, aug_dim, action_spec, hidden=hidden)
 
+
+
+def test_compiled_fused_gradients_equal_the_eager_ones():
+    """``torch.compile`` of the fused computation (three critics, a bounded action, a binding scale
+    bound: every branch) gives the eager fused numbers; the noise is drawn outside the graph."""
+    torch.manual_seed(0)
+    actor, critic = make_bpql_modules(S, AUG, BOUNDS, hidden=HIDDEN)
+    actor.module[0].module[1].scale_lb = 0.52
+    loss = BPQLLoss(actor, critic, num_qvalue_nets=3)
+    loss.make_value_estimator(gamma=GAMMA)
+    td = make_batch(3)
+    torch.manual_seed(1)
+    eager = FusedGradients(loss)(td.clone()), {k: p.grad.clone() for k, p in loss.named_parameters()}
+    compiled = FusedGradients(loss, compile=True)
+    assert compiled.compiled
+    torch.manual_seed(1)
+    assert_same(eager, (compiled(td.clone()), {k: p.grad.clone() for k, p in loss.named_parameters()}))

@@ -151,27 +151,24 @@ def test_checkpoint_round_trip_restores_networks_buffer_and_counters(tmp_path):
     assert third.load_checkpoint() and third.progress.frames == 400
 
 
-def test_compiled_agent_computes_the_same_numbers(monkeypatch):
-    """compile=True compiles TorchRL's generic path; it must match the default fast path.
-
-    Inductor draws random numbers its own way unless ``fallback_random`` is set; with it the
-    compiled loss sees the same noise as eager code.
-    """
-    import torch._inductor.config as inductor_config
-
-    monkeypatch.setattr(inductor_config, "fallback_random", True)
+def test_compiled_agent_computes_the_same_numbers():
+    """compile=True compiles the updater's hand-written gradients (the noise is drawn eagerly,
+    outside the compiled graph): the losses and the updated parameters match the eager update."""
     env = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 2})
     td = env.rollout(40, break_when_any_done=False)
     batch = td.reshape(-1)[5:37]
-    outs = []
+    outs, params = [], []
     for compile in (False, True):
         torch.manual_seed(0)
         agent = make_sac_agent(env, hidden=(16,), compile=compile)
-        assert agent.loss.uses_fast_path is not compile
+        assert agent.updater.uses_fused and agent.updater._fused.compiled is compile
         torch.manual_seed(1)
         outs.append(agent.step(batch.select(*agent.buffer_keys).clone()))
-    for key in ("loss_actor", "loss_qvalue", "loss_alpha"):
+        params.append([p.detach().clone() for p in agent.loss.parameters()])
+    for key in ("loss_actor", "loss_qvalue", "loss_alpha", "entropy"):
         torch.testing.assert_close(outs[0][key], outs[1][key], rtol=1e-4, atol=1e-5)
+    for eager, compiled in zip(*params):
+        torch.testing.assert_close(eager, compiled, rtol=1e-4, atol=1e-6)
 
 
 def test_episode_ids_are_unique_per_worker_and_episode_and_survive_checkpoints(tmp_path):
