@@ -7,7 +7,7 @@ loss_alpha)/∂θ`` straight into every parameter's ``.grad``: what ``forward`` 
 ``backward()`` gives, to float rounding, from the same noise draws. BPQL's update is one fixed
 graph, so autograd's engine and bookkeeping buy nothing here; in ``benchmarks/update_speed.py``
 the same fast path with one autograd backward ran at 1.29–1.37× the plain-PyTorch update, this
-one at 1.48–1.59× (median 1.52×).
+one at 1.55–1.58× eagerly and 1.73–1.76× compiled (``compile=True``).
 
 With ``B`` rows, ``N`` critics, ``y`` the target and ``a~ = c + h·tanh(u)``,
 ``u = loc + eps·scale`` (``c, h``: the action box's centre and half-range) the gradients are:
