@@ -9,6 +9,10 @@ graph, so autograd's engine and bookkeeping buy nothing here; in ``benchmarks/up
 the same fast path with one autograd backward ran at 1.29–1.37× the plain-PyTorch update, this
 one at 1.55–1.58× eagerly and 1.73–1.76× compiled (``compile=True``).
 
+:func:`fused_core` does the arithmetic on plain tensors only (the TensorDict reads and the noise
+draws stay in :class:`FusedGradients`), so ``torch.compile`` traces it into one graph; eagerly it
+reuses activation and gradient memory from call to call, compiled it leaves memory to inductor.
+
 With ``B`` rows, ``N`` critics, ``y`` the target and ``a~ = c + h·tanh(u)``,
 ``u = loc + eps·scale`` (``c, h``: the action box's centre and half-range) the gradients are:
 
