@@ -34,14 +34,11 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn.utils import biased_softplus
 from torch import nn
 
+from ._modules import trainable
 from ._fast import (bootstrap_target, critic_input, draw_noise, relu_mlp_backward, tanh_normal_draw, Workspace,
                     _buffers, _forward, _hidden_grad)
 
 __all__ = ["FusedGradients", "fused_core", "fused_unsupported"]
-
-
-def _trainable(params) -> list:
-    return [p for p in params.values(True, True) if isinstance(p, nn.Parameter) and p.requires_grad]
 
 
 def fused_unsupported(loss) -> str:
@@ -57,7 +54,7 @@ def fused_unsupported(loss) -> str:
     online, _, actor = loss._fast_tensors()
     for name, params, used in (("actor", loss.actor_network_params, actor),
                                ("critic", loss.qvalue_network_params, online)):
-        if {id(p) for p in _trainable(params)} != {id(p) for p in used}:
+        if {id(p) for p in trainable(params)} != {id(p) for p in used}:
             return f"the {name}'s trainable parameters are not exactly its MLP's weights and biases"
     return ""
 

@@ -1,6 +1,6 @@
-"""Pieces shared by the losses and their factories (``bpql``, ``dcac``): argument checks (real
-numbers, counts, the action spec, hidden sizes) and the TanhNormal actor TorchRL's SAC recipe
-builds."""
+"""Pieces shared by the losses, their factories and updaters (``bpql``, ``dcac``): argument checks
+(real numbers, counts, the action spec, hidden sizes), the TanhNormal actor TorchRL's SAC recipe
+builds, a network's trainable parameters, and the updaters' checkpoint state."""
 from __future__ import annotations
 
 from numbers import Real
@@ -12,7 +12,7 @@ from torch import nn
 from torchrl.data import Bounded, TensorSpec
 from torchrl.modules import ProbabilisticActor, TanhNormal
 
-__all__ = ["action_bounds", "hidden_sizes", "is_count", "is_real", "tanh_normal_actor"]
+__all__ = ["UpdaterState", "action_bounds", "hidden_sizes", "is_count", "is_real", "tanh_normal_actor", "trainable"]
 
 
 def is_real(value) -> bool:
@@ -56,3 +56,21 @@ def tanh_normal_actor(net: nn.Module, in_key, action_key, action_spec: Bounded) 
         distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high, "tanh_loc": False},
         default_interaction_type=InteractionType.RANDOM,
     )
+
+
+def trainable(params) -> list:
+    """The trainable leaves (``nn.Parameter`` with ``requires_grad``) of a loss's parameter tensordict."""
+    return [p for p in params.values(True, True) if isinstance(p, nn.Parameter) and p.requires_grad]
+
+
+class UpdaterState:
+    """``state_dict``/``load_state_dict`` of an updater holding ``optimizer`` and ``target_updater``."""
+
+    def state_dict(self) -> dict:
+        """The optimizer's and target updater's state (the networks are in ``loss_module.state_dict()``)."""
+        return {"optimizer": self.optimizer.state_dict(), "target_updater": self.target_updater.state_dict()}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        """Restore :meth:`state_dict`."""
+        self.optimizer.load_state_dict(state_dict["optimizer"])
+        self.target_updater.load_state_dict(state_dict["target_updater"])

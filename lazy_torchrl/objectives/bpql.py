@@ -32,7 +32,7 @@ from torchrl.data import TensorSpec
 from torchrl.modules import MLP, ProbabilisticActor
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
-from ._modules import action_bounds, hidden_sizes, is_count, tanh_normal_actor
+from ._modules import action_bounds, hidden_sizes, is_count, tanh_normal_actor, trainable, UpdaterState
 from ._modules import is_real as _is_real
 from ._fast import actor_loc_scale, bootstrap_target, build_fast_plan, critic_input, critic_pass, tanh_normal, Workspace
 from ._adam import adam_step
@@ -471,9 +471,6 @@ def make_bpql_optimizer(
         if value is not None and not (_is_real(value) and math.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
 
-    def trainable(params):
-        return [p for p in params.values(True, True) if isinstance(p, nn.Parameter) and p.requires_grad]
-
     groups = [
         {"params": trainable(loss_module.actor_network_params), "lr": actor_lr or lr, "name": "actor"},
         {"params": trainable(loss_module.qvalue_network_params), "lr": critic_lr or lr, "name": "qvalue"},
@@ -488,7 +485,7 @@ def make_bpql_optimizer(
         return torch.optim.Adam(groups, foreach=True, **adam_kwargs)
 
 
-class BPQLUpdater:
+class BPQLUpdater(UpdaterState):
     """One BPQL update step: losses, one backward of their sum, the optimizer step, the target update.
 
     ``step(batch)`` computes ``loss_module(batch)``, back-propagates
@@ -601,15 +598,6 @@ class BPQLUpdater:
     def update_targets(self) -> None:
         """``θ̄ ← eps·θ̄ + (1 − eps)·θ``: what ``self.target_updater.step()`` does, in one foreach call."""
         torch._foreach_lerp_(*self._soft_pairs, 1.0 - self.eps)
-
-    def state_dict(self) -> dict:
-        """The optimizer's and target updater's state (the networks are in ``loss_module.state_dict()``)."""
-        return {"optimizer": self.optimizer.state_dict(), "target_updater": self.target_updater.state_dict()}
-
-    def load_state_dict(self, state_dict: dict) -> None:
-        """Restore :meth:`state_dict`."""
-        self.optimizer.load_state_dict(state_dict["optimizer"])
-        self.target_updater.load_state_dict(state_dict["target_updater"])
 
 
 def make_bpql_modules(

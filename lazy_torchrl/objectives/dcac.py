@@ -116,7 +116,7 @@ from torchrl.modules.distributions.utils import rsample_and_log_prob
 from torchrl.objectives import LossModule, SoftUpdate
 from torchrl.objectives.utils import _vmap_func
 
-from ._modules import action_bounds, hidden_sizes, tanh_normal_actor
+from ._modules import action_bounds, hidden_sizes, tanh_normal_actor, trainable, UpdaterState
 from ._modules import is_count as _is_count, is_real as _is_real
 
 __all__ = [
@@ -678,7 +678,7 @@ class DCACLoss(LossModule):
         return TensorDict(out, batch_size=[])
 
 
-class DCACUpdater:
+class DCACUpdater(UpdaterState):
     """One DC/AC update step: losses, one backward of their sum, Adam, the target update.
 
     ``step(batch)`` computes ``loss_module(batch)``, back-propagates the sum of its ``loss_*``
@@ -714,9 +714,6 @@ class DCACUpdater:
             raise TypeError(f"optimizer must be a torch.optim.Optimizer, got {type(optimizer).__name__}")
         self.loss_module = loss_module
         if optimizer is None:
-            def trainable(params):
-                return [p for p in params.values(True, True) if isinstance(p, nn.Parameter) and p.requires_grad]
-
             groups = [
                 {"params": trainable(loss_module.actor_network_params), "name": "actor"},
                 {"params": trainable(loss_module.value_network_params), "name": "value"},
@@ -739,12 +736,3 @@ class DCACUpdater:
         return losses.detach()
 
     __call__ = step
-
-    def state_dict(self) -> dict:
-        """The optimizer's and target updater's state (the networks are in ``loss_module.state_dict()``)."""
-        return {"optimizer": self.optimizer.state_dict(), "target_updater": self.target_updater.state_dict()}
-
-    def load_state_dict(self, state_dict: dict) -> None:
-        """Restore :meth:`state_dict`."""
-        self.optimizer.load_state_dict(state_dict["optimizer"])
-        self.target_updater.load_state_dict(state_dict["target_updater"])
