@@ -22,6 +22,7 @@ data); :class:`WindowSampler` recomputes them once per ``extend``.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -30,6 +31,7 @@ from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs import EnvBase
 
 from ..objectives import DCACLoss, DCACUpdater, make_dcac_modules
+from .agents import Agent
 from .trainer import EPISODE_KEY
 
 __all__ = ["DCACAgent", "WindowSampler", "make_dcac_agent"]
@@ -178,14 +180,21 @@ class WindowSampler(Sampler):
         return f"{type(self).__name__}(window={self.window}, traj_key={self.traj_key!r}, partial={self.partial})"
 
 
-class DCACAgent:
-    """What the trainer drives for DC/AC: the actor, the loss and its updater, the window sampler.
+@dataclass
+class DCACAgent(Agent):
+    """An :class:`~lazy_torchrl.training.Agent` for DC/AC: it learns from windows of frames.
+
+    Its ``sampler`` is a :class:`WindowSampler`, whose window is :attr:`slice_len` (the trainer
+    samples ``batch_size * slice_len`` frames), and :meth:`step` reshapes the flat sample into
+    ``[-1, slice_len]`` windows for the :class:`~lazy_torchrl.objectives.DCACUpdater`. The stored
+    keys (``stored_keys``) are the loss's in-keys and the trainer's per-frame episode id.
 
     Args:
         policy (ProbabilisticActor): the acting actor ``π(a|x)`` (reads only the augmented state).
         loss (DCACLoss): the loss (networks, targets, temperature).
         updater (DCACUpdater): one gradient step per :meth:`step`.
-        sampler (WindowSampler): the replay buffer's sampler; :attr:`slice_len` is its window.
+        stored_keys (list of nested keys): what the replay buffer stores.
+        sampler (WindowSampler): the replay buffer's sampler.
 
     Examples:
         >>> from lazy_torchrl.training import make_dcac_agent, make_env
@@ -195,32 +204,14 @@ class DCACAgent:
         (2, True)
     """
 
-    def __init__(self, policy, loss: DCACLoss, updater: DCACUpdater, sampler: WindowSampler):
-        self.policy = policy
-        self.loss = loss
-        self.updater = updater
-        self.sampler = sampler
-
     @property
     def slice_len(self) -> int:
         """Frames per sampled window: the trainer samples ``batch_size * slice_len`` frames."""
         return self.sampler.window
 
-    @property
-    def buffer_keys(self) -> list:
-        """The keys the loss reads and the per-frame episode id: the only ones stored."""
-        return list(self.loss.in_keys) + [EPISODE_KEY]
-
     def step(self, batch: TensorDictBase):
         """One gradient step on a flat sample of windows (reshaped to ``[-1, slice_len]``)."""
         return self.updater.step(batch.reshape(-1, self.slice_len))
-
-    def state_dict(self) -> dict:
-        return {"loss": self.loss.state_dict(), "updater": self.updater.state_dict()}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.loss.load_state_dict(state["loss"])
-        self.updater.load_state_dict(state["updater"])
 
 
 def make_dcac_agent(
@@ -299,4 +290,5 @@ def make_dcac_agent(
     updater = DCACUpdater(loss, eps=target_eps, lr=lr)
     if compile:
         updater.loss_module = torch.compile(loss)
-    return DCACAgent(actor, loss, updater, WindowSampler(num_slots, traj_key=EPISODE_KEY))
+    return DCACAgent(policy=actor, loss=loss, updater=updater, stored_keys=list(loss.in_keys) + [EPISODE_KEY],
+                     sampler=WindowSampler(num_slots, traj_key=EPISODE_KEY))
