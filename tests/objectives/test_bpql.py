@@ -18,6 +18,7 @@ from torchrl.objectives import SoftUpdate
 
 from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, make_bpql_modules, make_bpql_optimizer
 from lazy_torchrl.objectives._fused import FusedGradients
+from tests.objectives._reference import mlp
 
 S, A, O_MAX, B = 4, 2, 3, 32
 AUG = S + O_MAX * A
@@ -97,14 +98,6 @@ def _linear_names(loss):
     return [n for n, m in loss.qvalue_network.module.named_children() if isinstance(m, nn.Linear)]
 
 
-def _mlp(x, layers):
-    for i, (w, b) in enumerate(layers):
-        x = x @ w.T + b
-        if i < len(layers) - 1:
-            x = torch.relu(x)
-    return x
-
-
 def _critics(loss, params, grad):
     """[[(W, b) per layer] per critic] in float64 from the loss's stacked [N, ...] parameters."""
     get = lambda n, leaf, i: params.get(("module", n, leaf))[i].detach().double().requires_grad_(grad)  # noqa: E731
@@ -133,7 +126,7 @@ def reference(loss, td, seed=1, low=-1.0, high=1.0):
     low, high = torch.as_tensor(low).double(), torch.as_tensor(high).double()
 
     def policy(x, noise):  # a = tanh(u) rescaled to [low, high], u ~ N(loc, scale)
-        loc, raw = _mlp(x, actor).chunk(2, -1)
+        loc, raw = mlp(x, actor).chunk(2, -1)
         scale = (nn.functional.softplus(raw + math.log(math.expm1(1.0 - 0.01))) + 0.01).clamp_min(1e-4)
         u = loc + scale * noise
         t = torch.tanh(u)
@@ -141,7 +134,7 @@ def reference(loss, td, seed=1, low=-1.0, high=1.0):
         return (high + low) / 2 + (high - low) / 2 * t, log_prob.sum(-1)
 
     def min_q(critics, s, a):
-        return torch.stack([_mlp(torch.cat([s, a], -1), c)[:, 0] for c in critics]).min(0).values
+        return torch.stack([mlp(torch.cat([s, a], -1), c)[:, 0] for c in critics]).min(0).values
 
     f64 = lambda key: td.get(key).double()  # noqa: E731
     s, a, x = f64("observation"), f64("action"), f64(("lazy", "augmented"))
@@ -150,7 +143,7 @@ def reference(loss, td, seed=1, low=-1.0, high=1.0):
     with torch.no_grad():  # eq. 9's target, a' ~ π(·|x')
         a1, log_prob1 = policy(x1, eps_next)
         y = r + GAMMA * not_terminated * (min_q(target, s1, a1) - alpha * log_prob1)
-    loss_q = sum(((_mlp(torch.cat([s, a], -1), c)[:, 0] - y) ** 2).mean() for c in critic)
+    loss_q = sum(((mlp(torch.cat([s, a], -1), c)[:, 0] - y) ** 2).mean() for c in critic)
     a_pi, log_prob = policy(x, eps)  # eq. 10, the critic held fixed
     fixed = [[(w.detach(), b.detach()) for w, b in c] for c in critic]
     loss_actor = (alpha * log_prob - min_q(fixed, s, a_pi)).mean()
@@ -369,7 +362,7 @@ def test_bootstrapping_stops_on_terminated_not_on_truncated(fast):
     loss(out_td)
     _, _, critic = reference(loss, td)
     sa = torch.cat([td["observation"], td["action"]], -1).double()
-    q = torch.stack([_mlp(sa, c)[:, 0] for c in critic]).detach()
+    q = torch.stack([mlp(sa, c)[:, 0] for c in critic]).detach()
     want = (q - td["next", "reward"][:, 0].double()).abs().max(0).values
     torch.testing.assert_close(out_td["td_error"][:8].double(), want[:8], rtol=1e-5, atol=1e-5)
     td_missing = td.clone()

@@ -23,6 +23,7 @@ from lazy_torchrl.objectives import (
     multistep_length,
     resample_trajectory,
 )
+from tests.objectives._reference import mlp
 
 S, A, SLOTS, B, K = 3, 2, 4, 24, 4
 D = S + SLOTS * A + 1
@@ -198,14 +199,6 @@ def linears(module, params):
     """The (weight, bias) tensors of the Linear layers of ``module`` under ``params``, in order."""
     with params.to_module(module):
         return [(m.weight, m.bias) for m in module.modules() if isinstance(m, nn.Linear)]
-
-
-def mlp(x, layers):
-    for i, (w, b) in enumerate(layers):
-        x = x @ w.T + b
-        if i < len(layers) - 1:
-            x = torch.relu(x)
-    return x
 
 
 def one_hot_age(x):
