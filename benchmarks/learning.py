@@ -41,7 +41,8 @@ ALGORITHMS = {
     "delayed_sac_unordered": ("delayed_sac.py", ["retiming=unordered"], "Unordered agent (delayed-SAC)"),
     "normal_sac": ("sac.py", ["variant=normal"], "Normal SAC"),
     "lazy_augmented_sac": ("sac.py", ["variant=lazy_augmented"], "Lazy-augmented-SAC"),
-    "dcac": ("dcac.py", ["dcac.retiming=ordered"], "DC/AC"),
+    "dcac": ("dcac.py", ["dcac.retiming=newest"], "DC/AC"),  # rlrd's observation model
+    "dcac_ordered": ("dcac.py", ["dcac.retiming=ordered"], "DC/AC"),
     "dcac_unordered": ("dcac.py", ["dcac.retiming=unordered"], "DC/AC"),
 }
 

@@ -2,7 +2,8 @@
 
 Delay models (:mod:`lazy_torchrl.delays`) draw a delay for every generated state;
 :class:`RandomDelay` turns states into delayed packets; the re-timers :class:`LazyRetiming`,
-:class:`OrderedRetiming` and :class:`UnorderedRetiming` decide which arrived state an agent uses.
+:class:`OrderedRetiming`, :class:`UnorderedRetiming` and :class:`NewestRetiming` decide which arrived
+state an agent uses.
 Losses (:mod:`lazy_torchrl.objectives`): :class:`BPQLLoss` and :class:`DCACLoss`; delayed-SAC's
 :class:`ForwardModel` (:mod:`lazy_torchrl.modules`); the recipes' factories and training loop are
 in :mod:`lazy_torchrl.training`.
@@ -18,7 +19,7 @@ from .delays import (
 )
 from .modules import ForwardModel, ModelRolloutPolicy
 from .objectives import BPQLLoss, BPQLUpdater, DCACLoss, DCACUpdater
-from .transforms import LazyRetiming, OrderedRetiming, RandomDelay, Retiming, UnorderedRetiming
+from .transforms import LazyRetiming, NewestRetiming, OrderedRetiming, RandomDelay, Retiming, UnorderedRetiming
 
 __version__ = "0.1.0"
 
@@ -35,6 +36,7 @@ __all__ = [
     "LazyRetiming",
     "OrderedRetiming",
     "UnorderedRetiming",
+    "NewestRetiming",
     "BPQLLoss",
     "BPQLUpdater",
     "DCACLoss",

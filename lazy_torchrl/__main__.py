@@ -1,7 +1,8 @@
 """``python -m lazy_torchrl``: the paper's Appendix E timeline and a delayed MuJoCo rollout.
 
 Prints, for the delays of the paper's worked example (``s_0..s_6`` delayed 2,1,2,3,1,0,3 with
-``o_max = 3``), which state each re-timer uses at every step, then runs ``HalfCheetah-v5`` under
+``o_max = 3``), which state each re-timer uses at every step (the unordered agent in arrival
+order, the paper's, and in ``order="latest"``), then runs ``HalfCheetah-v5`` under
 ``UniformDelay(5)`` with the lazy agent and checks Proposition 5.1 on it: the lazy stream equals
 the true states shifted by ``o_max`` steps.
 """
@@ -10,7 +11,9 @@ from __future__ import annotations
 import torch
 from torchrl.envs import Compose, GymEnv, TransformedEnv
 
-from . import LazyRetiming, OrderedRetiming, RandomDelay, TraceDelay, UniformDelay, UnorderedRetiming
+from functools import partial
+
+from . import LazyRetiming, NewestRetiming, OrderedRetiming, RandomDelay, TraceDelay, UniformDelay, UnorderedRetiming
 from .envs import StepCountingEnv
 
 APPENDIX_E = [2, 1, 2, 3, 1, 0, 3]
@@ -18,13 +21,19 @@ APPENDIX_E = [2, 1, 2, 3, 1, 0, 3]
 
 def timeline(steps: int = 10) -> str:
     """The Appendix E example as text: arrivals and the state each re-timer uses at each step."""
-    retimers = {"lazy": LazyRetiming, "ordered": OrderedRetiming, "unordered": UnorderedRetiming}
+    retimers = {  # row label -> (re-timer, its prefix)
+        "lazy": (LazyRetiming, "lazy"),
+        "ordered": (OrderedRetiming, "ordered"),
+        "unordered": (UnorderedRetiming, "unordered"),
+        "(latest)": (partial(UnorderedRetiming, order="latest"), "unordered"),
+        "newest": (NewestRetiming, "newest"),
+    }
     rows = {}
-    for name, cls in retimers.items():
+    for name, (cls, prefix) in retimers.items():
         env = TransformedEnv(StepCountingEnv(), Compose(RandomDelay(TraceDelay(APPENDIX_E)), cls(del_keys=False)))
         td = env.rollout(steps)
-        used = td[name, "observation"].squeeze(-1).long().tolist()
-        valid = td[name, "valid"].squeeze(-1).tolist()
+        used = td[prefix, "observation"].squeeze(-1).long().tolist()
+        valid = td[prefix, "valid"].squeeze(-1).tolist()
         rows[name] = [f"s{u}" if v else "." for u, v in zip(used, valid)]
         mask = td["delay", "inbox_mask"]
     arrived = [" ".join(f"s{t - k}" for k in range(mask.shape[-1]) if mask[t, k]) or "." for t in range(steps)]

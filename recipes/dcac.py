@@ -1,12 +1,14 @@
 """DC/AC: the delay-correcting actor-critic of Bouteiller et al. (ICLR 2021), a baseline of section 6.1.
 
-The agent sees the ordered stream (states used in generation order, one new state per step, with
-the actions taken since and the age); a state-value critic V(x) is trained with a multi-step
+The agent sees, by default, rlrd's observation model (``dcac.retiming=newest``: the newest-generated
+state that has arrived, with the actions taken since and the age; the rewards of the states it
+skips are summed), or the ordered or unordered stream; a state-value critic V(x) is trained with a multi-step
 target on sub-trajectories of o_max frames whose actions are resampled from the current policy
 (partial trajectory resampling), and the actor through the same resampled estimate. See
 ``lazy_torchrl/objectives/dcac.py`` for the algorithm and its mapping to the authors' code (rlrd).
 
     python recipes/dcac.py                                        # InvertedPendulum-v5, uniform delays <= 5
+    python recipes/dcac.py dcac.retiming=ordered                  # on the ordered stream instead
     python recipes/dcac.py loss.fixed_alpha=false loss.alpha_init=1.0   # tune the temperature to -|A|
     python recipes/dcac.py env=halfcheetah delay.o_max=10 preset=paper seed=1
     python recipes/dcac.py resume=true hydra.run.dir=<run folder>      # continue a killed run
@@ -27,7 +29,7 @@ def main(cfg: DictConfig) -> dict:
     run_config = setup(cfg)
 
     # 1. Envs: collection in ParallelEnv workers and a separate evaluation env, same random delays,
-    #    seen through the ordered re-timer, which also passes on the reward carried by the used state.
+    #    seen through the dcac.retiming re-timer, which also passes on the reward of the used state.
     train_env, eval_env = make_envs(cfg, cfg.dcac.retiming, with_reward=True)
 
     # 2. Agent: actor pi(a | x) and twin state-value critics V(x) on the augmented state only,

@@ -25,7 +25,7 @@ from torchrl.modules import MLP
 __all__ = ["ForwardModel", "ModelRolloutPolicy", "STREAM_LAYOUTS"]
 
 #: per re-timer: (whether the augmented vector ends with the age, action slots per unit of o_max)
-STREAM_LAYOUTS = {"lazy": (False, 1), "ordered": (True, 1), "unordered": (True, 2)}
+STREAM_LAYOUTS = {"lazy": (False, 1), "ordered": (True, 1), "unordered": (True, 2), "newest": (True, 1)}
 
 
 def _positive_int(name: str, value, minimum: int = 1) -> int:
@@ -277,7 +277,8 @@ class ModelRolloutPolicy(TensorDictModuleBase):
         Args:
             model (ForwardModel): the dynamics model.
             actor (TensorDictModuleBase): the actor on true states.
-            retiming (str): ``"lazy"``, ``"ordered"`` or ``"unordered"``.
+            retiming (str): a key of :data:`STREAM_LAYOUTS` (``"lazy"``, ``"ordered"``,
+                ``"unordered"``, ``"newest"``).
             augmented_dim (int): the size of the augmented vector (from the env's spec).
         """
         if retiming not in STREAM_LAYOUTS:

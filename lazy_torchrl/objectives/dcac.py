@@ -20,19 +20,19 @@ estimate below is an on-policy one built from off-policy data.
 **Our setting and its mapping to rlrd** (``rmst/rlrd``, ``rlrd/dcac.py``, ``rlrd/wrappers_rd.py``,
 ``rlrd/memory.py``), as read from that code:
 
-* *Stream.* DC/AC reads the ordered stream (:class:`~lazy_torchrl.OrderedRetiming`,
-  ``with_reward=True``): ``x_t = [s_m, a_m … a_{t-1} right-aligned in o_max slots, age t − m]``.
-  rlrd's wrapper gives the agent, among the observations that have arrived, the most recently
-  *generated* one, and as reward the difference of the cumulated rewards carried by that
+* *Stream.* rlrd's wrapper gives the agent, among the observations that have arrived, the most
+  recently *generated* one, and as reward the difference of the cumulated rewards carried by that
   observation and by the previous used one: the rewards of the transitions between the two used
-  states, each counted once, 0 when the same state is used again. The ordered agent uses every
-  state once, in generation order (``fresh`` the step it is first used), so its stream reward
-  ``ρ_t = fresh_t · ("ordered", "reward")_t = r_{m-1}`` is exactly that cumulated-reward
-  difference for an agent that never skips a state (the re-timer repeats the held reward on the
-  steps that are not fresh: they count 0 here). rlrd's agent may skip ahead several generations
-  (summing their rewards); neither of our streams does that. The unordered stream can go back to
-  an older state, which this reward convention cannot express (its rewards do not add up to the
-  return), so it is supported but not the default.
+  states, each counted once, 0 when the same state is used again. That is
+  :class:`~lazy_torchrl.NewestRetiming` (``with_reward=True``), ``recipes/dcac.py``'s default:
+  ``x_t = [s_m, a_m … a_{t-1} right-aligned in o_max slots, age t − m]``, and the age can drop when
+  it skips ahead. The loss reads ``ρ_t = fresh_t · (prefix, "reward")_t``; on the newest stream the
+  reward is already 0 on steps that are not fresh. On the ordered stream
+  (:class:`~lazy_torchrl.OrderedRetiming`), which uses every state once in generation order,
+  ``ρ_t = r_{m-1}`` is the same cumulated-reward difference for an agent that never skips (the
+  re-timer repeats the held reward on the steps that are not fresh: they count 0 here). The
+  unordered stream can go back to an older state, which this reward convention cannot express
+  (its rewards do not add up to the return); it is supported for the comparison.
 * *Delays.* rlrd's ``α + β`` is the index, in the action buffer (newest first, index 0 = the last
   action sent), of the last action that influenced the observation; rlrd's wrapper adds one step
   of action delay, so ``α + β ≥ 1``. Here the action acts at once: ``s_m`` was produced by

@@ -36,8 +36,8 @@ from .trainer import EPISODE_KEY
 
 __all__ = ["DCACAgent", "WindowSampler", "make_dcac_agent"]
 
-#: the re-timed streams DC/AC can read (they have an age and a fresh flag)
-DCAC_RETIMINGS = ("ordered", "unordered")
+#: the re-timed streams DC/AC can read (they have an age and a fresh flag); "newest" is rlrd's own
+DCAC_RETIMINGS = ("newest", "ordered", "unordered")
 
 
 class WindowSampler(Sampler):
@@ -232,16 +232,19 @@ def make_dcac_agent(
 ) -> DCACAgent:
     """DC/AC on a re-timed stream: actor ``π(a|x)``, twin critics ``V(x)``, windows of ``K`` frames.
 
-    ``K`` is the number of action slots of the stream (``o_max`` for ``"ordered"``, ``2·o_max`` for
-    ``"unordered"``), the largest age. The networks read only ``(retiming, "augmented")``.
+    ``K`` is the number of action slots of the stream (``o_max`` for ``"newest"`` and ``"ordered"``,
+    ``2·o_max`` for ``"unordered"``), at least its largest age. The networks read only
+    ``(retiming, "augmented")``.
 
     Args:
         env (EnvBase): an unbatched env with the re-timer's keys, built with ``with_reward=True``
             (e.g. ``make_env(..., retiming="ordered", with_reward=True)``); its specs give the sizes.
 
     Keyword Args:
-        retiming (str): ``"ordered"`` (default: every reward reaches the stream once, see
-            :mod:`lazy_torchrl.objectives.dcac`) or ``"unordered"``.
+        retiming (str): the stream of ``env``: ``"ordered"`` (default), ``"newest"`` (rlrd's
+            observation model, the newest-generated state that has arrived with the rewards of the
+            states it skips summed: ``recipes/dcac.py``'s default) or ``"unordered"``. See
+            :mod:`lazy_torchrl.objectives.dcac`.
         hidden (sequence of int): MLP hidden sizes of the actor and the critics (rlrd: 256-256).
         gamma (float): discount. lr (float): Adam learning rate. target_eps (float): SoftUpdate decay.
         alpha_init, fixed_alpha, target_entropy: the temperature (see ``DCACLoss``; default
@@ -272,7 +275,9 @@ def make_dcac_agent(
             f"env: missing {missing}; build it with retiming={retiming!r} and with_reward=True "
             "(DC/AC needs the reward carried by the used state)"
         )
-    num_slots = int(specs[keys["age"]].space.high.max())
+    # the action slots of the augmented vector [state, slots x |A|, age]: o_max (2 o_max unordered)
+    state_dim = specs[(retiming, "observation")].shape[-1]
+    num_slots = (specs[keys["augmented"]].shape[-1] - state_dim - 1) // env.action_spec.shape[-1]
     if num_slots < 1:
         raise ValueError(
             "env: DC/AC needs o_max >= 1 here (with o_max = 0 the undelayed action shapes every next reward, "

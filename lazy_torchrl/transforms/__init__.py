@@ -1,14 +1,26 @@
 """TorchRL transforms that delay observations (:class:`RandomDelay`) and re-time them for an agent.
 
 * :class:`RandomDelay` -- packets of state, reward and terminated flag arrive after random delays.
+* :class:`Retiming` -- the core of the re-timers: received packets kept by age, one rule choosing.
 * :class:`LazyRetiming` -- the lazy agent: uses ``s_{t-o_max}`` at every step (constant delay).
 * :class:`OrderedRetiming` -- uses arrived states in generation order, one per step.
-* :class:`UnorderedRetiming` -- uses the most recently arrived state.
+* :class:`UnorderedRetiming` -- uses arrived states in arrival order (or the latest arrival).
+* :class:`NewestRetiming` -- uses the newest-generated state that has arrived (rlrd, DC/AC).
 """
 from ._retiming import Retiming
 from .lazy import LazyRetiming
+from .newest import NewestRetiming
 from .ordered import OrderedRetiming
 from .random_delay import INBOX_KEYS, RandomDelay
-from .unordered import UnorderedRetiming
+from .unordered import UNORDERED_ORDERS, UnorderedRetiming
 
-__all__ = ["RandomDelay", "INBOX_KEYS", "Retiming", "LazyRetiming", "OrderedRetiming", "UnorderedRetiming"]
+__all__ = [
+    "RandomDelay",
+    "INBOX_KEYS",
+    "Retiming",
+    "LazyRetiming",
+    "OrderedRetiming",
+    "UnorderedRetiming",
+    "UNORDERED_ORDERS",
+    "NewestRetiming",
+]

@@ -1,38 +1,56 @@
-"""Common machinery of the re-timers (lazy, ordered, unordered).
+"""The core every re-timer shares: received packets kept by age, and one rule choosing which to use.
 
 A re-timer reads only the inbox written by :class:`~lazy_torchrl.RandomDelay` (never the
-undelayed ``"observation"``) and the action of each step, keeps per-row state in buffers, and
-writes under its own prefix which arrived state the agent *uses* now, the augmented vector fed
-to the policy, and a ``valid`` flag (False during warm-up, when outputs are zeros).
+undelayed ``"observation"``) and the action of each step. Its state, per batch row (the batch is
+flattened to ``N`` rows):
 
-Subclasses implement ``_advance`` (step ``t`` to ``t + 1``: everything one step older, the new
-action recorded), ``_absorb`` (merge the packets arriving now, for a set of rows) and
-``_outputs``. A reset zeroes the state of the rows it resets and absorbs their first inbox; the
-other rows keep their state untouched, and since outputs are a function of the state they keep
-their outputs too.
+* the packets received so far, **indexed by age**: slot ``k`` of ``obs``/``rew``/``term`` holds
+  ``s_{t-k}`` (with its reward and terminated flag) once it has arrived, and ``arrived[:, k]``
+  says whether it has; ``K`` ages are kept (the largest age the agent can use, plus one);
+* the last ``slots`` actions (newest last);
+* the **age of the used state** (``age``), ``valid`` (some state is in use) and ``fresh`` (it was
+  chosen at this step).
 
-Every re-timer checks that each state arrives within the delay bound: if ``s_{t-W+1}`` (``W``
-the inbox width) has not arrived by step ``t``, the packet was lost and a ``RuntimeError`` is
-raised instead of using zeros.
+Each step makes everything one step older (a ``roll`` of the by-age buffers, as
+``TimeMaxPool``/``CatFrames`` keep their history), records the action, writes the arriving
+packets into the slots of their ages, checks that nothing is overdue, and then asks the re-timer's
+one rule, :meth:`Retiming._choose`, which rows switch to which age. The five re-timers differ only
+in that rule (and in their number of action slots):
+
+==========================  ================================================================
+lazy                        age ``o_max`` as soon as ``t >= o_max``
+ordered                     the next state in generation order (age − 1) once it has arrived
+unordered, ``"arrival"``    the earliest-arrived state not used yet (a queue)
+unordered, ``"latest"``     the youngest state arriving now
+newest                      the youngest state arriving now, if younger than the used one
+==========================  ================================================================
+
+Outputs (under the re-timer's prefix) are functions of the state: the used packet's state,
+``augmented = [s_m, action slots right-aligned (the last `age` kept), age]`` (no age column for the
+lazy agent), ``valid``, and ``age``/``fresh``; zeros where ``valid`` is False. A reset zeroes the
+rows it resets and absorbs their first inbox; the other rows keep their state.
+
+A state generated ``W - 1`` steps ago (``W`` the inbox width) that has not arrived is a lost
+packet: a ``RuntimeError``, never a silent zero.
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import Categorical, Unbounded
+from torchrl.data import Bounded, Categorical, Unbounded
 
 from ._state import StatefulTransform, check_key, fast_get, fast_set, reset_rows, sub_tensordict, to_numpy, to_torch
 from .random_delay import INBOX_KEYS
 
-__all__ = ["Retiming", "PACKET_FIELDS"]
-
-#: the fields of a packet as the re-timers store them: state, reward, terminated flag
-PACKET_FIELDS = ("obs", "rew", "term")
+__all__ = ["Retiming"]
 
 
 class Retiming(StatefulTransform):
-    """Base class of :class:`LazyRetiming`, :class:`OrderedRetiming`, :class:`UnorderedRetiming`.
+    """Base class of the re-timers: keeps received packets by age; a subclass chooses which to use.
+
+    A subclass sets ``kind`` (its default prefix) and ``has_age`` (whether it writes ``age`` and
+    ``fresh``), and implements :meth:`_choose`; :meth:`slots` and :meth:`max_age` give its layout.
 
     Args:
         o_max (int, optional): the agent's maximum delay. Defaults to the inbox width minus one
@@ -41,21 +59,39 @@ class Retiming(StatefulTransform):
 
     Keyword Args:
         in_prefix (str, optional): where the inbox keys are. Defaults to ``"delay"``.
-        out_prefix (str, optional): where the outputs go. Defaults to the re-timer's kind
-            (``"lazy"``, ``"ordered"`` or ``"unordered"``).
+        out_prefix (str, optional): where the outputs go. Defaults to the re-timer's ``kind``.
         action_key (nested key, optional): the action to record. Defaults to ``"action"``.
         with_reward (bool, optional): also write ``(out_prefix, "reward")`` and
             ``(out_prefix, "terminated")``, the reward and flag carried by the used state.
             Defaults to ``False`` (each key costs time at every step).
         del_keys (bool, optional): remove the inbox keys once consumed, as TorchRL's
-            ``CatTensors`` does with its inputs; every key left in the tensordict costs time at
-            every step. Pass ``False`` to keep them (to inspect them, or to feed a second
-            re-timer placed after this one). Defaults to ``True``.
+            ``CatTensors`` does with its inputs. Pass ``False`` to keep them (to inspect them, or
+            to feed a second re-timer placed after this one). Defaults to ``True``.
+
+    Examples:
+        >>> from torchrl.envs import Compose, TransformedEnv
+        >>> from lazy_torchrl import RandomDelay, Retiming, TraceDelay
+        >>> from lazy_torchrl.envs import StepCountingEnv
+        >>> class Oldest(Retiming):   # a toy rule: always the oldest state that has arrived
+        ...     kind = "oldest"
+        ...     def max_age(self, o):
+        ...         return o
+        ...     def _choose(self, rows, arriving):
+        ...         o = self.layout["o"]
+        ...         arrived = self._np("arrived")[:, : o + 1]
+        ...         return rows & arrived.any(-1), o - arrived[:, ::-1].argmax(-1)
+        >>> env = TransformedEnv(StepCountingEnv(), Compose(RandomDelay(TraceDelay([1, 0, 2])), Oldest()))
+        >>> env.rollout(6)["oldest", "observation"].squeeze(-1).tolist()
+        [0.0, 0.0, 0.0, 1.0, 2.0, 3.0]
     """
 
+    #: the default output prefix
     kind: str = ""
-    _common_state = ("steps", "actions", "seen")
-    _extra_state: tuple[str, ...] = ()
+    #: writes ``age`` and ``fresh`` and appends the age to the augmented vector
+    has_age: bool = True
+    #: buffers indexed by age (slot ``k``: the state generated ``k`` steps ago); rolled every step
+    _by_age: tuple[str, ...] = ("obs", "rew", "term", "arrived")
+    _state_names = ("steps", "actions", "age", "valid", "fresh") + _by_age
 
     def __init__(
         self,
@@ -81,33 +117,30 @@ class Retiming(StatefulTransform):
         self.action_key = check_key("action_key", action_key)
         self.with_reward = bool(with_reward)
         self.del_keys = bool(del_keys)
-        super().__init__(
-            in_keys=[(in_prefix, k) for k in INBOX_KEYS],
-            out_keys=[(self.out_prefix, n) for n in self._output_names()],
-        )
+        names = ["observation", "augmented", "valid"] + (["age", "fresh"] if self.has_age else [])
+        names += ["reward", "terminated"] if with_reward else []
+        super().__init__(in_keys=[(in_prefix, k) for k in INBOX_KEYS], out_keys=[(self.out_prefix, n) for n in names])
 
-    @property
-    def _state_names(self):  # type: ignore[override]
-        return self._common_state + self._extra_state
-
-    def _output_names(self):
-        names = ["observation", "augmented", "valid"]
-        if self.with_reward:
-            names += ["reward", "terminated"]
-        return names
-
-    # -- layout and specs ---------------------------------------------------------------------
-    def _slots(self, o: int) -> int:
-        """Number of action slots in the augmented vector."""
+    # -- what a subclass defines ---------------------------------------------------------------
+    def slots(self, o: int) -> int:
+        """Action slots of the augmented vector for an agent of maximum delay ``o``."""
         return o
 
-    def _age_cols(self) -> int:
-        """Number of trailing columns (the age) in the augmented vector."""
-        return 0
+    def max_age(self, o: int) -> int:
+        """The largest age of a used state."""
+        raise NotImplementedError
 
-    def _extra_specs(self, obs_specs, batch, device) -> None:
-        """Add subclass-specific output specs."""
+    def _choose(self, rows: np.ndarray, arriving: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which rows start using a new state now, and its age.
 
+        Called once per step and at reset, after the arriving packets are stored. ``rows``
+        (bool ``[N]``) are the rows being stepped or reset; ``arriving`` (bool ``[N, W]``) the
+        packets arriving now, by age. Returns ``(switch, age)``: bool ``[N]`` (only within
+        ``rows``) and int ``[N]`` (read where ``switch``).
+        """
+        raise NotImplementedError
+
+    # -- layout and specs ---------------------------------------------------------------------
     def transform_output_spec(self, output_spec):
         output_spec = output_spec.clone()
         obs_specs = output_spec["full_observation_spec"]
@@ -134,8 +167,11 @@ class Retiming(StatefulTransform):
                 "have not arrived. Use o_max >= the delay model's o_max."
             )
         obs_shape, rew_shape = inbox.shape[nb + 1 :], rew.shape[nb + 1 :]
+        max_age = self.max_age(o)
         self._layout = dict(
-            o=o, width=width, batch=batch, n=batch.numel(), obs_shape=obs_shape, obs_dtype=inbox.dtype,
+            o=o, width=width, slots=self.slots(o), max_age=max_age,
+            ages=max(max_age + 2, width),  # the used state can be one step older than max_age before it is replaced
+            batch=batch, n=batch.numel(), obs_shape=obs_shape, obs_dtype=inbox.dtype,
             d=obs_shape.numel(), rew_shape=rew_shape, rew_dtype=rew.dtype, r=max(rew_shape.numel(), 1),
             act_dim=action_specs[self.action_key].shape[nb:].numel(), device=inbox.device,
         )
@@ -144,18 +180,37 @@ class Retiming(StatefulTransform):
                 del obs_specs[(self.in_prefix, k)]
             if not list(obs_specs[self.in_prefix].keys()):
                 del obs_specs[self.in_prefix]
-        device, p = inbox.device, self.out_prefix
-        aug = obs_shape.numel() + self._slots(o) * self._layout["act_dim"] + self._age_cols()
+        L, p = self._layout, self.out_prefix
+        device = inbox.device
+        aug = L["d"] + L["slots"] * L["act_dim"] + int(self.has_age)
         obs_specs[(p, "observation")] = Unbounded(shape=batch + obs_shape, dtype=inbox.dtype, device=device)
         obs_specs[(p, "augmented")] = Unbounded(shape=batch + (aug,), dtype=torch.float32, device=device)
         obs_specs[(p, "valid")] = Categorical(2, shape=batch + (1,), dtype=torch.bool, device=device)
+        if self.has_age:
+            obs_specs[(p, "age")] = Bounded(low=0, high=max_age, shape=batch + (1,), dtype=torch.int64, device=device)
+            obs_specs[(p, "fresh")] = Categorical(2, shape=batch + (1,), dtype=torch.bool, device=device)
         if self.with_reward:
             obs_specs[(p, "reward")] = Unbounded(shape=batch + rew_shape, dtype=rew.dtype, device=device)
             obs_specs[(p, "terminated")] = Categorical(2, shape=batch + (1,), dtype=torch.bool, device=device)
-        self._extra_specs(obs_specs, batch, device)
         return super().transform_output_spec(output_spec)
 
-    # -- inbox --------------------------------------------------------------------------------
+    # -- state --------------------------------------------------------------------------------
+    def _allocate(self, n: int) -> dict:
+        """The state buffers, zeroed (a subclass adds its own)."""
+        L = self.layout
+        k = L["ages"]
+        return dict(
+            steps=torch.zeros(n, dtype=torch.int64),
+            actions=torch.zeros((n, L["slots"], L["act_dim"]), dtype=torch.float32),
+            age=torch.zeros(n, dtype=torch.int64),
+            valid=torch.zeros(n, dtype=torch.bool),
+            fresh=torch.zeros(n, dtype=torch.bool),
+            obs=torch.zeros((n, k, L["d"]), dtype=L["obs_dtype"]),
+            rew=torch.zeros((n, k, L["r"]), dtype=L["rew_dtype"]),
+            term=torch.zeros((n, k), dtype=torch.bool),
+            arrived=torch.zeros((n, k), dtype=torch.bool),
+        )
+
     def _read_inbox(self, td: TensorDictBase) -> dict:
         """The arriving packets as NumPy arrays ``[N, W, ...]``; removes them if ``del_keys``."""
         L, p = self.layout, self.in_prefix
@@ -173,89 +228,91 @@ class Retiming(StatefulTransform):
             del td[p]
         return inbox
 
-    # -- state transitions --------------------------------------------------------------------
-    def _allocate(self, n: int) -> dict:
-        """Shapes and dtypes of the state buffers (subclasses extend)."""
-        L = self.layout
-        return dict(
-            steps=torch.zeros(n, dtype=torch.int64),
-            actions=torch.zeros((n, self._slots(L["o"]), L["act_dim"]), dtype=torch.float32),
-            seen=torch.zeros((n, L["width"]), dtype=torch.bool),
-        )
-
-    def _packet_buffers(self, n: int, slots: int, prefix: str) -> dict:
-        """Buffers holding ``slots`` packets per row (``slots=0``: a single packet, no slot dim)."""
-        L = self.layout
-        lead = (n, slots) if slots else (n,)
-        return {
-            f"{prefix}_obs": torch.zeros(lead + (L["d"],), dtype=L["obs_dtype"]),
-            f"{prefix}_rew": torch.zeros(lead + (L["r"],), dtype=L["rew_dtype"]),
-            f"{prefix}_term": torch.zeros(lead, dtype=torch.bool),
-        }
-
-    def _shift(self, *names: str) -> None:
-        """Make every slot one step older (slot ``k`` -> ``k + 1``), zeroing slot 0."""
-        for name in names:
+    def _advance(self, action: np.ndarray, td: TensorDictBase) -> None:
+        """Step ``t`` to ``t + 1``: every buffer one step older, the new action recorded."""
+        for name in ("steps", "age"):
             a = self._np(name)
-            a[:, 1:] = a[:, :-1]
-            a[:, 0] = 0
-
-    def _advance(self, action: np.ndarray) -> None:
-        steps = self._np("steps")
-        steps += 1
+            a += 1
+        self._np("fresh")[:] = False
         acts = self._np("actions")
         if acts.shape[1]:
             acts[:, :-1] = acts[:, 1:]
             acts[:, -1] = action
-        self._shift("seen")
+        for name in self._by_age:
+            a = self._np(name)
+            a[:, 1:] = a[:, :-1]
+            a[:, 0] = 0
 
-    def _absorb(self, rows, inbox: dict) -> None:
-        seen = self._np("seen")
-        seen |= inbox["mask"] & rows[:, None]
+    def _absorb(self, rows: np.ndarray, inbox: dict) -> np.ndarray:
+        """Store the packets arriving now (in ``rows``) in the slots of their ages; returns their mask."""
+        w = self.layout["width"]
+        arriving = inbox["mask"] & rows[:, None]
+        for name in ("obs", "rew", "term"):
+            where = arriving if name == "term" else arriving[..., None]
+            np.copyto(self._np(name)[:, :w], inbox[name], where=where)
+        self._np("arrived")[:, :w] |= arriving
+        return arriving
 
     def _check(self) -> None:
-        w = self.layout["width"]
-        arrived = self._np("seen")[:, -1]
-        if arrived.all():  # the common case: nothing overdue anywhere
-            return
-        late = (self._np("steps") >= w - 1) & ~arrived
-        if late.any():
-            raise RuntimeError(
-                f"{type(self).__name__}: a state generated {w - 1} steps ago never arrived (lost packet) "
-                f"in batch rows {np.nonzero(late)[0].tolist()}; delays must be bounded by the delay "
-                f"model's o_max={w - 1}."
-            )
+        L = self.layout
+        w = L["width"]
+        arrived = self._np("arrived")[:, w - 1]
+        if not arrived.all():  # the common case is that nothing is overdue anywhere
+            late = (self._np("steps") >= w - 1) & ~arrived
+            if late.any():
+                raise RuntimeError(
+                    f"{type(self).__name__}: a state generated {w - 1} steps ago never arrived (lost packet) "
+                    f"in batch rows {np.nonzero(late)[0].tolist()}; delays must be bounded by the delay "
+                    f"model's o_max={w - 1}."
+                )
 
-    def _write(self, td, packet: tuple, valid: np.ndarray, actions: np.ndarray, extra=None, extra_keys=None) -> TensorDictBase:
-        """Write the outputs from the used ``packet`` (obs, rew, term arrays ``[N, ...]``).
+    def _use(self, rows: np.ndarray, arriving: np.ndarray) -> None:
+        """Apply the subclass's choice: rows that switch use the packet of the chosen age."""
+        switch, age = self._choose(rows, arriving)
+        self._np("age")[switch] = age[switch]
+        self._np("valid")[switch] = True
+        self._np("fresh")[rows] = switch[rows]
+        if self._np("age").max() > self.layout["max_age"]:  # guards the age bound the layout relies on
+            raise RuntimeError(f"{type(self).__name__}: a used state is older than max_age={self.layout['max_age']}.")
 
-        ``extra`` columns are appended to the augmented vector; ``extra_keys`` (name -> tensor)
-        are written beside the common outputs. The sub-tensordict under ``out_prefix`` belongs
-        to the re-timer and is rewritten whole.
-        """
+    # -- outputs ------------------------------------------------------------------------------
+    def _used(self, name: str) -> np.ndarray:
+        """The used packet's ``name`` field (``obs``, ``rew``, ``term``), ``[N, ...]``."""
+        age = np.where(self._np("valid"), self._np("age"), 0)
+        return self._np(name)[self._rows(), age]
+
+    def _reward(self) -> np.ndarray:
+        """The ``(prefix, "reward")`` output: the reward carried by the used state."""
+        return self._used("rew")
+
+    def _outputs(self, td: TensorDictBase) -> TensorDictBase:
         L, p = self.layout, self.out_prefix
-        batch, device = L["batch"], L["device"]
-        obs, rew, term = packet
+        batch, device, n = L["batch"], L["device"], L["n"]
+        valid = self._np("valid")
         v = valid[:, None]
-        parts = [obs.astype(np.float32), actions.reshape(len(valid), -1)]
-        if extra is not None:
-            parts.append(extra.astype(np.float32))
+        age = np.where(valid, self._np("age"), 0)
+        obs = self._used("obs")
+        slots = L["slots"]
+        # keep the last `age` action slots: the actions taken since the used state was generated
+        keep = np.arange(slots) >= (slots - age)[:, None]
+        parts = [obs.astype(np.float32), (self._np("actions") * keep[..., None]).reshape(n, -1)]
+        if self.has_age:
+            parts.append(age[:, None].astype(np.float32))
         aug = np.concatenate(parts, -1) * v
         out = {
             "observation": to_torch(obs * v, batch + L["obs_shape"], device),
             "augmented": to_torch(aug, batch + aug.shape[-1:], device),
             "valid": to_torch(v, batch + (1,), device),
         }
+        if self.has_age:
+            out["age"] = to_torch(age[:, None], batch + (1,), device)
+            out["fresh"] = to_torch(self._np("fresh")[:, None], batch + (1,), device)
         if self.with_reward:
-            out["reward"] = to_torch(rew * v, batch + L["rew_shape"], device)
-            out["terminated"] = to_torch(term[:, None] & v, batch + (1,), device)
-        out.update(extra_keys or {})
+            out["reward"] = to_torch(self._reward() * v, batch + L["rew_shape"], device)
+            out["terminated"] = to_torch(self._used("term")[:, None] & v, batch + (1,), device)
         # one sub-tensordict set costs less than one nested-key set per output
         fast_set(td, p, sub_tensordict(out, batch, td.device))
         return td
-
-    def _outputs(self, td: TensorDictBase) -> TensorDictBase:
-        raise NotImplementedError
 
     # -- hooks --------------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
@@ -267,8 +324,9 @@ class Retiming(StatefulTransform):
             rows = reset_rows(tensordict, n)
             for name in self._state_names:
                 self._np(name)[rows] = 0
-        self._absorb(rows, self._read_inbox(tensordict_reset))
+        arriving = self._absorb(rows, self._read_inbox(tensordict_reset))
         self._check()
+        self._use(rows, arriving)
         return self._outputs(tensordict_reset)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -277,15 +335,25 @@ class Retiming(StatefulTransform):
         if action is None:
             raise KeyError(f"{type(self).__name__}: no {self.action_key!r} in the step's tensordict.")
         n = self.layout["n"]
-        self._advance(to_numpy(action, (n, -1)))
-        self._absorb(self._all_rows(n), self._read_inbox(next_tensordict))
+        self._advance(to_numpy(action, (n, -1)), next_tensordict)
+        rows = self._all_rows()
+        arriving = self._absorb(rows, self._read_inbox(next_tensordict))
         self._check()
+        self._use(rows, arriving)
         return self._outputs(next_tensordict)
 
-    def _all_rows(self, n: int) -> np.ndarray:
+    def _rows(self) -> np.ndarray:
+        """``arange(N)``, cached."""
+        rows = self.__dict__.get("_arange")
+        if rows is None or rows.shape[0] != self.layout["n"]:
+            rows = self.__dict__["_arange"] = np.arange(self.layout["n"])
+        return rows
+
+    def _all_rows(self) -> np.ndarray:
+        """All rows as a bool mask ``[N]``, cached."""
         rows = self.__dict__.get("_ones")
-        if rows is None or rows.shape[0] != n:
-            rows = self.__dict__["_ones"] = np.ones(n, dtype=bool)
+        if rows is None or rows.shape[0] != self.layout["n"]:
+            rows = self.__dict__["_ones"] = np.ones(self.layout["n"], dtype=bool)
         return rows
 
     def __repr__(self) -> str:

@@ -10,18 +10,19 @@ was, so a random-delay MDP becomes a constant-delay one (Proposition 5.1). Outpu
 """
 from __future__ import annotations
 
-from ._received import ReceivedPacketsMixin
-from ._retiming import PACKET_FIELDS, Retiming
+import numpy as np
+
+from ._retiming import Retiming
 
 __all__ = ["LazyRetiming"]
 
 
-class LazyRetiming(ReceivedPacketsMixin, Retiming):
+class LazyRetiming(Retiming):
     """Uses every state exactly ``o_max`` steps after it was generated.
 
-    The transform keeps the packets received during the last ``o_max + 1`` steps, indexed by
-    their age, and the last ``o_max`` actions. It reads only the inbox of
-    :class:`~lazy_torchrl.RandomDelay`, never the undelayed state.
+    Its rule: from ``t = o_max`` on, the used state is the one of age ``o_max`` (which has always
+    arrived by then). It reads only the inbox of :class:`~lazy_torchrl.RandomDelay`, never the
+    undelayed state, and writes no ``age`` (always ``o_max``) or ``fresh``.
 
     Args:
         o_max (int, optional): the agent's delay. Defaults to the delay model's ``o_max``
@@ -50,12 +51,11 @@ class LazyRetiming(ReceivedPacketsMixin, Retiming):
     """
 
     kind = "lazy"
-    _extra_state = ReceivedPacketsMixin._recv_state
+    has_age = False
 
-    def _recv_slots(self) -> int:
-        return self.layout["o"] + 1  # ages 0..o: the used state is the oldest
+    def max_age(self, o):
+        return o
 
-    def _outputs(self, td):
-        valid = self._np("steps") >= self.layout["o"]
-        packet = tuple(self._np(f"recv_{f}")[:, -1] for f in PACKET_FIELDS)
-        return self._write(td, packet, valid, self._np("actions"))
+    def _choose(self, rows, arriving):
+        o = self.layout["o"]
+        return rows & (self._np("steps") >= o), np.full(len(rows), o)

@@ -1,7 +1,8 @@
 """``OrderedRetiming``: use arrived states in generation order, one new state per step.
 
 The ordered agent of section 3.2 (eq. 4-5): ``tau(s_n) = max(n + o_n, tau(s_{n-1}) + 1)``. It keeps
-using ``s_m`` until ``s_{m+1}`` has arrived, so the age ``t - m`` is at most ``o_max``. Outputs:
+using ``s_m`` until ``s_{m+1}`` has arrived, so the age ``t - m`` is at most ``o_max`` and never
+decreases within an episode. Outputs:
 
 * ``("ordered", "observation")``: ``s_m``;
 * ``("ordered", "augmented")``: ``[s_m, o_max action slots right-aligned (newest last, zeros
@@ -13,21 +14,17 @@ using ``s_m`` until ``s_{m+1}`` has arrived, so the age ``t - m`` is at most ``o
 from __future__ import annotations
 
 import numpy as np
-import torch
 
-from ._held import HeldStateMixin
-from ._received import ReceivedPacketsMixin
-from ._retiming import PACKET_FIELDS, Retiming
+from ._retiming import Retiming
 
 __all__ = ["OrderedRetiming"]
 
 
-class OrderedRetiming(HeldStateMixin, ReceivedPacketsMixin, Retiming):
+class OrderedRetiming(Retiming):
     """Uses states in the order they were generated, at most one new state per step.
 
-    It keeps the packets received during the last ``o_max + 1`` steps by age and the age of the
-    next state in order (``s_{m+1}``); when that state is among the received ones it becomes the
-    used state.
+    Its rule: the next state in order, ``s_{m+1}``, is one step younger than the used ``s_m``
+    (``s_0`` before any is used); once it has arrived it becomes the used state.
 
     Args:
         o_max (int, optional): the number of action slots. Defaults to the delay model's ``o_max``;
@@ -59,27 +56,12 @@ class OrderedRetiming(HeldStateMixin, ReceivedPacketsMixin, Retiming):
     """
 
     kind = "ordered"
-    _extra_state = ReceivedPacketsMixin._recv_state + ("cand",) + HeldStateMixin._held_state
 
-    def _recv_slots(self) -> int:
-        return self.layout["width"]  # the next state in order is at most width - 1 steps old
+    def max_age(self, o):
+        return o
 
-    def _allocate(self, n):
-        state = super()._allocate(n)
-        state["cand"] = torch.zeros(n, dtype=torch.int64)  # age of s_{m+1}, the next state in order
-        return state
-
-    def _advance(self, action):
-        super()._advance(action)
-        cand = self._np("cand")
-        cand += 1
-
-    def _absorb(self, rows, inbox):
-        super()._absorb(rows, inbox)  # the arriving packets are now in recv_*
-        # the candidate s_{m+1} has age `cand`; every state arrives by age width-1, so cand < width
-        cand = np.minimum(self._np("cand"), self.layout["width"] - 1)
-        idx = np.arange(len(cand))
-        arrived = self._np("seen")[idx, cand] & rows
-        packet = {f: self._np(f"recv_{f}")[idx, cand] for f in PACKET_FIELDS}
-        self._hold(arrived, packet, cand)
-        self._np("cand")[arrived] -= 1  # the next candidate is one step younger
+    def _choose(self, rows, arriving):
+        age = self._np("age")  # before any state is used, age counts the steps: the age of s_0
+        nxt = np.where(self._np("valid"), age - 1, age)
+        arrived = self._np("arrived")[self._rows(), np.clip(nxt, 0, None)]
+        return rows & (nxt >= 0) & arrived, nxt

@@ -14,7 +14,8 @@ loss:
   fixed_alpha: true               # rlrd keeps it fixed; false tunes it to loss.target_entropy (-|A|) as lazy-BPQL does
 
 dcac:
-  retiming: ordered               # ordered | unordered: the stream DC/AC sees (ordered: every reward reaches it once)
+  retiming: newest                # newest | ordered | unordered: the stream DC/AC sees (newest: rlrd's observation model,
+                                  # the newest-generated state that has arrived, the rewards of skipped states summed)
   actor_weight: 0.2               # rlrd's loss_alpha: total loss = w * actor loss + (1 - w) * critic loss
   reward_scale: 1.0               # multiplies the stream's rewards in the critic target (rlrd: 5, with alpha 1)
   age_one_hot: true               # feed the age one-hot encoded (as rlrd encodes its delays) instead of as a number

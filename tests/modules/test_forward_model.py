@@ -13,7 +13,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 
-from lazy_torchrl import LazyRetiming, OrderedRetiming, TraceDelay, UnorderedRetiming
+from lazy_torchrl import LazyRetiming, NewestRetiming, OrderedRetiming, TraceDelay, UnorderedRetiming
 from lazy_torchrl.modules import ForwardModel, ModelRolloutPolicy
 from tests.transforms._reference import TRACE, StepPolicy, delayed_env
 
@@ -26,7 +26,7 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
-RETIMER = {"lazy": LazyRetiming, "ordered": OrderedRetiming, "unordered": UnorderedRetiming}
+RETIMER = {"lazy": LazyRetiming, "ordered": OrderedRetiming, "unordered": UnorderedRetiming, "newest": NewestRetiming}
 
 
 class CountingModel(ForwardModel):
@@ -48,7 +48,7 @@ def _echo_actor():
 
 @pytest.mark.parametrize(
     "kind, trace, o_max",
-    [("lazy", TRACE, None), ("ordered", TRACE, None), ("unordered", TRACE, None), ("ordered", [0], 2)],
+    [("lazy", TRACE, None), ("ordered", TRACE, None), ("unordered", TRACE, None), ("newest", TRACE, None), ("ordered", [0], 2)],
 )
 def test_rollout_applies_exactly_the_stored_actions_in_order(kind, trace, o_max):
     env = delayed_env(RETIMER[kind](), TraceDelay(list(trace), o_max=o_max))
@@ -72,7 +72,7 @@ def test_rollout_applies_exactly_the_stored_actions_in_order(kind, trace, o_max)
         assert [s.item() for s, _ in model.calls] == list(range(t - age, t))
         # the actor saw the predicted current state, which the counting dynamics make exact
         assert out["action"].item() == t == td["observation"][t].item()
-    expected_slots = {"lazy": 3, "ordered": 3 if o_max is None else 2, "unordered": 6}[kind]
+    expected_slots = {"lazy": 3, "ordered": 3 if o_max is None else 2, "unordered": 6, "newest": 3}[kind]
     assert slots == expected_slots
     if kind == "lazy":
         assert ages == {3}  # full slots
@@ -80,8 +80,10 @@ def test_rollout_applies_exactly_the_stored_actions_in_order(kind, trace, o_max)
         assert ages == {0}  # no delay: no action applied
     elif kind == "ordered":
         assert ages == {2, 3}  # partly used and full slots
+    elif kind == "newest":
+        assert ages == {0, 1, 2, 3}  # s_5 with delay 0 at t = 5, then held
     else:
-        assert {0, 1, 4, 5} <= ages  # age 0 at t = 5 (s_5 with delay 0) and held states beyond o_max
+        assert {1, 4, 5} <= ages  # s_4 at t = 5 (age 1) and held states beyond o_max (s_3 at 7, 8)
 
     # the whole rollout at once (vectorised over frames of different ages) gives the same actions
     model.calls.clear()

@@ -13,7 +13,7 @@ from tensordict.nn import NormalParamExtractor
 from torch import nn
 from torchrl.envs import Compose, TransformedEnv
 
-from lazy_torchrl import OrderedRetiming, RandomDelay, TraceDelay, UnorderedRetiming
+from lazy_torchrl import NewestRetiming, OrderedRetiming, RandomDelay, TraceDelay, UnorderedRetiming
 from lazy_torchrl.envs import StepCountingEnv
 from lazy_torchrl.objectives import (
     AgeOneHot,
@@ -43,7 +43,7 @@ def stream(trace, steps=30, kind="ordered"):
 
     The behaviour policy writes ``a_t = -(t + 1) / 100`` so that every recorded action names its step.
     """
-    retimer = {"ordered": OrderedRetiming, "unordered": UnorderedRetiming}[kind](with_reward=True)
+    retimer = {"ordered": OrderedRetiming, "unordered": UnorderedRetiming, "newest": NewestRetiming}[kind](with_reward=True)
     env = TransformedEnv(StepCountingEnv(max_steps=1000), Compose(RandomDelay(TraceDelay(list(trace))), retimer))
 
     def policy(td):
@@ -71,11 +71,11 @@ TRACES = {
 }
 
 
-@pytest.mark.parametrize("kind", ["ordered", "unordered"])
+@pytest.mark.parametrize("kind", ["ordered", "unordered", "newest"])
 @pytest.mark.parametrize("name", sorted(TRACES))
 def test_multistep_length_counts_the_rewards_no_resampled_action_produced(name, kind):
     trace, o_max = TRACES[name]
-    k = o_max if kind == "ordered" else 2 * o_max
+    k = 2 * o_max if kind == "unordered" else o_max
     td = stream(trace, steps=28, kind=kind)
     seen = set()
     for t0, _, _, age, m in windows(td, k, kind):
@@ -89,7 +89,8 @@ def test_multistep_length_counts_the_rewards_no_resampled_action_produced(name, 
     # ordered: the age never decreases and reaches o_max, then every window keeps o_max rewards;
     # an undelayed start gives L = 0 (x_1 of age 0: the undelayed a_0 shaped the next reward)
     expected_lengths = {"ordered": {"appendix": {3}, "undelayed_start": {0, 1, 3}, "wide": {4}},
-                        "unordered": {"appendix": {0, 1, 2, 3}, "undelayed_start": {0, 1, 2}, "wide": {0, 1, 2, 3}}}
+                        "unordered": {"appendix": {1, 2, 3}, "undelayed_start": {0, 1, 2}, "wide": {1, 2, 3}},
+                        "newest": {"appendix": {0, 1, 2, 3}, "undelayed_start": {0, 1, 2}, "wide": {0, 1, 2, 3}}}
     assert seen == expected_lengths[kind][name]
 
 

@@ -15,7 +15,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import Compose, ExplorationType, TransformedEnv, set_exploration_type
 from torchrl.modules import RandomPolicy
 
-from lazy_torchrl import OrderedRetiming, RandomDelay, TraceDelay, UnorderedRetiming
+from lazy_torchrl import NewestRetiming, OrderedRetiming, RandomDelay, TraceDelay, UnorderedRetiming
 from lazy_torchrl.envs import StepCountingEnv
 from lazy_torchrl.objectives import DCACLoss
 from lazy_torchrl.training import EPISODE_KEY, OffPolicyTrainer, TrainerConfig, make_dcac_agent
@@ -149,6 +149,18 @@ def test_unordered_agent_and_tuned_temperature():
     window = td[2:14].reshape(2, 6).select(*agent.loss.in_keys)
     logs = agent.step(window.reshape(-1))
     assert "loss_alpha" in logs.keys() and torch.isfinite(logs["loss_value"])
+
+
+def test_newest_stream_agent():
+    # rlrd's observation model: o_max action slots and windows, the summed rewards of skipped states
+    env = counting_env(retimer=NewestRetiming, max_steps=100)
+    agent = make_dcac_agent(env, retiming="newest", hidden=(8,))
+    assert agent.slice_len == 3 and agent.policy.in_keys == [("newest", "augmented")]
+    assert ("next", "newest", "reward") in agent.buffer_keys
+    td = env.rollout(20)
+    assert td["next", "newest", "reward"].sum() > 0
+    logs = agent.step(td[2:20].reshape(-1).select(*agent.loss.in_keys))
+    assert torch.isfinite(logs["loss_value"]) and float(logs["multistep_len"]) > 0
 
 
 def windows_batch(agent, env, n=6, seed=0):

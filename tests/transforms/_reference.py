@@ -7,8 +7,12 @@ lists, independently of the package code:
 * ordered: ``tau(s_0) = o_0``, ``tau(s_n) = max(n + o_n, tau(s_{n-1}) + 1)``; the agent keeps
   using ``s_m`` until ``s_{m+1}`` has arrived (:func:`ordered_schedule` simulates that rule step
   by step, :func:`ordered_tau` evaluates the closed formula; the tests check they agree);
-* unordered: the most recently arrived state (ties: the newest generation), held until another
-  arrives.
+* unordered (``order="arrival"``): every arrived state used once, one per step, in arrival order
+  (same-step arrivals oldest first), the last one held while none waits;
+* unordered_latest (``order="latest"``): the most recently arrived state (ties: the newest
+  generation), held until another arrives;
+* newest: the newest-generated state that has arrived so far; its reward is the sum of the packet
+  rewards of the states it newly covers (0 when it keeps its state).
 
 Each schedule is a list, one :class:`Used` per step ``t = 0 .. horizon`` of one episode.
 :func:`expected_stream` turns schedules into the per-frame values a ``rollout`` of
@@ -44,6 +48,9 @@ __all__ = [
     "ordered_schedule",
     "ordered_tau",
     "unordered_schedule",
+    "latest_schedule",
+    "newest_schedule",
+    "PREFIX",
     "schedule",
     "expected_stream",
     "StepPolicy",
@@ -128,7 +135,21 @@ def ordered_tau(delays: list[int]) -> list[int]:
 
 
 def unordered_schedule(delays: list[int]) -> list[Used]:
-    """The unordered agent: switch to the newest of the states arriving now, else hold."""
+    """The paper's unordered agent: a queue of arrived states, one taken per step, else hold."""
+    out = []
+    queue: list[int] = []
+    m = None
+    for t in range(len(delays)):
+        queue += sorted(_arrivals_at(delays, t))  # same-step arrivals: oldest generation first
+        fresh = bool(queue)
+        if fresh:
+            m = queue.pop(0)
+        out.append(Used(m, 0 if m is None else t - m, fresh))
+    return out
+
+
+def latest_schedule(delays: list[int]) -> list[Used]:
+    """``order="latest"``: switch to the newest of the states arriving now, else hold."""
     out = []
     m = None
     for t in range(len(delays)):
@@ -139,19 +160,35 @@ def unordered_schedule(delays: list[int]) -> list[Used]:
     return out
 
 
+def newest_schedule(delays: list[int]) -> list[Used]:
+    """rlrd's agent: the newest-generated state among all that have arrived so far."""
+    out = []
+    arrived: set[int] = set()
+    m = None
+    for t in range(len(delays)):
+        arrived.update(_arrivals_at(delays, t))
+        fresh = bool(arrived) and (m is None or max(arrived) > m)
+        if fresh:
+            m = max(arrived)
+        out.append(Used(m, 0 if m is None else t - m, fresh))
+    return out
+
+
+SCHEDULES = {"ordered": ordered_schedule, "unordered": unordered_schedule, "unordered_latest": latest_schedule, "newest": newest_schedule}
+
+#: the output prefix of each kind (both unordered orders write under "unordered")
+PREFIX = {"lazy": "lazy", "ordered": "ordered", "unordered": "unordered", "unordered_latest": "unordered", "newest": "newest"}
+
+
 def schedule(kind: str, delays: list[int], o: int) -> list[Used]:
     if kind == "lazy":
         return lazy_schedule(delays, o)
-    if kind == "ordered":
-        return ordered_schedule(delays)
-    if kind == "unordered":
-        return unordered_schedule(delays)
-    raise ValueError(kind)
+    return SCHEDULES[kind](delays)
 
 
 def slots_of(kind: str, o: int) -> int:
-    """Action slots of the augmented vector: ``o`` (lazy, ordered) or ``2 o`` (unordered)."""
-    return 2 * o if kind == "unordered" else o
+    """Action slots of the augmented vector: ``o`` (lazy, ordered, newest) or ``2 o`` (unordered)."""
+    return 2 * o if PREFIX[kind] == "unordered" else o
 
 
 def _augmented(kind: str, u: Used, t: int, o: int, actions: list[list[float]], obs_dim: int, act_dim: int) -> list[float]:
@@ -202,7 +239,12 @@ def expected_stream(
             d["observation"].append([float(n)] * obs_dim)
             d["augmented"].append(_augmented(kind, u, step, o, ep_actions, obs_dim, act_dim))
             d["valid"].append([u.valid])
-            d["reward"].append([float(n)])
+            if kind == "newest":  # the packet rewards (s_j carries j) of the states newly covered
+                before = [v.used for v in sched[:step] if v.valid]
+                first = before[-1] + 1 if before else 0
+                d["reward"].append([float(sum(range(first, n + 1))) if u.fresh else 0.0])
+            else:
+                d["reward"].append([float(n)])
             d["terminated"].append([terminal and u.valid and u.used == max_steps])
             d["age"].append([u.age])
             d["fresh"].append([u.fresh])
@@ -298,16 +340,14 @@ def delayed_env(retimers, delay, max_steps=1000, *, obs_dim=1, action_dim=1, bat
     return TransformedEnv(base, Compose(RandomDelay(delay), *between, *retimers))
 
 
-OUTPUT_KEYS = {
-    "lazy": ("observation", "augmented", "valid"),
-    "ordered": ("observation", "augmented", "valid", "age", "fresh"),
-    "unordered": ("observation", "augmented", "valid", "age", "fresh"),
-}
+_HELD_KEYS = ("observation", "augmented", "valid", "age", "fresh")
+OUTPUT_KEYS = {"lazy": ("observation", "augmented", "valid"), "ordered": _HELD_KEYS, "unordered": _HELD_KEYS,
+               "unordered_latest": _HELD_KEYS, "newest": _HELD_KEYS}
 
 
 def assert_matches_reference(td, kind, trace, max_steps, o, actions, *, obs_dim=1, with_reward=False):
     """Compare an unbatched rollout ``td`` (``[frames]``) with :func:`expected_stream`."""
-    prefix = kind
+    prefix = PREFIX[kind]
     frames = td.batch_size[0]
     exp = expected_stream(kind, trace, max_steps, frames, o, actions, obs_dim=obs_dim)
     keys = OUTPUT_KEYS[kind] + (("reward", "terminated") if with_reward else ())
@@ -367,7 +407,7 @@ def scrambled_equals_plain(cls, kind: str, delay_factory, frames: int = 40, max_
         k = [0]
 
         def policy(td):  # reads only the re-timed augmented vector (and its own frame counter)
-            aug = td.get((kind, "augmented"))
+            aug = td.get((PREFIX[kind], "augmented"))
             a = torch.tanh(0.1 * aug.sum() + torch.tensor([0.01, -0.02]) * k[0])
             k[0] += 1
             return td.set("action", a)
@@ -379,10 +419,10 @@ def scrambled_equals_plain(cls, kind: str, delay_factory, frames: int = 40, max_
     assert not torch.equal(plain["next", "observation"], scrambled["next", "observation"])
     assert torch.equal(plain["action"], scrambled["action"])
     for key in OUTPUT_KEYS[kind]:
-        assert torch.equal(plain[kind, key], scrambled[kind, key]), key
-        assert torch.equal(plain["next", kind, key], scrambled["next", kind, key]), key
+        assert torch.equal(plain[PREFIX[kind], key], scrambled[PREFIX[kind], key]), key
+        assert torch.equal(plain["next", PREFIX[kind], key], scrambled["next", PREFIX[kind], key]), key
     # not vacuous: the stream does carry states
-    assert plain[kind, "valid"].any() and plain[kind, "observation"].abs().sum() > 0
+    assert plain[PREFIX[kind], "valid"].any() and plain[PREFIX[kind], "observation"].abs().sum() > 0
 
 
 def step_of_runtime_error(env, max_steps: int = 30):
@@ -410,7 +450,7 @@ def batched_equals_unbatched(cls, kind: str, frames: int = 24, max_steps: int = 
     """
     trace = [2, 1, 2, 3, 1, 0, 3]
     rows2d = [[2, 1, 2, 3, 1, 0, 3], [0, 0, 3, 3, 1, 2, 0], [3, 2, 1, 0, 3, 2, 1]]
-    keys = [(kind, k) for k in OUTPUT_KEYS[kind]] + [("delay", "inbox"), ("delay", "inbox_mask")]
+    keys = [(PREFIX[kind], k) for k in OUTPUT_KEYS[kind]] + [("delay", "inbox"), ("delay", "inbox_mask")]
     for batched_delay, row_delay in ((lambda: TraceDelay(trace), lambda r: TraceDelay(trace)),
                                      (lambda: TraceDelay(rows2d), lambda r: TraceDelay(rows2d[r], o_max=3))):
         env = delayed_env(cls(with_reward=True, del_keys=False), batched_delay(), max_steps, obs_dim=2, action_dim=2, batch_size=[3])
@@ -420,7 +460,7 @@ def batched_equals_unbatched(cls, kind: str, frames: int = 24, max_steps: int = 
             env1 = delayed_env(cls(with_reward=True, del_keys=False), row_delay(r), max_steps, obs_dim=2, action_dim=2)
             tdu = env1.rollout(frames, StepPolicy(2, row=r), break_when_any_done=False)
             assert torch.equal(tdb[r]["action"], tdu["action"])
-            for key in keys + [(kind, "reward"), (kind, "terminated")]:
+            for key in keys + [(PREFIX[kind], "reward"), (PREFIX[kind], "terminated")]:
                 for root in ((), ("next",)):
                     assert torch.equal(tdb[r][root + key], tdu[root + key]), (r, root + key)
 
@@ -443,6 +483,6 @@ def del_keys_behaviour(cls, kind: str) -> None:
     _, td_2 = run([cls(del_keys=False, out_prefix="first"), cls()])
     for key in OUTPUT_KEYS[kind]:
         for root in ((), ("next",)):
-            assert torch.equal(td[root + (kind, key)], td_k[root + (kind, key)]), key
-            assert torch.equal(td[root + (kind, key)], td_2[root + (kind, key)]), key
-            assert torch.equal(td[root + (kind, key)], td_2[root + ("first", key)]), key
+            assert torch.equal(td[root + (PREFIX[kind], key)], td_k[root + (PREFIX[kind], key)]), key
+            assert torch.equal(td[root + (PREFIX[kind], key)], td_2[root + (PREFIX[kind], key)]), key
+            assert torch.equal(td[root + (PREFIX[kind], key)], td_2[root + ("first", key)]), key

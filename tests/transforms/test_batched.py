@@ -1,7 +1,7 @@
 """Batched envs: ``RandomDelay`` + each re-timer on ``SerialEnv`` / ``ParallelEnv`` and batched envs.
 
-What is established here, for each of ``LazyRetiming``, ``OrderedRetiming`` and
-``UnorderedRetiming`` behind ``RandomDelay``:
+What is established here, for each of ``LazyRetiming``, ``OrderedRetiming``,
+``UnorderedRetiming`` and ``NewestRetiming`` behind ``RandomDelay``:
 
 * with the transforms *outside* a ``SerialEnv(2)`` or ``ParallelEnv(2)`` whose workers have
   different episode lengths (5 and 8 steps), a long rollout with ``break_when_any_done=False``
@@ -147,8 +147,8 @@ def test_ordered_unordered_closed_form_on_single_env(single_rollouts):
     """Independent check of the reference, worked by hand from TRACE = (2, 1, 2, 3, 1, 0, 3).
 
     Arrivals: s_0 and s_1 at 2, s_2 at 4, s_4 and s_5 at 5, s_3 at 6. Ordered: s_0 used at 2,
-    s_1 at 3, s_2 at 4 (held at 5), s_3 at 6, s_4 at 7. Unordered: s_1 at 2, s_2 at 4, s_5 at 5,
-    s_3 at 6.
+    s_1 at 3, s_2 at 4 (held at 5), s_3 at 6, s_4 at 7. Unordered (arrival order): s_0 at 2, s_1
+    at 3, s_2 at 4, s_4 at 5, s_5 at 6, s_3 at 7. Newest: s_1 at 2, s_2 at 4, s_5 from 5 on.
     """
     td = single_rollouts[8]
     episodes = td["observation"].squeeze(-1) == 0
@@ -159,9 +159,11 @@ def test_ordered_unordered_closed_form_on_single_env(single_rollouts):
         assert ep["ordered", "observation"].squeeze(-1).tolist() == [0, 0, 0, 1, 2, 2, 3, 4]
         assert ep["ordered", "age"].squeeze(-1).tolist() == [0, 0, 2, 2, 2, 3, 3, 3]
         assert ep["ordered", "fresh"].squeeze(-1).tolist() == [False, False, True, True, True, False, True, True]
-        assert ep["unordered", "observation"].squeeze(-1).tolist() == [0, 0, 1, 1, 2, 5, 3, 3]
-        assert ep["unordered", "age"].squeeze(-1).tolist() == [0, 0, 1, 2, 2, 0, 3, 4]
-        for kind in ("ordered", "unordered"):
+        assert ep["unordered", "observation"].squeeze(-1).tolist() == [0, 0, 0, 1, 2, 4, 5, 3]
+        assert ep["unordered", "age"].squeeze(-1).tolist() == [0, 0, 2, 2, 2, 1, 1, 4]
+        assert ep["newest", "observation"].squeeze(-1).tolist() == [0, 0, 1, 1, 2, 5, 5, 5]
+        assert ep["newest", "age"].squeeze(-1).tolist() == [0, 0, 1, 2, 2, 0, 1, 2]
+        for kind in ("ordered", "unordered", "newest"):
             assert ep[kind, "valid"].squeeze(-1).tolist() == [False, False] + [True] * 6
 
 

@@ -1,6 +1,6 @@
 """What every re-timer must do (the shared machinery of ``lazy_torchrl/transforms/_retiming.py``).
 
-Each test runs for the lazy, ordered and unordered re-timers: agreement with the plain-Python
+Each test runs for the five re-timers (lazy, ordered, unordered in arrival and latest order, newest): agreement with the plain-Python
 references of ``_reference.py`` over many random traces, never reading the undelayed
 observation, lost packets raising a ``RuntimeError`` exactly when a state is overdue, batched
 equal to unbatched, and the ``del_keys`` behaviour.
@@ -11,7 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lazy_torchrl import ConstantDelay, LazyRetiming, OrderedRetiming, TraceDelay, UniformDelay, UnorderedRetiming
+from functools import partial
+
+from lazy_torchrl import ConstantDelay, LazyRetiming, NewestRetiming, OrderedRetiming, TraceDelay, UniformDelay, UnorderedRetiming
 
 from ._reference import (
     TRACE,
@@ -27,7 +29,15 @@ from ._reference import (
 )
 
 RETIMERS = pytest.mark.parametrize(
-    "cls, prefix, seed", [(LazyRetiming, "lazy", 0), (OrderedRetiming, "ordered", 1), (UnorderedRetiming, "unordered", 2)]
+    "cls, prefix, seed",
+    [
+        (LazyRetiming, "lazy", 0),
+        (OrderedRetiming, "ordered", 1),
+        (UnorderedRetiming, "unordered", 2),
+        (partial(UnorderedRetiming, order="latest"), "unordered_latest", 3),
+        (NewestRetiming, "newest", 4),
+    ],
+    ids=["lazy", "ordered", "unordered", "unordered_latest", "newest"],
 )
 
 

@@ -1,54 +1,84 @@
-"""``UnorderedRetiming``: the most recently arrived state (ties: the newest generation), held.
+"""``UnorderedRetiming``: the paper's unordered agent (arrival order) and the ``"latest"`` variant.
 
 The Appendix C.3 ablation. On the paper's Appendix E trace shifted to 0-based steps (delays of
 ``s_0 .. s_6`` = 2, 1, 2, 3, 1, 0, 3, then cycling: s_7 = 2, s_8 = 1, s_9 = 2) the arrivals are
-s_0, s_1 at 2; s_2 at 4; s_4, s_5 at 5; s_3 at 6; s_6, s_7, s_8 at 9; nothing at 0, 1, 3, 7, 8, 10.
+s_0, s_1 at 2; s_2 at 4; s_4, s_5 at 5; s_3 at 6; s_6, s_7, s_8 at 9; nothing at 0, 1, 3, 7, 8.
 By hand, the state used and its age at steps t = 0 .. 10::
 
-    t    0  1  2    3    4    5    6    7    8    9    10
-    use  -  -  s_1  s_1  s_2  s_5  s_3  s_3  s_3  s_8  s_8
-    age  0  0  1    2    2    0    3    4    5    1    2
+    t                 0  1  2    3    4    5    6    7    8    9    10
+    arrival  use      -  -  s_0  s_1  s_2  s_4  s_5  s_3  s_3  s_6  s_7
+             age      0  0  2    2    2    1    1    4    5    3    3
+    latest   use      -  -  s_1  s_1  s_2  s_5  s_3  s_3  s_3  s_8  s_8
+             age      0  0  1    2    2    0    3    4    5    1    2
 
-(step 2: s_0 and s_1 tie, the newer s_1 wins; step 5: s_5 beats s_4; step 6: the older s_3 arrives
-and replaces s_5; step 9: s_8 is the newest of three.) Also: ``2 * o_max`` action slots, the
-reward and terminated flag of the used state, the age bound. The checks every re-timer shares
-are in ``test_retiming_common.py``.
+(arrival: a queue, same-step arrivals oldest first, one state a step; step 8 holds s_3 because
+the queue is empty. latest: step 2, s_0 and s_1 tie and the newer s_1 wins; step 6, the older s_3
+arrives and replaces s_5.) Also: ``2 * o_max`` action slots, the age bound ``2 * o_max - 1``, the
+reward and terminated flag of the used state. The checks every re-timer shares are in
+``test_retiming_common.py``.
 """
 from __future__ import annotations
+
+import itertools
+import random
 
 import pytest
 import torch
 
 from lazy_torchrl import TraceDelay, UniformDelay, UnorderedRetiming
 
-from ._reference import (
-    TRACE,
-    steps_view,
-    StepPolicy,
-    delayed_env,
-)
+from ._reference import TRACE, StepPolicy, delayed_env, latest_schedule, steps_view, unordered_schedule
+
 
 def a(j):
     """The action StepPolicy(1) applies at step j of the first episode."""
     return (j + 1) / 100
 
 
-def test_appendix_e_sequence():
-    env = delayed_env(UnorderedRetiming(with_reward=True), TraceDelay(TRACE))
-    td = env.rollout(10, StepPolicy(1))
-    view = {k: steps_view(td, ("unordered", k)).squeeze(-1).tolist() for k in ("observation", "age", "fresh", "valid", "reward")}
-    #                        t = 0  1  2  3  4  5  6  7  8  9  10
-    assert view["observation"] == [0, 0, 1, 1, 2, 5, 3, 3, 3, 8, 8]
-    assert view["age"] == [0, 0, 1, 2, 2, 0, 3, 4, 5, 1, 2]
-    assert view["fresh"] == [False, False, True, False, True, True, True, False, False, True, False]
-    assert view["valid"] == [False, False] + [True] * 9
-    assert view["reward"] == view["observation"]
-    assert not td["unordered", "terminated"].any()
+def view(order, frames=10, **kwargs):
+    env = delayed_env(UnorderedRetiming(order=order, with_reward=True, **kwargs), TraceDelay(TRACE))
+    td = env.rollout(frames, StepPolicy(1))
+    return td, {k: steps_view(td, ("unordered", k)).squeeze(-1).tolist() for k in ("observation", "age", "fresh", "valid", "reward")}
+
+
+def test_arrival_order_is_the_default_and_the_papers_appendix_e_sequence():
+    assert UnorderedRetiming().order == "arrival"
+    td, v = view("arrival")
+    #                     t = 0  1  2  3  4  5  6  7  8  9  10
+    assert v["observation"] == [0, 0, 0, 1, 2, 4, 5, 3, 3, 6, 7]
+    assert v["age"] == [0, 0, 2, 2, 2, 1, 1, 4, 5, 3, 3]
+    assert v["fresh"] == [False, False, True, True, True, True, True, True, False, True, True]
+    assert v["valid"] == [False, False] + [True] * 9
+    assert v["reward"] == v["observation"]  # the packet of s_n carries reward n
     assert td["unordered", "age"].dtype == torch.int64
 
 
+def test_latest_order_sequence():
+    _, v = view("latest")
+    #                     t = 0  1  2  3  4  5  6  7  8  9  10
+    assert v["observation"] == [0, 0, 1, 1, 2, 5, 3, 3, 3, 8, 8]
+    assert v["age"] == [0, 0, 1, 2, 2, 0, 3, 4, 5, 1, 2]
+    assert v["fresh"] == [False, False, True, False, True, True, True, False, False, True, False]
+    assert v["reward"] == v["observation"]
+
+
+def test_arrival_order_uses_every_arrived_state_once_in_arrival_order():
+    rng = random.Random(0)
+    for _ in range(20):
+        o = rng.randint(1, 4)
+        trace = [rng.randint(0, o) for _ in range(rng.randint(1, 9))]
+        env = delayed_env(UnorderedRetiming(), TraceDelay(trace, o_max=o))
+        td = env.rollout(60, StepPolicy(1))
+        obs, fresh = steps_view(td, ("unordered", "observation")), steps_view(td, ("unordered", "fresh"))
+        used = obs[fresh.squeeze(-1)].squeeze(-1).long().tolist()
+        delays = [trace[n % len(trace)] for n in range(61)]
+        arrival = sorted((n + d, n) for n, d in enumerate(delays) if n + d <= 60)  # (step, generation)
+        assert used == [n for _, n in arrival][: len(used)]
+        assert len(used) >= 60 - 2 * o  # nothing is skipped: all but the last few are used
+
+
 def test_appendix_e_augmented_layout():
-    env = delayed_env(UnorderedRetiming(), TraceDelay(TRACE))
+    env = delayed_env(UnorderedRetiming(order="latest"), TraceDelay(TRACE))
     td = env.rollout(10, StepPolicy(1))
     aug = steps_view(td, ("unordered", "augmented"))
     assert aug.dtype == torch.float32 and aug.shape == (11, 1 + 6 + 1)
@@ -66,43 +96,57 @@ def test_appendix_e_augmented_layout():
         [8, 0, 0, 0, 0, a(8), a(9), 2],
     ]
     assert torch.equal(aug, torch.tensor(want, dtype=torch.float32))
-    spec = env.observation_spec
-    assert spec["unordered", "augmented"].shape == (8,)
-    assert spec["unordered", "age"].space.high == 6
+    env = delayed_env(UnorderedRetiming(), TraceDelay(TRACE))
+    aug = steps_view(env.rollout(10, StepPolicy(1)), ("unordered", "augmented"))
+    assert aug[7].tolist() == torch.tensor([3, 0, 0, a(3), a(4), a(5), a(6), 4]).tolist()  # s_3, age 4
+    for order in ("arrival", "latest"):
+        spec = delayed_env(UnorderedRetiming(order=order), TraceDelay(TRACE)).observation_spec
+        assert spec["unordered", "augmented"].shape == (8,)
+        assert spec["unordered", "age"].space.high == 5  # 2 * o_max - 1
 
 
-def test_age_bound():
-    # ages stay within the contract's 2 * o_max (in fact 2 * o_max - 1: the state generated when
-    # the held one arrived is due within o_max more steps and would replace it)
+@pytest.mark.parametrize("schedule", [unordered_schedule, latest_schedule])
+def test_age_bound_is_tight_over_every_delay_sequence(schedule):
+    # every delay sequence of 9 states bounded by 2 (the reference), and the transform on a sample
+    o = 2
+    worst = max(max(u.age for u in schedule(list(d)) if u.valid) for d in itertools.product(range(o + 1), repeat=9))
+    assert worst == 2 * o - 1
+
+
+@pytest.mark.parametrize("order", ["arrival", "latest"])
+def test_age_bound(order):
     torch.manual_seed(2)
-    env = delayed_env(UnorderedRetiming(), UniformDelay(3), max_steps=1000, batch_size=[8])
-    td = env.rollout(100, StepPolicy(1, batch=8))
+    env = delayed_env(UnorderedRetiming(order=order), UniformDelay(3), max_steps=1000, batch_size=[8])
+    td = env.rollout(200, StepPolicy(1, batch=8))
     age = td["next", "unordered", "age"]
-    assert int(age.max()) <= 6
-    assert int(age.max()) >= 4  # held states do age beyond o_max
-    assert int(td["unordered", "age"].max()) <= 6
+    assert 4 <= int(age.max()) <= 5  # held states do age beyond o_max, never beyond 2 * o_max - 1
 
 
 def test_retimer_o_max_above_the_delays():
     env = delayed_env(UnorderedRetiming(4), TraceDelay(TRACE))
     td = env.rollout(10, StepPolicy(1))
-    assert steps_view(td, ("unordered", "observation")).squeeze(-1).tolist() == [0, 0, 1, 1, 2, 5, 3, 3, 3, 8, 8]
+    assert steps_view(td, ("unordered", "observation")).squeeze(-1).tolist() == [0, 0, 0, 1, 2, 4, 5, 3, 3, 6, 7]
     aug = steps_view(td, ("unordered", "augmented"))
     assert aug.shape == (11, 1 + 8 + 1)
     assert aug[8].tolist() == torch.tensor([3, 0, 0, 0, a(3), a(4), a(5), a(6), a(7), 5]).tolist()
 
 
-def test_retimer_o_max_below_the_delays_is_an_error():
+def test_bad_arguments():
     with pytest.raises(ValueError, match="o_max"):
         delayed_env(UnorderedRetiming(0), TraceDelay(TRACE)).reset()
+    with pytest.raises(ValueError, match="order must be one of .*'newest'"):
+        UnorderedRetiming(order="newest")
 
 
 def test_terminal_state_reward_and_flag():
-    # max_steps 5: at the terminal step 5, s_4 and s_5 (terminal, delay 0) arrive; s_5 is used
-    env = delayed_env(UnorderedRetiming(with_reward=True), TraceDelay(TRACE), max_steps=5)
-    td = env.rollout(10, StepPolicy(1), break_when_any_done=False)
-    assert td["next", "unordered", "terminated"].squeeze(-1).tolist() == [False] * 4 + [True] + [False] * 4 + [True]
-    assert td["next", "unordered", "reward"].squeeze(-1).tolist() == [0, 1, 1, 2, 5] * 2
-    assert td["next", "unordered", "observation"].squeeze(-1).tolist() == [0, 1, 1, 2, 5] * 2
-    # a reset forgets the held state: warm-up again
-    assert td["unordered", "valid"].squeeze(-1).tolist() == [False, False, True, True, True] * 2
+    # max_steps 5: at the terminal step 5, s_4 and s_5 (terminal, delay 0) arrive. "latest" uses
+    # s_5 (terminated); "arrival" takes s_4 first and the episode ends before s_5's turn.
+    for order, used in (("latest", [0, 1, 1, 2, 5]), ("arrival", [0, 0, 1, 2, 4])):
+        env = delayed_env(UnorderedRetiming(order=order, with_reward=True), TraceDelay(TRACE), max_steps=5)
+        td = env.rollout(10, StepPolicy(1), break_when_any_done=False)
+        terminal = [False] * 4 + [order == "latest"]
+        assert td["next", "unordered", "terminated"].squeeze(-1).tolist() == terminal * 2, order
+        assert td["next", "unordered", "reward"].squeeze(-1).tolist() == used * 2, order
+        assert td["next", "unordered", "observation"].squeeze(-1).tolist() == used * 2, order
+        # a reset forgets the held state: warm-up again
+        assert td["unordered", "valid"].squeeze(-1).tolist() == [False, False, True, True, True] * 2
