@@ -3,6 +3,7 @@
 builds, a network's trainable parameters, and the updaters' checkpoint state."""
 from __future__ import annotations
 
+import math
 from numbers import Real
 from typing import Sequence
 
@@ -12,7 +13,15 @@ from torch import nn
 from torchrl.data import Bounded, TensorSpec
 from torchrl.modules import ProbabilisticActor, TanhNormal
 
-__all__ = ["UpdaterState", "action_bounds", "hidden_sizes", "is_count", "is_real", "tanh_normal_actor", "trainable"]
+__all__ = [
+    "FIXED_ALPHA", "TUNED_ALPHA_INIT", "UpdaterState", "action_bounds", "alpha_init_or_default", "hidden_sizes",
+    "is_count", "is_real", "tanh_normal_actor", "trainable",
+]
+
+#: the paper's fixed temperature (Table 10): what ``fixed_alpha=True`` keeps unless ``alpha_init`` is given
+FIXED_ALPHA = 0.2
+#: where a tuned temperature starts unless ``alpha_init`` is given (the official BPQL code's ``log α = 0``)
+TUNED_ALPHA_INIT = 1.0
 
 
 def is_real(value) -> bool:
@@ -23,6 +32,31 @@ def is_real(value) -> bool:
 def is_count(value, minimum: int) -> bool:
     """An int (not a bool) of at least ``minimum``."""
     return isinstance(value, int) and not isinstance(value, bool) and value >= minimum
+
+
+def alpha_init_or_default(alpha_init, fixed_alpha: bool) -> float:
+    """The (initial) temperature: ``alpha_init`` if given, else 0.2 when fixed and 1.0 when tuned.
+
+    The one place where an unset ``alpha_init`` (``None``, the recipes' ``loss.alpha_init: null``)
+    is resolved: a fixed temperature defaults to the paper's Table 10 value :data:`FIXED_ALPHA`,
+    a tuned one starts from :data:`TUNED_ALPHA_INIT`, as the official BPQL code does.
+
+    Args:
+        alpha_init (float or None): the temperature asked for, ``> 0``, or ``None`` for the default.
+        fixed_alpha (bool): whether the temperature stays fixed.
+
+    Examples:
+        >>> from lazy_torchrl.objectives._modules import alpha_init_or_default
+        >>> alpha_init_or_default(None, False), alpha_init_or_default(None, True), alpha_init_or_default(0.5, True)
+        (1.0, 0.2, 0.5)
+    """
+    if not isinstance(fixed_alpha, bool):
+        raise TypeError(f"fixed_alpha must be a bool, got {fixed_alpha!r}")
+    if alpha_init is None:
+        return FIXED_ALPHA if fixed_alpha else TUNED_ALPHA_INIT
+    if not (is_real(alpha_init) and math.isfinite(alpha_init) and alpha_init > 0):
+        raise ValueError(f"alpha_init must be a finite number > 0 (or None for the default), got {alpha_init!r}")
+    return float(alpha_init)
 
 
 def action_bounds(action_spec: TensorSpec | int, device=None) -> Bounded:

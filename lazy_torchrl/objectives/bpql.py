@@ -32,7 +32,7 @@ from torchrl.data import TensorSpec
 from torchrl.modules import MLP, ProbabilisticActor
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
-from ._modules import action_bounds, hidden_sizes, is_count, tanh_normal_actor, trainable, UpdaterState
+from ._modules import action_bounds, alpha_init_or_default, hidden_sizes, is_count, tanh_normal_actor, trainable, UpdaterState
 from ._modules import is_real as _is_real
 from ._fast import actor_loc_scale, bootstrap_target, build_fast_plan, critic_input, critic_pass, tanh_normal, Workspace
 from ._adam import adam_step
@@ -57,7 +57,8 @@ class BPQLLoss(SACLoss):
       ``loss_qvalue = Σ_i mean((Q_i(s, a) − y)²)`` (the official BPQL code's sum of two means);
     - actor (eq. 10): ``loss_actor = mean(α log π(a~|x) − min_i Q_i(s, a~))`` with the critic held fixed;
     - temperature: ``loss_alpha = mean(−log α (log π(a~|x) + H̄))`` with target entropy
-      ``H̄ = −|A|`` by default, or ``0`` with ``fixed_alpha=True`` (the paper's fixed α is 0.2).
+      ``H̄ = −|A|`` by default, or ``0`` with ``fixed_alpha=True`` (then ``α = 0.2``, the paper's
+      value, unless ``alpha_init`` is given; a tuned ``α`` starts from 1.0).
 
     ``Q̄`` is the target copy of the ``num_qvalue_nets`` critics, to be updated with
     ``SoftUpdate(loss, eps=0.995)`` (:class:`BPQLUpdater` does it). Bootstrapping stops on
@@ -109,14 +110,15 @@ class BPQLLoss(SACLoss):
         num_qvalue_nets (int, optional): number of critics whose minimum is used. Defaults to ``2``.
         loss_function (str, optional): ``"l2"`` (default), ``"l1"`` or ``"smooth_l1"``; only ``"l2"``
             runs on the fast path.
-        alpha_init (float, optional): initial temperature, ``> 0``. Defaults to ``1.0`` (the
+        alpha_init (float, optional): the (initial) temperature, ``> 0``. Defaults to ``None``:
+            ``0.2`` with ``fixed_alpha=True`` (the paper's Table 10), ``1.0`` when tuned (the
             official BPQL code's ``log α = 0``).
         min_alpha (float, optional): lower bound on the temperature. Defaults to ``None``.
         max_alpha (float, optional): upper bound on the temperature. Defaults to ``None``.
         action_spec (TensorSpec, optional): the action spec, for ``target_entropy="auto"``.
             Defaults to the actor's spec.
-        fixed_alpha (bool, optional): keep ``α = alpha_init`` (then ``loss_alpha = 0``).
-            Defaults to ``False``.
+        fixed_alpha (bool, optional): keep ``α = alpha_init`` (then ``loss_alpha = 0``; ``α = 0.2``
+            unless ``alpha_init`` is given). Defaults to ``False``.
         target_entropy (float or "auto", optional): target entropy; ``"auto"`` is ``−|A|``.
         fast (bool or "auto", optional): ``"auto"`` (default) uses the fast path when the networks
             allow it, ``True`` requires it (``ValueError`` with the reason otherwise), ``False``
@@ -148,6 +150,8 @@ class BPQLLoss(SACLoss):
         ['alpha', 'entropy', 'loss_actor', 'loss_alpha', 'loss_qvalue']
         >>> ("next", "observation") in loss.in_keys
         True
+        >>> round(BPQLLoss(actor, qvalue, fixed_alpha=True).log_alpha.exp().item(), 6)  # the paper's fixed alpha
+        0.2
         >>> loss.set_keys(reward="r")  # read ("next", "r") from now on
         >>> ("next", "r") in loss.in_keys
         True
@@ -176,7 +180,7 @@ class BPQLLoss(SACLoss):
         *,
         num_qvalue_nets: int = 2,
         loss_function: str = "l2",
-        alpha_init: float = 1.0,
+        alpha_init: float | None = None,
         min_alpha: float | None = None,
         max_alpha: float | None = None,
         action_spec: TensorSpec | None = None,
@@ -195,15 +199,12 @@ class BPQLLoss(SACLoss):
             raise ValueError(f"num_qvalue_nets must be an integer >= 1, got {num_qvalue_nets!r}")
         if loss_function not in _LOSS_FUNCTIONS:
             raise ValueError(f"loss_function must be one of {_LOSS_FUNCTIONS}, got {loss_function!r}")
-        for name, value in (("alpha_init", alpha_init), ("min_alpha", min_alpha), ("max_alpha", max_alpha)):
-            if (value is not None or name == "alpha_init") and not (
-                _is_real(value) and math.isfinite(value) and value > 0
-            ):
+        alpha_init = alpha_init_or_default(alpha_init, fixed_alpha)  # 0.2 fixed, 1.0 tuned unless given
+        for name, value in (("min_alpha", min_alpha), ("max_alpha", max_alpha)):
+            if value is not None and not (_is_real(value) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         if min_alpha is not None and max_alpha is not None and min_alpha > max_alpha:
             raise ValueError(f"min_alpha ({min_alpha}) must not exceed max_alpha ({max_alpha})")
-        if not isinstance(fixed_alpha, bool):
-            raise TypeError(f"fixed_alpha must be a bool, got {fixed_alpha!r}")
         if target_entropy != "auto" and not (_is_real(target_entropy) and math.isfinite(target_entropy)):
             raise ValueError(f"target_entropy must be 'auto' or a finite number, got {target_entropy!r}")
         if fast not in ("auto", True, False):

@@ -75,7 +75,7 @@ def make_sac_agent(
     actor_key=("lazy", "augmented"),
     critic_key="observation",
     hidden: Sequence[int] = (256, 256),
-    alpha_init: float = 1.0,
+    alpha_init: float | None = None,
     fixed_alpha: bool = False,
     target_entropy="auto",
     gamma: float = 0.99,
@@ -91,7 +91,9 @@ def make_sac_agent(
     Keyword Args:
         actor_key, critic_key (nested key): the actor's and critics' state inputs.
         hidden (sequence of int): MLP hidden sizes (paper: 256-256).
-        alpha_init, fixed_alpha, target_entropy: the temperature (see ``BPQLLoss``).
+        alpha_init, fixed_alpha, target_entropy: the temperature (see ``BPQLLoss``): tuned to
+            ``target_entropy`` from ``alpha_init`` (default 1.0), or with ``fixed_alpha=True`` kept
+            at ``alpha_init`` (default 0.2, the paper's).
         gamma (float): discount. lr (float): Adam learning rate. target_eps (float): SoftUpdate decay.
         compile (bool): ``torch.compile`` the update's hand-written gradients
             (``BPQLUpdater(compile=True)``): about 10 s to compile on the first update, then about

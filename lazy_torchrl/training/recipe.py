@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from ..objectives._modules import alpha_init_or_default
 from .envs import make_env, make_parallel_env
 from .logging import make_logger
 from .trainer import OffPolicyTrainer, TrainerConfig
@@ -50,11 +51,39 @@ def trainer_config(cfg) -> TrainerConfig:
 
 def sac_kwargs(cfg) -> dict:
     """The SAC settings of a recipe config (``network``, ``loss``, ``optim``, ``compile``), as keyword
-    arguments of :func:`~lazy_torchrl.training.make_sac_agent` and the agent factories built on it."""
+    arguments of :func:`~lazy_torchrl.training.make_sac_agent` and the agent factories built on it.
+
+    ``loss.alpha_init: null`` (common.yaml's default) is resolved here: a tuned temperature starts
+    from 1.0 (the official BPQL code), a fixed one (``loss.fixed_alpha=true``) is 0.2 (the paper's
+    Table 10); a number set explicitly is kept either way.
+
+    Args:
+        cfg (DictConfig): the recipe config (``network.hidden``, ``loss.alpha_init``,
+            ``loss.fixed_alpha``, ``loss.target_entropy``, ``optim.gamma``, ``optim.lr``,
+            ``optim.target_eps``, ``compile``).
+
+    Examples:
+        >>> from omegaconf import OmegaConf
+        >>> from lazy_torchrl.training import sac_kwargs
+        >>> cfg = OmegaConf.create({"network": {"hidden": [8]}, "compile": False,
+        ...     "loss": {"alpha_init": None, "fixed_alpha": True, "target_entropy": "auto"},
+        ...     "optim": {"gamma": 0.99, "lr": 3e-4, "target_eps": 0.995}})
+        >>> sac_kwargs(cfg)["alpha_init"], sac_kwargs(OmegaConf.merge(cfg, {"loss": {"fixed_alpha": False}}))["alpha_init"]
+        (0.2, 1.0)
+    """
+    fixed_alpha = cfg.loss.fixed_alpha
+    if not isinstance(fixed_alpha, bool):
+        raise ValueError(f"loss.fixed_alpha must be true or false, got loss.fixed_alpha={fixed_alpha!r}")
+    try:
+        alpha_init = alpha_init_or_default(cfg.loss.alpha_init, fixed_alpha)  # 1.0 tuned, 0.2 fixed unless set
+    except ValueError:
+        raise ValueError(
+            f"loss.alpha_init must be a finite number > 0 or null, got loss.alpha_init={cfg.loss.alpha_init!r}"
+        ) from None
     return dict(
         hidden=list(cfg.network.hidden),
-        alpha_init=float(cfg.loss.alpha_init),
-        fixed_alpha=bool(cfg.loss.fixed_alpha),
+        alpha_init=alpha_init,
+        fixed_alpha=fixed_alpha,
         target_entropy=cfg.loss.target_entropy,
         gamma=float(cfg.optim.gamma),
         lr=float(cfg.optim.lr),

@@ -8,8 +8,10 @@ critics on the same input); the variants differ only in the stream they read:
 * ``normal``: the naive agent of section 6.1 on the ordered stream. It observes
   ``("ordered", "observation")``, acts only when ``("ordered", "fresh")`` (a state it has not used
   before) and applies no-ops otherwise, and treats the delayed stream as if it were Markov: a
-  transition runs from a fresh state to the next step's state, and its reward is the one carried
-  by the packet it starts using at that next step (0 if no new state arrives). Only its own
+  transition runs from a fresh state to the next step's state, and its reward and terminated
+  flag are the ones carried by the packet it uses at that next step (reward 0 if no new state
+  arrives): it bootstraps on ``("next", "ordered", "terminated")``, never on the env's
+  ``("next", "terminated")``, a flag about ``s_{t+1}``, which it has not seen. Only its own
   decisions (fresh steps) are stored;
 * ``lazy_augmented``: actor and critics on ``("lazy", "augmented")`` (App. C.1's
   "lazy-augmented-SAC", which shows the state-space explosion that BPQL avoids).
@@ -27,6 +29,8 @@ __all__ = ["SACVariant", "SAC_VARIANTS", "sac_variant", "make_sac_variant_agent"
 
 #: the normal agent's reward key (under ``"next"``), derived by :func:`fresh_reward`
 FRESH_REWARD_KEY = ("ordered", "fresh_reward")
+#: the normal agent's terminated key (under ``"next"``): the flag of the packet it uses
+STREAM_TERMINATED_KEY = ("ordered", "terminated")
 
 
 @dataclass(frozen=True)
@@ -39,8 +43,9 @@ class SACVariant:
         state_key (nested key): the actor's and critics' input.
         valid_key (nested key or None): the flag under which it acts and stores frames (no-ops
             otherwise); ``None``: always.
-        with_reward (bool): its env's re-timer writes the reward carried by the used state, and
-            its reward is :func:`fresh_reward` instead of the env's.
+        with_reward (bool): its env's re-timer writes the reward and terminated flag carried by
+            the used state, and it learns from them (:func:`fresh_reward`, and the stream's
+            ``terminated``) instead of the env's.
 
     Examples:
         >>> from lazy_torchrl.training import SAC_VARIANTS
@@ -118,11 +123,13 @@ def make_sac_variant_agent(variant: str | SACVariant, env: EnvBase, **sac_kwargs
         >>> agent = make_sac_variant_agent("normal", env, hidden=(16,))
         >>> ("next", "ordered", "fresh_reward") in agent.buffer_keys, "observation" in agent.buffer_keys
         (True, False)
+        >>> agent.loss.tensor_keys.terminated, ("next", "terminated") in agent.buffer_keys
+        (('ordered', 'terminated'), False)
     """
     if isinstance(variant, str):
         variant = sac_variant(variant)
     agent = make_sac_agent(env, actor_key=variant.state_key, critic_key=variant.state_key, **sac_kwargs)
     if variant.with_reward:
-        agent.loss.set_keys(reward=FRESH_REWARD_KEY)
+        agent.loss.set_keys(reward=FRESH_REWARD_KEY, terminated=STREAM_TERMINATED_KEY)
         agent.prepare = fresh_reward
     return agent

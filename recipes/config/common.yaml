@@ -30,8 +30,8 @@ network:
   hidden: [256, 256]              # hidden sizes of actor and critic MLPs (paper: 256-256)
 
 loss:
-  alpha_init: 1.0                 # initial temperature when tuned
-  fixed_alpha: false              # true: keep alpha = alpha_init (the paper's table lists 0.2)
+  alpha_init: null                # null: 1.0 when tuned (our choice, as the official BPQL code), 0.2 when fixed (paper's Table 10); a number overrides both
+  fixed_alpha: false              # false: tune alpha to target_entropy (our default); true: keep alpha = alpha_init (0.2 unless set)
   target_entropy: auto            # auto: -|A|
 
 eval:

@@ -2,12 +2,15 @@
 which reward it learns from (exact, on a counting env with a delay trace)."""
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 from torchrl.envs import Compose, ExplorationType, TransformedEnv, set_exploration_type
 
 from lazy_torchrl import OrderedRetiming, RandomDelay, TraceDelay
 from lazy_torchrl.envs import StepCountingEnv
+from lazy_torchrl.objectives import BPQLLoss
 from lazy_torchrl.training import (
     SAC_VARIANTS,
     OffPolicyTrainer,
@@ -87,6 +90,46 @@ def test_normal_agent_acts_and_stores_only_on_fresh_states(tmp_path):
     fresh = td["ordered", "fresh"].squeeze(-1)
     assert (~fresh).any() and fresh.any()
     assert (td["action"][~fresh] == 0).all() and (td["action"][fresh] != 0).all()
+
+
+def _flagged(batch, env_flag: bool, stream_flag: bool):
+    batch = batch.clone()
+    batch["next", "terminated"].fill_(env_flag)
+    batch["next", "ordered", "terminated"].fill_(stream_flag)
+    return batch
+
+
+@pytest.mark.filterwarnings("ignore:No target network updater")  # the generic copy below has no SoftUpdate
+def test_normal_agent_bootstraps_on_the_stream_terminated_flag():
+    torch.manual_seed(0)
+    env = _env("normal")
+    agent = make_sac_variant_agent("normal", env, hidden=(16,))
+    assert agent.loss.tensor_keys.terminated == ("ordered", "terminated")
+    assert ("next", "ordered", "terminated") in agent.buffer_keys and ("next", "terminated") not in agent.buffer_keys
+    assert agent.loss.uses_fast_path and agent.updater.uses_fused
+    batch = agent.prepare(env.rollout(16, break_when_any_done=False)).select(*agent.buffer_keys, ("next", "terminated"))
+    batch["next", "ordered", "fresh_reward"] = torch.randn_like(batch["next", "ordered", "fresh_reward"])
+    # the same losses from the generic (SACLoss) path, with the variant's keys
+    generic = BPQLLoss(agent.loss.actor_network, agent.loss.qvalue_network, fast=False)
+    generic.set_keys(reward=agent.loss.tensor_keys.reward, terminated=agent.loss.tensor_keys.terminated)
+    generic.make_value_estimator(gamma=0.99)
+    assert not generic.uses_fast_path
+
+    def fast(b):
+        return agent.loss(b)
+
+    def fused(b):  # one updater step on a copy: its losses come from the parameters before the step
+        return copy.deepcopy(agent).updater.step(b)
+
+    for compute in (fast, fused, generic):
+        def loss_qvalue(env_flag, stream_flag):
+            torch.manual_seed(1)
+            return compute(_flagged(batch, env_flag, stream_flag))["loss_qvalue"].item()
+
+        bootstrapped, stopped = loss_qvalue(False, False), loss_qvalue(True, True)
+        assert bootstrapped != stopped
+        assert loss_qvalue(True, False) == bootstrapped  # the env's s_{t+1} is terminal, the used packet is not
+        assert loss_qvalue(False, True) == stopped  # the used packet is terminal
 
 
 def test_bad_variant_names_the_argument():
