@@ -3,9 +3,16 @@
 :func:`make_delay` builds a delay model from config values; :func:`make_env` builds one delayed
 env (``GymEnv`` → ``DoubleToFloat`` → ``RandomDelay`` → re-timer → ``RewardSum`` →
 ``StepCounter``); :func:`make_parallel_env` runs ``num_workers`` of them in a ``ParallelEnv``
-with the transforms inside the workers (each worker draws its own delays from its own seeded
-RNG). The factories are module-level functions so that ``ParallelEnv``'s spawned workers can
-import them.
+with the transforms inside the workers. The factories are module-level functions so that
+``ParallelEnv``'s spawned workers can import them.
+
+Delays never come from the RNG stream the actions come from: every env's ``RandomDelay`` draws
+them from a private generator (``generator="fork"``), seeded at each full reset with one draw from
+its process's torch RNG, which the trainer seeds from ``seed`` (``ParallelEnv.set_seed`` in every
+worker, ``torch.manual_seed`` in the learner, whose process holds the evaluation env and, with
+one worker, the training env). The global stream therefore sees one draw per episode whatever
+the delay model, and a lazy-BPQL run under any delay bounded by ``o_max`` is bit-identical to the
+run under the constant delay ``o_max`` (Prop. 5.1; ``tests/recipes/test_prop51_end_to_end.py``).
 """
 from __future__ import annotations
 
@@ -81,6 +88,7 @@ def make_env(
     retiming: str | None = "lazy",
     *,
     with_reward: bool = False,
+    delay_generator="fork",
 ) -> TransformedEnv:
     """One delayed Gymnasium env.
 
@@ -93,6 +101,10 @@ def make_env(
 
     Keyword Args:
         with_reward (bool): pass ``with_reward`` to the re-timer.
+        delay_generator (torch.Generator, "fork" or None): ``RandomDelay``'s ``generator``.
+            Defaults to ``"fork"``: a private generator seeded from the global RNG at every full
+            reset, so that the delays leave the actions' random stream alone (``None``: draw them
+            from the global RNG itself).
 
     Examples:
         >>> from lazy_torchrl.training import make_env
@@ -106,7 +118,10 @@ def make_env(
     if delay is not None:
         if retiming not in RETIMERS:
             raise ValueError(f"retiming must be one of {sorted(RETIMERS)}, got retiming={retiming!r}.")
-        transforms += [RandomDelay(make_delay(**dict(delay))), RETIMERS[retiming](with_reward=with_reward)]
+        transforms += [
+            RandomDelay(make_delay(**dict(delay)), generator=delay_generator),
+            RETIMERS[retiming](with_reward=with_reward),
+        ]
     transforms += [RewardSum(), StepCounter()]
     return TransformedEnv(base, Compose(*transforms))
 
@@ -115,7 +130,10 @@ def make_parallel_env(num_workers: int, env_name: str, env_kwargs=None, delay=No
     """``num_workers`` :func:`make_env` envs in a ``ParallelEnv`` (transforms inside the workers).
 
     With ``num_workers=1`` the env runs in this process (no worker to talk to). ``num_threads`` is
-    this process's torch thread count, which ``ParallelEnv`` would otherwise change.
+    this process's torch thread count, which ``ParallelEnv`` would otherwise change. Other keyword
+    arguments (``with_reward``, ``delay_generator``) go to :func:`make_env`; every worker builds the
+    same factory, and ``ParallelEnv.set_seed`` (which seeds each worker's torch RNG) makes their
+    delays differ.
     """
     if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"num_workers must be a positive int, got num_workers={num_workers!r}.")

@@ -10,6 +10,18 @@ At every step ``t`` the transform writes the packets that arrive exactly at ``t`
 * ``("delay", "inbox_terminated")`` ``[*B, o_max + 1, 1]`` bool: that state's terminated flag.
 
 ``"observation"`` itself is left untouched: it stays the true, undelayed (privileged) state.
+
+Randomness (the ``generator`` argument): by default (``None``) delays come from torch's global RNG,
+as TorchRL's own random transforms do; a :class:`torch.Generator` is used as given. With
+``generator="fork"`` the transform keeps a private generator: at every full reset it seeds it
+with one integer drawn from the global RNG, and draws every delay from it until the next full
+reset (partial resets continue it). ``torch.manual_seed(s)`` before a full reset still reproduces
+the delays, ``ParallelEnv.set_seed`` still gives every worker its own delays, and the global
+stream that the policy's actions come from sees exactly one draw per full reset, whatever the
+delay model (a ``ConstantDelay`` included). That is what makes a lazy agent's whole training run
+the same under any delay bounded by ``o_max`` as under the constant delay ``o_max`` (Prop. 5.1).
+The private generator's state is a state buffer (``gen_state``), so ``clone()``, ``state_dict()``
+and pickling carry it exactly.
 """
 from __future__ import annotations
 
@@ -50,8 +62,18 @@ class RandomDelay(StatefulTransform):
         reward_key (nested key, optional): the reward travelling with each state. Defaults to ``"reward"``.
         terminated_key (nested key, optional): the flag travelling with each state. Defaults to
             ``"terminated"``.
-        generator (torch.Generator, optional): source of the delays. Defaults to torch's global RNG,
-            which ``ParallelEnv`` seeds per worker.
+        generator (torch.Generator, "fork" or None, optional): source of the delays.
+
+            * ``None`` (default): torch's global RNG, which ``ParallelEnv.set_seed`` seeds per
+              worker. The number of global draws then depends on the delay model (none for a
+              ``ConstantDelay``).
+            * a CPU :class:`torch.Generator`: used as given (shared with whoever else holds it).
+            * ``"fork"``: a private generator, seeded at every full reset with one integer drawn
+              from the global RNG; partial resets continue it. The global stream sees exactly one
+              draw per full reset for every delay model, so actions drawn from it do not depend on
+              the delays; ``torch.manual_seed(s)`` before a full reset reproduces them, and
+              ``ParallelEnv.set_seed`` gives each worker its own. Its state is the ``gen_state``
+              buffer: ``clone()``, ``state_dict()`` / ``load_state_dict()`` and pickling carry it.
 
     Examples:
         >>> from torchrl.envs import TransformedEnv
@@ -65,9 +87,27 @@ class RandomDelay(StatefulTransform):
         [False, True, True, False]
         >>> td["delay", "inbox"][2].squeeze(-1).tolist()
         [0.0, 1.0, 0.0, 0.0]
+
+        With ``generator="fork"`` the global RNG gives one seed per full reset, whatever the delay
+        model, and ``torch.manual_seed`` before the reset reproduces the delays:
+
+        >>> import torch
+        >>> from lazy_torchrl import ConstantDelay, UniformDelay
+        >>> def run(delay, seed=0):
+        ...     env = TransformedEnv(StepCountingEnv(), RandomDelay(delay, generator="fork"))
+        ...     torch.manual_seed(seed)
+        ...     td = env.rollout(50)
+        ...     return td["next", "delay", "inbox_mask"], torch.rand(1)  # the delays, the next global draw
+        >>> (m1, r1), (m2, r2), (m3, r3) = run(UniformDelay(3)), run(UniformDelay(3)), run(ConstantDelay(3))
+        >>> torch.equal(m1, m2), torch.equal(m1, m3)   # reproducible; random, not constant
+        (True, False)
+        >>> torch.equal(r1, r3)   # the global stream is the same under both models
+        True
     """
 
-    _state_names = ("obs_hist", "rew_hist", "term_hist", "delays", "count", "model_state", "block", "block_pos")
+    _state_names = (
+        "obs_hist", "rew_hist", "term_hist", "delays", "count", "model_state", "block", "block_pos", "gen_state",
+    )
     #: steps of i.i.d. delays drawn at once (one torch call per block instead of one per step)
     block_steps = 256
 
@@ -79,7 +119,7 @@ class RandomDelay(StatefulTransform):
         out_prefix: str = "delay",
         reward_key="reward",
         terminated_key="terminated",
-        generator: torch.Generator | None = None,
+        generator: torch.Generator | str | None = None,
     ):
         if not isinstance(delay, DelayDistribution):
             raise TypeError(f"delay must be a DelayDistribution (e.g. UniformDelay(5)), got delay={delay!r}.")
@@ -93,8 +133,13 @@ class RandomDelay(StatefulTransform):
         check_key("in_keys[0]", in_keys[0])
         if not isinstance(out_prefix, str) or not out_prefix:
             raise ValueError(f"out_prefix must be a non-empty string, got out_prefix={out_prefix!r}.")
-        if generator is not None and not isinstance(generator, torch.Generator):
-            raise TypeError(f"generator must be a torch.Generator or None, got generator={generator!r}.")
+        if isinstance(generator, str):
+            if generator != "fork":
+                raise ValueError(f'generator must be a torch.Generator, "fork" or None, got generator={generator!r}.')
+        elif generator is not None and not isinstance(generator, torch.Generator):
+            raise TypeError(f'generator must be a torch.Generator, "fork" or None, got generator={generator!r}.')
+        elif generator is not None and generator.device.type != "cpu":
+            raise ValueError(f"generator must be a CPU generator (delays are drawn on the CPU), got generator on {generator.device}.")
         self.delay = delay
         self.o_max = delay.o_max
         self.width = delay.o_max + 1
@@ -137,15 +182,43 @@ class RandomDelay(StatefulTransform):
         return super().transform_output_spec(output_spec)
 
     # -- state --------------------------------------------------------------------------------
+    @property
+    def forks(self) -> bool:
+        """Whether delays come from a private generator seeded at every full reset (``generator="fork"``)."""
+        return isinstance(self.generator, str)
+
+    def _fork(self) -> None:
+        """Seed the private generator with one draw from torch's global RNG (``generator="fork"``)."""
+        seed = int(torch.randint(0, 2**62, ()))
+        self._set_state(gen_state=torch.Generator().manual_seed(seed).get_state())
+
+    def _with_generator(self, fn):
+        """``fn(generator)`` with the generator delays come from; a private one's state is kept in
+        the ``gen_state`` buffer (the canonical copy: loaded before the draw, stored after)."""
+        if not self.forks:
+            return fn(self.generator)
+        if self.gen_state is None or self.gen_state.numel() == 0:
+            raise RuntimeError(
+                'RandomDelay(generator="fork") has no private generator state (gen_state is empty: the state '
+                "was loaded from a RandomDelay without generator=\"fork\"); reset the env to seed it."
+            )
+        gen = torch.Generator()
+        gen.set_state(self.gen_state)
+        out = fn(gen)
+        self._set_state(gen_state=gen.get_state())
+        return out
+
     def _allocate(self, n: int) -> None:
         L, w = self.layout, self.width
+        if not self.forks:  # no private generator: an empty state
+            self._set_state(gen_state=torch.zeros(0, dtype=torch.uint8))
         self._set_state(
             obs_hist=torch.zeros((n, w, L["obs_shape"].numel()), dtype=L["obs_dtype"]),
             rew_hist=torch.zeros((n, w, max(L["rew_shape"].numel(), 1)), dtype=L["rew_dtype"]),
             term_hist=torch.zeros((n, w), dtype=torch.bool),
             delays=torch.full((n, w), -1, dtype=torch.int64),
             count=torch.zeros(n, dtype=torch.int64),
-            model_state=self.delay.init_state(torch.Size([n]), self.generator).reshape(n).cpu(),
+            model_state=self._with_generator(lambda g: self.delay.init_state(torch.Size([n]), g)).reshape(n).cpu(),
             block=torch.zeros((0, n), dtype=torch.int64),  # i.i.d. delays drawn ahead, one row per step
             block_pos=torch.zeros(1, dtype=torch.int64),
         )
@@ -157,7 +230,7 @@ class RandomDelay(StatefulTransform):
             block = self._np("block")
             if pos[0] >= block.shape[0]:
                 n = self.layout["n"]
-                fresh = self.delay.sample((self.block_steps, n), generator=self.generator)
+                fresh = self._with_generator(lambda g: self.delay.sample((self.block_steps, n), generator=g))
                 self._set_state(block=fresh.to(torch.int64).cpu().contiguous())
                 block, pos = self._np("block"), self._np("block_pos")
                 pos[0] = 0
@@ -165,7 +238,7 @@ class RandomDelay(StatefulTransform):
             pos[0] += 1
             return
         old = self.model_state
-        d, state = self.delay.draw(self.count, old, self.generator)
+        d, state = self._with_generator(lambda g: self.delay.draw(self.count, old, g))
         self._np("delays")[rows, 0] = to_numpy(d, -1)[rows]
         if state is not old:
             self._np("model_state")[rows] = to_numpy(state, -1)[rows]
@@ -197,12 +270,14 @@ class RandomDelay(StatefulTransform):
     # -- hooks --------------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         n = self.layout["n"]
-        if not self.initialized or self.count.shape[0] != n:
+        fresh = not self.initialized or self.count.shape[0] != n
+        rows = np.ones(n, dtype=bool) if fresh else reset_rows(tensordict, n)
+        full = bool(rows.all())
+        if full and self.forks:  # before _allocate: a stateful model's init_state draws from it
+            self._fork()
+        if fresh:
             self._allocate(n)
-            rows = np.ones(n, dtype=bool)
-        else:
-            rows = reset_rows(tensordict, n)
-        if rows.all():  # a full reset draws new delays: torch.manual_seed before it reproduces them
+        if full:  # a full reset draws new delays: torch.manual_seed before it reproduces them
             self._np("block_pos")[0] = self._np("block").shape[0]
         for name in ("obs_hist", "rew_hist", "term_hist"):
             self._np(name)[rows] = 0
@@ -225,4 +300,5 @@ class RandomDelay(StatefulTransform):
         return self._write(next_tensordict)
 
     def __repr__(self) -> str:
-        return f"RandomDelay(delay={self.delay!r}, in_keys={self.in_keys}, out_prefix={self.out_prefix!r})"
+        gen = f", generator={self.generator!r}" if self.forks else ""
+        return f"RandomDelay(delay={self.delay!r}, in_keys={self.in_keys}, out_prefix={self.out_prefix!r}{gen})"

@@ -6,15 +6,32 @@ known: slot ``k`` at step ``t`` holds ``s_{t-k}`` exactly when ``o_{t-k} = k``. 
 flag travels with the terminal state only, a reset drops the packets in flight, every state
 arrives exactly once within ``o_max``, the observed delays follow the model, and runs are
 reproducible from ``torch.manual_seed`` or a private generator.
+
+``generator="fork"`` (a private generator seeded from the global RNG at every full reset):
+``torch.manual_seed`` before a full reset reproduces the delays; the global stream (actions, later
+draws) is the same under every delay model, one draw per full reset (under the global RNG it is
+not: the cause of issue 9's constant/uniform run mismatch); partial resets and mid-episode steps
+continue the private generator; ``clone()``, ``state_dict()`` into a fresh instance and pickling
+carry its exact state; ``ParallelEnv.set_seed`` gives workers different, reproducible delays.
 """
 from __future__ import annotations
 
+import pickle
+
 import pytest
 import torch
-from torchrl.envs import Compose, TransformedEnv
-from torchrl.envs.utils import check_env_specs
+from torchrl.envs import Compose, ParallelEnv, TransformedEnv
+from torchrl.envs.utils import check_env_specs, step_mdp
 
-from lazy_torchrl import CategoricalDelay, ConstantDelay, RandomDelay, TraceDelay, UniformDelay
+from lazy_torchrl import (
+    CategoricalDelay,
+    ConstantDelay,
+    MarkovModulatedDelay,
+    RandomDelay,
+    TraceDelay,
+    TruncatedGeometricDelay,
+    UniformDelay,
+)
 from lazy_torchrl.envs import StepCountingEnv
 
 TRACE = [2, 1, 2, 3, 1, 0, 3]
@@ -227,3 +244,193 @@ def test_bad_arguments():
         RandomDelay(UniformDelay(2), generator=0)
     with pytest.raises(ValueError, match="in_keys"):
         TransformedEnv(StepCountingEnv(), RandomDelay(UniformDelay(2), in_keys=["pixels"])).reset()
+
+
+# -- generator="fork": a private generator seeded from the global RNG at every full reset -------
+def _newest_delays(env, steps, td=None):
+    """The delay drawn for the newest state after each of ``steps`` zero-action steps (from the state_dict)."""
+    rd = env.transform[0] if isinstance(env.transform, Compose) else env.transform
+    td = env.reset() if td is None else td
+    out = []
+    for _ in range(steps):
+        td = env.step(td.set("action", torch.zeros(env.batch_size + (1,))))  # no random actions
+        out.append(rd.state_dict()["delays"][:, 0].clone())
+        td = step_mdp(td)
+    return torch.stack(out), td
+
+
+def _forked(delay, max_steps=1000, **kw):
+    return make_env(delay, max_steps=max_steps, generator="fork", **kw)
+
+
+STATEFUL = MarkovModulatedDelay(probs=[[0.7, 0.3, 0.0, 0.0], [0.0, 0.0, 0.5, 0.5]], transition=[[0.9, 0.1], [0.2, 0.8]])
+MODELS = [
+    ConstantDelay(3), UniformDelay(3), UniformDelay(3, o_min=2), CategoricalDelay([0.1, 0.0, 0.2, 0.7]),
+    TruncatedGeometricDelay(3, p=0.4), TraceDelay(TRACE), STATEFUL,
+]
+
+
+def test_fork_reproducible_from_manual_seed_before_a_full_reset():
+    env = _forked(UniformDelay(3), max_steps=25)
+    torch.manual_seed(3)
+    a = _masks(env)
+    torch.manual_seed(3)
+    b = _masks(env)
+    torch.manual_seed(4)
+    c = _masks(env)
+    assert torch.equal(a, b)
+    assert not torch.equal(a, c)
+    # whatever the transform did before: manual_seed + a full reset give the same delays as a fresh env
+    used = _forked(UniformDelay(3), max_steps=25)
+    _masks(used, n=37)  # mid-episode, with delays drawn ahead
+    torch.manual_seed(3)
+    assert torch.equal(_masks(used), a)
+    # and they are random delays: every value 0..3 was drawn
+    torch.manual_seed(3)
+    delays, _ = _newest_delays(_forked(UniformDelay(3)), 100)
+    assert set(delays.flatten().tolist()) == {0, 1, 2, 3}
+
+
+@pytest.mark.parametrize("generator", ["fork", None])
+def test_fork_global_draws_do_not_depend_on_the_delay_model(generator):
+    """With "fork" every model leaves the global stream (random actions, the next draw) as one seed per
+    full reset does; with the global RNG (None) they differ: the cause of issue 9's run mismatch."""
+    def run(delay):
+        env = make_env(delay, max_steps=9, generator=generator)
+        torch.manual_seed(0)
+        td = env.rollout(40, break_when_any_done=False)  # random actions from the global RNG, 5 full resets
+        return td["action"], torch.rand(3)
+
+    runs = [run(d) for d in MODELS]
+    if generator is None:
+        assert not torch.equal(runs[0][1], runs[1][1]), "global draws: constant vs uniform should differ"
+        return
+    for d, (actions, nxt) in zip(MODELS[1:], runs[1:]):
+        assert torch.equal(actions, runs[0][0]), d
+        assert torch.equal(nxt, runs[0][1]), d
+    # a full reset draws exactly one integer from the global RNG, for every model
+    torch.manual_seed(0)
+    torch.randint(0, 2**62, ())
+    one_draw = torch.get_rng_state()
+    for d in MODELS:
+        env = make_env(d, max_steps=9, generator=generator)
+        for _ in range(2):  # the first reset (allocates the state) and a later one
+            torch.manual_seed(0)
+            env.reset()
+            assert torch.equal(torch.get_rng_state(), one_draw), d
+
+
+def test_fork_mid_episode_draws_continue_the_private_stream_only():
+    env = _forked(UniformDelay(3), max_steps=10**6)
+    torch.manual_seed(8)
+    seed = int(torch.randint(0, 2**62, ()))  # what the full reset will draw
+    torch.manual_seed(8)
+    td = env.reset()
+    first = env.transform.state_dict()["delays"][:, 0].clone()
+    state = torch.get_rng_state()
+    delays, _ = _newest_delays(env, 600, td)  # over two more blocks of 256 delays drawn ahead
+    assert torch.equal(torch.get_rng_state(), state), "steps must not draw from the global RNG"
+    # the reset's and the steps' delays are one stream of the generator seeded at the reset
+    g = torch.Generator().manual_seed(seed)
+    stream = torch.cat([UniformDelay(3).sample((256, 1), generator=g) for _ in range(3)])
+    assert torch.equal(torch.cat([first[None], delays]), stream[:601])
+    assert not torch.equal(stream[:256], stream[256:512])  # the generator advanced between blocks
+
+
+def test_fork_partial_resets_continue_the_private_generator():
+    env = _forked(UniformDelay(3), batch_size=[2])
+    torch.manual_seed(5)
+    seed = int(torch.randint(0, 2**62, ()))  # what the full reset will draw
+    torch.manual_seed(5)
+    before, td = _newest_delays(env, 10)
+    state = torch.get_rng_state()
+    td.set("_reset", torch.tensor([[True], [False]]))
+    td = env.reset(td).exclude("_reset")
+    rd = env.transform
+    after_reset = rd.state_dict()["delays"][:, 0].clone()
+    after, _ = _newest_delays(env, 10, td)
+    assert torch.equal(torch.get_rng_state(), state), "a partial reset must not draw from the global RNG"
+    # the stream of draws (reset, 10 steps, partial reset, 10 steps) continues the generator seeded at the full reset
+    stream = UniformDelay(3).sample((256, 2), generator=torch.Generator().manual_seed(seed))
+    assert torch.equal(before, stream[1:11])
+    assert after_reset[0] == stream[11, 0]  # the reset row's new s_0
+    assert torch.equal(after, stream[12:22])
+
+
+def _continue(env, td, steps, global_seed):
+    """``steps`` zero-action steps from ``td`` under the global seed ``global_seed``."""
+    torch.manual_seed(global_seed)
+    td = td.clone().set("action", torch.zeros(env.batch_size + (1,)))
+    out = []
+    for _ in range(steps):
+        nxt = env.step(td)
+        out.append(nxt["next", "delay", "inbox_mask"].clone())
+        td = step_mdp(nxt, keep_other=True)
+    return torch.stack(out)
+
+
+@pytest.mark.parametrize("delay", [UniformDelay(3), STATEFUL], ids=repr)
+@pytest.mark.parametrize("how", ["clone", "state_dict_fresh_instance", "pickle"])
+def test_fork_state_survives_clone_state_dict_and_pickle(delay, how):
+    """A copy mid-episode continues with exactly the original's delays, whatever the global RNG does:
+    the private generator's state travels with the transform (past a new block of 256 draws)."""
+    env = _forked(delay, max_steps=10**6)
+    torch.manual_seed(0)
+    td = env.reset().set("action", torch.zeros(1))
+    for _ in range(200):
+        td = step_mdp(env.step(td), keep_other=True)
+    rd = env.transform
+    assert rd.state_dict()["gen_state"].dtype == torch.uint8 and rd.state_dict()["gen_state"].numel() > 0
+    if how == "pickle":
+        copy = pickle.loads(pickle.dumps(env))
+    else:
+        if how == "clone":
+            t = rd.clone()
+        else:
+            t = RandomDelay(delay, generator="fork")
+            t.load_state_dict(rd.state_dict())
+        copy = TransformedEnv(StepCountingEnv(max_steps=10**6), t)
+        copy.base_env.load_state_dict(env.base_env.state_dict())
+    b = _continue(copy, td, 120, global_seed=99)  # another global stream: it must not matter mid-episode
+    a = _continue(env, td, 120, global_seed=1)
+    assert torch.equal(a, b)
+    assert torch.equal(copy.transform.state_dict()["gen_state"], env.transform.state_dict()["gen_state"])
+
+
+def _forked_counting_env():
+    """Module level, for ParallelEnv's spawned workers: the transform is built in the worker."""
+    return TransformedEnv(StepCountingEnv(max_steps=200), RandomDelay(UniformDelay(3), generator="fork"))
+
+
+def test_fork_parallel_env_workers_differ_and_reproduce():
+    def run(seed):
+        env = ParallelEnv(2, _forked_counting_env)
+        try:
+            env.set_seed(seed)  # seeds every worker's torch RNG (seed, then TorchRL's next seed)
+            return env.rollout(40)["next", "delay", "inbox_mask"]
+        finally:
+            env.close()
+
+    a, b, c = run(11), run(11), run(12)
+    assert a.shape == (2, 40, 4)
+    assert not torch.equal(a[0], a[1]), "the two workers should draw different delays"
+    assert torch.equal(a, b), "the same seed should reproduce them"
+    assert not torch.equal(a, c), "another seed, other delays"
+
+
+def test_fork_bad_values_and_repr():
+    with pytest.raises(ValueError, match=r"generator.*'forked'"):
+        RandomDelay(UniformDelay(2), generator="forked")
+    with pytest.raises(TypeError, match=r"generator.*1234"):
+        RandomDelay(UniformDelay(2), generator=1234)
+    with pytest.raises(TypeError, match="generator"):
+        RandomDelay(UniformDelay(2), generator=True)
+    assert "generator='fork'" in repr(RandomDelay(UniformDelay(2), generator="fork"))
+    # a fork transform given a state saved without a private generator refuses to draw
+    plain = make_env(STATEFUL)
+    td = plain.reset()
+    forked = RandomDelay(STATEFUL, generator="fork")
+    forked.load_state_dict(plain.transform.state_dict())
+    env = TransformedEnv(StepCountingEnv(), forked)
+    with pytest.raises(RuntimeError, match="gen_state"):
+        env.rand_step(td)
