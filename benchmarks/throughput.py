@@ -33,7 +33,7 @@ import torch
 
 DELAYS = (5, 10, 20)
 HERE = os.path.dirname(os.path.abspath(__file__))
-RETIMERS = ("LazyRetiming", "OrderedRetiming", "UnorderedRetiming")
+RETIMERS = ("LazyRetiming", "OrderedRetiming", "UnorderedRetiming", "NewestRetiming")
 
 
 def make_base():

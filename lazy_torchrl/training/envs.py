@@ -22,12 +22,12 @@ from typing import Any, Mapping
 from torchrl.envs import Compose, DoubleToFloat, EnvCreator, GymEnv, ParallelEnv, RewardSum, StepCounter, TransformedEnv
 
 from .. import delays as D
-from ..transforms import LazyRetiming, OrderedRetiming, RandomDelay, UnorderedRetiming
+from ..transforms import LazyRetiming, NewestRetiming, OrderedRetiming, RandomDelay, UnorderedRetiming
 
 __all__ = ["DELAY_KINDS", "RETIMERS", "make_delay", "make_env", "make_parallel_env"]
 
 #: the re-timers by config name (``None``: no delay at all, the delay-free MDP)
-RETIMERS = {"lazy": LazyRetiming, "ordered": OrderedRetiming, "unordered": UnorderedRetiming}
+RETIMERS = {"lazy": LazyRetiming, "ordered": OrderedRetiming, "unordered": UnorderedRetiming, "newest": NewestRetiming}
 
 #: the delay models by config name
 DELAY_KINDS = ("constant", "uniform", "categorical", "geometric", "trace", "markov")
@@ -97,7 +97,8 @@ def make_env(
         env_kwargs (mapping, optional): keyword arguments of ``gymnasium.make``.
         delay (mapping, optional): keyword arguments of :func:`make_delay` (``kind``, ``o_max``, ...);
             ``None`` builds the delay-free env (no delay transforms).
-        retiming (str, optional): ``"lazy"``, ``"ordered"`` or ``"unordered"``.
+        retiming (str, optional): a key of :data:`RETIMERS`: ``"lazy"``, ``"ordered"``,
+            ``"unordered"`` or ``"newest"``.
 
     Keyword Args:
         with_reward (bool): pass ``with_reward`` to the re-timer.
