@@ -21,8 +21,10 @@ a model depend on the step index within the episode (traces) or on a hidden per-
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Sequence
 
+import numpy as np
 import torch
 
 __all__ = [
@@ -37,8 +39,9 @@ __all__ = [
 
 
 def _check_int(name: str, value, minimum: int = 0) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, torch.SymInt)) and not (
-        isinstance(value, float) and value.is_integer()
+    # any integral number (Python, NumPy or SymInt integers, integral floats), never a bool
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral, torch.SymInt)) and not (
+        isinstance(value, numbers.Real) and float(value).is_integer()
     ):
         raise TypeError(f"{name} must be an integer, got {value!r}.")
     value = int(value)

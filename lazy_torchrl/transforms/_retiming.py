@@ -35,6 +35,8 @@ packet: a ``RuntimeError``, never a silent zero.
 """
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 import torch
 from tensordict import TensorDictBase
@@ -104,8 +106,9 @@ class Retiming(StatefulTransform):
         del_keys: bool = True,
     ):
         if o_max is not None:
-            if isinstance(o_max, bool) or not isinstance(o_max, int):
+            if isinstance(o_max, (bool, np.bool_)) or not isinstance(o_max, numbers.Integral):
                 raise TypeError(f"o_max must be an int or None, got o_max={o_max!r}.")
+            o_max = int(o_max)  # a NumPy integer too
             if o_max < 0:
                 raise ValueError(f"o_max must be >= 0, got o_max={o_max}.")
         for name, value in (("in_prefix", in_prefix), ("out_prefix", out_prefix)):

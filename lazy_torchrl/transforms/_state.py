@@ -183,3 +183,8 @@ class StatefulTransform(Transform):
             f"{type(self).__name__} is stateful across steps and only works inside an environment "
             "(TransformedEnv step / reset), not on stored data."
         )
+
+    # TorchRL applies a transform to data outside an env through ``_call`` (e.g. in a replay
+    # buffer or a Compose called directly): the same clear error as ``forward``, not TorchRL's
+    # generic "_apply_transform is not coded"
+    _call = forward

@@ -257,8 +257,10 @@ class RandomDelay(StatefulTransform):
         L, w, p = self.layout, (self.width,), self.out_prefix
         batch, device = L["batch"], L["device"]
         mask = self._np("delays") == self._ages
+        obs = self._np("obs_hist")
         inbox = {
-            "inbox": to_torch(np.where(mask[..., None], self._np("obs_hist"), 0), batch + w + L["obs_shape"], device),
+            # zeros of the state's own dtype (a bare 0 would promote a bool state to int64)
+            "inbox": to_torch(np.where(mask[..., None], obs, np.zeros((), obs.dtype)), batch + w + L["obs_shape"], device),
             "inbox_mask": to_torch(mask, batch + w, device),
             "inbox_reward": to_torch(np.where(mask[..., None], self._np("rew_hist"), 0), batch + w + L["rew_shape"], device),
             "inbox_terminated": to_torch(self._np("term_hist") & mask, batch + w + (1,), device),

@@ -189,6 +189,33 @@ def test_transform_called_outside_an_env(make):
         t(td)
 
 
+@pytest.mark.parametrize(
+    "make", [lambda: RandomDelay(UniformDelay(2))] + [lambda c=c: c() for c in RETIMERS],
+    ids=["RandomDelay"] + ids,
+)
+def test_transform_called_through_call_gives_the_clear_error(make):
+    # TorchRL applies a transform to data outside an env through ``_call`` (a Compose called
+    # directly, a replay buffer transform): the clear message, not "_apply_transform is not coded"
+    td = TensorDict(observation=torch.zeros(1), batch_size=[])
+    with pytest.raises(RuntimeError, match="only works inside an environment"):
+        make()._call(td)
+    with pytest.raises(RuntimeError, match="only works inside an environment"):
+        Compose(make())(td)
+
+
+@pytest.mark.parametrize("cls", [ConstantDelay, UniformDelay], ids=["ConstantDelay", "UniformDelay"])
+def test_numpy_integers_are_integers(cls):
+    import numpy as np
+
+    assert cls(np.int64(2)).o_max == 2 and cls(np.int32(3)).o_max == 3
+    for c in RETIMERS:
+        assert c(o_max=np.int64(4)).o_max == 4 and type(c(o_max=np.int64(4)).o_max) is int
+    with pytest.raises(TypeError, match="must be an integer, got np.True_"):
+        cls(np.bool_(True))
+    with pytest.raises(TypeError, match="must be an integer, got np.float64"):
+        cls(np.float64(2.5))
+
+
 def test_transforms_called_on_stored_data_of_an_env():
     """Even inside an env, calling the transform on stored data (not a step) is refused."""
     env = TransformedEnv(StepCountingEnv(), Compose(RandomDelay(UniformDelay(2)), *[c(del_keys=False) for c in RETIMERS]))

@@ -21,6 +21,7 @@ import pickle
 import pytest
 import torch
 from torchrl.envs import Compose, ParallelEnv, TransformedEnv
+from torchrl.data import Categorical, Composite
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from lazy_torchrl import (
@@ -434,3 +435,28 @@ def test_fork_bad_values_and_repr():
     env = TransformedEnv(StepCountingEnv(), forked)
     with pytest.raises(RuntimeError, match="gen_state"):
         env.rand_step(td)
+
+
+class _BoolObservationEnv(StepCountingEnv):
+    """The counting env with a bool observation (the parity of the step)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.observation_spec = Composite(observation=Categorical(2, shape=self.batch_size + (1,), dtype=torch.bool), shape=self.batch_size)
+
+    def _obs(self):
+        return (self.count % 2 == 1).expand(self.batch_size + (1,)).clone()
+
+
+@pytest.mark.parametrize("retimer", ["lazy", "ordered", "unordered", "newest"])
+def test_bool_observation_keeps_its_dtype(retimer):
+    from lazy_torchrl.training import RETIMERS
+
+    env = TransformedEnv(_BoolObservationEnv(max_steps=20), Compose(RandomDelay(TraceDelay([2, 1, 2, 3, 1, 0, 3])), RETIMERS[retimer](del_keys=False)))
+    check_env_specs(env)
+    td = env.rollout(12)
+    assert td["delay", "inbox"].dtype == torch.bool
+    assert td[retimer, "observation"].dtype == torch.bool
+    valid = td[retimer, "valid"].squeeze(-1)
+    used = td[retimer, "observation"][valid]
+    assert used.any() and not used.all()  # the parities of the used states, not zeros
