@@ -21,7 +21,7 @@ from .modules import ForwardModel, ModelRolloutPolicy
 from .objectives import BPQLLoss, BPQLUpdater, DCACLoss, DCACUpdater
 from .transforms import LazyRetiming, NewestRetiming, OrderedRetiming, RandomDelay, Retiming, UnorderedRetiming
 
-__version__ = "0.1.0"
+__version__ = "0.1.0"  # the one version source: pyproject.toml reads it ([tool.setuptools.dynamic])
 
 __all__ = [
     "DelayDistribution",

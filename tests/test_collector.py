@@ -25,6 +25,8 @@ from torchrl.envs.utils import RandomPolicy
 
 from tests._factories import delayed_pendulum_env
 
+pytestmark = pytest.mark.slow  # every test here runs ParallelEnv workers and collectors
+
 O = 3
 FRAMES_PER_BATCH = 64
 TOTAL_FRAMES = 256

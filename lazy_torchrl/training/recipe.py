@@ -16,7 +16,7 @@ import torch
 
 from ..objectives._modules import alpha_init_or_default
 from .envs import make_env, make_parallel_env
-from .logging import make_logger
+from .logging import close_logger, log_hparams, make_logger, run_name
 from .trainer import OffPolicyTrainer, TrainerConfig
 
 if TYPE_CHECKING:  # hydra/omegaconf come with the ``recipes`` extra
@@ -138,27 +138,44 @@ def train(cfg: DictConfig, run_config: dict, agent, train_env, eval_env, *, vali
     Keyword Args:
         valid_key (nested key or None): frames where it is False act with no-ops and are not stored.
         title (str): the learning curve's title.
+
+    The logger is ``cfg.logger.backend``'s (:func:`~lazy_torchrl.training.make_logger`), its run
+    named ``cfg.logger.exp_name`` or, when that is null, :func:`~lazy_torchrl.training.run_name`'s
+    ``<cfg.algorithm>_<task>_<delay kind><o_max>_s<seed>`` (``nodelay`` when ``valid_key`` is
+    ``None``: an undelayed env). The name is written into ``run_config`` (so into
+    ``summary.json``), and the resolved config is logged as the run's hyperparameters.
     """
-    trainer = OffPolicyTrainer(
-        trainer_config(cfg),
-        train_env,
-        eval_env,
-        agent.policy,
-        agent,
-        agent.buffer_keys,
-        cfg.logger.dir,
-        valid_key=valid_key,
-        logger=make_logger(cfg.logger.backend, cfg.logger.dir, cfg.logger.project),
-        sampler=getattr(agent, "sampler", None),
-        slice_len=getattr(agent, "slice_len", 1),
-        run_config=run_config,
-        title=title,
-        progress=bool(cfg.progress),
-    )
+    exp_name = cfg.logger.get("exp_name")
+    if exp_name is None:
+        if cfg.get("algorithm") is None:
+            raise ValueError("the recipe config needs an `algorithm` key to name the run (or set logger.exp_name)")
+        delay = None if valid_key is None else run_config["delay"]
+        exp_name = run_name(cfg.algorithm, cfg.env.name, delay, cfg.seed)
+    run_config.setdefault("logger", {})["exp_name"] = exp_name
+    config = trainer_config(cfg)  # checked before a logger (a W&B or MLflow run) is opened
+    logger = make_logger(cfg.logger.backend, cfg.logger.dir, exp_name, project=cfg.logger.project)
     try:
+        log_hparams(logger, run_config)
+        trainer = OffPolicyTrainer(
+            config,
+            train_env,
+            eval_env,
+            agent.policy,
+            agent,
+            agent.buffer_keys,
+            cfg.logger.dir,
+            valid_key=valid_key,
+            logger=logger,
+            sampler=getattr(agent, "sampler", None),
+            slice_len=getattr(agent, "slice_len", 1),
+            run_config=run_config,
+            title=title,
+            progress=bool(cfg.progress),
+        )
         summary = trainer.train(resume=bool(cfg.resume))
     finally:
         eval_env.close()
+        close_logger(logger)
     print(
         f"final evaluation return {summary['final_eval_return']:.1f} ± {summary['final_eval_return_std']:.1f} "
         f"after {summary['frames']} frames, {summary['updates']} updates, {summary['wall_time_s']:.0f} s "

@@ -40,9 +40,14 @@ eval:
   max_steps: 1000                 # step limit of an evaluation episode
 
 logger:
-  backend: csv                    # csv | tensorboard | wandb (TorchRL loggers)
+  backend: csv                    # csv | tensorboard | wandb | mlflow | none (no logger): TorchRL's loggers;
+                                  # tensorboard, wandb, mlflow need the extra of that name: pip install -e ".[wandb]"
   dir: ${hydra:runtime.output_dir}  # the run folder: logs, checkpoint, summary.json, eval.csv, learning_curve.png
-  project: lazy_torchrl           # experiment / project name for the logger
+  exp_name: null                  # the run's name: its folder under <dir>/logs, the W&B / MLflow run name; null:
+                                  # <algorithm>_<env.name>_<delay.kind><delay.o_max>_s<seed>, e.g. lazy_bpql_InvertedPendulum-v5_uniform5_s0
+                                  # (nodelay for delay-free SAC; `algorithm` is set by each recipe's config)
+  project: lazy_torchrl           # the W&B project / MLflow experiment of the run (unused by csv, tensorboard);
+                                  # W&B without an account or network: WANDB_MODE=offline
 
 checkpoint:
   every: 10000                    # frames between checkpoints (0: none); resume continues from the last one

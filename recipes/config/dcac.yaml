@@ -9,6 +9,8 @@ defaults:
   - _self_
   - optional preset: null         # `preset=paper` (recipes/config/preset/)
 
+algorithm: dcac_${dcac.retiming}  # names the run (logger.exp_name): dcac_newest, dcac_ordered, dcac_unordered
+
 loss:
   alpha_init: 0.2                 # DC/AC's temperature (rlrd: entropy_scale 1 with reward_scale 5, the same objective)
   fixed_alpha: true               # rlrd keeps it fixed; false tunes it to loss.target_entropy (-|A|) as lazy-BPQL does

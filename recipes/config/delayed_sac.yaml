@@ -10,6 +10,8 @@ defaults:
   - _self_
   - optional preset: null         # `preset=paper` (recipes/config/preset/)
 
+algorithm: delayed_sac_${retiming}  # names the run (logger.exp_name): delayed_sac_ordered, delayed_sac_unordered, delayed_sac_lazy
+
 retiming: ordered                 # ordered | unordered | lazy: which re-timed state the model rolls forward from
 
 model:

@@ -9,3 +9,5 @@ defaults:
   - env: inverted_pendulum        # which task (recipes/config/env/*.yaml)
   - _self_
   - optional preset: null         # `preset=paper`, `preset=constant_delay` (recipes/config/preset/)
+
+algorithm: lazy_bpql              # names the run (logger.exp_name); BPQL under a constant delay is lazy_bpql with delay.kind=constant

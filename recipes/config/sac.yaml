@@ -6,4 +6,6 @@ defaults:
   - _self_
   - optional preset: null         # `preset=paper`: the paper's 1M-frame budget (recipes/config/preset/)
 
+algorithm: sac_${variant}         # names the run (logger.exp_name): sac_delay_free, sac_normal, sac_lazy_augmented
+
 variant: delay_free               # delay_free: no delays | normal: naive agent on the ordered stream | lazy_augmented: SAC on the lazy augmented state

@@ -47,9 +47,11 @@ def _run(run_dir: Path, kind: str, o_max: int, seed: int, workers: int) -> dict:
     summary.pop("wall_time_s")
     # everything else the run wrote about itself: evaluations, logged losses, the replay buffer
     files = {"eval.csv": (run_dir / "eval.csv").read_bytes()}
-    for path in sorted((run_dir / "logs").rglob("*.csv")):
+    (logs,) = (run_dir / "logs").iterdir()  # the CSV logger's folder, named after the run (its delay too)
+    assert logs.name == f"lazy_bpql_InvertedPendulum-v5_{kind}{o_max}_s{seed}"
+    for path in sorted(logs.rglob("*.csv")):
         if path.name not in _TIMINGS:
-            files[str(path.relative_to(run_dir))] = path.read_bytes()
+            files[str(path.relative_to(logs))] = path.read_bytes()
     assert any("loss_actor" in f for f in files) and any("loss_qvalue" in f for f in files), sorted(files)
     # the replay buffer of the last checkpoint (at 600 frames), its stored frames only (the rest
     # of the preallocated storage is uninitialised memory)
@@ -74,6 +76,7 @@ def tiny_run(tmp_path_factory):
     return get
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("workers", [1, 2])
 def test_uniform_run_is_bit_identical_to_constant_run(tiny_run, workers):
     uniform, constant = tiny_run("uniform", workers=workers), tiny_run("constant", workers=workers)
@@ -89,6 +92,7 @@ def test_uniform_run_is_bit_identical_to_constant_run(tiny_run, workers):
         assert torch.equal(bu[key], bc[key]), key
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "other", [dict(o_max=2), dict(seed=1)], ids=["uniform_smaller_bound", "uniform_other_seed"]
 )

@@ -15,6 +15,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 
+pytestmark = pytest.mark.slow  # every test here runs whole recipes (subprocesses with ParallelEnv workers)
+
 #: name -> (script, extra overrides, whether every frame after warm-up is stored)
 RECIPES = {
     "lazy_bpql": ("lazy_bpql.py", [], False),
@@ -24,6 +26,17 @@ RECIPES = {
     "sac_lazy_augmented": ("sac.py", ["variant=lazy_augmented"], False),
     "delayed_sac": ("delayed_sac.py", ["retiming=ordered"], False),
     "dcac": ("dcac.py", [], False),
+}
+
+#: name -> the run's default name (logger.exp_name: null), with TINY's delay.o_max=3
+RUN_NAMES = {
+    "lazy_bpql": "lazy_bpql_InvertedPendulum-v5_uniform3_s0",
+    "lazy_bpql_constant": "lazy_bpql_InvertedPendulum-v5_constant3_s0",
+    "sac_delay_free": "sac_delay_free_InvertedPendulum-v5_nodelay_s0",
+    "sac_normal": "sac_normal_InvertedPendulum-v5_uniform3_s0",
+    "sac_lazy_augmented": "sac_lazy_augmented_InvertedPendulum-v5_uniform3_s0",
+    "delayed_sac": "delayed_sac_ordered_InvertedPendulum-v5_uniform3_s0",
+    "dcac": "dcac_newest_InvertedPendulum-v5_uniform3_s0",
 }
 
 TINY = [
@@ -75,7 +88,9 @@ def test_tiny_run_writes_its_outputs(uninterrupted):
     assert [int(r.split(",")[0]) for r in rows[1:]] == [400, 800, 1200]
     assert float(rows[-1].split(",")[1]) == summary["final_eval_return"]
     assert (run_dir / "learning_curve.png").stat().st_size > 1000
-    assert list((run_dir / "logs").rglob("*.csv")), "the CSV logger wrote nothing"
+    assert summary["config"]["logger"]["exp_name"] == RUN_NAMES[recipe]
+    assert list((run_dir / "logs" / RUN_NAMES[recipe] / "scalars").rglob("*.csv")), "the CSV logger wrote nothing"
+    assert "seed: 0" in (run_dir / "logs" / RUN_NAMES[recipe] / "texts" / "hparams0.txt").read_text().splitlines()
 
 
 def test_sigkill_after_first_checkpoint_then_resume_matches_uninterrupted(uninterrupted, tmp_path):

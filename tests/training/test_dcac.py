@@ -195,6 +195,7 @@ def test_state_dict_round_trip_with_weights_only_load():
         torch.testing.assert_close(a, b, msg=key)
 
 
+@pytest.mark.slow
 def test_short_run_through_the_shared_trainer(tmp_path):
     train_env = counting_env(batch_size=(2,), max_steps=30)
     agent = make_dcac_agent(counting_env(max_steps=30), hidden=(8,))

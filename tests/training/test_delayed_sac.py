@@ -133,6 +133,7 @@ def test_actions_do_not_depend_on_the_undelayed_observation(retiming):
             assert not torch.equal(agent.policy(shifted)["action"], agent.policy(td.clone())["action"])
 
 
+@pytest.mark.slow
 def test_trained_model_predicts_the_current_state_better_than_the_delayed_state():
     env = _env("ordered", o_max=3)
     agent = make_delayed_sac_agent(env, retiming="ordered", hidden=(16,), model_hidden=(64, 64), model_lr=1e-3)
@@ -162,6 +163,7 @@ def test_trained_model_predicts_the_current_state_better_than_the_delayed_state(
     assert err_model < 0.1 * err_delayed, (float(err_model), float(err_delayed))
 
 
+@pytest.mark.slow
 def test_tiny_training_run(tmp_path):
     train_env, eval_env = _env(), _env()
     agent = _agent(eval_env)

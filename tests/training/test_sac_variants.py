@@ -64,6 +64,7 @@ def test_delayed_variants_ignore_the_undelayed_observation(name):
     torch.testing.assert_close(a, b, rtol=0, atol=0)
 
 
+@pytest.mark.slow
 def test_normal_agent_acts_and_stores_only_on_fresh_states(tmp_path):
     torch.manual_seed(0)
     v = sac_variant("normal")

@@ -122,6 +122,7 @@ def _trainer(tmp_path, **cfg):
     return OffPolicyTrainer(config, train_env, eval_env, agent.policy, agent, agent.buffer_keys, tmp_path, progress=False), agent
 
 
+@pytest.mark.slow
 def test_trainer_stores_only_valid_frames_and_loss_keys(tmp_path):
     trainer, agent = _trainer(tmp_path)
     summary = trainer.train()
@@ -134,6 +135,7 @@ def test_trainer_stores_only_valid_frames_and_loss_keys(tmp_path):
     assert summary["updates"] == pytest.approx(summary["stored_frames"] - 50, abs=100)
 
 
+@pytest.mark.slow
 def test_checkpoint_round_trip_restores_networks_buffer_and_counters(tmp_path):
     trainer, agent = _trainer(tmp_path)
     trainer.train()
@@ -151,6 +153,7 @@ def test_checkpoint_round_trip_restores_networks_buffer_and_counters(tmp_path):
     assert third.load_checkpoint() and third.progress.frames == 400
 
 
+@pytest.mark.slow
 def test_compiled_agent_computes_the_same_numbers():
     """compile=True compiles the updater's hand-written gradients (the noise is drawn eagerly,
     outside the compiled graph): the losses and the updated parameters match the eager update."""
@@ -198,6 +201,7 @@ def test_episode_ids_are_unique_per_worker_and_episode_and_survive_checkpoints(t
     assert third[EPISODE_KEY].tolist() == [[4, 4, 4, 4, 4], [5, 5, 5, 5, 5]]
 
 
+@pytest.mark.slow
 def test_trainer_keeps_the_learner_threads_when_the_collector_closes_its_parallel_env(tmp_path):
     """TorchRL's ParallelEnv.close() (run when the collector's budget is spent) changes this
     process's thread count; the last batch's updates and the final evaluation must not see it."""

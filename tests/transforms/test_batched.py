@@ -109,10 +109,10 @@ def single_rollouts():
     return {n: single_rollout(ALL, n) for n in LENGTHS}
 
 
-def _batched(kind_of_env, bare_parallel):
+def _batched(kind_of_env, request):
     if kind_of_env == "serial":
         return SerialEnv(2, _factories())
-    return bare_parallel
+    return request.getfixturevalue("bare_parallel")  # started only by the (slow) parallel cases
 
 
 # -- sanity of the reference ------------------------------------------------------------------
@@ -168,10 +168,10 @@ def test_ordered_unordered_closed_form_on_single_env(single_rollouts):
 
 
 # -- transforms outside the batched env -------------------------------------------------------
-@pytest.mark.parametrize("batched_kind", ["serial", "parallel"])
+@pytest.mark.parametrize("batched_kind", ["serial", pytest.param("parallel", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("kind", KINDS)
-def test_outside_batched_rows_equal_single_env(kind, batched_kind, bare_parallel):
-    base = _batched(batched_kind, bare_parallel)
+def test_outside_batched_rows_equal_single_env(kind, batched_kind, request):
+    base = _batched(batched_kind, request)
     try:
         env = TransformedEnv(base, make_transforms(kind, trace=TRACE))
         td = env.rollout(STEPS, policy, break_when_any_done=False)
@@ -214,6 +214,7 @@ def inside_vs_outside(bare_parallel, inside_parallel):
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", KINDS)
 def test_inside_parallel_equals_outside(kind, inside_vs_outside, single_rollouts):
     inside, outside = inside_vs_outside
@@ -335,10 +336,11 @@ def _spec_env(env_kind, kind, o_delay, o_ret, parallel=None):
 
 
 @pytest.mark.parametrize("o_delay,o_ret", O_CASES, ids=[f"delay{a}-retimer{b}" for a, b in O_CASES])
-@pytest.mark.parametrize("env_kind", ["unbatched", "batched", "pendulum", "parallel"])
+@pytest.mark.parametrize("env_kind", ["unbatched", "batched", "pendulum", pytest.param("parallel", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("kind", KINDS)
-def test_check_env_specs(kind, env_kind, o_delay, o_ret, bare_parallel):
-    env = _spec_env(env_kind, kind, o_delay, o_ret, bare_parallel)
+def test_check_env_specs(kind, env_kind, o_delay, o_ret, request):
+    parallel = request.getfixturevalue("bare_parallel") if env_kind == "parallel" else None
+    env = _spec_env(env_kind, kind, o_delay, o_ret, parallel)
     torch.manual_seed(0)
     check_env_specs(env, seed=0)
     # the layout is the documented one
@@ -357,6 +359,7 @@ def test_check_env_specs(kind, env_kind, o_delay, o_ret, bare_parallel):
     assert td[kind, "valid"].any(), "the rollout should get past the warm-up"
 
 
+@pytest.mark.slow
 def test_check_env_specs_inside_parallel(inside_parallel):
     check_env_specs(inside_parallel, seed=0)
 

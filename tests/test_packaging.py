@@ -1,0 +1,68 @@
+"""Packaging: one version source, the MIT LICENSE, ``py.typed`` shipped, the optional extras."""
+from __future__ import annotations
+
+import importlib.metadata
+import shutil
+import subprocess
+import sys
+import tomllib
+import zipfile
+from pathlib import Path
+
+import pytest
+
+import lazy_torchrl
+
+ROOT = Path(__file__).resolve().parents[1]
+PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
+
+
+def test_version_is_the_installed_metadata_version():
+    assert lazy_torchrl.__version__ == importlib.metadata.version("lazy_torchrl")
+
+
+def test_pyproject_reads_the_version_from_the_package():
+    project = PYPROJECT["project"]
+    assert "version" not in project and "version" in project["dynamic"]
+    assert PYPROJECT["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "lazy_torchrl.__version__"}
+
+
+def test_license_is_mit_as_pyproject_says():
+    assert PYPROJECT["project"]["license"] == {"text": "MIT"}
+    text = (ROOT / "LICENSE").read_text()
+    assert text.startswith("MIT License\n")
+    assert "Copyright (c) 2026 lazy_torchrl developers" in text
+    assert 'THE SOFTWARE IS PROVIDED "AS IS", WITHOUT WARRANTY OF ANY KIND' in text
+
+
+def test_package_is_marked_typed():
+    assert (Path(lazy_torchrl.__file__).parent / "py.typed").is_file()
+    assert "py.typed" in PYPROJECT["tool"]["setuptools"]["package-data"]["lazy_torchrl"]
+
+
+def test_slow_marker_is_registered():
+    markers = PYPROJECT["tool"]["pytest"]["ini_options"]["markers"]
+    assert any(m.startswith("slow:") for m in markers)
+
+
+@pytest.mark.slow
+def test_wheel_ships_py_typed_license_version_and_extras(tmp_path):
+    """Build a wheel from a copy of the sources (no network: the installed setuptools)."""
+    src = tmp_path / "src"
+    shutil.copytree(ROOT / "lazy_torchrl", src / "lazy_torchrl", ignore=shutil.ignore_patterns("__pycache__"))
+    for name in ("pyproject.toml", "README.md", "LICENSE"):
+        shutil.copy(ROOT / name, src / name)
+    dist = tmp_path / "dist"
+    code = f"import setuptools.build_meta as b; print(b.build_wheel({str(dist)!r}))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=src, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    (wheel,) = dist.glob("*.whl")
+    with zipfile.ZipFile(wheel) as zf:
+        names = zf.namelist()
+        (metadata,) = [n for n in names if n.endswith(".dist-info/METADATA")]
+        meta = zf.read(metadata).decode()
+    assert "lazy_torchrl/py.typed" in names
+    assert any(n.endswith(".dist-info/licenses/LICENSE") or n.endswith(".dist-info/LICENSE") for n in names), names
+    assert f"\nVersion: {lazy_torchrl.__version__}\n" in meta
+    for extra in ("tensorboard", "wandb", "mlflow", "recipes", "test"):
+        assert f"\nProvides-Extra: {extra}\n" in meta, extra
