@@ -33,6 +33,7 @@ from torchrl.modules import MLP, ProbabilisticActor
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from ._modules import action_bounds, alpha_init_or_default, hidden_sizes, is_count, tanh_normal_actor, trainable, UpdaterState
+from ._modules import NONFINITE_SKIPPED
 from ._modules import is_real as _is_real
 from ._fast import actor_loc_scale, bootstrap_target, build_fast_plan, critic_input, critic_pass, tanh_normal, Workspace
 from ._adam import adam_step
@@ -520,11 +521,20 @@ class BPQLUpdater(UpdaterState):
             them: ``ValueError`` otherwise). The first step then compiles for seconds (on CPU with
             a C++ compiler); the noise is still drawn eagerly, so the numbers stay those of
             ``forward`` + ``backward()``. Defaults to ``False``.
+        on_nonfinite (str, optional): what :meth:`step` does when a loss or a gradient is NaN or
+            infinite, checked after the gradients and before the optimizer step: ``"error"``
+            (default) raises :class:`~lazy_torchrl.objectives.NonFiniteError` naming the update,
+            with the parameters, targets and optimizer state untouched; ``"skip"`` leaves them
+            untouched too, counts the update in :attr:`nonfinite_updates` and returns its losses
+            with ``nonfinite_skipped=True``; ``"ignore"`` does not check. The check is one sum
+            per tensor, stacked: at HalfCheetah sizes on a loaded 2-core CPU it took 40-75 µs of a
+            ~9.5 ms update (``benchmarks/nonfinite_overhead.py`` compares the update rates); on a
+            GPU it costs one device-to-host sync per update.
 
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, make_bpql_modules
+        >>> from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, NonFiniteError, make_bpql_modules
         >>> loss = BPQLLoss(*make_bpql_modules(3, 5, 1, hidden=(8,)))
         >>> updater = BPQLUpdater(loss)
         >>> frames = lambda: {"observation": torch.randn(4, 3), ("lazy", "augmented"): torch.randn(4, 5)}
@@ -538,6 +548,15 @@ class BPQLUpdater(UpdaterState):
         True
         >>> updater.uses_fused, BPQLUpdater(loss, fused=False).uses_fused
         (True, False)
+        >>> batch["next", "reward"][0] = float("nan")
+        >>> try:
+        ...     updater.step(batch)
+        ... except NonFiniteError as err:
+        ...     print(str(err)[:61])
+        BPQLUpdater: non-finite loss or gradient in update 1 (counted
+        >>> skipping = BPQLUpdater(loss, on_nonfinite="skip")
+        >>> bool(skipping.step(batch)["nonfinite_skipped"]), skipping.nonfinite_updates
+        (True, 1)
     """
 
     def __init__(
@@ -549,7 +568,9 @@ class BPQLUpdater(UpdaterState):
         lr: float = 3e-4,
         fused: bool | str = "auto",
         compile: bool = False,
+        on_nonfinite: str = "error",
     ):
+        self._init_nonfinite(on_nonfinite)
         if not isinstance(loss_module, BPQLLoss):
             raise TypeError(f"loss_module must be a BPQLLoss, got {type(loss_module).__name__}")
         if fused not in ("auto", True, False):
@@ -581,7 +602,10 @@ class BPQLUpdater(UpdaterState):
         return self._fused is not None
 
     def step(self, batch: TensorDictBase) -> TensorDictBase:
-        """One update on ``batch``; returns the (detached) loss tensordict for logging."""
+        """One update on ``batch``; returns the (detached) loss tensordict for logging.
+
+        A non-finite loss or gradient is handled as ``on_nonfinite`` says, before the optimizer step.
+        """
         self.optimizer.zero_grad(set_to_none=True)
         if self._fused is not None and self._fused.loss is self.loss_module:  # (not if loss_module was replaced)
             losses = self._fused(batch)  # computed without autograd: nothing to detach
@@ -589,8 +613,12 @@ class BPQLUpdater(UpdaterState):
             losses = self.loss_module(batch)
             (losses.get("loss_actor") + losses.get("loss_qvalue") + losses.get("loss_alpha")).backward()
             losses = losses.detach()
+        if self._skip_nonfinite({k: losses.get(k) for k in ("loss_actor", "loss_qvalue", "loss_alpha")}):
+            losses.set(NONFINITE_SKIPPED, torch.tensor(True))
+            return losses
         adam_step(self.optimizer)  # optimizer.step(), calling the fused Adam kernel directly where it can
         self.update_targets()
+        self.updates += 1
         return losses
 
     __call__ = step

@@ -117,6 +117,7 @@ from torchrl.objectives import LossModule, SoftUpdate
 from torchrl.objectives.utils import _vmap_func
 
 from ._modules import action_bounds, hidden_sizes, tanh_normal_actor, trainable, UpdaterState
+from ._modules import NONFINITE_SKIPPED
 from ._modules import is_count as _is_count, is_real as _is_real
 
 __all__ = [
@@ -695,15 +696,32 @@ class DCACUpdater(UpdaterState):
     Keyword Args:
         eps (float, optional): the SoftUpdate decay in ``[0, 1]``. Defaults to ``0.995``.
         lr (float, optional): learning rate of the default optimizer. Defaults to ``3e-4``.
+        on_nonfinite (str, optional): what :meth:`step` does when a loss or a gradient is NaN or
+            infinite (checked before the optimizer step, as :class:`BPQLUpdater` does): ``"error"``
+            (default) raises :class:`~lazy_torchrl.objectives.NonFiniteError` naming the update;
+            ``"skip"`` drops the update (no optimizer step, no target update), counts it in
+            :attr:`nonfinite_updates` and returns its losses with ``nonfinite_skipped=True``;
+            ``"ignore"`` does not check.
 
     Examples:
         >>> from lazy_torchrl.objectives import DCACLoss, DCACUpdater, make_dcac_modules
         >>> loss = DCACLoss(*make_dcac_modules(6, 1, 2, hidden=(8,)), num_slots=2, fixed_alpha=False)
         >>> [g["name"] for g in DCACUpdater(loss).optimizer.param_groups]
         ['actor', 'value', 'alpha']
+        >>> DCACUpdater(loss, on_nonfinite="skip").on_nonfinite
+        'skip'
     """
 
-    def __init__(self, loss_module: DCACLoss, optimizer: torch.optim.Optimizer | None = None, *, eps: float = 0.995, lr: float = 3e-4):
+    def __init__(
+        self,
+        loss_module: DCACLoss,
+        optimizer: torch.optim.Optimizer | None = None,
+        *,
+        eps: float = 0.995,
+        lr: float = 3e-4,
+        on_nonfinite: str = "error",
+    ):
+        self._init_nonfinite(on_nonfinite)
         if not isinstance(loss_module, DCACLoss):
             raise TypeError(f"loss_module must be a DCACLoss, got {type(loss_module).__name__}")
         if not (_is_real(eps) and 0.0 <= eps <= 1.0):
@@ -726,13 +744,22 @@ class DCACUpdater(UpdaterState):
         self.target_updater = SoftUpdate(loss_module, eps=eps)
 
     def step(self, batch: TensorDictBase) -> TensorDictBase:
-        """One update on ``batch`` (``[B, K]`` windows); returns the detached loss tensordict."""
+        """One update on ``batch`` (``[B, K]`` windows); returns the detached loss tensordict.
+
+        A non-finite loss or gradient is handled as ``on_nonfinite`` says, before the optimizer step.
+        """
         losses = self.loss_module(batch)
-        total = sum(v for k, v in losses.items() if k.startswith("loss_"))
+        terms = {k: v for k, v in losses.items() if k.startswith("loss_")}
+        total = sum(terms.values())
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
+        if self._skip_nonfinite({k: v.detach() for k, v in terms.items()}):
+            losses = losses.detach()
+            losses.set(NONFINITE_SKIPPED, torch.tensor(True))
+            return losses
         self.optimizer.step()
         self.target_updater.step()
+        self.updates += 1
         return losses.detach()
 
     __call__ = step

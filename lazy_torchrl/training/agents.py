@@ -82,6 +82,7 @@ def make_sac_agent(
     lr: float = 3e-4,
     target_eps: float = 0.995,
     compile: bool = False,
+    on_nonfinite: str = "error",
 ) -> Agent:
     """Actor on ``actor_key``, twin critics on ``critic_key``, BPQL/SAC loss, one-call update.
 
@@ -99,6 +100,8 @@ def make_sac_agent(
             (``BPQLUpdater(compile=True)``): about 10 s to compile on the first update, then about
             10% faster at HalfCheetah sizes on this 2-core CPU (``benchmarks/update_speed.py``);
             off by default, since the default job's updates are a fraction of its time.
+        on_nonfinite (str): ``"error"`` (default), ``"skip"`` or ``"ignore"``: what an update with a
+            non-finite loss or gradient does (``BPQLUpdater(on_nonfinite=...)``).
 
     Examples:
         >>> from lazy_torchrl.training import make_env, make_sac_agent
@@ -121,5 +124,5 @@ def make_sac_agent(
     )
     loss = BPQLLoss(actor, qvalue, alpha_init=alpha_init, fixed_alpha=fixed_alpha, target_entropy=target_entropy)
     loss.make_value_estimator(gamma=gamma)
-    updater = BPQLUpdater(loss, eps=target_eps, lr=lr, compile=bool(compile))
+    updater = BPQLUpdater(loss, eps=target_eps, lr=lr, compile=bool(compile), on_nonfinite=on_nonfinite)
     return Agent(policy=actor, loss=loss, updater=updater)

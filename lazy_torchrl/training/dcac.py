@@ -229,6 +229,7 @@ def make_dcac_agent(
     reward_scale: float = 1.0,
     age_one_hot: bool = True,
     compile: bool = False,
+    on_nonfinite: str = "error",
 ) -> DCACAgent:
     """DC/AC on a re-timed stream: actor ``π(a|x)``, twin critics ``V(x)``, windows of ``K`` frames.
 
@@ -254,6 +255,8 @@ def make_dcac_agent(
         age_one_hot (bool): one-hot encode the age for the networks.
         compile (bool): ``torch.compile`` the loss (off by default: ~30 s to compile here, one graph
             break at the window's horizon; not measured to pay on CPU).
+        on_nonfinite (str): ``"error"`` (default), ``"skip"`` or ``"ignore"``: what an update with a
+            non-finite loss or gradient does (``DCACUpdater(on_nonfinite=...)``).
 
     Examples:
         >>> from lazy_torchrl.training import make_dcac_agent, make_env
@@ -292,7 +295,7 @@ def make_dcac_agent(
         target_entropy=target_entropy, actor_weight=actor_weight, reward_scale=reward_scale,
     )
     loss.set_keys(**keys)
-    updater = DCACUpdater(loss, eps=target_eps, lr=lr)
+    updater = DCACUpdater(loss, eps=target_eps, lr=lr, on_nonfinite=on_nonfinite)
     if compile:
         updater.loss_module = torch.compile(loss)
     return DCACAgent(policy=actor, loss=loss, updater=updater, stored_keys=list(loss.in_keys) + [EPISODE_KEY],

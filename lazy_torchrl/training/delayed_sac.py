@@ -13,7 +13,7 @@ to continuous control (Kim et al., 2023). Its parts:
   Appendix C.3 ablation; ``"lazy"`` always predicts ``o_max`` steps ahead.
 
 Each gradient step (:meth:`DelayedSACAgent.step`) is one SAC update and one model update on the
-same batch.
+same batch; a non-finite loss or gradient in either stops both (``on_nonfinite``).
 """
 from __future__ import annotations
 
@@ -21,9 +21,11 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import torch
+from tensordict import TensorDict
 from torchrl.envs import EnvBase
 
 from ..modules import STREAM_LAYOUTS, ForwardModel, ModelRolloutPolicy
+from ..objectives._modules import NONFINITE_SKIPPED, NonFiniteError, all_finite, nonfinite_report, optimizer_grads
 from .agents import Agent, make_sac_agent
 
 __all__ = ["DelayedSACAgent", "make_delayed_sac_agent"]
@@ -46,16 +48,53 @@ class DelayedSACAgent(Agent):
     retiming: str = "ordered"
 
     def step(self, batch):
-        """One SAC update and one model update on ``batch``; returns the SAC logs and ``loss_model``."""
+        """One SAC update and one model update on ``batch``; returns the SAC logs and ``loss_model``.
+
+        The model's loss and gradients are checked as the SAC updater checks its own, with its
+        ``on_nonfinite``, before either optimizer steps: ``"error"`` raises
+        :class:`~lazy_torchrl.objectives.NonFiniteError` with neither stepped; ``"skip"`` drops
+        both updates and returns logs with ``nonfinite_skipped=True``, counted once in the
+        updater's ``nonfinite_updates``. Either way the model's running statistics, which the
+        batch has already updated, are restored.
+        """
+        mode = self.updater.on_nonfinite
         state, action = batch.get("observation"), batch.get("action")
         next_state = batch.get(("next", "observation"))
-        logs = self.updater.step(batch)
-        loss_model = self.model.loss(state, action, next_state)
+        statistics = None if mode == "ignore" else [b.clone() for b in self.model.buffers()]
+        loss_model = self.model.loss(state, action, next_state)  # no randomness: its order with SAC's is free
         self.model_optimizer.zero_grad(set_to_none=True)
         loss_model.backward()
-        self.model_optimizer.step()
-        logs.set("loss_model", loss_model.detach())
+        loss_model = loss_model.detach()
+        if mode == "ignore" or all_finite([loss_model, *optimizer_grads(self.model_optimizer)]):
+            try:
+                logs = self.updater.step(batch)  # checks (and may skip) the SAC update itself
+            except NonFiniteError:
+                self._restore(statistics)
+                raise
+        elif mode == "error":
+            self._restore(statistics)
+            raise NonFiniteError(
+                f"DelayedSACAgent: non-finite forward-model loss or gradient in update {self.updater.updates} "
+                f"(counted from 0 since the agent was built): {nonfinite_report({'loss_model': loss_model}, self.model_optimizer)}. "
+                "Neither SAC nor the model was stepped; on_nonfinite='skip' drops such updates."
+            )
+        else:  # the SAC update is dropped with the model's: one skipped update of the agent
+            self.updater.updates += 1
+            self.updater.nonfinite_updates += 1
+            logs = TensorDict({NONFINITE_SKIPPED: torch.tensor(True)}, batch_size=[])
+        if NONFINITE_SKIPPED in logs.keys():
+            self.model_optimizer.zero_grad(set_to_none=True)
+            self._restore(statistics)
+        else:
+            self.model_optimizer.step()
+        logs.set("loss_model", loss_model)
         return logs
+
+    @torch.no_grad()
+    def _restore(self, statistics: list) -> None:
+        """Put back the model's buffers (its running statistics) saved before the batch."""
+        for buffer, saved in zip(self.model.buffers(), statistics):
+            buffer.copy_(saved)
 
     def state_dict(self) -> dict:
         return {**super().state_dict(), "model": self.model.state_dict(), "model_optimizer": self.model_optimizer.state_dict()}
@@ -88,8 +127,8 @@ def make_delayed_sac_agent(
         model_lr (float): Adam learning rate of the model.
         model_normalize (bool): standardize the model's inputs and targets (see :class:`ForwardModel`).
         sac_kwargs: SAC's settings (``hidden``, ``alpha_init``, ``fixed_alpha``, ``target_entropy``,
-            ``gamma``, ``lr``, ``target_eps``, ``compile``), passed to
-            :func:`~lazy_torchrl.training.make_sac_agent` (a recipe passes ``**sac_kwargs(cfg)``).
+            ``gamma``, ``lr``, ``target_eps``, ``compile``, ``on_nonfinite``, which the model update
+            follows too), passed to :func:`~lazy_torchrl.training.make_sac_agent` (a recipe passes ``**sac_kwargs(cfg)``).
 
     Examples:
         >>> from lazy_torchrl.training import make_env, make_delayed_sac_agent

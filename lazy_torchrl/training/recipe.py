@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from ..objectives._modules import alpha_init_or_default
+from ..objectives._modules import alpha_init_or_default, check_on_nonfinite
 from .envs import make_env, make_parallel_env
 from .logging import close_logger, log_hparams, make_logger, run_name
 from .trainer import OffPolicyTrainer, TrainerConfig
@@ -32,7 +32,11 @@ def _resolved(cfg) -> dict:
 
 
 def trainer_config(cfg) -> TrainerConfig:
-    """The :class:`TrainerConfig` of a recipe config (``collector``, ``optim``, ``eval``, ``checkpoint``, ``seed``)."""
+    """The :class:`TrainerConfig` of a recipe config (``collector``, ``optim``, ``eval``, ``checkpoint``, ``seed``).
+
+    ``optim.on_nonfinite`` (``"error"`` when absent) sets what the trainer does with a NaN or inf
+    frame; :func:`sac_kwargs` passes the same setting to the updater.
+    """
     return TrainerConfig(
         total_frames=int(cfg.collector.total_frames),
         frames_per_batch=int(cfg.collector.frames_per_batch),
@@ -46,12 +50,19 @@ def trainer_config(cfg) -> TrainerConfig:
         eval_max_steps=int(cfg.eval.max_steps),
         checkpoint_every=int(cfg.checkpoint.every),
         seed=int(cfg.seed),
+        on_nonfinite=_on_nonfinite(cfg),
     )
+
+
+def _on_nonfinite(cfg) -> str:
+    """``optim.on_nonfinite``, ``"error"`` if the config has none; checked where it is used."""
+    return cfg.optim.get("on_nonfinite", "error")
 
 
 def sac_kwargs(cfg) -> dict:
     """The SAC settings of a recipe config (``network``, ``loss``, ``optim``, ``compile``), as keyword
-    arguments of :func:`~lazy_torchrl.training.make_sac_agent` and the agent factories built on it.
+    arguments of :func:`~lazy_torchrl.training.make_sac_agent` and the agent factories built on it
+    (``make_dcac_agent`` and ``make_delayed_sac_agent`` take the same keywords).
 
     ``loss.alpha_init: null`` (common.yaml's default) is resolved here: a tuned temperature starts
     from 1.0 (the official BPQL code), a fixed one (``loss.fixed_alpha=true``) is 0.2 (the paper's
@@ -60,7 +71,7 @@ def sac_kwargs(cfg) -> dict:
     Args:
         cfg (DictConfig): the recipe config (``network.hidden``, ``loss.alpha_init``,
             ``loss.fixed_alpha``, ``loss.target_entropy``, ``optim.gamma``, ``optim.lr``,
-            ``optim.target_eps``, ``compile``).
+            ``optim.target_eps``, ``optim.on_nonfinite`` (``"error"`` when absent), ``compile``).
 
     Examples:
         >>> from omegaconf import OmegaConf
@@ -70,6 +81,8 @@ def sac_kwargs(cfg) -> dict:
         ...     "optim": {"gamma": 0.99, "lr": 3e-4, "target_eps": 0.995}})
         >>> sac_kwargs(cfg)["alpha_init"], sac_kwargs(OmegaConf.merge(cfg, {"loss": {"fixed_alpha": False}}))["alpha_init"]
         (0.2, 1.0)
+        >>> sac_kwargs(cfg)["on_nonfinite"]
+        'error'
     """
     fixed_alpha = cfg.loss.fixed_alpha
     if not isinstance(fixed_alpha, bool):
@@ -89,6 +102,7 @@ def sac_kwargs(cfg) -> dict:
         lr=float(cfg.optim.lr),
         target_eps=float(cfg.optim.target_eps),
         compile=bool(cfg.compile),
+        on_nonfinite=check_on_nonfinite(_on_nonfinite(cfg), "optim.on_nonfinite"),
     )
 
 

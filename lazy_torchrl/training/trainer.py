@@ -31,6 +31,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
+from ..objectives._modules import NONFINITE_SKIPPED, NonFiniteError, check_on_nonfinite
 from .policy import WarmupPolicy
 
 __all__ = ["EPISODE_KEY", "TrainerConfig", "OffPolicyTrainer", "evaluate", "write_learning_curve"]
@@ -58,6 +59,26 @@ class TrainerConfig:
         eval_max_steps (int): step limit of an evaluation episode.
         checkpoint_every (int): frames between checkpoints (0: never).
         seed (int): seed of torch, of the train env (workers get ``seed + i``) and eval env.
+        on_nonfinite (str): what the trainer does with a frame to store whose floating-point
+            entries (observations, rewards, any stored key) hold a NaN or inf, checked before the
+            batch is stored: ``"error"`` (default) raises
+            :class:`~lazy_torchrl.objectives.NonFiniteError` naming the frame (its global index,
+            the worker row of a batched env) and the key, before anything of the batch is stored
+            or any checkpoint written; ``"skip"`` drops those frames and counts them
+            (``train/nonfinite_frames`` in the logs, ``nonfinite_frames`` in ``summary.json``);
+            ``"ignore"`` does not check. The updater has its own setting for losses and
+            gradients (``BPQLUpdater(on_nonfinite=...)``); the recipes set both from
+            ``optim.on_nonfinite``. Skipping leaves a gap in the dropped frame's episode, which a
+            window sampler (DC/AC's) may sample across.
+
+    Examples:
+        >>> from lazy_torchrl.training import TrainerConfig
+        >>> TrainerConfig(on_nonfinite="skip").on_nonfinite
+        'skip'
+        >>> TrainerConfig(on_nonfinite="drop")
+        Traceback (most recent call last):
+        ...
+        ValueError: on_nonfinite must be one of ('error', 'skip', 'ignore'), got on_nonfinite='drop'.
     """
 
     total_frames: int = 30_000
@@ -72,8 +93,10 @@ class TrainerConfig:
     eval_max_steps: int = 1000
     checkpoint_every: int = 10_000
     seed: int = 0
+    on_nonfinite: str = "error"
 
     def __post_init__(self):
+        check_on_nonfinite(self.on_nonfinite)
         positive = ("total_frames", "frames_per_batch", "batch_size", "buffer_size", "eval_every", "eval_episodes", "eval_max_steps")
         for name in positive + ("init_random_frames", "update_after", "checkpoint_every"):
             value, minimum = getattr(self, name), 1 if name in positive else 0
@@ -101,6 +124,8 @@ class _Progress:
     updates: int = 0
     update_credit: float = 0.0
     checkpoints: int = 0
+    nonfinite_frames: int = 0  # frames dropped for a NaN/inf (on_nonfinite="skip")
+    nonfinite_updates: int = 0  # updates the updater skipped for a NaN/inf loss or gradient
     episodes: list = field(default_factory=list)  # per worker: episodes begun (EPISODE_KEY)
     wall_time_s: float = 0.0
     evals: list = field(default_factory=list)  # [frames, mean, std]
@@ -309,27 +334,73 @@ class OffPolicyTrainer:
             batch = prepare(batch)
         if self._episode_ids:
             self._label_episodes(batch)
+        shape = batch.shape  # [workers, steps] from a batched env, [steps] from one env
         batch = batch.reshape(-1)
+        index = torch.arange(batch.numel())  # each frame's place in the collected batch, to name it
         if self.valid_key is not None:
-            batch = batch[batch.get(self.valid_key).reshape(-1)]
+            valid = batch.get(self.valid_key).reshape(-1)
+            batch, index = batch[valid], index[valid]
         if batch.numel():
-            self.buffer.extend(batch.select(*self.buffer_keys))
+            batch = batch.select(*self.buffer_keys)
+            if self.cfg.on_nonfinite != "ignore":
+                batch = self._drop_nonfinite(batch, index, shape)
+            if batch.numel():
+                self.buffer.extend(batch)
         return batch.numel()
+
+    def _drop_nonfinite(self, batch: TensorDictBase, index: torch.Tensor, shape: torch.Size) -> TensorDictBase:
+        """The frames of ``batch`` whose floating entries are all finite; with ``on_nonfinite="error"``
+        a :class:`NonFiniteError` naming the first other frame instead. ``index``: each frame's
+        place in the collected batch of ``shape``."""
+        bad, first = None, {}  # first: key -> its first non-finite frame
+        for key, value in batch.items(True, True):
+            if value.is_floating_point():
+                rows = ~value.reshape(batch.shape[0], -1).isfinite().all(-1)
+                if rows.any():
+                    first[key] = int(rows.nonzero()[0])
+                    bad = rows if bad is None else bad | rows
+        if bad is None:
+            return batch
+        if self.cfg.on_nonfinite == "skip":
+            self.progress.nonfinite_frames += int(bad.sum())
+            return batch[~bad]
+        row = min(first.values())
+        key = next(k for k, r in first.items() if r == row)
+        entry = batch.get(key)[row].reshape(-1)
+        place, start = int(index[row]), self.progress.frames
+        where = f"worker {place // shape[-1]}, step {place % shape[-1]}" if len(shape) > 1 else f"step {place}"
+        raise NonFiniteError(
+            f"non-finite {key!r} = {float(entry[~entry.isfinite()][0])} in frame {start + place} ({where} of the "
+            f"collection batch that starts at frame {start}); {int(bad.sum())} of the batch's {batch.shape[0]} frames "
+            f"to store hold NaN or inf, in {sorted(map(str, first))}. Nothing of this batch was stored and no "
+            "checkpoint was written: the last one is kept. The env produced it; optim.on_nonfinite=skip "
+            "(TrainerConfig(on_nonfinite='skip')) drops such frames."
+        )
 
     def _updates(self, new_frames: int) -> dict:
         p, cfg = self.progress, self.cfg
-        if p.stored < cfg.update_after:
-            return {}
-        p.update_credit += cfg.utd_ratio * new_frames
-        n = int(p.update_credit)
-        p.update_credit -= n
         logs = None
-        for _ in range(n):
-            logs = self.updater.step(self.buffer.sample())
-        p.updates += n
+        if p.stored >= cfg.update_after:
+            p.update_credit += cfg.utd_ratio * new_frames
+            n = int(p.update_credit)
+            p.update_credit -= n
+            for i in range(n):
+                try:
+                    out = self.updater.step(self.buffer.sample())
+                except NonFiniteError as err:
+                    raise NonFiniteError(
+                        f"update {p.updates + i} of the run (counted from 0, after {p.frames} frames): {err} "
+                        "No checkpoint was written since: the last one is kept."
+                    ) from err
+                if NONFINITE_SKIPPED in out.keys():  # the updater dropped it (its on_nonfinite="skip")
+                    p.nonfinite_updates += 1
+                else:
+                    logs = out
+            p.updates += n
+        counts = {"nonfinite_frames": p.nonfinite_frames, "nonfinite_updates": p.nonfinite_updates}
         if logs is None:
-            return {}
-        return {k: float(v) for k, v in logs.items() if v.numel() == 1}
+            return counts if any(counts.values()) else {}
+        return {**{k: float(v) for k, v in logs.items() if v.numel() == 1}, **counts}
 
     def train(self, resume: bool = False) -> dict:
         """Run (or, with ``resume``, continue from the last checkpoint) training; returns the summary."""
@@ -419,6 +490,8 @@ class OffPolicyTrainer:
             "frames": p.frames,
             "stored_frames": p.stored,
             "updates": p.updates,
+            "nonfinite_frames": p.nonfinite_frames,  # dropped (on_nonfinite="skip"), not stored
+            "nonfinite_updates": p.nonfinite_updates,  # skipped by the updater, counted in "updates"
             "buffer_frames": len(self.buffer),
             "buffer_checksum": self.buffer_checksum(),
             "wall_time_s": round(p.wall_time_s, 2),

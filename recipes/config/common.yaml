@@ -25,6 +25,10 @@ optim:
   gamma: 0.99                     # discount (paper: 0.99)
   target_eps: 0.995               # SoftUpdate decay of the target critics (paper's xi = 0.995)
   buffer_size: 1000000            # replay capacity (paper: 1e6)
+  on_nonfinite: error             # a NaN/inf observation or reward when stored, or loss or gradient in an update:
+                                  # error: stop with a message naming the frame or update (the last checkpoint is kept);
+                                  # skip: drop those frames / that update and count them (train/nonfinite_frames,
+                                  # train/nonfinite_updates, summary.json); ignore: no check
 
 network:
   hidden: [256, 256]              # hidden sizes of actor and critic MLPs (paper: 256-256)
