@@ -5,20 +5,24 @@ collection (a TorchRL ``Collector`` over the delayed env, ``ParallelEnv`` worker
 the warm-up policy, the replay buffer (only frames whose re-timed state is valid, only the keys
 the loss needs), the update schedule (``utd_ratio`` gradient steps per stored frame once
 ``update_after`` frames are stored), deterministic evaluation, logging, the progress bar,
-atomic checkpoints and resume, and the run folder's ``summary.json``, ``eval.csv`` and
-``learning_curve.png``.
+checkpoints and resume (written and verified by :mod:`lazy_torchrl.training.checkpoint`), and the
+run folder's ``summary.json``, ``eval.csv``, ``learning_curve.png`` and ``policy.pt``.
 
 Reproducible resume: a checkpoint is written between collection batches, after which every
 worker env is re-seeded (``seed + 1000 * k`` for the ``k``-th checkpoint) and reset. A run
 killed after a checkpoint and resumed from it therefore continues exactly as the uninterrupted
 run would have: same frames, same replay buffer, same parameters (CPU, one thread). The price
 is that episodes are cut (truncated, which does not stop bootstrapping) at checkpoints.
+
+The end of a run is always saved: a final checkpoint after the last batch and the final
+evaluation (networks, targets, temperature, optimisers, counters, replay buffer), then
+``policy.pt`` (:func:`~lazy_torchrl.training.checkpoint.save_policy`), then ``summary.json``. A
+resume of a finished run changes nothing; with a larger ``total_frames`` it continues the run.
 """
 from __future__ import annotations
 
 import csv
 import json
-import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,11 +30,13 @@ from typing import Sequence
 
 import torch
 from tensordict import TensorDictBase, unravel_key
+from torchrl.checkpoint import GlobalRNGState
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
+from .checkpoint import POLICY, CheckpointError, find_checkpoint, save_checkpoint, save_policy
 from ..objectives._modules import NONFINITE_SKIPPED, NonFiniteError, check_on_nonfinite
 from .policy import WarmupPolicy
 
@@ -57,7 +63,8 @@ class TrainerConfig:
         eval_every (int): frames between evaluations (also run at the end).
         eval_episodes (int): episodes per evaluation.
         eval_max_steps (int): step limit of an evaluation episode.
-        checkpoint_every (int): frames between checkpoints (0: never).
+        checkpoint_every (int): frames between checkpoints (0: none but the final one, which is
+            always written).
         seed (int): seed of torch, of the train env (workers get ``seed + i``) and eval env.
         on_nonfinite (str): what the trainer does with a frame to store whose floating-point
             entries (observations, rewards, any stored key) hold a NaN or inf, checked before the
@@ -237,7 +244,6 @@ class OffPolicyTrainer:
         self.buffer_keys = list(buffer_keys)
         self.valid_key = valid_key
         self.run_dir = Path(run_dir)
-        self.run_dir.mkdir(parents=True, exist_ok=True)
         self.logger = logger
         self.run_config = run_config or {}
         self.title = title
@@ -253,39 +259,37 @@ class OffPolicyTrainer:
         #: (frames, updates, seconds) of every collection batch of this process: steady-state speed
         self.batch_times: list[tuple[int, int, float]] = []
 
-    # -- checkpoints --------------------------------------------------------------------------
+    # -- checkpoints (written and verified by lazy_torchrl.training.checkpoint) ----------------
     def save_checkpoint(self) -> None:
-        """Write the checkpoint atomically: into a temporary folder, then swap it in."""
-        tmp, final, old = (self.run_dir / n for n in ("checkpoint.tmp", "checkpoint", "checkpoint.old"))
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir()
-        state = {
-            "updater": self.updater.state_dict(),
-            "progress": self.progress.state(),
-            "torch_rng": torch.get_rng_state(),
-        }
-        torch.save(state, tmp / "state.pt")
-        self.buffer.dumps(tmp / "buffer")
-        shutil.rmtree(old, ignore_errors=True)
-        if final.exists():
-            final.rename(old)
-        tmp.rename(final)
-        shutil.rmtree(old, ignore_errors=True)
+        """Write ``run_dir/checkpoint`` (see :func:`~lazy_torchrl.training.checkpoint.save_checkpoint`):
+        the updater's state, the counters, the global RNGs and the replay buffer's stored rows."""
+        p = self.progress
+        state = {"updater": self.updater.state_dict(), "progress": p.state(), "rng": GlobalRNGState().state_dict()}
+        save_checkpoint(self.run_dir, state, self.buffer,
+                        progress={"frames": p.frames, "updates": p.updates, "checkpoints": p.checkpoints})
+        self._checkpoint_frames = p.frames
 
     def load_checkpoint(self) -> bool:
-        """Restore the last complete checkpoint of ``run_dir``; False if there is none."""
-        for name in ("checkpoint", "checkpoint.old"):  # .old survives a kill during the swap
-            path = self.run_dir / name
-            if (path / "state.pt").exists() and (path / "buffer").exists():
-                break
-        else:
+        """Restore the newest complete checkpoint of ``run_dir``; False if there is none.
+
+        Raises :class:`~lazy_torchrl.training.checkpoint.CheckpointError` if a checkpoint folder is
+        damaged (see :func:`~lazy_torchrl.training.checkpoint.find_checkpoint`).
+        """
+        checkpoint = find_checkpoint(self.run_dir)
+        if checkpoint is None:
             return False
-        state = torch.load(path / "state.pt", weights_only=True)
+        print(f"resuming run folder {self.run_dir} from {checkpoint.path.name} at {checkpoint.progress['frames']} frames")
+        state = checkpoint.load(self.buffer)
         self.updater.load_state_dict(state["updater"])
         self.progress = _Progress(**state["progress"])
-        self._pending_rng = state["torch_rng"]  # applied once the collector exists (see train)
-        self.buffer.loads(path / "buffer")
+        self._pending_rng = state["rng"]  # applied once the collector exists (see train)
+        self._checkpoint_frames = self.progress.frames
         return True
+
+    def save_policy(self) -> None:
+        """Write ``run_dir/policy.pt``: the acting policy's weights, keys and the resolved config."""
+        p = self.progress
+        save_policy(self.run_dir / POLICY, self.policy.policy, config=self.run_config, frames=p.frames, updates=p.updates)
 
     # -- the loop -----------------------------------------------------------------------------
     def _reseed(self) -> None:
@@ -408,8 +412,18 @@ class OffPolicyTrainer:
         threads = torch.get_num_threads()  # the learner's; see _keep_threads
         torch.manual_seed(cfg.seed)
         self._pending_rng = None
+        self._checkpoint_frames = None
         if resume:
-            self.load_checkpoint()
+            if not self.load_checkpoint():
+                raise CheckpointError(
+                    f"resume=true, but run folder {self.run_dir} holds no checkpoint (no checkpoint, checkpoint.old "
+                    "or complete checkpoint.tmp): check the folder (hydra.run.dir), or start a new run without resume",
+                    path=self.run_dir / "checkpoint", run_dir=self.run_dir,
+                )
+            finished = self._finished()
+            if finished is not None:
+                return finished
+        self.run_dir.mkdir(parents=True, exist_ok=True)
         p = self.progress
         self._reseed()
         self._start = time.perf_counter() - p.wall_time_s
@@ -428,7 +442,7 @@ class OffPolicyTrainer:
                 auto_register_policy_transforms=False,  # the policy needs no extra env transforms
             )
             if self._pending_rng is not None:  # building the collector may draw from the RNG
-                torch.set_rng_state(self._pending_rng)
+                GlobalRNGState().load_state_dict(self._pending_rng)
             self.policy.random = p.frames < cfg.init_random_frames
             try:
                 t_batch = time.perf_counter()
@@ -444,7 +458,28 @@ class OffPolicyTrainer:
         if not p.evals or p.evals[-1][0] != p.frames:
             self._evaluate()
         p.wall_time_s = time.perf_counter() - self._start
+        if self._checkpoint_frames != p.frames:  # the final state, as a checkpoint after the last batch
+            p.checkpoints += 1
+            p.episodes = [e + 1 for e in p.episodes]  # a continued run starts from seeded resets
+            self.save_checkpoint()
+        self.save_policy()
         return self._finish()
+
+    def _finished(self) -> dict | None:
+        """After a resume: the summary of a run that is already finished (nothing is changed), else None."""
+        p, summary = self.progress, self.run_dir / "summary.json"
+        if p.frames > self.cfg.total_frames:
+            raise ValueError(
+                f"collector.total_frames={self.cfg.total_frames} is below the {p.frames} frames of the checkpoint in "
+                f"run folder {self.run_dir}: raise it to continue the run"
+            )
+        if p.frames < self.cfg.total_frames or not summary.exists():
+            return None  # to continue, or a run killed between its final checkpoint and summary.json
+        print(
+            f"run folder {self.run_dir} holds a finished run ({p.frames} of collector.total_frames={self.cfg.total_frames} "
+            "frames): nothing to do, nothing changed; raise collector.total_frames to continue it"
+        )
+        return json.loads(summary.read_text())
 
     def _on_batch(self, batch: TensorDictBase, collector: Collector, t_batch: float) -> None:
         """Store, update, log, evaluate and checkpoint after one collection batch."""

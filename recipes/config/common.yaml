@@ -54,10 +54,10 @@ logger:
                                   # W&B without an account or network: WANDB_MODE=offline
 
 checkpoint:
-  every: 10000                    # frames between checkpoints (0: none); resume continues from the last one
+  every: 10000                    # frames between checkpoints (0: none); a final one is always written at the end
 
 seed: 0                           # seeds torch, the train env workers (seed + i) and the eval env
 threads: 1                        # torch threads of the learner (2 threads on this 2-core machine are slower)
 compile: false                    # torch.compile the update: BPQL/SAC its hand-written gradients (~10 s once, then ~10% faster), DC/AC its loss
 progress: true                    # show the tqdm progress bar
-resume: false                     # true: continue the run in logger.dir from its last checkpoint
+resume: false                     # true: continue the run in logger.dir from its newest complete checkpoint (none: an error)

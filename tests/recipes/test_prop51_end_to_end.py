@@ -53,11 +53,11 @@ def _run(run_dir: Path, kind: str, o_max: int, seed: int, workers: int) -> dict:
         if path.name not in _TIMINGS:
             files[str(path.relative_to(logs))] = path.read_bytes()
     assert any("loss_actor" in f for f in files) and any("loss_qvalue" in f for f in files), sorted(files)
-    # the replay buffer of the last checkpoint (at 600 frames), its stored frames only (the rest
-    # of the preallocated storage is uninitialised memory)
-    storage = run_dir / "checkpoint" / "buffer" / "storage"
-    stored = json.loads((storage / "storage_metadata.json").read_text())["len"]
-    buffer = TensorDict.load_memmap(storage)[:stored].clone()
+    # the replay buffer of the final checkpoint (at 800 frames): its stored frames, which are all
+    # that a checkpoint holds
+    saved = torch.load(run_dir / "checkpoint" / "buffer.pt", weights_only=True)
+    stored = saved["len"]
+    buffer = TensorDict(saved["rows"], batch_size=[stored])
     assert stored > 0 and buffer.shape == (stored,)
     return {"summary": summary, "files": files, "buffer": buffer}
 

@@ -1,0 +1,110 @@
+"""Checkpoints through a recipe (``recipes/lazy_bpql.py``, the tiny run of ``test_recipes``, 2
+workers): a kill during the first checkpoint's folder swap resumes from the complete
+``checkpoint.tmp`` and ends as the uninterrupted run; ``resume=true`` on a finished run changes
+nothing, and with more frames continues it; on a mistyped folder it is an error; ``policy.pt``
+rebuilds the acting policy from the run's config."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from tests.recipes.test_recipes import ROOT, _command, _run
+
+pytestmark = pytest.mark.slow
+
+#: what a finished run's resume must leave as it was (hydra rewrites .hydra/, the logger logs/)
+OUTPUTS = ("summary.json", "eval.csv", "learning_curve.png", "policy.pt", "checkpoint")
+
+
+def _outputs(run_dir: Path) -> dict:
+    files = {}
+    for name in OUTPUTS:
+        path = run_dir / name
+        for file in [path] if path.is_file() else sorted(path.rglob("*")):
+            files[str(file.relative_to(run_dir))] = file.read_bytes()
+    return files
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory) -> tuple[Path, dict]:
+    run_dir = tmp_path_factory.mktemp("lazy_bpql") / "run"
+    return run_dir, _run("lazy_bpql", run_dir)
+
+
+def test_a_kill_during_the_first_swap_resumes_from_the_complete_tmp_and_matches_uninterrupted(uninterrupted, tmp_path):
+    _, full = uninterrupted
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen(_command("lazy_bpql", run_dir), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    try:
+        deadline = time.time() + 240
+        while not (run_dir / "checkpoint" / "manifest.json").exists():
+            assert proc.poll() is None, proc.stderr.read().decode()[-3000:]
+            assert time.time() < deadline, "no checkpoint written"
+            time.sleep(0.02)
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert not (run_dir / "summary.json").exists(), "the run finished before it was killed"
+    # a kill between the swap's two renames: the first checkpoint, complete, is still checkpoint.tmp
+    # (the kill may have come later: keep the newest checkpoint only, as checkpoint.tmp)
+    for name in ("checkpoint.tmp", "checkpoint.old"):
+        shutil.rmtree(run_dir / name, ignore_errors=True)
+    (run_dir / "checkpoint").rename(run_dir / "checkpoint.tmp")
+    frames = json.loads((run_dir / "checkpoint.tmp" / "manifest.json").read_text())["progress"]["frames"]
+    out = subprocess.run(_command("lazy_bpql", run_dir, "resume=true"), capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert f"from checkpoint.tmp at {frames} frames" in out.stdout  # resumed, not restarted from 0
+    resumed = json.loads((run_dir / "summary.json").read_text())
+    for key in ("frames", "stored_frames", "buffer_frames", "updates"):
+        assert resumed[key] == full[key], key
+    assert resumed["buffer_checksum"] == pytest.approx(full["buffer_checksum"], rel=1e-12)
+    assert resumed["final_eval_return"] == pytest.approx(full["final_eval_return"], rel=1e-9)
+
+
+def test_resume_of_a_finished_run_changes_nothing_and_more_frames_continue_it(uninterrupted, tmp_path):
+    source, full = uninterrupted
+    run_dir = tmp_path / "run"
+    shutil.copytree(source, run_dir)
+    before = _outputs(run_dir)
+    out = subprocess.run(_command("lazy_bpql", run_dir, "resume=true"), capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "holds a finished run (1200 of collector.total_frames=1200 frames)" in out.stdout
+    assert _outputs(run_dir) == before
+    more = _run("lazy_bpql", run_dir, "resume=true", "collector.total_frames=1400")
+    assert more["frames"] == 1400 and more["updates"] > full["updates"]
+    rows = (run_dir / "eval.csv").read_text().strip().splitlines()[1:]
+    assert [int(r.split(",")[0]) for r in rows] == [400, 800, 1200, 1400]
+
+
+def test_resume_in_a_mistyped_folder_is_an_error(tmp_path):
+    run_dir = tmp_path / "no_such_run"
+    out = subprocess.run(_command("lazy_bpql", run_dir, "resume=true"), capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode != 0
+    assert f"run folder {run_dir} holds no checkpoint" in out.stderr
+    assert not (run_dir / "summary.json").exists() and not (run_dir / "checkpoint").exists()
+
+
+def test_the_policy_file_rebuilds_the_acting_policy_from_the_run_config(uninterrupted):
+    from lazy_torchrl.training import make_env, make_sac_agent
+
+    run_dir, full = uninterrupted
+    saved = torch.load(run_dir / "policy.pt", weights_only=True)
+    config = saved["config"]
+    assert config == full["config"] and saved["frames"] == 1200 and saved["updates"] == full["updates"]
+    env = make_env(config["env"]["name"], config["env"]["kwargs"], config["delay"], "lazy")
+    policy = make_sac_agent(env, hidden=config["network"]["hidden"]).policy
+    policy.load_state_dict(saved["state_dict"])  # strict: every weight, of the right shape
+    final = torch.load(run_dir / "checkpoint" / "state.pt", weights_only=True)["updater"]["loss"]
+    for key, value in saved["state_dict"].items():  # the final checkpoint's actor: after the last update
+        assert torch.equal(value, final[f"actor_network_params.{key}"]), key
