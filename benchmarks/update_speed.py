@@ -19,6 +19,9 @@ batch 256) and timed on the same fixed batch (replay-buffer sampling is not time
 - ``bpql_generic``: the same updater on ``BPQLLoss(fast=False)``, i.e. TorchRL's SACLoss
   computation with BPQL's single backward and fused Adam (it separates what the fast path's
   plain-tensor kernels gain from what the single backward and fused Adam gain);
+- ``bpql_unchecked``, ``bpql_autograd_unchecked``: ``bpql`` and ``bpql_autograd`` with
+  ``on_nonfinite="ignore"``: without the check of the losses and gradients for NaN/inf that every
+  update runs by default (``on_nonfinite="error"``); the pairs give the check's cost;
 - ``sac``: stock ``SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2")`` (actor on the
   augmented key, Q on ``["observation", "action"]``) updated as TorchRL's SAC recipe does: one
   backward of the summed losses, three default Adams grouped, ``SoftUpdate(eps=0.995)``.
@@ -50,7 +53,9 @@ import torch
 from torch import nn
 
 OBS_DIM, ACTION_DIM, O_MAX, BATCH, HIDDEN = 17, 6, 5, 256, (256, 256)
-VARIANTS = ("plain", "bpql", "bpql_autograd", "bpql_compiled", "bpql_generic", "sac")
+VARIANTS = ("plain", "bpql", "bpql_autograd", "bpql_compiled", "bpql_generic", "bpql_unchecked", "bpql_autograd_unchecked", "sac")
+#: variant -> the variant with the same path without the non-finite check (its cost is their ratio)
+UNCHECKED = {"bpql": "bpql_unchecked", "bpql_autograd": "bpql_autograd_unchecked"}
 
 
 def make_batch(batch: int = BATCH, obs_dim: int = OBS_DIM, action_dim: int = ACTION_DIM, o_max: int = O_MAX):
@@ -148,11 +153,14 @@ def _variants(batch_td, obs_dim, aug_dim, action_dim, hidden):
     ]
     out["plain"] = lambda: plain.train(*tensors)
 
-    for name, fast, fused, compile in (("bpql", True, True, False), ("bpql_autograd", True, False, False),
-                                       ("bpql_compiled", True, True, True), ("bpql_generic", False, False, False)):
+    for name, fast, fused, compile, check in (
+        ("bpql", True, True, False, "error"), ("bpql_autograd", True, False, False, "error"),
+        ("bpql_compiled", True, True, True, "error"), ("bpql_generic", False, False, False, "error"),
+        ("bpql_unchecked", True, True, False, "ignore"), ("bpql_autograd_unchecked", True, False, False, "ignore"),
+    ):
         loss = BPQLLoss(*make_bpql_modules(obs_dim, aug_dim, action_dim, hidden=hidden), fast=fast)
         loss.make_value_estimator(gamma=0.99)
-        updater = BPQLUpdater(loss, fused=fused, compile=compile)
+        updater = BPQLUpdater(loss, fused=fused, compile=compile, on_nonfinite=check)
         out[name] = (lambda u: lambda: u.step(batch_td))(updater)
 
     actor, qvalue = make_bpql_modules(obs_dim, aug_dim, action_dim, hidden=hidden)
@@ -224,9 +232,13 @@ def run(
         torch.set_num_threads(previous_threads)
         torch.set_rng_state(rng_state)
     speed = {name: statistics.median(v) for name, v in samples.items()}
+    # the non-finite check's cost: 1 - rate(checked) / rate(unchecked), median over the rounds
+    check_cost = {name: statistics.median(1 - a / b for a, b in zip(samples[name], samples[other]))
+                  for name, other in UNCHECKED.items() if name in samples and other in samples}
     return {
         "updates_per_s": speed,
         "ratio_vs_plain": {name: v / speed["plain"] for name, v in speed.items()},
+        "nonfinite_check_cost": check_cost,
         "samples": samples,
         "loadavg_before": load_before,
         "loadavg_after": load_after,
@@ -250,9 +262,11 @@ def main(argv=None):
         return
     print(f"BPQL update steps/s, batch {args.batch}, |S|={OBS_DIM} |A|={ACTION_DIM} o_max={O_MAX}, "
           f"{args.threads} thread(s), median of {args.reps} x {args.updates} updates")
-    print(f"{'variant':<14}{'updates/s':>10}{'ms/update':>11}{'vs plain':>10}")
+    print(f"{'variant':<24}{'updates/s':>10}{'ms/update':>11}{'vs plain':>10}")
     for name, ups in result["updates_per_s"].items():
-        print(f"{name:<14}{ups:>10.1f}{1e3 / ups:>11.2f}{result['ratio_vs_plain'][name]:>9.2f}x")
+        print(f"{name:<24}{ups:>10.1f}{1e3 / ups:>11.2f}{result['ratio_vs_plain'][name]:>9.2f}x")
+    for name, cost in result["nonfinite_check_cost"].items():
+        print(f"non-finite check, {name}: {100 * cost:+.2f}% of an update (median over rounds vs {UNCHECKED[name]})")
     print("load average (1, 5, 15 min) before: {:.2f} {:.2f} {:.2f}".format(*result["loadavg_before"]),
           " after: {:.2f} {:.2f} {:.2f}".format(*result["loadavg_after"]), f" on {os.cpu_count()} CPUs")
 

@@ -527,9 +527,8 @@ class BPQLUpdater(UpdaterState):
             with the parameters, targets and optimizer state untouched; ``"skip"`` leaves them
             untouched too, counts the update in :attr:`nonfinite_updates` and returns its losses
             with ``nonfinite_skipped=True``; ``"ignore"`` does not check. The check is one sum
-            per tensor, stacked: at HalfCheetah sizes on a loaded 2-core CPU it took 40-75 µs of a
-            ~9.5 ms update (``benchmarks/nonfinite_overhead.py`` compares the update rates); on a
-            GPU it costs one device-to-host sync per update.
+            per tensor, stacked (``benchmarks/update_speed.py``'s ``*_unchecked`` variants give
+            its cost); on a GPU it costs one device-to-host sync per update.
 
     Examples:
         >>> import torch

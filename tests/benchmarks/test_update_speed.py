@@ -36,8 +36,25 @@ def test_the_timed_bpql_variants_are_the_paths_they_name():
     compiled = {name: updater(fn)._fused is not None and updater(fn)._fused.compiled
                 for name, fn in fns.items() if name.startswith("bpql")}
     assert paths == {"bpql": (True, True), "bpql_autograd": (False, True), "bpql_compiled": (True, True),
-                     "bpql_generic": (False, False)}
-    assert compiled == {"bpql": False, "bpql_autograd": False, "bpql_compiled": True, "bpql_generic": False}
+                     "bpql_generic": (False, False), "bpql_unchecked": (True, True), "bpql_autograd_unchecked": (False, True)}
+    assert {name for name, c in compiled.items() if c} == {"bpql_compiled"}
+    checks = {name: updater(fn).on_nonfinite for name, fn in fns.items() if name.startswith("bpql")}
+    assert {name for name, c in checks.items() if c == "ignore"} == set(update_speed.UNCHECKED.values())
+    assert {name for name, c in checks.items() if c == "error"} == {"bpql", "bpql_autograd", "bpql_compiled", "bpql_generic"}
+
+
+def test_the_unchecked_variants_let_a_nan_through_and_the_cost_is_reported():
+    from lazy_torchrl.objectives import NonFiniteError
+
+    batch = update_speed.make_batch(8)
+    batch["next", "reward"][0] = float("nan")
+    obs, act = update_speed.OBS_DIM, update_speed.ACTION_DIM
+    fns = update_speed._variants(batch, obs, obs + update_speed.O_MAX * act, act, (8,))
+    with pytest.raises(NonFiniteError):
+        fns["bpql"]()
+    fns["bpql_unchecked"]()  # goes through, as every update did before the check
+    result = update_speed.run(reps=2, updates=1, batch=8, hidden=(8,), variants=("plain", "bpql", "bpql_unchecked"))
+    assert set(result["nonfinite_check_cost"]) == {"bpql"} and result["nonfinite_check_cost"]["bpql"] < 1
 
 
 @pytest.mark.parametrize("kwargs", [{"reps": 0}, {"variants": ("bpql",)}, {"variants": ("plain", "nope")}])
