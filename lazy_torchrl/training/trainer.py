@@ -443,6 +443,11 @@ class OffPolicyTrainer:
             )
             if self._pending_rng is not None:  # building the collector may draw from the RNG
                 GlobalRNGState().load_state_dict(self._pending_rng)
+                # and it has reset the envs: an env in this process (collector.num_workers=1)
+                # drew its delays' seed from the RNG before it was restored. Seed and reset them
+                # again from the restored RNG, as the uninterrupted run did after this checkpoint.
+                self._reseed()
+                collector.reset()
             self.policy.random = p.frames < cfg.init_random_frames
             try:
                 t_batch = time.perf_counter()

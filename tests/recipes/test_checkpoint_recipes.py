@@ -10,13 +10,14 @@ import os
 import shutil
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
 import pytest
 import torch
 
-from tests.recipes.test_recipes import ROOT, _command, _run
+from tests.recipes.test_recipes import ROOT, TINY, _command, _run
 
 pytestmark = pytest.mark.slow
 
@@ -108,3 +109,37 @@ def test_the_policy_file_rebuilds_the_acting_policy_from_the_run_config(uninterr
     final = torch.load(run_dir / "checkpoint" / "state.pt", weights_only=True)["updater"]["loss"]
     for key, value in saved["state_dict"].items():  # the final checkpoint's actor: after the last update
         assert torch.equal(value, final[f"actor_network_params.{key}"]), key
+
+
+def test_sigkill_then_resume_with_one_worker_matches_uninterrupted(tmp_path):
+    # collector.num_workers=1: the env runs in the learner's process and draws its delays' seeds
+    # from the learner's RNG, which a resume restores after the collector was built
+    one = [a if not a.startswith("collector.num_workers=") else "collector.num_workers=1" for a in TINY]
+    script = ROOT / "recipes" / "lazy_bpql.py"
+
+    def command(run_dir, *extra):
+        return [sys.executable, str(script), *one, f"hydra.run.dir={run_dir}", *extra]
+
+    def run(run_dir, *extra):
+        out = subprocess.run(command(run_dir, *extra), capture_output=True, text=True, timeout=300, cwd=ROOT)
+        assert out.returncode == 0, out.stderr[-3000:]
+        return json.loads((run_dir / "summary.json").read_text())
+
+    full = run(tmp_path / "full")
+    run_dir = tmp_path / "killed"
+    proc = subprocess.Popen(command(run_dir), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        deadline = time.time() + 240
+        while not (run_dir / "checkpoint" / "manifest.json").exists():
+            assert proc.poll() is None, proc.stderr.read().decode()[-3000:]
+            assert time.time() < deadline, "no checkpoint written"
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert not (run_dir / "summary.json").exists(), "the run finished before it was killed"
+    resumed = run(run_dir, "resume=true")
+    for key in ("frames", "stored_frames", "buffer_frames", "updates", "buffer_checksum", "final_eval_return"):
+        assert resumed[key] == full[key], key
