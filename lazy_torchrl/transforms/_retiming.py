@@ -296,9 +296,11 @@ class Retiming(StatefulTransform):
         age = np.where(valid, self._np("age"), 0)
         obs = self._used("obs")
         slots = L["slots"]
-        # keep the last `age` action slots: the actions taken since the used state was generated
-        keep = np.arange(slots) >= (slots - age)[:, None]
-        parts = [obs.astype(np.float32), (self._np("actions") * keep[..., None]).reshape(n, -1)]
+        actions = self._np("actions")
+        if self.has_age:  # keep the last `age` slots: the actions taken since the used state was generated
+            actions = actions * (np.arange(slots) >= (slots - age)[:, None])[..., None]
+        # (the lazy agent's age is always its slot count: every slot is kept)
+        parts = [obs.astype(np.float32), actions.reshape(n, -1)]
         if self.has_age:
             parts.append(age[:, None].astype(np.float32))
         aug = np.concatenate(parts, -1) * v

@@ -58,4 +58,7 @@ class LazyRetiming(Retiming):
 
     def _choose(self, rows, arriving):
         o = self.layout["o"]
-        return rows & (self._np("steps") >= o), np.full(len(rows), o)
+        ages = self.__dict__.get("_ages")
+        if ages is None or ages.shape[0] != len(rows):
+            ages = self.__dict__["_ages"] = np.full(len(rows), o)  # the used state is always o steps old
+        return rows & (self._np("steps") >= o), ages
