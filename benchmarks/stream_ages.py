@@ -60,7 +60,7 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
     stats = measure(args.env, args.o_max, args.steps, args.seed)
     print(f"{args.env}, uniform delays 0..{args.o_max}, {args.steps} random-action steps, seed {args.seed}")
-    print(f"| stream | mean age | std | max | at o_max | fresh | age decreases |\n| --- | --- | --- | --- | --- | --- | --- |")
+    print("| stream | mean age | std | max | at o_max | fresh | age decreases |\n| --- | --- | --- | --- | --- | --- | --- |")
     for name, s in stats.items():
         print(f"| {name} | {s['mean']:.2f} | {s['std']:.2f} | {s['max']} | {s['at_o_max']:.3f} | {s['fresh']:.3f} | {'yes' if s['decreases'] else 'no'} |")
     return stats

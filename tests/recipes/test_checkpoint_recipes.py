@@ -6,18 +6,15 @@ rebuilds the acting policy from the run's config."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 import torch
 
-from tests.recipes.test_recipes import ROOT, TINY, _command, _run
+from tests.recipes.test_recipes import ROOT, TINY, _command, _run, kill_after_first_checkpoint
 
 pytestmark = pytest.mark.slow
 
@@ -43,20 +40,7 @@ def uninterrupted(tmp_path_factory) -> tuple[Path, dict]:
 def test_a_kill_during_the_first_swap_resumes_from_the_complete_tmp_and_matches_uninterrupted(uninterrupted, tmp_path):
     _, full = uninterrupted
     run_dir = tmp_path / "run"
-    proc = subprocess.Popen(_command("lazy_bpql", run_dir), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            start_new_session=True)
-    try:
-        deadline = time.time() + 240
-        while not (run_dir / "checkpoint" / "manifest.json").exists():
-            assert proc.poll() is None, proc.stderr.read().decode()[-3000:]
-            assert time.time() < deadline, "no checkpoint written"
-            time.sleep(0.02)
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert not (run_dir / "summary.json").exists(), "the run finished before it was killed"
+    kill_after_first_checkpoint(_command("lazy_bpql", run_dir), run_dir)
     # a kill between the swap's two renames: the first checkpoint, complete, is still checkpoint.tmp
     # (the kill may have come later: keep the newest checkpoint only, as checkpoint.tmp)
     for name in ("checkpoint.tmp", "checkpoint.old"):
@@ -127,19 +111,7 @@ def test_sigkill_then_resume_with_one_worker_matches_uninterrupted(tmp_path):
 
     full = run(tmp_path / "full")
     run_dir = tmp_path / "killed"
-    proc = subprocess.Popen(command(run_dir), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-    try:
-        deadline = time.time() + 240
-        while not (run_dir / "checkpoint" / "manifest.json").exists():
-            assert proc.poll() is None, proc.stderr.read().decode()[-3000:]
-            assert time.time() < deadline, "no checkpoint written"
-            time.sleep(0.05)
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert not (run_dir / "summary.json").exists(), "the run finished before it was killed"
+    kill_after_first_checkpoint(command(run_dir), run_dir)
     resumed = run(run_dir, "resume=true")
     for key in ("frames", "stored_frames", "buffer_frames", "updates", "buffer_checksum", "final_eval_return"):
         assert resumed[key] == full[key], key

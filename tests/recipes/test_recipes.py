@@ -93,16 +93,15 @@ def test_tiny_run_writes_its_outputs(uninterrupted):
     assert "seed: 0" in (run_dir / "logs" / RUN_NAMES[recipe] / "texts" / "hparams0.txt").read_text().splitlines()
 
 
-def test_sigkill_after_first_checkpoint_then_resume_matches_uninterrupted(uninterrupted, tmp_path):
-    recipe, _, full = uninterrupted
-    run_dir = tmp_path / "run"
-    proc = subprocess.Popen(_command(recipe, run_dir), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+def kill_after_first_checkpoint(command: list[str], run_dir: Path) -> None:
+    """Start ``command``, SIGKILL it (and its workers) once its first checkpoint is complete."""
+    proc = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     try:
         deadline = time.time() + 240
-        while not (run_dir / "checkpoint" / "state.pt").exists():
+        while not (run_dir / "checkpoint" / "manifest.json").exists():  # the manifest is written last
             assert proc.poll() is None, proc.stderr.read().decode()[-3000:]
             assert time.time() < deadline, "no checkpoint written"
-            time.sleep(0.05)
+            time.sleep(0.02)
         os.killpg(proc.pid, signal.SIGKILL)  # the recipe and its ParallelEnv workers
         proc.wait(timeout=30)
     finally:
@@ -110,6 +109,12 @@ def test_sigkill_after_first_checkpoint_then_resume_matches_uninterrupted(uninte
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == -signal.SIGKILL
     assert not (run_dir / "summary.json").exists(), "the run finished before it was killed"
+
+
+def test_sigkill_after_first_checkpoint_then_resume_matches_uninterrupted(uninterrupted, tmp_path):
+    recipe, _, full = uninterrupted
+    run_dir = tmp_path / "run"
+    kill_after_first_checkpoint(_command(recipe, run_dir), run_dir)
 
     resumed = _run(recipe, run_dir, "resume=true")
     for key in ("frames", "stored_frames", "buffer_frames", "updates"):
