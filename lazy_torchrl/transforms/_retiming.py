@@ -279,22 +279,17 @@ class Retiming(StatefulTransform):
             raise RuntimeError(f"{type(self).__name__}: a used state is older than max_age={self.layout['max_age']}.")
 
     # -- outputs ------------------------------------------------------------------------------
-    def _used(self, name: str) -> np.ndarray:
-        """The used packet's ``name`` field (``obs``, ``rew``, ``term``), ``[N, ...]``."""
-        age = np.where(self._np("valid"), self._np("age"), 0)
-        return self._np(name)[self._rows(), age]
-
-    def _reward(self) -> np.ndarray:
-        """The ``(prefix, "reward")`` output: the reward carried by the used state."""
-        return self._used("rew")
+    def _reward(self, age: np.ndarray) -> np.ndarray:
+        """The ``(prefix, "reward")`` output: the reward carried by the used state (of age ``age``)."""
+        return self._np("rew")[self._rows(), age]
 
     def _outputs(self, td: TensorDictBase) -> TensorDictBase:
         L, p = self.layout, self.out_prefix
         batch, device, n = L["batch"], L["device"], L["n"]
         valid = self._np("valid")
         v = valid[:, None]
-        age = np.where(valid, self._np("age"), 0)
-        obs = self._used("obs")
+        age = np.where(valid, self._np("age"), 0)  # the used packet's slot (0 where none is used)
+        obs = self._np("obs")[self._rows(), age]
         slots = L["slots"]
         actions = self._np("actions")
         if self.has_age:  # keep the last `age` slots: the actions taken since the used state was generated
@@ -313,8 +308,8 @@ class Retiming(StatefulTransform):
             out["age"] = to_torch(age[:, None], batch + (1,), device)
             out["fresh"] = to_torch(self._np("fresh")[:, None], batch + (1,), device)
         if self.with_reward:
-            out["reward"] = to_torch(self._reward() * v, batch + L["rew_shape"], device)
-            out["terminated"] = to_torch(self._used("term")[:, None] & v, batch + (1,), device)
+            out["reward"] = to_torch(self._reward(age) * v, batch + L["rew_shape"], device)
+            out["terminated"] = to_torch(self._np("term")[self._rows(), age][:, None] & v, batch + (1,), device)
         # one sub-tensordict set costs less than one nested-key set per output
         fast_set(td, p, sub_tensordict(out, batch, td.device))
         return td

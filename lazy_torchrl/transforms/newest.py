@@ -102,5 +102,5 @@ class NewestRetiming(Retiming):
             self._np("gain")[rows] = np.where(switch[:, None], covered, 0)[rows]
         return switch, young
 
-    def _reward(self):
+    def _reward(self, age):
         return self._np("gain").astype(self._np("rew").dtype)
