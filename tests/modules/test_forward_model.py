@@ -17,13 +17,6 @@ from lazy_torchrl import LazyRetiming, NewestRetiming, OrderedRetiming, TraceDel
 from lazy_torchrl.modules import ForwardModel, ModelRolloutPolicy
 from tests.transforms._reference import TRACE, StepPolicy, delayed_env
 
-@pytest.fixture
-def one_thread():
-    """One torch thread: two threads on this shared 2-core machine make small matmuls ~30x slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 RETIMER = {"lazy": LazyRetiming, "ordered": OrderedRetiming, "unordered": UnorderedRetiming, "newest": NewestRetiming}

@@ -25,13 +25,7 @@ DELAY = {"kind": "uniform", "o_max": 2}
 RUN_CONFIG = {"env": {"name": "InvertedPendulum-v5"}, "delay": DELAY, "network": {"hidden": [16]}, "seed": 0}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One torch thread: two threads on this shared 2-core machine make small matmuls far slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def _snapshot(folder: Path) -> dict:

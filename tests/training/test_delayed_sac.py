@@ -14,13 +14,7 @@ from lazy_torchrl.modules import ModelRolloutPolicy
 from lazy_torchrl.training import DelayedSACAgent, OffPolicyTrainer, TrainerConfig, make_delayed_sac_agent, make_env
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread: two threads on this shared 2-core machine make small matmuls far slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def _env(retiming="ordered", o_max=2):

@@ -34,12 +34,7 @@ EPISODE = 50  # StepCountingEnv's episode length: frame n of a run without check
 COMMON = Path(__file__).resolve().parents[2] / "recipes" / "config" / "common.yaml"
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 class InjectNonFinite(Transform):
