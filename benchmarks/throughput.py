@@ -105,16 +105,22 @@ def training_section(frames: int = 12_000, warmup: int = 2000) -> dict:
     """
     import tempfile
 
-    from lazy_torchrl.training import OffPolicyTrainer, TrainerConfig, make_env, make_parallel_env, make_sac_agent
+    from lazy_torchrl.training import (
+        OffPolicyTrainer, TrainerConfig, make_collector, make_env, make_parallel_env, make_replay_buffer, make_sac_agent,
+    )
 
     delay = {"kind": "uniform", "o_max": 5}
     train_env = make_parallel_env(2, "InvertedPendulum-v5", {}, delay, "lazy", num_threads=torch.get_num_threads())
     eval_env = make_env("InvertedPendulum-v5", {}, delay, "lazy")
     agent = make_sac_agent(eval_env)
-    cfg = TrainerConfig(total_frames=frames, frames_per_batch=1000, init_random_frames=warmup, update_after=1000,
+    cfg = TrainerConfig(total_frames=frames, frames_per_batch=1000, update_after=1000,
                         eval_every=frames, eval_episodes=1, eval_max_steps=10, checkpoint_every=0)
+    rb = make_replay_buffer(agent.buffer_keys, 1_000_000, 256)
+    collector = make_collector(train_env, agent.policy, rb, frames_per_batch=1000, total_frames=frames,
+                               init_random_frames=warmup)
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = OffPolicyTrainer(cfg, train_env, eval_env, agent.policy, agent, agent.buffer_keys, tmp, progress=False)
+        trainer = OffPolicyTrainer(cfg, collector=collector, replay_buffer=rb, updater=agent, policy=agent.policy,
+                                   eval_env=eval_env, run_dir=tmp, progress=False)
         trainer.train()
     steady = [(n, u, s) for n, u, s in trainer.batch_times[warmup // 1000 :] if u > 0]
     fps = statistics.median(n / s for n, u, s in steady)

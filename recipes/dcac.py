@@ -24,12 +24,16 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="dcac", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    from lazy_torchrl.training import make_dcac_agent, make_envs, sac_kwargs, setup, train
+    from lazy_torchrl.training import (
+        OffPolicyTrainer, buffer_kwargs, collector_kwargs, make_collector, make_dcac_agent, make_envs,
+        make_replay_buffer, make_run_logger, run, sac_kwargs, setup, trainer_config,
+    )
 
     run_config = setup(cfg)
+    valid = (cfg.dcac.retiming, "valid")
 
-    # 1. Envs: collection in ParallelEnv workers and a separate evaluation env, same random delays,
-    #    seen through the dcac.retiming re-timer, which also passes on the reward of the used state.
+    # 1. Envs: GymEnv -> RandomDelay -> the dcac.retiming re-timer (which also passes on the reward
+    #    of the used state), in ParallelEnv workers for collection and once for evaluation.
     train_env, eval_env = make_envs(cfg, cfg.dcac.retiming, with_reward=True)
 
     # 2. Agent: actor pi(a | x) and twin state-value critics V(x) on the augmented state only,
@@ -44,12 +48,23 @@ def main(cfg: DictConfig) -> dict:
         **sac_kwargs(cfg),
     )
 
-    # 3. Train: collect, store valid frames, sample windows, update, evaluate, checkpoint.
-    return train(
-        cfg, run_config, agent, train_env, eval_env,
-        valid_key=(cfg.dcac.retiming, "valid"),
-        title=f"DC/AC ({cfg.dcac.retiming}), {cfg.env.name}, {cfg.delay.kind} delays, o_max={cfg.delay.o_max}",
+    # 3. Replay buffer: valid frames with their episode id, sampled as windows of o_max
+    #    consecutive frames of one episode (agent.sampler, a WindowSampler).
+    replay_buffer = make_replay_buffer(
+        agent.buffer_keys, valid_key=valid, sampler=agent.sampler, slice_len=agent.slice_len, **buffer_kwargs(cfg)
     )
+
+    # 4. Collector: acts with the actor (no-ops while not valid, random warm-up), writes the buffer.
+    collector = make_collector(train_env, agent.policy, replay_buffer, valid_key=valid, **collector_kwargs(cfg))
+
+    # 5. Trainer: utd_ratio window updates per stored frame, evaluation, logs, checkpoints, policy.pt.
+    trainer = OffPolicyTrainer(
+        trainer_config(cfg), collector=collector, replay_buffer=replay_buffer, updater=agent, policy=agent.policy,
+        eval_env=eval_env, run_dir=cfg.logger.dir, logger=make_run_logger(cfg, run_config), run_config=run_config,
+        title=f"DC/AC ({cfg.dcac.retiming}), {cfg.env.name}, {cfg.delay.kind} delays, o_max={cfg.delay.o_max}",
+        progress=cfg.progress,
+    )
+    return run(trainer, cfg)
 
 
 if __name__ == "__main__":

@@ -21,12 +21,16 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="delayed_sac", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    from lazy_torchrl.training import make_delayed_sac_agent, make_envs, sac_kwargs, setup, train
+    from lazy_torchrl.training import (
+        OffPolicyTrainer, buffer_kwargs, collector_kwargs, make_collector, make_delayed_sac_agent, make_envs,
+        make_replay_buffer, make_run_logger, run, sac_kwargs, setup, trainer_config,
+    )
 
     run_config = setup(cfg)
+    valid = (cfg.retiming, "valid")
 
-    # 1. Envs: collection in ParallelEnv workers and a separate evaluation env, same random delays,
-    #    seen through the chosen re-timer (ordered: states used in generation order).
+    # 1. Envs: GymEnv -> RandomDelay -> the chosen re-timer (ordered: states used in generation
+    #    order), in ParallelEnv workers for collection and once for evaluation.
     train_env, eval_env = make_envs(cfg, cfg.retiming)
 
     # 2. Agent: SAC (actor and twin critics) on the true "observation", a forward model trained on
@@ -41,12 +45,21 @@ def main(cfg: DictConfig) -> dict:
         **sac_kwargs(cfg),
     )
 
-    # 3. Train: collect, store valid frames, one SAC and one model update per step, evaluate, checkpoint.
-    return train(
-        cfg, run_config, agent, train_env, eval_env,
-        valid_key=(cfg.retiming, "valid"),
+    # 3. Replay buffer: valid frames, the keys of SAC and of the model (true transitions).
+    replay_buffer = make_replay_buffer(agent.buffer_keys, valid_key=valid, **buffer_kwargs(cfg))
+
+    # 4. Collector: acts with the model-predicting policy (no-ops while not valid, random warm-up).
+    collector = make_collector(train_env, agent.policy, replay_buffer, valid_key=valid, **collector_kwargs(cfg))
+
+    # 5. Trainer: each update is one SAC step and one forward-model step (agent.step), evaluation,
+    #    logs, checkpoints, policy.pt.
+    trainer = OffPolicyTrainer(
+        trainer_config(cfg), collector=collector, replay_buffer=replay_buffer, updater=agent, policy=agent.policy,
+        eval_env=eval_env, run_dir=cfg.logger.dir, logger=make_run_logger(cfg, run_config), run_config=run_config,
         title=f"delayed-SAC ({cfg.retiming}), {cfg.env.name}, {cfg.delay.kind} delays, o_max={cfg.delay.o_max}",
+        progress=cfg.progress,
     )
+    return run(trainer, cfg)
 
 
 if __name__ == "__main__":

@@ -20,24 +20,35 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="lazy_bpql", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    from lazy_torchrl.training import make_envs, make_sac_agent, sac_kwargs, setup, train
+    from lazy_torchrl.training import (
+        OffPolicyTrainer, buffer_kwargs, collector_kwargs, make_collector, make_envs, make_replay_buffer,
+        make_run_logger, make_sac_agent, run, sac_kwargs, setup, trainer_config,
+    )
 
     run_config = setup(cfg)
 
-    # 1. Envs: collection in ParallelEnv workers and a separate evaluation env, same random delays,
-    #    seen by the lazy agent: every state used exactly o_max steps after it was generated.
+    # 1. Envs: GymEnv -> RandomDelay -> LazyRetiming, in ParallelEnv workers for collection and once
+    #    for evaluation: every state used exactly o_max steps after it was generated.
     train_env, eval_env = make_envs(cfg, "lazy")
 
-    # 2. Agent: actor pi(a | x) on ("lazy", "augmented"), twin beta critics Q(s, a) on "observation".
+    # 2. Agent: actor pi(a | x) on ("lazy", "augmented"), twin beta critics Q(s, a) on "observation",
+    #    BPQLLoss and BPQLUpdater (losses, gradients, Adam, target update in one step).
     #    (network sizes, temperature, discount, learning rate, target decay: sac_kwargs(cfg))
     agent = make_sac_agent(eval_env, actor_key=("lazy", "augmented"), critic_key="observation", **sac_kwargs(cfg))
 
-    # 3. Train: collect, store valid frames, update, evaluate, checkpoint.
-    return train(
-        cfg, run_config, agent, train_env, eval_env,
-        valid_key=("lazy", "valid"),
-        title=f"lazy-BPQL, {cfg.env.name}, {cfg.delay.kind} delays, o_max={cfg.delay.o_max}",
+    # 3. Replay buffer: only frames whose lazy state is valid, only the loss's keys.
+    replay_buffer = make_replay_buffer(agent.buffer_keys, valid_key=("lazy", "valid"), **buffer_kwargs(cfg))
+
+    # 4. Collector: acts with the actor (no-ops while not valid, random warm-up), writes the buffer.
+    collector = make_collector(train_env, agent.policy, replay_buffer, valid_key=("lazy", "valid"), **collector_kwargs(cfg))
+
+    # 5. Trainer: utd_ratio updates per stored frame, evaluation, logs, checkpoints, policy.pt.
+    trainer = OffPolicyTrainer(
+        trainer_config(cfg), collector=collector, replay_buffer=replay_buffer, updater=agent, policy=agent.policy,
+        eval_env=eval_env, run_dir=cfg.logger.dir, logger=make_run_logger(cfg, run_config), run_config=run_config,
+        title=f"lazy-BPQL, {cfg.env.name}, {cfg.delay.kind} delays, o_max={cfg.delay.o_max}", progress=cfg.progress,
     )
+    return run(trainer, cfg)
 
 
 if __name__ == "__main__":

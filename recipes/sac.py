@@ -22,25 +22,40 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="sac", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    from lazy_torchrl.training import make_envs, make_sac_variant_agent, sac_kwargs, sac_variant, setup, train
+    from lazy_torchrl.training import (
+        OffPolicyTrainer, buffer_kwargs, collector_kwargs, make_collector, make_envs, make_replay_buffer,
+        make_run_logger, make_sac_variant_agent, run, sac_kwargs, sac_variant, setup, trainer_config,
+    )
 
     run_config = setup(cfg)
     variant = sac_variant(cfg.variant)  # what the agent sees, when it acts
 
-    # 1. Envs: the variant's stream (none for delay_free), collection workers and an eval env.
+    # 1. Envs: GymEnv -> RandomDelay -> the variant's re-timer (none for delay_free), in ParallelEnv
+    #    workers for collection and once for evaluation.
     train_env, eval_env = make_envs(cfg, variant.retiming, with_reward=variant.with_reward)
 
     # 2. Agent: SAC with actor and critics on the variant's state.
     #    (network sizes, temperature, discount, learning rate, target decay: sac_kwargs(cfg))
     agent = make_sac_variant_agent(variant, eval_env, **sac_kwargs(cfg))
 
-    # 3. Train: acts (and stores frames) only where the variant's valid flag is set.
-    delays = "no delays" if variant.retiming is None else f"{cfg.delay.kind} delays, o_max={cfg.delay.o_max}"
-    return train(
-        cfg, run_config, agent, train_env, eval_env,
-        valid_key=variant.valid_key,
-        title=f"SAC ({cfg.variant}), {cfg.env.name}, {delays}",
+    # 3. Replay buffer: frames where the variant's valid flag is set; agent.prepare derives the
+    #    normal agent's reward (the rewards summed since its last fresh state) before storing.
+    replay_buffer = make_replay_buffer(
+        agent.buffer_keys, valid_key=variant.valid_key, prepare=agent.prepare, **buffer_kwargs(cfg)
     )
+
+    # 4. Collector: acts with the actor where valid (no-ops otherwise), random warm-up.
+    collector = make_collector(train_env, agent.policy, replay_buffer, valid_key=variant.valid_key, **collector_kwargs(cfg))
+
+    # 5. Trainer: utd_ratio updates per stored frame, evaluation, logs, checkpoints, policy.pt.
+    delays = "no delays" if variant.retiming is None else f"{cfg.delay.kind} delays, o_max={cfg.delay.o_max}"
+    trainer = OffPolicyTrainer(
+        trainer_config(cfg), collector=collector, replay_buffer=replay_buffer, updater=agent, policy=agent.policy,
+        eval_env=eval_env, run_dir=cfg.logger.dir,
+        logger=make_run_logger(cfg, run_config, delayed=variant.retiming is not None), run_config=run_config,
+        title=f"SAC ({cfg.variant}), {cfg.env.name}, {delays}", progress=cfg.progress,
+    )
+    return run(trainer, cfg)
 
 
 if __name__ == "__main__":

@@ -3,23 +3,30 @@
 * envs: :func:`make_delay`, :func:`make_env`, :func:`make_parallel_env`;
 * agents: :func:`make_sac_agent` (BPQL and plain SAC), :class:`Agent`; the SAC baselines
   :data:`SAC_VARIANTS` and :func:`make_sac_variant_agent`;
-* the loop: :class:`OffPolicyTrainer` with :class:`TrainerConfig`, :class:`WarmupPolicy`;
-* loggers: :func:`make_logger`, :func:`run_name`, :func:`log_hparams`; what every recipe does around its agent: :func:`setup`,
-  :func:`make_envs`, :func:`train`, :func:`trainer_config` (from a recipe config).
+* data: :func:`make_replay_buffer` (:class:`DelayReplayBuffer`: valid frames, loss keys, checked
+  finite, :class:`StoreCounts`), :func:`make_collector` (a TorchRL ``Collector`` writing into it,
+  behind the :class:`WarmupPolicy` no-op mask);
+* the loop: :class:`OffPolicyTrainer` with :class:`TrainerConfig`;
+* loggers: :func:`make_logger`, :func:`run_name`, :func:`log_hparams`;
+* from a recipe config: :func:`setup`, :func:`make_envs`, :func:`buffer_kwargs`,
+  :func:`collector_kwargs`, :func:`sac_kwargs`, :func:`trainer_config`, :func:`make_run_logger`, :func:`run`.
 """
 from .agents import Agent, make_sac_agent
 from .dcac import make_dcac_agent
 from .delayed_sac import DelayedSACAgent, make_delayed_sac_agent
 from .envs import DELAY_KINDS, RETIMERS, make_delay, make_env, make_parallel_env
 from .logging import LOGGER_BACKENDS, close_logger, hparams, log_hparams, make_logger, run_name
+from .collect import make_collector
 from .policy import WarmupPolicy
-from .recipe import make_envs, sac_kwargs, setup, train, trainer_config
+from .recipe import buffer_kwargs, collector_kwargs, make_envs, make_run_logger, run, sac_kwargs, setup, trainer_config
+from .replay import DelayReplayBuffer, StoreCounts, make_replay_buffer
 from .sac_variants import SAC_VARIANTS, SACVariant, make_sac_variant_agent, sac_variant
 from .trainer import EPISODE_KEY, OffPolicyTrainer, TrainerConfig, evaluate, write_learning_curve
 
 __all__ = [
     "Agent",
     "DELAY_KINDS",
+    "DelayReplayBuffer",
     "DelayedSACAgent",
     "EPISODE_KEY",
     "LOGGER_BACKENDS",
@@ -27,12 +34,16 @@ __all__ = [
     "RETIMERS",
     "SACVariant",
     "SAC_VARIANTS",
+    "StoreCounts",
     "TrainerConfig",
     "WarmupPolicy",
+    "buffer_kwargs",
     "close_logger",
+    "collector_kwargs",
     "evaluate",
     "hparams",
     "log_hparams",
+    "make_collector",
     "make_dcac_agent",
     "make_delay",
     "make_delayed_sac_agent",
@@ -40,13 +51,15 @@ __all__ = [
     "make_envs",
     "make_logger",
     "make_parallel_env",
+    "make_replay_buffer",
+    "make_run_logger",
     "make_sac_agent",
     "make_sac_variant_agent",
+    "run",
     "run_name",
     "sac_kwargs",
     "sac_variant",
     "setup",
-    "train",
     "trainer_config",
     "write_learning_curve",
 ]

@@ -24,10 +24,10 @@ __all__ = ["Agent", "make_sac_agent"]
 class Agent:
     """What the trainer needs from an algorithm: a policy, an update step, state to checkpoint.
 
-    The trainer (:class:`~lazy_torchrl.training.OffPolicyTrainer`, through
-    :func:`~lazy_torchrl.training.train`) uses exactly this: ``policy``, ``buffer_keys``,
-    ``step(batch)``, ``state_dict()``/``load_state_dict()``, and, where present, ``sampler``
-    and ``prepare(batch)``. Other algorithms provide the same attributes.
+    A recipe hands ``policy`` to the collector and the trainer, ``buffer_keys`` (and, where
+    present, ``sampler`` and ``prepare(batch)``) to the replay buffer, and the agent itself to
+    :class:`~lazy_torchrl.training.OffPolicyTrainer` as its updater (``step(batch)``,
+    ``state_dict()``/``load_state_dict()``). Other algorithms provide the same attributes.
 
     Args:
         policy: the stochastic acting policy (deterministic under ``ExplorationType.DETERMINISTIC``).

@@ -2,7 +2,10 @@
 
 Algorithm 1 applies "random or no-op" actions while no delayed state is usable yet
 (``valid`` False) and, like every SAC code, uniform random actions for the first
-``init_random_frames``. The wrapper does both around any acting policy.
+``init_random_frames``. The wrapper does both around any acting policy; the recipes use its mask
+(:func:`~lazy_torchrl.training.make_collector`) and leave the random warm-up to the TorchRL
+collector's own ``init_random_frames``, which replaces the policy's action (no mask) in those
+frames: Algorithm 1's "random" choice while not valid.
 """
 from __future__ import annotations
 

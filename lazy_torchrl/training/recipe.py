@@ -1,12 +1,15 @@
-"""What every recipe does around its agent: set up, build the envs, train, report.
+"""What every recipe shares around its own parts: config to factory keywords, setup, the run.
 
-A recipe (``recipes/*.py``) reads top to bottom: :func:`setup` (threads, seed, the resolved
-config), :func:`make_envs` (parallel collection envs and an evaluation env with the same delay
-model, seen through one re-timer or none), its own agent factory, then :func:`train` (the shared
-:class:`~lazy_torchrl.training.OffPolicyTrainer`, with the recipe config's ``collector``,
-``optim``, ``eval``, ``logger`` and ``checkpoint`` keys). The agent is any object with
-``policy``, ``buffer_keys``, ``step(batch)``, ``state_dict()`` and ``load_state_dict()``, and
-optionally ``sampler``, ``slice_len`` and ``prepare`` (see :class:`~lazy_torchrl.training.Agent`).
+A recipe (``recipes/*.py``) reads top to bottom, as TorchRL's ``sota-implementations`` do:
+:func:`setup` (threads, seed, the resolved config); :func:`make_envs` (parallel collection envs
+and an evaluation env with the same delay model, seen through one re-timer or none); its agent
+factory (networks, loss, updater); the replay buffer
+(:func:`~lazy_torchrl.training.make_replay_buffer` with :func:`buffer_kwargs`); the collector
+(:func:`~lazy_torchrl.training.make_collector` with :func:`collector_kwargs`); the logger
+(:func:`make_run_logger`); the :class:`~lazy_torchrl.training.OffPolicyTrainer` with
+:func:`trainer_config`; then :func:`run`. The ``*_kwargs`` helpers turn the recipe config's
+``collector``, ``optim``, ``network``, ``loss`` keys into the factories' keywords, so that a
+recipe's factory calls are one line each and what differs between recipes stands out.
 """
 from __future__ import annotations
 
@@ -22,7 +25,7 @@ from .trainer import OffPolicyTrainer, TrainerConfig
 if TYPE_CHECKING:  # hydra/omegaconf come with the ``recipes`` extra
     from omegaconf import DictConfig
 
-__all__ = ["make_envs", "sac_kwargs", "setup", "train", "trainer_config"]
+__all__ = ["buffer_kwargs", "collector_kwargs", "make_envs", "make_run_logger", "run", "sac_kwargs", "setup", "trainer_config"]
 
 
 def _resolved(cfg) -> dict:
@@ -34,23 +37,71 @@ def _resolved(cfg) -> dict:
 def trainer_config(cfg) -> TrainerConfig:
     """The :class:`TrainerConfig` of a recipe config (``collector``, ``optim``, ``eval``, ``checkpoint``, ``seed``).
 
-    ``optim.on_nonfinite`` (``"error"`` when absent) sets what the trainer does with a NaN or inf
-    frame; :func:`sac_kwargs` passes the same setting to the updater.
+    Examples:
+        >>> from omegaconf import OmegaConf
+        >>> from lazy_torchrl.training import trainer_config
+        >>> cfg = OmegaConf.load("recipes/config/common.yaml")
+        >>> trainer_config(OmegaConf.merge(cfg, {"collector": {"async": True}})).asynchronous
+        True
     """
     return TrainerConfig(
         total_frames=int(cfg.collector.total_frames),
         frames_per_batch=int(cfg.collector.frames_per_batch),
-        init_random_frames=int(cfg.collector.init_random_frames),
-        batch_size=int(cfg.optim.batch_size),
         utd_ratio=float(cfg.optim.utd_ratio),
         update_after=int(cfg.optim.update_after),
-        buffer_size=int(cfg.optim.buffer_size),
         eval_every=int(cfg.eval.every),
         eval_episodes=int(cfg.eval.episodes),
         eval_max_steps=int(cfg.eval.max_steps),
         checkpoint_every=int(cfg.checkpoint.every),
         seed=int(cfg.seed),
-        on_nonfinite=_on_nonfinite(cfg),
+        asynchronous=_asynchronous(cfg),
+        sync_every=int(cfg.collector.get("sync_every", 50)),
+    )
+
+
+def _asynchronous(cfg) -> bool:
+    value = cfg.collector.get("async", False)
+    if not isinstance(value, bool):
+        raise ValueError(f"collector.async must be true or false, got collector.async={value!r}")
+    return value
+
+
+def buffer_kwargs(cfg) -> dict:
+    """The replay buffer's settings of a recipe config, as keywords of
+    :func:`~lazy_torchrl.training.make_replay_buffer`: ``capacity`` (``optim.buffer_size``),
+    ``batch_size`` (``optim.batch_size``), ``on_nonfinite`` (``optim.on_nonfinite``, ``"error"``
+    when absent).
+
+    Examples:
+        >>> from omegaconf import OmegaConf
+        >>> from lazy_torchrl.training import buffer_kwargs
+        >>> buffer_kwargs(OmegaConf.load("recipes/config/common.yaml"))
+        {'capacity': 1000000, 'batch_size': 256, 'on_nonfinite': 'error'}
+    """
+    return dict(
+        capacity=int(cfg.optim.buffer_size),
+        batch_size=int(cfg.optim.batch_size),
+        on_nonfinite=check_on_nonfinite(_on_nonfinite(cfg), "optim.on_nonfinite"),
+    )
+
+
+def collector_kwargs(cfg) -> dict:
+    """The collector's settings of a recipe config, as keywords of
+    :func:`~lazy_torchrl.training.make_collector`: ``frames_per_batch``, ``total_frames``,
+    ``init_random_frames`` (``collector.*``) and ``copy_policy`` (``collector.async``: a collector
+    beside the learner acts with its own copy of the policy).
+
+    Examples:
+        >>> from omegaconf import OmegaConf
+        >>> from lazy_torchrl.training import collector_kwargs
+        >>> collector_kwargs(OmegaConf.load("recipes/config/common.yaml"))["init_random_frames"]
+        5000
+    """
+    return dict(
+        frames_per_batch=int(cfg.collector.frames_per_batch),
+        total_frames=int(cfg.collector.total_frames),
+        init_random_frames=int(cfg.collector.init_random_frames),
+        copy_policy=_asynchronous(cfg),
     )
 
 
@@ -139,57 +190,39 @@ def make_envs(cfg: DictConfig, retiming: str | None = "lazy", *, with_reward: bo
     return train_env, eval_env
 
 
-def train(cfg: DictConfig, run_config: dict, agent, train_env, eval_env, *, valid_key, title: str) -> dict:
-    """Train ``agent`` with the shared :class:`OffPolicyTrainer`; print and return the summary.
+def make_run_logger(cfg: DictConfig, run_config: dict, *, delayed: bool = True):
+    """The run's logger (``cfg.logger.backend``, :func:`~lazy_torchrl.training.make_logger`), its
+    hyperparameters logged.
 
-    Args:
-        cfg (DictConfig): the recipe config.
-        run_config (dict): the resolved config (:func:`setup`), written into ``summary.json``.
-        agent: the algorithm (``policy``, ``buffer_keys``, ``step``, ``state_dict``,
-            ``load_state_dict``, optionally ``sampler``, ``slice_len`` and ``prepare``).
-        train_env, eval_env: from :func:`make_envs`.
-
-    Keyword Args:
-        valid_key (nested key or None): frames where it is False act with no-ops and are not stored.
-        title (str): the learning curve's title.
-
-    The logger is ``cfg.logger.backend``'s (:func:`~lazy_torchrl.training.make_logger`), its run
-    named ``cfg.logger.exp_name`` or, when that is null, :func:`~lazy_torchrl.training.run_name`'s
-    ``<cfg.algorithm>_<task>_<delay kind><o_max>_s<seed>`` (``nodelay`` when ``valid_key`` is
-    ``None``: an undelayed env). The name is written into ``run_config`` (so into
-    ``summary.json``), and the resolved config is logged as the run's hyperparameters.
+    The run is named ``cfg.logger.exp_name`` or, when that is null,
+    :func:`~lazy_torchrl.training.run_name`'s ``<cfg.algorithm>_<task>_<delay kind><o_max>_s<seed>``
+    (``nodelay`` when ``delayed`` is False: an undelayed env). The name is written into
+    ``run_config`` (so into ``summary.json``) before the resolved config is logged as the run's
+    hyperparameters. Close it with :func:`run` (or :func:`~lazy_torchrl.training.close_logger`).
     """
     exp_name = cfg.logger.get("exp_name")
     if exp_name is None:
         if cfg.get("algorithm") is None:
             raise ValueError("the recipe config needs an `algorithm` key to name the run (or set logger.exp_name)")
-        delay = None if valid_key is None else run_config["delay"]
-        exp_name = run_name(cfg.algorithm, cfg.env.name, delay, cfg.seed)
+        exp_name = run_name(cfg.algorithm, cfg.env.name, run_config["delay"] if delayed else None, cfg.seed)
     run_config.setdefault("logger", {})["exp_name"] = exp_name
-    config = trainer_config(cfg)  # checked before a logger (a W&B or MLflow run) is opened
+    trainer_config(cfg)  # checked before a logger (a W&B or MLflow run) is opened
     logger = make_logger(cfg.logger.backend, cfg.logger.dir, exp_name, project=cfg.logger.project)
     try:
         log_hparams(logger, run_config)
-        trainer = OffPolicyTrainer(
-            config,
-            train_env,
-            eval_env,
-            agent.policy,
-            agent,
-            agent.buffer_keys,
-            cfg.logger.dir,
-            valid_key=valid_key,
-            logger=logger,
-            sampler=getattr(agent, "sampler", None),
-            slice_len=getattr(agent, "slice_len", 1),
-            run_config=run_config,
-            title=title,
-            progress=bool(cfg.progress),
-        )
+    except BaseException:
+        close_logger(logger)
+        raise
+    return logger
+
+
+def run(trainer: OffPolicyTrainer, cfg: DictConfig) -> dict:
+    """``trainer.train(resume=cfg.resume)``; then close the eval env and the logger, print the summary, return it."""
+    try:
         summary = trainer.train(resume=bool(cfg.resume))
     finally:
-        eval_env.close()
-        close_logger(logger)
+        trainer.eval_env.close()
+        close_logger(trainer.logger)
     print(
         f"final evaluation return {summary['final_eval_return']:.1f} ± {summary['final_eval_return_std']:.1f} "
         f"after {summary['frames']} frames, {summary['updates']} updates, {summary['wall_time_s']:.0f} s "

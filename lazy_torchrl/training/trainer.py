@@ -1,18 +1,31 @@
-"""``OffPolicyTrainer``: the one training loop every recipe shares.
+"""``OffPolicyTrainer``: the one training loop every recipe shares, over parts the recipe built.
 
-Recipes differ only in what the agent sees and which update trains it; this loop does the rest:
-collection (a TorchRL ``Collector`` over the delayed env, ``ParallelEnv`` workers by default),
-the warm-up policy, the replay buffer (only frames whose re-timed state is valid, only the keys
-the loss needs), the update schedule (``utd_ratio`` gradient steps per stored frame once
-``update_after`` frames are stored), deterministic evaluation, logging, the progress bar,
-checkpoints and resume (written and verified by :mod:`lazy_torchrl.training.checkpoint`), and the
-run folder's ``summary.json``, ``eval.csv``, ``learning_curve.png`` and ``policy.pt``.
+A recipe builds the TorchRL collector (:func:`~lazy_torchrl.training.make_collector`), the replay
+buffer (:func:`~lazy_torchrl.training.make_replay_buffer`, a
+:class:`~lazy_torchrl.training.DelayReplayBuffer` that stores only the valid frames' loss keys)
+and the updater (the agent: ``step(batch)``, ``state_dict``/``load_state_dict``), and hands them
+to this loop, which builds none of them. The loop runs the update schedule (``utd_ratio`` gradient
+steps per *stored* frame once ``update_after`` frames are stored), deterministic evaluation,
+logging, the progress bar, checkpoints and resume (written and verified by
+:mod:`lazy_torchrl.training.checkpoint`), and writes the run folder's ``summary.json``,
+``eval.csv``, ``learning_curve.png`` and ``policy.pt``.
 
-Reproducible resume: a checkpoint is written between collection batches, after which every
-worker env is re-seeded (``seed + 1000 * k`` for the ``k``-th checkpoint) and reset. A run
-killed after a checkpoint and resumed from it therefore continues exactly as the uninterrupted
-run would have: same frames, same replay buffer, same parameters (CPU, one thread). The price
-is that episodes are cut (truncated, which does not stop bootstrapping) at checkpoints.
+Two modes (``TrainerConfig.asynchronous``):
+
+* **synchronous** (default): collect a batch, store it, update, repeat. Reproducible resume: a
+  checkpoint is written between collection batches, after which every worker env is re-seeded
+  (``seed + 1000 * k`` for the ``k``-th checkpoint) and reset, so a run killed after a checkpoint
+  and resumed from it continues exactly as the uninterrupted run would have: same frames, same
+  replay buffer, same parameters (CPU, one thread). The price: episodes are cut (truncated, which
+  does not stop bootstrapping) at checkpoints.
+* **asynchronous**: the collector runs in a background thread (``collector.start()``) and
+  extends the buffer while the learner updates; the collector's policy copy gets the learner's
+  weights every ``sync_every`` updates. Updates stay ``utd_ratio`` per stored frame: the learner
+  waits when it is ahead, and finishes the updates it owes when collection ends. Not bit-exact
+  (thread timing decides which weights act), but resume keeps the counts exact: a checkpoint is
+  taken with the buffer's writer held out, so a run killed and resumed collects exactly
+  ``total_frames`` frames, stores each of them at most once, and makes ``utd_ratio`` updates per
+  stored frame; frames collected after the last checkpoint are lost and collected again.
 
 The end of a run is always saved: a final checkpoint after the last batch and the final
 evaluation (networks, targets, temperature, optimisers, counters, replay buffer), then
@@ -29,23 +42,16 @@ from pathlib import Path
 from typing import Sequence
 
 import torch
-from tensordict import TensorDictBase, unravel_key
+from tensordict import TensorDict
 from torchrl.checkpoint import GlobalRNGState
-from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
 from .checkpoint import POLICY, CheckpointError, find_checkpoint, save_checkpoint, save_policy
-from ..objectives._modules import NONFINITE_SKIPPED, NonFiniteError, check_on_nonfinite
+from ..objectives._modules import NONFINITE_SKIPPED, NonFiniteError
 from .policy import WarmupPolicy
+from .replay import EPISODE_KEY, StoreCounts
 
 __all__ = ["EPISODE_KEY", "TrainerConfig", "OffPolicyTrainer", "evaluate", "write_learning_curve"]
-
-#: a per-frame episode id the trainer writes when an agent lists it in its buffer keys: unique
-#: over workers, episodes and checkpoint segments, and the same in a resumed run, so that a
-#: ``SliceSampler(traj_key=EPISODE_KEY)`` samples sub-trajectories that never cross episodes
-EPISODE_KEY = ("collector", "episode")
 
 
 @dataclass
@@ -54,65 +60,55 @@ class TrainerConfig:
 
     Args:
         total_frames (int): env frames to collect.
-        frames_per_batch (int): frames per collection batch (all workers together).
-        init_random_frames (int): frames acted with uniform random actions first.
-        batch_size (int): replay samples per gradient step.
+        frames_per_batch (int): frames per collection batch (all workers together): the
+            collector's; evaluations and checkpoints fall between batches.
         utd_ratio (float): gradient steps per frame stored in the buffer.
         update_after (int): stored frames before the first gradient step.
-        buffer_size (int): replay capacity.
         eval_every (int): frames between evaluations (also run at the end).
         eval_episodes (int): episodes per evaluation.
         eval_max_steps (int): step limit of an evaluation episode.
         checkpoint_every (int): frames between checkpoints (0: none but the final one, which is
             always written).
         seed (int): seed of torch, of the train env (workers get ``seed + i``) and eval env.
-        on_nonfinite (str): what the trainer does with a frame to store whose floating-point
-            entries (observations, rewards, any stored key) hold a NaN or inf, checked before the
-            batch is stored: ``"error"`` (default) raises
-            :class:`~lazy_torchrl.objectives.NonFiniteError` naming the frame (its global index,
-            the worker row of a batched env) and the key, before anything of the batch is stored
-            or any checkpoint written; ``"skip"`` drops those frames and counts them
-            (``train/nonfinite_frames`` in the logs, ``nonfinite_frames`` in ``summary.json``);
-            ``"ignore"`` does not check. The updater has its own setting for losses and
-            gradients (``BPQLUpdater(on_nonfinite=...)``); the recipes set both from
-            ``optim.on_nonfinite``. Skipping leaves a gap in the dropped frame's episode, which a
-            window sampler (DC/AC's) may sample across.
+        asynchronous (bool): collect in a background thread beside the updates (see the module
+            docstring). Defaults to False.
+        sync_every (int): in the asynchronous mode, updates between two copies of the learner's
+            policy weights to the collector. Defaults to 50.
 
     Examples:
         >>> from lazy_torchrl.training import TrainerConfig
-        >>> TrainerConfig(on_nonfinite="skip").on_nonfinite
-        'skip'
-        >>> TrainerConfig(on_nonfinite="drop")
+        >>> TrainerConfig(asynchronous=True).sync_every
+        50
+        >>> TrainerConfig(total_frames=1500, frames_per_batch=1000)
         Traceback (most recent call last):
         ...
-        ValueError: on_nonfinite must be one of ('error', 'skip', 'ignore'), got on_nonfinite='drop'.
+        ValueError: total_frames=1500 must be a multiple of frames_per_batch=1000 (budgets are exact, in whole collection batches).
     """
 
     total_frames: int = 30_000
     frames_per_batch: int = 1000
-    init_random_frames: int = 10_000
-    batch_size: int = 256
     utd_ratio: float = 1.0
     update_after: int = 1000
-    buffer_size: int = 1_000_000
     eval_every: int = 5000
     eval_episodes: int = 5
     eval_max_steps: int = 1000
     checkpoint_every: int = 10_000
     seed: int = 0
-    on_nonfinite: str = "error"
+    asynchronous: bool = False
+    sync_every: int = 50
 
     def __post_init__(self):
-        check_on_nonfinite(self.on_nonfinite)
-        positive = ("total_frames", "frames_per_batch", "batch_size", "buffer_size", "eval_every", "eval_episodes", "eval_max_steps")
-        for name in positive + ("init_random_frames", "update_after", "checkpoint_every"):
+        positive = ("total_frames", "frames_per_batch", "eval_every", "eval_episodes", "eval_max_steps", "sync_every")
+        for name in positive + ("update_after", "checkpoint_every"):
             value, minimum = getattr(self, name), 1 if name in positive else 0
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 kind = "a positive" if minimum else "a non-negative"
                 raise ValueError(f"{name} must be {kind} int, got {name}={value!r}.")
-        if not (isinstance(self.utd_ratio, (int, float)) and self.utd_ratio > 0):
+        if not isinstance(self.asynchronous, bool):
+            raise ValueError(f"asynchronous must be True or False, got asynchronous={self.asynchronous!r}.")
+        if isinstance(self.utd_ratio, bool) or not (isinstance(self.utd_ratio, (int, float)) and self.utd_ratio > 0):
             raise ValueError(f"utd_ratio must be > 0, got utd_ratio={self.utd_ratio!r}.")
-        for name in ("total_frames", "eval_every", "init_random_frames"):
+        for name in ("total_frames", "eval_every"):
             if getattr(self, name) % self.frames_per_batch:
                 raise ValueError(
                     f"{name}={getattr(self, name)} must be a multiple of frames_per_batch={self.frames_per_batch} "
@@ -126,16 +122,13 @@ class TrainerConfig:
 
 @dataclass
 class _Progress:
-    frames: int = 0
-    stored: int = 0
     updates: int = 0
     update_credit: float = 0.0
     checkpoints: int = 0
-    nonfinite_frames: int = 0  # frames dropped for a NaN/inf (on_nonfinite="skip")
     nonfinite_updates: int = 0  # updates the updater skipped for a NaN/inf loss or gradient
-    episodes: list = field(default_factory=list)  # per worker: episodes begun (EPISODE_KEY)
     wall_time_s: float = 0.0
     evals: list = field(default_factory=list)  # [frames, mean, std]
+    seen_stored: int = 0  # stored frames the update schedule has accounted for
 
     def state(self) -> dict:
         return dict(self.__dict__)
@@ -191,83 +184,98 @@ class OffPolicyTrainer:
 
     Args:
         config (TrainerConfig): the loop's settings.
-        train_env (EnvBase): the (usually ``ParallelEnv``) delayed env to collect from.
-        eval_env (EnvBase): a separate env with the same delay model.
-        policy (TensorDictModuleBase): the stochastic acting policy.
-        updater: an object with ``step(batch) -> mapping of scalars`` (one gradient step),
-            ``state_dict()`` and ``load_state_dict()`` (networks, targets, optimizers), and
-            optionally ``prepare(batch) -> batch``, applied to every collected batch before it
-            is stored (an :class:`~lazy_torchrl.training.Agent`).
-        buffer_keys (sequence of nested keys): what to store from each frame; with
-            :data:`EPISODE_KEY` among them the trainer also writes each frame's episode id.
-        run_dir (path): where logs, checkpoints and results go.
 
     Keyword Args:
-        valid_key (nested key or None): the re-timer's ``valid`` flag; frames where it is False
-            act with no-ops and are not stored. ``None`` for an undelayed env.
+        collector (Collector): a TorchRL collector writing into ``replay_buffer``
+            (:func:`~lazy_torchrl.training.make_collector`; with ``copy_policy=True`` in the
+            asynchronous mode). Its budget is set to the frames still to collect.
+        replay_buffer (DelayReplayBuffer): the buffer the collector extends and the updates
+            sample (:func:`~lazy_torchrl.training.make_replay_buffer`).
+        updater: one gradient step per ``step(batch) -> mapping of scalars``, with
+            ``state_dict()`` and ``load_state_dict()`` (networks, targets, optimizers): the agent.
+        policy (TensorDictModuleBase): the learner's stochastic acting policy (evaluated
+            deterministically, saved to ``policy.pt``, copied to an asynchronous collector).
+        eval_env (EnvBase): a separate env with the same delay model.
+        run_dir (path): where logs, checkpoints and results go.
         logger: a TorchRL logger (``log_scalar``) or ``None``.
-        sampler (Sampler, optional): the replay buffer's sampler, e.g. a ``SliceSampler`` over
-            :data:`EPISODE_KEY` for an agent that learns from sub-trajectories. Defaults to
-            uniform sampling of frames.
-        slice_len (int, optional): frames per sampled sub-trajectory (with a ``SliceSampler``):
-            each sample holds ``batch_size`` slices, ``batch_size * slice_len`` frames. Defaults to 1.
         run_config (dict): the resolved config, copied into ``summary.json``.
         title (str): the learning curve's title.
         progress (bool): show a tqdm progress bar.
 
     Examples:
-        See ``recipes/lazy_bpql.py``; the loop's behaviour is tested in ``tests/training``.
+        >>> import tempfile
+        >>> from lazy_torchrl.training import (OffPolicyTrainer, TrainerConfig, make_collector, make_env,
+        ...     make_replay_buffer, make_sac_agent)
+        >>> env, eval_env = (make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 2}) for _ in range(2))
+        >>> agent = make_sac_agent(eval_env, hidden=(8,))
+        >>> rb = make_replay_buffer(agent.buffer_keys, 1000, 16)
+        >>> config = TrainerConfig(total_frames=200, frames_per_batch=100, update_after=50, eval_every=100,
+        ...                        eval_episodes=1, eval_max_steps=20, checkpoint_every=0)
+        >>> trainer = OffPolicyTrainer(config, collector=make_collector(env, agent.policy, rb, frames_per_batch=100,
+        ...     total_frames=200), replay_buffer=rb, updater=agent, policy=agent.policy, eval_env=eval_env,
+        ...     run_dir=tempfile.mkdtemp(), progress=False)
+        >>> summary = trainer.train()
+        >>> summary["frames"], summary["updates"] == summary["stored_frames"]
+        (200, True)
     """
 
     def __init__(
         self,
         config: TrainerConfig,
-        train_env: EnvBase,
-        eval_env: EnvBase,
-        policy,
-        updater,
-        buffer_keys: Sequence,
-        run_dir,
         *,
-        valid_key=("lazy", "valid"),
+        collector,
+        replay_buffer,
+        updater,
+        policy,
+        eval_env: EnvBase,
+        run_dir,
         logger=None,
-        sampler: Sampler | None = None,
-        slice_len: int = 1,
         run_config: dict | None = None,
         title: str = "",
         progress: bool = True,
     ):
+        fpb = getattr(collector, "requested_frames_per_batch", config.frames_per_batch)
+        if fpb != config.frames_per_batch:
+            raise ValueError(
+                f"the collector collects {fpb} frames per batch, config.frames_per_batch={config.frames_per_batch}: "
+                "they must be equal (evaluations and checkpoints fall between batches)"
+            )
+        if getattr(collector, "replay_buffer", replay_buffer) is not replay_buffer:
+            raise ValueError("the collector must write into replay_buffer (make_collector(env, policy, replay_buffer, ...))")
         self.cfg = config
-        self.train_env = train_env
-        self.eval_env = eval_env
+        self.collector = collector
+        self.buffer = replay_buffer
         self.updater = updater
-        self.buffer_keys = list(buffer_keys)
-        self.valid_key = valid_key
+        self.eval_env = eval_env
         self.run_dir = Path(run_dir)
         self.logger = logger
         self.run_config = run_config or {}
         self.title = title
         self.show_progress = progress
-        # the unbatched eval env's action spec: random actions are drawn for the data's batch
+        valid_key = getattr(replay_buffer, "valid_key", None)
+        # the eval policy masks as the collector's does; the same structure carries the weights to it
         self.policy = WarmupPolicy(policy, eval_env.action_spec, valid_key=valid_key)
-        self.eval_policy = WarmupPolicy(policy, eval_env.action_spec, valid_key=valid_key)
-        self.buffer = TensorDictReplayBuffer(
-            storage=LazyTensorStorage(config.buffer_size), sampler=sampler, batch_size=config.batch_size * slice_len
-        )
-        self._episode_ids = EPISODE_KEY in [unravel_key(k) for k in self.buffer_keys]
         self.progress = _Progress()
         #: (frames, updates, seconds) of every collection batch of this process: steady-state speed
         self.batch_times: list[tuple[int, int, float]] = []
 
+    @property
+    def counts(self) -> StoreCounts:
+        """The replay buffer's counters: collected frames, stored frames, dropped non-finite frames."""
+        return self.buffer.counts
+
     # -- checkpoints (written and verified by lazy_torchrl.training.checkpoint) ----------------
     def save_checkpoint(self) -> None:
         """Write ``run_dir/checkpoint`` (see :func:`~lazy_torchrl.training.checkpoint.save_checkpoint`):
-        the updater's state, the counters, the global RNGs and the replay buffer's stored rows."""
+        the updater's state, the counters, the global RNGs and the replay buffer's stored rows,
+        with the buffer's writer held out (an asynchronous collector waits)."""
         p = self.progress
-        state = {"updater": self.updater.state_dict(), "progress": p.state(), "rng": GlobalRNGState().state_dict()}
-        save_checkpoint(self.run_dir, state, self.buffer,
-                        progress={"frames": p.frames, "updates": p.updates, "checkpoints": p.checkpoints})
-        self._checkpoint_frames = p.frames
+        with self.buffer.paused():
+            state = {"updater": self.updater.state_dict(), "progress": p.state(), "counts": self.counts.state(),
+                     "rng": GlobalRNGState().state_dict()}
+            save_checkpoint(self.run_dir, state, self.buffer,
+                            progress={"frames": self.counts.frames, "updates": p.updates, "checkpoints": p.checkpoints})
+        self._checkpoint_frames = state["counts"]["frames"]
 
     def load_checkpoint(self) -> bool:
         """Restore the newest complete checkpoint of ``run_dir``; False if there is none.
@@ -282,30 +290,31 @@ class OffPolicyTrainer:
         state = checkpoint.load(self.buffer)
         self.updater.load_state_dict(state["updater"])
         self.progress = _Progress(**state["progress"])
-        self._pending_rng = state["rng"]  # applied once the collector exists (see train)
-        self._checkpoint_frames = self.progress.frames
+        self.buffer.counts = StoreCounts(**state["counts"])
+        self._pending_rng = state["rng"]  # applied once the envs are reset (see train)
+        self._checkpoint_frames = self.counts.frames
         return True
 
     def save_policy(self) -> None:
         """Write ``run_dir/policy.pt``: the acting policy's weights, keys and the resolved config."""
-        p = self.progress
-        save_policy(self.run_dir / POLICY, self.policy.policy, config=self.run_config, frames=p.frames, updates=p.updates)
+        save_policy(self.run_dir / POLICY, self.policy.policy, config=self.run_config,
+                    frames=self.counts.frames, updates=self.progress.updates)
 
     # -- the loop -----------------------------------------------------------------------------
     def _reseed(self) -> None:
         """Seed both envs for the segment after the ``k``-th checkpoint (``k = 0``: the start)."""
         k = self.progress.checkpoints
-        self.train_env.set_seed(self.cfg.seed + 1000 * k)
+        self.collector.set_seed(self.cfg.seed + 1000 * k)
         self.eval_env.set_seed(self.cfg.seed + 10_000 + 1000 * k)
 
     def _log(self, values: dict) -> None:
         if self.logger is not None:
             for k, v in values.items():
-                self.logger.log_scalar(k, float(v), step=self.progress.frames)
+                self.logger.log_scalar(k, float(v), step=self.counts.frames)
 
     def _evaluate(self) -> tuple[float, float]:
-        mean, std = evaluate(self.eval_env, self.eval_policy, self.cfg.eval_episodes, self.cfg.eval_max_steps)
-        self.progress.evals.append([self.progress.frames, mean, std])
+        mean, std = evaluate(self.eval_env, self.policy, self.cfg.eval_episodes, self.cfg.eval_max_steps)
+        self.progress.evals.append([self.counts.frames, mean, std])
         self._log({"eval/return_mean": mean, "eval/return_std": std})
         self._write_eval_csv()
         return mean, std
@@ -316,100 +325,51 @@ class OffPolicyTrainer:
             w.writerow(["frames", "eval_return_mean", "eval_return_std"])
             w.writerows(self.progress.evals)
 
-    def _label_episodes(self, batch: TensorDictBase) -> None:
-        """Write :data:`EPISODE_KEY`: ``episode * workers + worker``, counted per worker."""
-        done = batch.get(("next", "done")).reshape(*batch.shape, -1).any(-1)
-        if done.ndim == 1:  # a single env: one worker
-            done = done.unsqueeze(0)
-        workers = done.shape[0]
-        p = self.progress
-        if not p.episodes:
-            p.episodes = [0] * workers
-        begun = torch.tensor(p.episodes, dtype=torch.int64).unsqueeze(-1)
-        # an episode ends at a done frame: the next frame belongs to the next episode
-        count = begun + torch.cumsum(done.long(), -1) - done.long()
-        ids = count * workers + torch.arange(workers).unsqueeze(-1)
-        batch.set(EPISODE_KEY, ids.reshape(batch.shape))
-        p.episodes = (begun.squeeze(-1) + done.long().sum(-1)).tolist()
-
-    def _store(self, batch: TensorDictBase) -> int:
-        prepare = getattr(self.updater, "prepare", None)
-        if prepare is not None:
-            batch = prepare(batch)
-        if self._episode_ids:
-            self._label_episodes(batch)
-        shape = batch.shape  # [workers, steps] from a batched env, [steps] from one env
-        batch = batch.reshape(-1)
-        index = torch.arange(batch.numel())  # each frame's place in the collected batch, to name it
-        if self.valid_key is not None:
-            valid = batch.get(self.valid_key).reshape(-1)
-            batch, index = batch[valid], index[valid]
-        if batch.numel():
-            batch = batch.select(*self.buffer_keys)
-            if self.cfg.on_nonfinite != "ignore":
-                batch = self._drop_nonfinite(batch, index, shape)
-            if batch.numel():
-                self.buffer.extend(batch)
-        return batch.numel()
-
-    def _drop_nonfinite(self, batch: TensorDictBase, index: torch.Tensor, shape: torch.Size) -> TensorDictBase:
-        """The frames of ``batch`` whose floating entries are all finite; with ``on_nonfinite="error"``
-        a :class:`NonFiniteError` naming the first other frame instead. ``index``: each frame's
-        place in the collected batch of ``shape``."""
-        bad, first = None, {}  # first: key -> its first non-finite frame
-        for key, value in batch.items(True, True):
-            if value.is_floating_point():
-                rows = ~value.reshape(batch.shape[0], -1).isfinite().all(-1)
-                if rows.any():
-                    first[key] = int(rows.nonzero()[0])
-                    bad = rows if bad is None else bad | rows
-        if bad is None:
-            return batch
-        if self.cfg.on_nonfinite == "skip":
-            self.progress.nonfinite_frames += int(bad.sum())
-            return batch[~bad]
-        row = min(first.values())
-        key = next(k for k, r in first.items() if r == row)
-        entry = batch.get(key)[row].reshape(-1)
-        place, start = int(index[row]), self.progress.frames
-        where = f"worker {place // shape[-1]}, step {place % shape[-1]}" if len(shape) > 1 else f"step {place}"
-        raise NonFiniteError(
-            f"non-finite {key!r} = {float(entry[~entry.isfinite()][0])} in frame {start + place} ({where} of the "
-            f"collection batch that starts at frame {start}); {int(bad.sum())} of the batch's {batch.shape[0]} frames "
-            f"to store hold NaN or inf, in {sorted(map(str, first))}. Nothing of this batch was stored and no "
-            "checkpoint was written: the last one is kept. The env produced it; optim.on_nonfinite=skip "
-            "(TrainerConfig(on_nonfinite='skip')) drops such frames."
-        )
-
-    def _updates(self, new_frames: int) -> dict:
+    def _credit(self) -> None:
+        """Add the updates owed for the frames stored since the last call to ``update_credit``
+        (``utd_ratio`` per stored frame, once ``update_after`` frames are stored)."""
         p, cfg = self.progress, self.cfg
-        logs = None
-        if p.stored >= cfg.update_after:
-            p.update_credit += cfg.utd_ratio * new_frames
-            n = int(p.update_credit)
-            p.update_credit -= n
-            for i in range(n):
-                try:
-                    out = self.updater.step(self.buffer.sample())
-                except NonFiniteError as err:
-                    raise NonFiniteError(
-                        f"update {p.updates + i} of the run (counted from 0, after {p.frames} frames): {err} "
-                        "No checkpoint was written since: the last one is kept."
-                    ) from err
-                if NONFINITE_SKIPPED in out.keys():  # the updater dropped it (its on_nonfinite="skip")
-                    p.nonfinite_updates += 1
-                else:
-                    logs = out
-            p.updates += n
-        counts = {"nonfinite_frames": p.nonfinite_frames, "nonfinite_updates": p.nonfinite_updates}
-        if logs is None:
+        stored = self.counts.stored
+        new, p.seen_stored = stored - p.seen_stored, stored
+        if stored >= cfg.update_after:
+            p.update_credit += cfg.utd_ratio * new
+
+    def _update(self) -> dict | None:
+        """One gradient step on a sampled batch; its scalars, or None if the updater skipped it."""
+        p = self.progress
+        try:
+            out = self.updater.step(self.buffer.sample())
+        except NonFiniteError as err:
+            raise NonFiniteError(
+                f"update {p.updates} of the run (counted from 0, after {self.counts.frames} frames): {err} "
+                "No checkpoint was written since: the last one is kept."
+            ) from err
+        p.updates += 1
+        if NONFINITE_SKIPPED in out.keys():  # the updater dropped it (its on_nonfinite="skip")
+            p.nonfinite_updates += 1
+            return None
+        return out
+
+    def _train_logs(self, out) -> dict:
+        counts = {"nonfinite_frames": self.counts.nonfinite_frames, "nonfinite_updates": self.progress.nonfinite_updates}
+        if out is None:
             return counts if any(counts.values()) else {}
-        return {**{k: float(v) for k, v in logs.items() if v.numel() == 1}, **counts}
+        return {**{k: float(v) for k, v in out.items() if v.numel() == 1}, **counts}
 
     def train(self, resume: bool = False) -> dict:
-        """Run (or, with ``resume``, continue from the last checkpoint) training; returns the summary."""
-        cfg = self.cfg
+        """Run (or, with ``resume``, continue from the last checkpoint) training; returns the summary.
+
+        The collector is shut down at the end (its env workers closed), whatever happens.
+        """
         threads = torch.get_num_threads()  # the learner's; see _keep_threads
+        try:
+            return self._train(resume, threads)
+        finally:
+            self.collector.shutdown()
+            _keep_threads(threads)
+
+    def _train(self, resume: bool, threads: int) -> dict:
+        cfg = self.cfg
         torch.manual_seed(cfg.seed)
         self._pending_rng = None
         self._checkpoint_frames = None
@@ -425,112 +385,163 @@ class OffPolicyTrainer:
                 return finished
         self.run_dir.mkdir(parents=True, exist_ok=True)
         p = self.progress
-        self._reseed()
         self._start = time.perf_counter() - p.wall_time_s
         self._bar = None
         if self.show_progress:
             from tqdm import tqdm
 
-            self._bar = tqdm(total=cfg.total_frames, initial=p.frames, unit="frame", dynamic_ncols=True, disable=None)
+            self._bar = tqdm(total=cfg.total_frames, initial=self.counts.frames, unit="frame", dynamic_ncols=True, disable=None)
         self._last_eval = p.evals[-1][1] if p.evals else float("nan")
-        if p.frames < cfg.total_frames:
-            collector = Collector(
-                self.train_env,
-                self.policy,
-                frames_per_batch=cfg.frames_per_batch,
-                total_frames=cfg.total_frames - p.frames,
-                auto_register_policy_transforms=False,  # the policy needs no extra env transforms
-            )
-            if self._pending_rng is not None:  # building the collector may draw from the RNG
+        if self.counts.frames < cfg.total_frames:
+            if self._pending_rng is not None:
                 GlobalRNGState().load_state_dict(self._pending_rng)
-                # and it has reset the envs: an env in this process (collector.num_workers=1)
-                # drew its delays' seed from the RNG before it was restored. Seed and reset them
-                # again from the restored RNG, as the uninterrupted run did after this checkpoint.
-                self._reseed()
-                collector.reset()
-            self.policy.random = p.frames < cfg.init_random_frames
-            try:
-                t_batch = time.perf_counter()
-                for batch in collector:
-                    _keep_threads(threads)
-                    self._on_batch(batch, collector, t_batch)
-                    t_batch = time.perf_counter()
-            finally:
-                collector.shutdown()
-                _keep_threads(threads)
+            # the envs start from seeded resets: as the uninterrupted run did at its start or after
+            # this checkpoint (the collector reset them when it was built, before these seeds)
+            self._reseed()
+            self.collector.reset()
+            self.collector.total_frames = cfg.total_frames - self.counts.frames  # the frames still to collect
+            if cfg.asynchronous:
+                self._run_async(threads)
+            else:
+                self._run_sync(threads)
+            self.collector.shutdown()
+            _keep_threads(threads)
         if self._bar is not None:
             self._bar.close()
-        if not p.evals or p.evals[-1][0] != p.frames:
+        if not p.evals or p.evals[-1][0] != self.counts.frames:
             self._evaluate()
         p.wall_time_s = time.perf_counter() - self._start
-        if self._checkpoint_frames != p.frames:  # the final state, as a checkpoint after the last batch
+        if self._checkpoint_frames != self.counts.frames:  # the final state, as a checkpoint after the last batch
             p.checkpoints += 1
-            p.episodes = [e + 1 for e in p.episodes]  # a continued run starts from seeded resets
+            self.buffer.new_episodes()  # a continued run starts from seeded resets
             self.save_checkpoint()
         self.save_policy()
         return self._finish()
 
     def _finished(self) -> dict | None:
         """After a resume: the summary of a run that is already finished (nothing is changed), else None."""
-        p, summary = self.progress, self.run_dir / "summary.json"
-        if p.frames > self.cfg.total_frames:
+        frames, summary = self.counts.frames, self.run_dir / "summary.json"
+        if frames > self.cfg.total_frames:
             raise ValueError(
-                f"collector.total_frames={self.cfg.total_frames} is below the {p.frames} frames of the checkpoint in "
+                f"collector.total_frames={self.cfg.total_frames} is below the {frames} frames of the checkpoint in "
                 f"run folder {self.run_dir}: raise it to continue the run"
             )
-        if p.frames < self.cfg.total_frames or not summary.exists():
+        if frames < self.cfg.total_frames or not summary.exists():
             return None  # to continue, or a run killed between its final checkpoint and summary.json
         print(
-            f"run folder {self.run_dir} holds a finished run ({p.frames} of collector.total_frames={self.cfg.total_frames} "
+            f"run folder {self.run_dir} holds a finished run ({frames} of collector.total_frames={self.cfg.total_frames} "
             "frames): nothing to do, nothing changed; raise collector.total_frames to continue it"
         )
         return json.loads(summary.read_text())
 
-    def _on_batch(self, batch: TensorDictBase, collector: Collector, t_batch: float) -> None:
-        """Store, update, log, evaluate and checkpoint after one collection batch."""
-        cfg, p = self.cfg, self.progress
-        new = batch.numel()
-        stored = self._store(batch)
-        p.frames += new
-        p.stored += stored
-        self.policy.random = p.frames < cfg.init_random_frames  # for the next batch
-        before, t_upd = p.updates, time.perf_counter()
-        logs = self._updates(stored)
-        now = time.perf_counter()
-        ups = (p.updates - before) / max(now - t_upd, 1e-9)
-        self.batch_times.append((new, p.updates - before, now - t_batch))  # collect + store + update
-        if logs:
-            logs.update(updates_per_s=ups, frames_per_s=new / (now - t_batch))
-            self._log({f"train/{k}": v for k, v in logs.items()})
-        if p.frames % cfg.eval_every == 0 or p.frames >= cfg.total_frames:
+    # -- synchronous: collect a batch, then update -----------------------------------------------
+    def _run_sync(self, threads: int) -> None:
+        t_batch = time.perf_counter()
+        before = self.counts.frames
+        for _ in self.collector:  # the collector has stored the batch in the buffer
+            _keep_threads(threads)
+            new = self.counts.frames - before
+            self._credit()
+            n = int(self.progress.update_credit)
+            self.progress.update_credit -= n
+            t_upd = time.perf_counter()
+            out = None
+            for _ in range(n):
+                step = self._update()
+                out = out if step is None else step
+            now = time.perf_counter()
+            self.batch_times.append((new, n, now - t_batch))  # collect + store + update
+            logs = self._train_logs(out)
+            if logs:
+                logs.update(updates_per_s=n / max(now - t_upd, 1e-9), frames_per_s=new / (now - t_batch))
+                self._log({f"train/{k}": v for k, v in logs.items()})
+            self._after_batch(new, reset=True)
+            before, t_batch = self.counts.frames, time.perf_counter()
+
+    def _after_batch(self, new: int, *, reset: bool) -> None:
+        """Evaluate and checkpoint where the frame count has reached their schedule.
+
+        ``reset``: the synchronous mode, where the envs are re-seeded and reset after each
+        checkpoint and the final evaluation comes with the last batch; the asynchronous one
+        evaluates at the end once the learner has made the updates it owes.
+        """
+        cfg, p, frames = self.cfg, self.progress, self.counts.frames
+        last = frames >= cfg.total_frames
+        if (frames // cfg.eval_every > (frames - new) // cfg.eval_every and not (last and not reset)) or (last and reset):
             self._last_eval, _ = self._evaluate()
         p.wall_time_s = time.perf_counter() - self._start
-        if cfg.checkpoint_every and p.frames % cfg.checkpoint_every == 0 and p.frames < cfg.total_frames:
+        if (cfg.checkpoint_every and frames // cfg.checkpoint_every > (frames - new) // cfg.checkpoint_every
+                and frames < cfg.total_frames):
             p.checkpoints += 1
-            p.episodes = [e + 1 for e in p.episodes]  # the envs are reset below: new episodes
+            if reset:
+                self.buffer.new_episodes()  # the envs are reset below: new episodes
             self.save_checkpoint()
-            self._reseed()  # the next segment starts from seeded resets, as a resumed run does
-            collector.reset()
+            if reset:
+                self._reseed()  # the next segment starts from seeded resets, as a resumed run does
+                self.collector.reset()
         if self._bar is not None:
             self._bar.update(new)
-            self._bar.set_postfix(eval_return=f"{self._last_eval:.1f}", updates_per_s=f"{ups:.0f}", refresh=False)
+            self._bar.set_postfix(eval_return=f"{self._last_eval:.1f}", updates=p.updates, refresh=False)
+
+    # -- asynchronous: the collector's thread stores, the learner updates -------------------------
+    def _check_writer(self) -> None:
+        err = self.buffer.error
+        if err is not None:
+            raise err
+
+    def _run_async(self, threads: int) -> None:
+        cfg, p = self.cfg, self.progress
+        collector = self.collector
+        weights = TensorDict.from_module(self.policy)  # the learner's, in the collector policy's structure
+        collector.update_policy_weights_(weights)
+        collector.start()
+        seen, updates_seen, since_sync, out, t0 = self.counts.frames, p.updates, 0, None, time.perf_counter()
+        while True:
+            self._check_writer()
+            with self.buffer.paused():  # frames and stored of the same batches
+                self._credit()
+                frames = self.counts.frames
+            if frames > seen:
+                now = time.perf_counter()
+                self.batch_times.append((frames - seen, p.updates - updates_seen, now - t0))
+                logs = self._train_logs(out)
+                if logs:
+                    logs.update(frames_per_s=(frames - seen) / max(now - t0, 1e-9))
+                    self._log({f"train/{k}": v for k, v in logs.items()})
+                _keep_threads(threads)
+                self._after_batch(frames - seen, reset=False)
+                seen, updates_seen, t0 = frames, p.updates, now
+            if p.update_credit >= 1:  # owed updates stay in the credit until made (a checkpoint keeps them)
+                step = self._update()
+                out = out if step is None else step
+                p.update_credit -= 1
+                since_sync += 1
+                if since_sync >= cfg.sync_every:
+                    collector.update_policy_weights_(weights)
+                    since_sync = 0
+            elif frames >= cfg.total_frames:
+                break
+            elif not collector.is_running():
+                self._check_writer()
+                raise RuntimeError(
+                    f"the collector's thread stopped after {frames} of {cfg.total_frames} frames without an error"
+                )
+            else:
+                time.sleep(0.0005)  # the learner is ahead: wait for the next stored batch
 
     def buffer_checksum(self) -> float:
         """Sum of every stored float entry: equal for equal replay buffers (resume checks)."""
-        if not len(self.buffer):
-            return 0.0
-        data = self.buffer.storage[: len(self.buffer)]
-        return float(sum(v.double().sum() for v in data.values(True, True) if v.is_floating_point()))
+        return self.buffer.checksum()
 
     def _finish(self) -> dict:
-        p = self.progress
+        p, c = self.progress, self.counts
         summary = {
             "final_eval_return": p.evals[-1][1],
             "final_eval_return_std": p.evals[-1][2],
-            "frames": p.frames,
-            "stored_frames": p.stored,
+            "frames": c.frames,
+            "stored_frames": c.stored,
             "updates": p.updates,
-            "nonfinite_frames": p.nonfinite_frames,  # dropped (on_nonfinite="skip"), not stored
+            "nonfinite_frames": c.nonfinite_frames,  # dropped (on_nonfinite="skip"), not stored
             "nonfinite_updates": p.nonfinite_updates,  # skipped by the updater, counted in "updates"
             "buffer_frames": len(self.buffer),
             "buffer_checksum": self.buffer_checksum(),

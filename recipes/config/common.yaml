@@ -15,7 +15,10 @@ collector:
   total_frames: 30000             # env frames to collect (all workers together)
   frames_per_batch: 1000          # frames per collection batch; updates run between batches
   num_workers: 2                  # ParallelEnv workers collecting in parallel (1: in this process)
-  init_random_frames: 5000        # first frames acted with uniform random actions (official BPQL: 10000)
+  init_random_frames: 5000        # first frames acted with uniform random actions (official BPQL: 10000); the collector's own warm-up
+  async: false                    # false: collect a batch, then update (bit-exact resume); true: collect in a background
+                                  # thread beside the updates (faster; resume keeps exact counts, not bit-exact numbers)
+  sync_every: 50                  # with async: updates between two copies of the learner's policy weights to the collector
 
 optim:
   batch_size: 256                 # replay samples per gradient step (paper: 256)

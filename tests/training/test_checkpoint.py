@@ -16,10 +16,11 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from lazy_torchrl.training import OffPolicyTrainer, TrainerConfig, make_env, make_sac_agent
+from lazy_torchrl.training import make_env, make_sac_agent
 from lazy_torchrl.training import checkpoint as ckpt
 from lazy_torchrl.training.checkpoint import CheckpointError, find_checkpoint, save_checkpoint, verify_checkpoint
 from lazy_torchrl.training.dcac import WindowSampler
+from tests._trainer import build_trainer
 
 DELAY = {"kind": "uniform", "o_max": 2}
 RUN_CONFIG = {"env": {"name": "InvertedPendulum-v5"}, "delay": DELAY, "network": {"hidden": [16]}, "seed": 0}
@@ -203,9 +204,7 @@ def _trainer(run_dir, **cfg):
     agent = make_sac_agent(eval_env, hidden=(16,))
     config = dict(total_frames=400, frames_per_batch=100, init_random_frames=100, batch_size=16, update_after=50,
                   eval_every=200, eval_episodes=1, eval_max_steps=20, checkpoint_every=200)
-    config = TrainerConfig(**{**config, **cfg})
-    trainer = OffPolicyTrainer(config, train_env, eval_env, agent.policy, agent, agent.buffer_keys, run_dir,
-                               progress=False, run_config=RUN_CONFIG)
+    trainer = build_trainer(train_env, eval_env, agent, run_dir, run_config=RUN_CONFIG, **{**config, **cfg})
     return trainer, agent
 
 
@@ -339,7 +338,7 @@ def test_a_damaged_checkpoint_is_an_error_naming_the_file_and_changes_nothing(ru
 def test_a_complete_checkpoint_left_in_tmp_by_a_kill_during_the_swap_is_resumed(run_copy):
     (run_copy / "checkpoint").rename(run_copy / "checkpoint.tmp")
     trainer, _ = _trainer(run_copy)
-    assert trainer.load_checkpoint() and trainer.progress.frames == 400
+    assert trainer.load_checkpoint() and trainer.counts.frames == 400
 
 
 @pytest.mark.slow
@@ -395,4 +394,4 @@ def test_a_full_disk_during_training_ends_with_a_clear_error_and_keeps_the_last_
     found = verify_checkpoint(tmp_path / "checkpoint")
     assert found.progress["frames"] == 200 and not (tmp_path / "checkpoint.tmp").exists()
     other, _ = _trainer(tmp_path)
-    assert other.load_checkpoint() and other.progress.frames == 200
+    assert other.load_checkpoint() and other.counts.frames == 200

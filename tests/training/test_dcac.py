@@ -18,7 +18,8 @@ from torchrl.modules import RandomPolicy
 from lazy_torchrl import NewestRetiming, OrderedRetiming, RandomDelay, TraceDelay, UnorderedRetiming
 from lazy_torchrl.envs import StepCountingEnv
 from lazy_torchrl.objectives import DCACLoss
-from lazy_torchrl.training import EPISODE_KEY, OffPolicyTrainer, TrainerConfig, make_dcac_agent
+from lazy_torchrl.training import EPISODE_KEY, make_dcac_agent
+from tests._trainer import build_trainer
 from lazy_torchrl.training.dcac import DCACAgent, WindowSampler
 
 TRACE = [2, 1, 2, 3, 1, 0, 3]  # o_max = 3
@@ -38,19 +39,17 @@ def counting_env(batch_size=(), max_steps=9, trace=TRACE, retimer=OrderedRetimin
 
 
 def make_trainer(tmp_path, agent, train_env, eval_env, buffer_keys=None, **cfg):
-    config = TrainerConfig(**{
+    config = {
         "total_frames": 120, "frames_per_batch": 20, "init_random_frames": 40, "batch_size": 4, "update_after": 20,
         "eval_every": 60, "eval_episodes": 1, "eval_max_steps": 12, "checkpoint_every": 0, **cfg,
-    })
-    return OffPolicyTrainer(
-        config, train_env, eval_env, agent.policy, agent, buffer_keys or agent.buffer_keys, tmp_path,
-        valid_key=("ordered", "valid"), sampler=agent.sampler, slice_len=agent.slice_len, progress=False,
-    )
+    }
+    return build_trainer(train_env, eval_env, agent, tmp_path, valid_key=("ordered", "valid"), buffer_keys=buffer_keys,
+                         **config)
 
 
 def collect(tmp_path, partial):
     """Two workers (a batched env, stored [worker 0 frames, worker 1 frames] per batch), 9-step
-    episodes spread over 6-step collection batches, stored by the trainer's own ``_store``."""
+    episodes spread over 6-step collection batches, stored by the trainer's replay buffer."""
     train_env = counting_env(batch_size=(2,))
     agent = make_dcac_agent(counting_env(), hidden=(8,))
     agent.sampler.partial = partial
@@ -58,7 +57,7 @@ def collect(tmp_path, partial):
     trainer = make_trainer(tmp_path, agent, train_env, counting_env(), buffer_keys=keys, batch_size=16)
     collector = Collector(train_env, RandomPolicy(train_env.action_spec), frames_per_batch=12, total_frames=120)
     for batch in collector:
-        trainer._store(batch)
+        trainer.buffer.extend(batch)
     collector.shutdown()
     stored = trainer.buffer.storage[: len(trainer.buffer)]
     positions = [torch.nonzero(stored[EPISODE_KEY] == e).squeeze(-1) for e in stored[EPISODE_KEY].unique()]

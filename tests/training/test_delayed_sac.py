@@ -11,7 +11,8 @@ import torch
 from torchrl.envs import ExplorationType, set_exploration_type
 
 from lazy_torchrl.modules import ModelRolloutPolicy
-from lazy_torchrl.training import DelayedSACAgent, OffPolicyTrainer, TrainerConfig, make_delayed_sac_agent, make_env
+from lazy_torchrl.training import DelayedSACAgent, make_delayed_sac_agent, make_env
+from tests._trainer import build_trainer
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
@@ -161,13 +162,10 @@ def test_trained_model_predicts_the_current_state_better_than_the_delayed_state(
 def test_tiny_training_run(tmp_path):
     train_env, eval_env = _env(), _env()
     agent = _agent(eval_env)
-    config = TrainerConfig(
-        total_frames=200, frames_per_batch=100, init_random_frames=100, batch_size=16, update_after=50,
-        eval_every=200, eval_episodes=1, eval_max_steps=20, checkpoint_every=100,
-    )
-    trainer = OffPolicyTrainer(
-        config, train_env, eval_env, agent.policy, agent, agent.buffer_keys, tmp_path,
-        valid_key=("ordered", "valid"), progress=False,
+    trainer = build_trainer(
+        train_env, eval_env, agent, tmp_path, valid_key=("ordered", "valid"), total_frames=200, frames_per_batch=100,
+        init_random_frames=100, batch_size=16, update_after=50, eval_every=200, eval_episodes=1, eval_max_steps=20,
+        checkpoint_every=100,
     )
     summary = trainer.train()
     assert summary["updates"] > 0 and int(agent.model.count) == 16 * summary["updates"]

@@ -20,15 +20,15 @@ from torchrl.envs import Transform, TransformedEnv
 from lazy_torchrl.envs import StepCountingEnv
 from lazy_torchrl.objectives import NonFiniteError
 from lazy_torchrl.training import (
-    OffPolicyTrainer,
-    TrainerConfig,
+    buffer_kwargs,
     make_dcac_agent,
     make_delayed_sac_agent,
     make_env,
     make_sac_agent,
     sac_kwargs,
-    trainer_config,
+    make_replay_buffer,
 )
+from tests._trainer import build_trainer
 
 EPISODE = 50  # StepCountingEnv's episode length: frame n of a run without checkpoints holds s = n % 50
 COMMON = Path(__file__).resolve().parents[2] / "recipes" / "config" / "common.yaml"
@@ -90,12 +90,11 @@ def _run(tmp_path, mode="error", *, nan_at=None, inf_at=None, row=None, batch_si
         return out
 
     agent.step = recording_step
-    config = TrainerConfig(total_frames=total_frames, frames_per_batch=20, init_random_frames=40, batch_size=8,
-                           update_after=20, eval_every=total_frames, eval_episodes=1, eval_max_steps=5,
-                           checkpoint_every=checkpoint_every, on_nonfinite=mode)
     logger = RecordingLogger()
-    trainer = OffPolicyTrainer(config, train_env, eval_env, agent.policy, agent, agent.buffer_keys, tmp_path,
-                               valid_key=None, logger=logger, progress=False)
+    trainer = build_trainer(train_env, eval_env, agent, tmp_path, valid_key=None, logger=logger, on_nonfinite=mode,
+                            total_frames=total_frames, frames_per_batch=20, init_random_frames=40, batch_size=8,
+                            update_after=20, eval_every=total_frames, eval_episodes=1, eval_max_steps=5,
+                            checkpoint_every=checkpoint_every)
     return trainer, agent, seen, logger
 
 
@@ -117,10 +116,10 @@ def test_error_names_the_frame_and_key_keeps_the_parameters_and_the_last_checkpo
     with pytest.raises(NonFiniteError, match=re.escape(message)):
         trainer.train()
     _assert_parameters_are_the_last_update_s(agent, seen)
-    assert trainer.progress.frames == batch_start and len(trainer.buffer) == batch_start  # the batch was not stored
+    assert trainer.counts.frames == batch_start and len(trainer.buffer) == batch_start  # the batch was not stored
     assert not (tmp_path / "summary.json").exists()
     other, _, _, _ = _run(tmp_path, checkpoint_every=40, **fault)
-    assert other.load_checkpoint() and other.progress.frames == 40 * (batch_start // 40)  # the last good one
+    assert other.load_checkpoint() and other.counts.frames == 40 * (batch_start // 40)  # the last good one
 
 
 def test_error_in_a_batched_env_names_the_worker_row(tmp_path):
@@ -240,11 +239,11 @@ def _cfg(**optim):
     return cfg
 
 
-def test_config_key_reaches_the_trainer_and_every_agent_factory():
+def test_config_key_reaches_the_replay_buffer_and_every_agent_factory():
     assert _cfg().optim.on_nonfinite == "error"  # common.yaml's default
-    assert trainer_config(_cfg()).on_nonfinite == "error" and sac_kwargs(_cfg())["on_nonfinite"] == "error"
+    assert buffer_kwargs(_cfg())["on_nonfinite"] == "error" and sac_kwargs(_cfg())["on_nonfinite"] == "error"
     cfg = _cfg(on_nonfinite="skip")
-    assert trainer_config(cfg).on_nonfinite == "skip"
+    assert make_replay_buffer(["x"], valid_key=None, **buffer_kwargs(cfg)).on_nonfinite == "skip"
     kwargs = {**sac_kwargs(cfg), "hidden": [8]}
     assert kwargs["on_nonfinite"] == "skip"
     delay = {"kind": "uniform", "o_max": 2}
@@ -257,10 +256,10 @@ def test_config_key_reaches_the_trainer_and_every_agent_factory():
 def test_bad_values_are_value_errors_naming_the_argument_and_value():
     with pytest.raises(ValueError, match=re.escape("optim.on_nonfinite='drop'")):
         sac_kwargs(_cfg(on_nonfinite="drop"))
-    with pytest.raises(ValueError, match=re.escape("on_nonfinite='drop'")):
-        trainer_config(_cfg(on_nonfinite="drop"))
+    with pytest.raises(ValueError, match=re.escape("optim.on_nonfinite='drop'")):
+        buffer_kwargs(_cfg(on_nonfinite="drop"))
     with pytest.raises(ValueError, match=re.escape("on_nonfinite=True")):
-        TrainerConfig(on_nonfinite=True)
+        make_replay_buffer(["x"], 10, 2, on_nonfinite=True)
     env = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 2})
     with pytest.raises(ValueError, match=re.escape("on_nonfinite='Error'")):
         make_sac_agent(env, hidden=(8,), on_nonfinite="Error")

@@ -11,10 +11,9 @@ from torchrl.envs import Compose, ExplorationType, TransformedEnv, set_explorati
 from lazy_torchrl import OrderedRetiming, RandomDelay, TraceDelay
 from lazy_torchrl.envs import StepCountingEnv
 from lazy_torchrl.objectives import BPQLLoss
+from tests._trainer import build_trainer
 from lazy_torchrl.training import (
     SAC_VARIANTS,
-    OffPolicyTrainer,
-    TrainerConfig,
     WarmupPolicy,
     make_env,
     make_sac_variant_agent,
@@ -72,10 +71,9 @@ def test_normal_agent_acts_and_stores_only_on_fresh_states(tmp_path):
     agent = make_sac_variant_agent(v, eval_env, hidden=(16,))
     # also store the flags and the packet reward, to inspect them
     agent.stored_keys = agent.buffer_keys + [("ordered", "fresh"), ("next", "ordered", "fresh"), ("next", "ordered", "reward")]
-    cfg = TrainerConfig(total_frames=200, frames_per_batch=100, init_random_frames=0, batch_size=16,
-                        update_after=50, eval_every=200, eval_episodes=1, eval_max_steps=20, checkpoint_every=0)
-    trainer = OffPolicyTrainer(cfg, env, eval_env, agent.policy, agent, agent.buffer_keys, tmp_path,
-                               valid_key=v.valid_key, progress=False)
+    trainer = build_trainer(env, eval_env, agent, tmp_path, valid_key=v.valid_key, total_frames=200, frames_per_batch=100,
+                            batch_size=16, update_after=50, eval_every=200, eval_episodes=1, eval_max_steps=20,
+                            checkpoint_every=0)
     summary = trainer.train()
     data = trainer.buffer.storage[: len(trainer.buffer)]
     # the trace makes 2 of every 7 steps non-fresh (s_2 held at step 5; s_0 not arrived before step 2): not stored

@@ -9,8 +9,8 @@ from tensordict.nn import TensorDictModule
 from torchrl.data import Bounded
 
 from lazy_torchrl import CategoricalDelay, ConstantDelay, MarkovModulatedDelay, TraceDelay, TruncatedGeometricDelay, UniformDelay
+from tests._trainer import build_trainer
 from lazy_torchrl.training import (
-    OffPolicyTrainer,
     TrainerConfig,
     WarmupPolicy,
     make_delay,
@@ -115,11 +115,9 @@ def _trainer(tmp_path, **cfg):
     delay = {"kind": "uniform", "o_max": 2}
     train_env, eval_env = make_env("InvertedPendulum-v5", delay=delay), make_env("InvertedPendulum-v5", delay=delay)
     agent = make_sac_agent(eval_env, hidden=(16,))
-    config = TrainerConfig(
-        total_frames=400, frames_per_batch=100, init_random_frames=100, batch_size=16, update_after=50,
-        eval_every=200, eval_episodes=1, eval_max_steps=20, checkpoint_every=200, **cfg,
-    )
-    return OffPolicyTrainer(config, train_env, eval_env, agent.policy, agent, agent.buffer_keys, tmp_path, progress=False), agent
+    config = dict(total_frames=400, frames_per_batch=100, init_random_frames=100, batch_size=16, update_after=50,
+                  eval_every=200, eval_episodes=1, eval_max_steps=20, checkpoint_every=200)
+    return build_trainer(train_env, eval_env, agent, tmp_path, **{**config, **cfg}), agent
 
 
 @pytest.mark.slow
@@ -142,7 +140,7 @@ def test_checkpoint_round_trip_restores_networks_buffer_and_counters(tmp_path):
     trainer.save_checkpoint()
     other, other_agent = _trainer(tmp_path)
     assert other.load_checkpoint()
-    assert other.progress.frames == trainer.progress.frames == 400
+    assert other.counts.frames == trainer.counts.frames == 400
     assert len(other.buffer) == len(trainer.buffer)
     assert other.buffer_checksum() == trainer.buffer_checksum()
     for (k, a), b in zip(agent.loss.state_dict().items(), other_agent.loss.state_dict().values()):
@@ -150,7 +148,7 @@ def test_checkpoint_round_trip_restores_networks_buffer_and_counters(tmp_path):
     # a kill during the swap leaves only checkpoint.old: it is used
     (tmp_path / "checkpoint").rename(tmp_path / "checkpoint.old")
     third, _ = _trainer(tmp_path)
-    assert third.load_checkpoint() and third.progress.frames == 400
+    assert third.load_checkpoint() and third.counts.frames == 400
 
 
 @pytest.mark.slow
@@ -180,7 +178,7 @@ def test_episode_ids_are_unique_per_worker_and_episode_and_survive_checkpoints(t
     from lazy_torchrl.training import EPISODE_KEY
 
     trainer, _ = _trainer(tmp_path)
-    trainer._episode_ids = True
+    rb = trainer.buffer
 
     def batch(done_steps):  # [2 workers, 5 steps]; done_steps: (worker, step) pairs
         done = torch.zeros(2, 5, 1, dtype=torch.bool)
@@ -189,15 +187,15 @@ def test_episode_ids_are_unique_per_worker_and_episode_and_survive_checkpoints(t
         return TensorDict({("next", "done"): done}, [2, 5])
 
     first = batch([(0, 1), (1, 4)])
-    trainer._label_episodes(first)
+    rb._label_episodes(first)
     # id = episode * workers + worker; worker 0's episode ends at step 1, worker 1's at step 4
     assert first[EPISODE_KEY].tolist() == [[0, 0, 2, 2, 2], [1, 1, 1, 1, 1]]
     second = batch([])
-    trainer._label_episodes(second)
+    rb._label_episodes(second)
     assert second[EPISODE_KEY].tolist() == [[2, 2, 2, 2, 2], [3, 3, 3, 3, 3]]
-    trainer.progress.episodes = [e + 1 for e in trainer.progress.episodes]  # what a checkpoint does
+    rb.new_episodes()  # what a checkpoint does
     third = batch([])
-    trainer._label_episodes(third)
+    rb._label_episodes(third)
     assert third[EPISODE_KEY].tolist() == [[4, 4, 4, 4, 4], [5, 5, 5, 5, 5]]
 
 
@@ -217,9 +215,8 @@ def test_trainer_keeps_the_learner_threads_when_the_collector_closes_its_paralle
         seen = []
         step = agent.step
         agent.step = lambda batch: (seen.append(torch.get_num_threads()), step(batch))[1]
-        config = TrainerConfig(total_frames=300, frames_per_batch=100, init_random_frames=0, batch_size=8, update_after=10,
-                               eval_every=300, eval_episodes=1, eval_max_steps=10, checkpoint_every=0)
-        OffPolicyTrainer(config, train_env, eval_env, agent.policy, agent, agent.buffer_keys, tmp_path, progress=False).train()
+        build_trainer(train_env, eval_env, agent, tmp_path, total_frames=300, frames_per_batch=100, batch_size=8,
+                      update_after=10, eval_every=300, eval_episodes=1, eval_max_steps=10, checkpoint_every=0).train()
         assert seen and set(seen) == {1}
         assert torch.get_num_threads() == 1
     finally:

@@ -1,0 +1,262 @@
+"""``DelayReplayBuffer``: a TorchRL replay buffer that stores what a delayed agent learns from.
+
+A collection batch of the delayed env holds frames the agent cannot learn from: those before the
+first usable re-timed state (``valid`` False; they act with no-ops), and keys the loss never
+reads. :class:`DelayReplayBuffer` is a ``TensorDictReplayBuffer`` whose :meth:`~DelayReplayBuffer.extend`
+takes the *whole* collected batch, as TorchRL's collectors hand it over (``Collector(replay_buffer=...)``
+calls ``extend`` itself, in the learner's thread or, after ``collector.start()``, in the
+collector's), and stores only the valid frames' loss keys. On the way it derives the agent's extra
+keys (``prepare``), writes each frame's episode id (:data:`EPISODE_KEY`, for window samplers), and
+checks that every stored value is finite. It counts what it saw (:attr:`~DelayReplayBuffer.counts`:
+collected frames, stored frames, dropped non-finite frames), which is what the trainer's update
+schedule, warm-up and checkpoints read; :attr:`~DelayReplayBuffer.write_count` is the number of
+*collected* frames, so a collector's ``init_random_frames`` counts env frames, as without a buffer.
+
+Why a subclass and not a replay-buffer transform: the filtering changes the number of rows (a
+transform's ``inv`` must keep the batch shape), and the episode ids and counters are state that
+a checkpoint must save and restore with the rows.
+"""
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import torch
+from tensordict import TensorDictBase, unravel_key
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import Sampler
+
+from ..objectives._modules import NonFiniteError, check_on_nonfinite
+
+__all__ = ["EPISODE_KEY", "DelayReplayBuffer", "StoreCounts", "make_replay_buffer"]
+
+#: a per-frame episode id the buffer writes when its keys list it: unique over workers, episodes
+#: and checkpoint segments, and the same in a resumed run, so that a window sampler over it
+#: samples sub-trajectories that never cross episodes
+EPISODE_KEY = ("collector", "episode")
+
+
+@dataclass
+class StoreCounts:
+    """What a :class:`DelayReplayBuffer` has seen: saved in checkpoints with its rows.
+
+    Args:
+        frames (int): collected frames handed to ``extend`` (valid or not).
+        stored (int): frames stored (valid, finite).
+        nonfinite_frames (int): valid frames dropped for a NaN or inf (``on_nonfinite="skip"``).
+        episodes (list of int): per worker, the episodes begun (for :data:`EPISODE_KEY`).
+
+    Examples:
+        >>> from lazy_torchrl.training import StoreCounts
+        >>> StoreCounts(frames=10, stored=7).state()["stored"]
+        7
+    """
+
+    frames: int = 0
+    stored: int = 0
+    nonfinite_frames: int = 0
+    episodes: list = field(default_factory=list)
+
+    def state(self) -> dict:
+        return {"frames": self.frames, "stored": self.stored, "nonfinite_frames": self.nonfinite_frames,
+                "episodes": list(self.episodes)}
+
+
+class DelayReplayBuffer(TensorDictReplayBuffer):
+    """Stores the valid frames of collected batches, only the loss's keys, checked finite.
+
+    Args:
+        keys (sequence of nested keys): what to store of each frame (the loss's ``in_keys``);
+            with :data:`EPISODE_KEY` among them the buffer writes each frame's episode id.
+        storage (Storage): the rows' storage, e.g. ``LazyTensorStorage(capacity)``.
+
+    Keyword Args:
+        valid_key (nested key or None): the re-timer's ``valid`` flag; frames where it is False
+            are not stored. ``None`` for an undelayed env (every frame is stored).
+        prepare (callable, optional): applied to every collected batch before it is stored, to
+            derive keys the loss reads (the normal SAC agent's reward). Defaults to none.
+        on_nonfinite (str): a frame to store holding a NaN or inf (any stored floating entry):
+            ``"error"`` (default) raises :class:`~lazy_torchrl.objectives.NonFiniteError` naming
+            the frame and key before anything of the batch is stored; ``"skip"`` drops those
+            frames and counts them (``counts.nonfinite_frames``); ``"ignore"`` does not check.
+        sampler (Sampler, optional): Defaults to uniform sampling of stored frames.
+        batch_size (int, optional): rows per :meth:`sample`.
+
+    In a collector's thread (``collector.start()``) an error raised by :meth:`extend` ends that
+    thread; the buffer keeps it in :attr:`error` for the learner to raise. :meth:`paused` holds
+    the writer out (a call of ``extend`` waits) while the learner saves a consistent checkpoint.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage
+        >>> from lazy_torchrl.training import DelayReplayBuffer
+        >>> rb = DelayReplayBuffer(["x"], LazyTensorStorage(100), valid_key="valid", batch_size=2)
+        >>> batch = TensorDict({"x": torch.arange(4.0), "valid": torch.tensor([False, True, True, True]),
+        ...                     "junk": torch.zeros(4)}, [4])
+        >>> _ = rb.extend(batch)
+        >>> len(rb), rb.counts.frames, rb.write_count, sorted(rb.sample().keys())
+        (3, 4, 4, ['index', 'x'])
+    """
+
+    def __init__(
+        self,
+        keys: Sequence,
+        storage,
+        *,
+        valid_key=("lazy", "valid"),
+        prepare: Callable | None = None,
+        on_nonfinite: str = "error",
+        sampler: Sampler | None = None,
+        batch_size: int | None = None,
+    ):
+        super().__init__(storage=storage, sampler=sampler, batch_size=batch_size)
+        self.keys = list(keys)
+        self.valid_key = valid_key
+        self.prepare = prepare
+        self.on_nonfinite = check_on_nonfinite(on_nonfinite)
+        self.counts = StoreCounts()
+        self.error: BaseException | None = None
+        self._episode_ids = EPISODE_KEY in [unravel_key(k) for k in self.keys]
+        self._gate = threading.Lock()  # held by extend, and by the learner while it checkpoints
+
+    @property
+    def write_count(self) -> int:
+        """Collected frames handed to :meth:`extend` (a collector's ``init_random_frames`` counts these)."""
+        return self.counts.frames
+
+    def paused(self):
+        """A context in which no :meth:`extend` runs (a writer thread waits at its next call)."""
+        return self._gate
+
+    def extend(self, batch: TensorDictBase, *args, **kwargs) -> torch.Tensor:
+        """Store the valid, finite frames of a collected batch (``[workers, steps]`` or ``[steps]``).
+
+        Returns the storage indices written (empty if none).
+        """
+        with self._gate:
+            try:
+                return self._store(batch)
+            except BaseException as err:  # kept for the learner when raised in a collector thread
+                self.error = err
+                raise
+
+    def _store(self, batch: TensorDictBase) -> torch.Tensor:
+        if not batch.is_contiguous():  # a collector with a replay buffer hands over a lazy stack
+            batch = batch.contiguous()
+        if self.prepare is not None:
+            batch = self.prepare(batch)
+        if self._episode_ids:
+            self._label_episodes(batch)
+        shape, start = batch.shape, self.counts.frames
+        batch = batch.reshape(-1)
+        index = torch.arange(batch.numel())  # each frame's place in the collected batch, to name it
+        if self.valid_key is not None:
+            valid = batch.get(self.valid_key).reshape(-1)
+            batch, index = batch[valid], index[valid]
+        written = torch.zeros(0, dtype=torch.long)
+        if batch.numel():
+            batch = batch.select(*self.keys)
+            if self.on_nonfinite != "ignore":
+                batch = self._drop_nonfinite(batch, index, shape, start)
+            if batch.numel():
+                written = super().extend(batch)
+        self.counts.frames += shape.numel()
+        self.counts.stored += batch.numel()
+        return written
+
+    def _label_episodes(self, batch: TensorDictBase) -> None:
+        """Write :data:`EPISODE_KEY`: ``episode * workers + worker``, counted per worker."""
+        done = batch.get(("next", "done")).reshape(*batch.shape, -1).any(-1)
+        if done.ndim == 1:  # a single env: one worker
+            done = done.unsqueeze(0)
+        workers = done.shape[0]
+        c = self.counts
+        if not c.episodes:
+            c.episodes = [0] * workers
+        begun = torch.tensor(c.episodes, dtype=torch.int64).unsqueeze(-1)
+        # an episode ends at a done frame: the next frame belongs to the next episode
+        count = begun + torch.cumsum(done.long(), -1) - done.long()
+        ids = count * workers + torch.arange(workers).unsqueeze(-1)
+        batch.set(EPISODE_KEY, ids.reshape(batch.shape))
+        c.episodes = (begun.squeeze(-1) + done.long().sum(-1)).tolist()
+
+    def new_episodes(self) -> None:
+        """Every worker starts a new episode (the envs are reset, e.g. after a checkpoint)."""
+        self.counts.episodes = [e + 1 for e in self.counts.episodes]
+
+    def _drop_nonfinite(self, batch: TensorDictBase, index: torch.Tensor, shape: torch.Size, start: int) -> TensorDictBase:
+        """The frames of ``batch`` whose floating entries are all finite; with ``on_nonfinite="error"``
+        a :class:`NonFiniteError` naming the first other frame instead. ``index``: each frame's
+        place in the collected batch of ``shape``, whose first frame is the run's ``start``-th."""
+        bad, first = None, {}  # first: key -> its first non-finite frame
+        for key, value in batch.items(True, True):
+            if value.is_floating_point():
+                rows = ~value.reshape(batch.shape[0], -1).isfinite().all(-1)
+                if rows.any():
+                    first[key] = int(rows.nonzero()[0])
+                    bad = rows if bad is None else bad | rows
+        if bad is None:
+            return batch
+        if self.on_nonfinite == "skip":
+            self.counts.nonfinite_frames += int(bad.sum())
+            return batch[~bad]
+        row = min(first.values())
+        key = next(k for k, r in first.items() if r == row)
+        entry = batch.get(key)[row].reshape(-1)
+        place = int(index[row])
+        where = f"worker {place // shape[-1]}, step {place % shape[-1]}" if len(shape) > 1 else f"step {place}"
+        raise NonFiniteError(
+            f"non-finite {key!r} = {float(entry[~entry.isfinite()][0])} in frame {start + place} ({where} of the "
+            f"collection batch that starts at frame {start}); {int(bad.sum())} of the batch's {batch.shape[0]} frames "
+            f"to store hold NaN or inf, in {sorted(map(str, first))}. Nothing of this batch was stored and no "
+            "checkpoint was written: the last one is kept. The env produced it; optim.on_nonfinite=skip "
+            "(on_nonfinite='skip') drops such frames."
+        )
+
+    def checksum(self) -> float:
+        """Sum of every stored float entry: equal for equal buffers (resume checks)."""
+        if not len(self):
+            return 0.0
+        data = self.storage[: len(self)]
+        return float(sum(v.double().sum() for v in data.values(True, True) if v.is_floating_point()))
+
+
+def make_replay_buffer(
+    keys: Sequence,
+    capacity: int,
+    batch_size: int,
+    *,
+    valid_key=("lazy", "valid"),
+    sampler: Sampler | None = None,
+    slice_len: int = 1,
+    prepare: Callable | None = None,
+    on_nonfinite: str = "error",
+) -> DelayReplayBuffer:
+    """The replay buffer of a recipe: a :class:`DelayReplayBuffer` over a ``LazyTensorStorage``.
+
+    Args:
+        keys (sequence of nested keys): the loss's keys (``agent.buffer_keys``).
+        capacity (int): stored frames kept (FIFO; paper: 1e6).
+        batch_size (int): samples per update; with ``slice_len > 1`` the sample holds
+            ``batch_size`` sub-trajectories of ``slice_len`` frames.
+
+    Keyword Args:
+        valid_key, prepare, on_nonfinite: see :class:`DelayReplayBuffer`.
+        sampler (Sampler, optional): e.g. DC/AC's window sampler. Defaults to uniform frames.
+        slice_len (int): frames per sampled sub-trajectory. Defaults to 1.
+
+    Examples:
+        >>> from lazy_torchrl.training import make_replay_buffer
+        >>> rb = make_replay_buffer(["observation", "action"], 1000, 256, valid_key=None)
+        >>> rb.batch_size, len(rb)
+        (256, 0)
+    """
+    for name, value in (("capacity", capacity), ("batch_size", batch_size), ("slice_len", slice_len)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be a positive int, got {name}={value!r}")
+    return DelayReplayBuffer(
+        keys, LazyTensorStorage(capacity), valid_key=valid_key, prepare=prepare, on_nonfinite=on_nonfinite,
+        sampler=sampler, batch_size=batch_size * slice_len,
+    )
