@@ -95,6 +95,21 @@ def test_the_policy_file_rebuilds_the_acting_policy_from_the_run_config(uninterr
         assert torch.equal(value, final[f"actor_network_params.{key}"]), key
 
 
+def test_async_sigkill_then_resume_loses_and_duplicates_no_frame(tmp_path):
+    """collector.async=true is not bit-exact, but its counts are: after a SIGKILL at a random
+    moment past the first checkpoint and a resume, the run has collected exactly total_frames,
+    stored each frame once (no two stored rows alike) and made one update per stored frame."""
+    run_dir = tmp_path / "run"
+    extra = ("collector.async=true", "collector.sync_every=10", "optim.update_after=0")
+    kill_after_first_checkpoint(_command("lazy_bpql", run_dir, *extra), run_dir)
+    resumed = _run("lazy_bpql", run_dir, *extra, "resume=true")
+    assert resumed["frames"] == 1200 and resumed["config"]["collector"]["async"] is True
+    assert resumed["updates"] == resumed["stored_frames"] == resumed["buffer_frames"] > 0
+    rows = torch.load(run_dir / "checkpoint" / "buffer.pt", weights_only=True)["rows"]
+    frame = torch.cat([rows["observation"], rows["action"], rows["next"]["observation"]], -1)
+    assert frame.shape[0] == resumed["stored_frames"] and torch.unique(frame, dim=0).shape[0] == frame.shape[0]
+
+
 def test_sigkill_then_resume_with_one_worker_matches_uninterrupted(tmp_path):
     # collector.num_workers=1: the env runs in the learner's process and draws its delays' seeds
     # from the learner's RNG, which a resume restores after the collector was built
