@@ -9,16 +9,13 @@ batch 256) and timed on the same fixed batch (replay-buffer sampling is not time
   separate critic ``nn.Sequential``, the critic step, then the actor and temperature steps, each
   with its own backward pass and its own ``torch.optim.Adam`` (defaults), then the soft update;
 - ``bpql``: :class:`lazy_torchrl.objectives.BPQLUpdater` on :class:`BPQLLoss`, the exact code a
-  recipe runs: the loss's fast path with the updater's hand-written gradients (no autograd);
-- ``bpql_autograd``: the same with ``BPQLUpdater(fused=False)``: the loss's fast path (stacked
-  critics, plain-tensor kernels) back-propagated by autograd, once (it separates what the
-  hand-written gradients gain);
+  recipe runs: the updater's fast path (stacked critics, gradients written by hand, no autograd);
+- ``bpql_autograd``: the same with ``BPQLUpdater(fused=False)``: ``BPQLLoss.forward`` (TorchRL's
+  SACLoss machinery, vmapped critics) back-propagated by autograd, once, with fused Adam (it
+  separates what the hand-written gradients gain from what the single backward and fused Adam gain);
 - ``bpql_compiled``: ``BPQLUpdater(compile=True)``, the hand-written gradients compiled with
   ``torch.compile`` (what a recipe runs with ``compile=true``; compiled during the warm-up, which
   is not timed);
-- ``bpql_generic``: the same updater on ``BPQLLoss(fast=False)``, i.e. TorchRL's SACLoss
-  computation with BPQL's single backward and fused Adam (it separates what the fast path's
-  plain-tensor kernels gain from what the single backward and fused Adam gain);
 - ``bpql_unchecked``, ``bpql_autograd_unchecked``: ``bpql`` and ``bpql_autograd`` with
   ``on_nonfinite="ignore"``: without the check of the losses and gradients for NaN/inf that every
   update runs by default (``on_nonfinite="error"``); the pairs give the check's cost;
@@ -53,7 +50,7 @@ import torch
 from torch import nn
 
 OBS_DIM, ACTION_DIM, O_MAX, BATCH, HIDDEN = 17, 6, 5, 256, (256, 256)
-VARIANTS = ("plain", "bpql", "bpql_autograd", "bpql_compiled", "bpql_generic", "bpql_unchecked", "bpql_autograd_unchecked", "sac")
+VARIANTS = ("plain", "bpql", "bpql_autograd", "bpql_compiled", "bpql_unchecked", "bpql_autograd_unchecked", "sac")
 #: variant -> the variant with the same path without the non-finite check (its cost is their ratio)
 UNCHECKED = {"bpql": "bpql_unchecked", "bpql_autograd": "bpql_autograd_unchecked"}
 
@@ -153,12 +150,11 @@ def _variants(batch_td, obs_dim, aug_dim, action_dim, hidden):
     ]
     out["plain"] = lambda: plain.train(*tensors)
 
-    for name, fast, fused, compile, check in (
-        ("bpql", True, True, False, "error"), ("bpql_autograd", True, False, False, "error"),
-        ("bpql_compiled", True, True, True, "error"), ("bpql_generic", False, False, False, "error"),
-        ("bpql_unchecked", True, True, False, "ignore"), ("bpql_autograd_unchecked", True, False, False, "ignore"),
+    for name, fused, compile, check in (
+        ("bpql", True, False, "error"), ("bpql_autograd", False, False, "error"), ("bpql_compiled", True, True, "error"),
+        ("bpql_unchecked", True, False, "ignore"), ("bpql_autograd_unchecked", False, False, "ignore"),
     ):
-        loss = BPQLLoss(*make_bpql_modules(obs_dim, aug_dim, action_dim, hidden=hidden), fast=fast)
+        loss = BPQLLoss(*make_bpql_modules(obs_dim, aug_dim, action_dim, hidden=hidden))
         loss.make_value_estimator(gamma=0.99)
         updater = BPQLUpdater(loss, fused=fused, compile=compile, on_nonfinite=check)
         out[name] = (lambda u: lambda: u.step(batch_td))(updater)

@@ -1,59 +1,55 @@
-"""Plain-tensor kernels behind :class:`~lazy_torchrl.objectives.BPQLLoss`'s fast path.
+"""Plain-tensor kernels behind :class:`~lazy_torchrl.objectives.BPQLUpdater`'s hand-written gradients.
 
 Nothing here is public. :func:`build_fast_plan` inspects a loss's actor and critic and returns a
-:class:`FastPlan` (what the fast path reads) or the reason why the networks are outside what it
-computes, in which case the loss keeps TorchRL's generic ``SACLoss`` computation. The fast path
-gives the same numbers (to float rounding) with fewer, larger operations:
+:class:`FastPlan` (what the kernels read) or the reason why the networks are outside what they
+compute, in which case the updater back-propagates the loss with autograd. The kernels:
 
 - the ``N`` critics are one stack of weights (``[N, out, in]``, TorchRL's own layout of
   ``qvalue_network_params``) evaluated with batched matrix products (:func:`torch.bmm`);
-- :class:`_CriticPass` evaluates ``Q_i(s, a)`` (critic loss) and ``Q_i(s, a~)`` (actor loss) in
-  one batched pass whose backward gives the weights the gradient of the first block only and the
-  actions that of the second block only: what SACLoss's two passes with live and detached
-  parameters give;
-- :class:`_ActorPass` evaluates the actor on ``x'`` (target, no gradient) and ``x`` in one pass
-  whose backward uses the rows of ``x`` only;
-- the TanhNormal draw and log-probability are written out (the same noise draws, in the same
-  order, as ``Normal.rsample``; the same Jacobian formula as ``TanhTransform``);
+- :func:`relu_mlp_backward` back-propagates a ReLU MLP by hand, rows selected for the weights;
+- the TanhNormal draw and log-probability are written out (:func:`tanh_normal_draw`: the same
+  noise draws, in the same order, as ``Normal.rsample``; the same Jacobian formula as
+  ``TanhTransform``);
 - activations live in a :class:`Workspace` reused from update to update (at HalfCheetah sizes,
   fresh megabyte-sized activations cost ~375 page faults per update on CPU; reused ones none).
+
+Every tensor they create is made like (``new_empty``, ``empty_like``) the batch or the
+parameters, or placed on the parameters' device when the plan is built: nothing lands on torch's
+default device.
 """
 from __future__ import annotations
 
 import math
-import weakref
 from dataclasses import dataclass
 
 import torch
 from tensordict.nn import NormalParamExtractor, ProbabilisticTensorDictModule, TensorDictModule
+from tensordict.nn.utils import biased_softplus
 from torch import nn
-from torch.autograd.function import once_differentiable
 from torchrl.modules import MLP, TanhNormal
-from torchrl.modules.distributions.utils import safetanh_noeps
+
+from ._modules import trainable
 
 __all__ = [
-    "FastPlan", "Workspace", "build_fast_plan", "actor_loc_scale", "tanh_normal", "stacked_mlp", "critic_pass",
-    "relu_mlp_backward", "tanh_normal_draw", "critic_input", "bootstrap_target", "draw_noise",
+    "FastPlan", "Workspace", "build_fast_plan", "fast_tensors", "stacked_mlp", "relu_mlp_backward",
+    "tanh_normal_draw", "critic_input", "bootstrap_target", "draw_noise",
 ]
 
 _LOG2 = math.log(2.0)
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
-# TanhNormal options the fast path reproduces; any other keyword keeps the generic path.
 _ADD_RELU = getattr(getattr(torch.ops.aten, "_add_relu_", None), "Tensor", None)  # a private aten kernel, CPU only
+# TanhNormal options the kernels reproduce; any other keyword keeps the autograd path.
 _TANH_NORMAL_KWARGS = {"low", "high", "tanh_loc", "safe_tanh", "event_dims", "upscale"}
 
 
 @dataclass
 class FastPlan:
-    """What the fast path needs, resolved once from the loss's networks."""
+    """What the kernels need, resolved once from the loss's networks."""
 
-    actor_net: nn.Module  # maps the actor input to a tuple holding loc and scale
-    loc_index: int
-    scale_index: int
-    actor_names: list | None  # nested keys of the actor MLP's Linear layers, when actor_net is MLP + extractor
-    actor_extractor: nn.Module | None  # its NormalParamExtractor
+    actor_names: list  # nested keys of the actor MLP's Linear layers, in forward order
+    actor_extractor: NormalParamExtractor  # loc and a biased-softplus scale from the MLP's output
     safe_tanh: bool
-    center: torch.Tensor | None  # (high + low) / 2, None for the default [-1, 1] box
+    center: torch.Tensor | None  # (high + low) / 2 on the parameters' device, None for the default [-1, 1] box
     half_range: torch.Tensor | None  # (high - low) / 2
     log_half_range_sum: float  # sum(log(half_range)), 0 for [-1, 1]
     critic_names: list  # nested keys of the critic's Linear layers, in forward order
@@ -69,7 +65,7 @@ def _relu_mlp_layers(module: nn.Module) -> tuple[list | None, str]:
     for i, layer in enumerate(layers):
         expected = nn.Linear if i % 2 == 0 else nn.ReLU
         if type(layer) is not expected:
-            return None, f"layer {i} is {type(layer).__name__}; the fast path needs Linear/ReLU alternating"
+            return None, f"layer {i} is {type(layer).__name__}; the fused gradients need Linear/ReLU alternating"
     if len(layers) % 2 == 0:
         return None, "it does not end with a Linear layer"
     if any(layer.bias is None for layer in layers[::2]):
@@ -114,87 +110,93 @@ def _actor_parts(actor_network) -> tuple[dict | None, str]:
     kwargs = dict(prob.distribution_kwargs or {})
     unknown = set(kwargs) - _TANH_NORMAL_KWARGS
     if unknown:
-        return None, f"TanhNormal keywords {sorted(unknown)} are not reproduced by the fast path"
+        return None, f"TanhNormal keywords {sorted(unknown)} are not reproduced by the fused gradients"
     if kwargs.get("tanh_loc", False):
-        return None, "TanhNormal(tanh_loc=True) is not reproduced by the fast path"
+        return None, "TanhNormal(tanh_loc=True) is not reproduced by the fused gradients"
     if kwargs.get("event_dims", None) not in (None, 1):
-        return None, "TanhNormal(event_dims != 1) is not reproduced by the fast path"
+        return None, "TanhNormal(event_dims != 1) is not reproduced by the fused gradients"
     td_keys = dict(zip(prob.dist_keys, prob.in_keys))
-    if set(td_keys) != {"loc", "scale"}:
-        return None, f"the distribution reads {sorted(td_keys)}, not loc and scale"
-    out_keys = list(head.out_keys)
-    try:
-        loc_index, scale_index = out_keys.index(td_keys["loc"]), out_keys.index(td_keys["scale"])
-    except ValueError:
-        return None, "loc and scale are not outputs of the actor's parameter module"
-    names = extractor = None
+    if set(td_keys) != {"loc", "scale"} or list(head.out_keys) != [td_keys["loc"], td_keys["scale"]]:
+        return None, "the actor's parameter module does not write exactly the distribution's loc and scale"
     net = head.module
-    if (isinstance(net, nn.Sequential) and len(net) == 2 and isinstance(net[1], NormalParamExtractor)
-            and (loc_index, scale_index) == (0, 1) and not (isinstance(net[0], MLP) and net[0]._reshape_out)):
-        layers, _ = _relu_mlp_layers(net[0])
-        if layers is not None:
-            names, extractor = _layer_names(actor_network, layers), net[1]
-    return dict(head=head, loc_index=loc_index, scale_index=scale_index, kwargs=kwargs,
-                names=names, extractor=extractor), ""
+    not_mlp = "the actor is not a ReLU MLP followed by a NormalParamExtractor"
+    if not (isinstance(net, nn.Sequential) and len(net) == 2 and isinstance(net[1], NormalParamExtractor)):
+        return None, not_mlp
+    if isinstance(net[0], MLP) and net[0]._reshape_out:
+        return None, f"{not_mlp} (its MLP reshapes its output)"
+    layers, reason = _relu_mlp_layers(net[0])
+    if layers is None:
+        return None, f"{not_mlp} (actor: {reason})"
+    mapping = net[1].scale_mapping
+    if not isinstance(mapping, biased_softplus):
+        return None, f"the actor's scale mapping is {mapping!r}, not a biased softplus"
+    return dict(names=_layer_names(actor_network, layers), extractor=net[1], kwargs=kwargs), ""
+
+
+def fast_tensors(loss, plan: FastPlan) -> tuple[list, list, list]:
+    """The critics', their targets' and the actor MLP's parameters, as lists of tensors
+    (weight, bias per layer), read from the loss's parameter tensordicts."""
+
+    def leaves(params, names):
+        return [params.get(name + (leaf,)) for name in names for leaf in ("weight", "bias")]
+
+    return (leaves(loss.qvalue_network_params, plan.critic_names),
+            leaves(loss.target_qvalue_network_params, plan.critic_names),
+            leaves(loss.actor_network_params, plan.actor_names))
 
 
 def build_fast_plan(loss) -> tuple[FastPlan | None, str]:
-    """A :class:`FastPlan` for ``loss`` (a BPQLLoss), or ``(None, reason)``."""
+    """A :class:`FastPlan` for ``loss`` (a BPQLLoss), or ``(None, reason)``.
+
+    The action bounds are put on the device (and in the dtype) of the actor's parameters.
+    """
     if loss.loss_function != "l2":
-        return None, f"loss_function={loss.loss_function!r} (the fast path computes 'l2')"
+        return None, f"loss_function={loss.loss_function!r} (the fused gradients compute 'l2')"
     actor, reason = _actor_parts(loss.actor_network)
     if actor is None:
         return None, reason
     names, reason = _critic_names(loss.qvalue_network)
     if names is None:
         return None, reason
+    weight = loss.actor_network_params.get(actor["names"][0] + ("weight",))
     kwargs = actor["kwargs"]
-    low = torch.as_tensor(kwargs.get("low", -1.0), dtype=torch.float32)
-    high = torch.as_tensor(kwargs.get("high", 1.0), dtype=torch.float32)
+    low, high = (torch.as_tensor(kwargs.get(name, default), dtype=weight.dtype, device=weight.device)
+                 for name, default in (("low", -1.0), ("high", 1.0)))
     trivial = bool((low == -1.0).all() and (high == 1.0).all())
     half = (high - low) / 2
-    return (
-        FastPlan(
-            actor_net=actor["head"].module,
-            loc_index=actor["loc_index"],
-            scale_index=actor["scale_index"],
-            actor_names=actor["names"],
-            actor_extractor=actor["extractor"],
-            safe_tanh=bool(kwargs.get("safe_tanh", True)),
-            center=None if trivial else (high + low) / 2,
-            half_range=None if trivial else half,
-            log_half_range_sum=0.0 if trivial else float(half.log().sum()),
-            critic_names=names,
-        ),
-        "",
+    plan = FastPlan(
+        actor_names=actor["names"],
+        actor_extractor=actor["extractor"],
+        safe_tanh=bool(kwargs.get("safe_tanh", True)),
+        center=None if trivial else (high + low) / 2,
+        half_range=None if trivial else half,
+        log_half_range_sum=0.0 if trivial else float(half.log().sum()),
+        critic_names=names,
     )
+    online, _, actor_params = fast_tensors(loss, plan)
+    for name, params, used in (("actor", loss.actor_network_params, actor_params),
+                               ("critic", loss.qvalue_network_params, online)):
+        if {id(p) for p in trainable(params)} != {id(p) for p in used}:
+            return None, f"the {name}'s trainable parameters are not exactly its MLP's weights and biases"
+    return plan, ""
 
 
 class Workspace:
-    """Activation buffers reused from one update to the next.
-
-    A buffer saved for a backward pass belongs to that pass's autograd context until the context
-    is freed; while it lives, a fresh tensor is handed out instead, so a graph that is still alive
-    (kept for a second backward, or a loss computed twice before one backward) is never
-    overwritten.
-    """
+    """Activation buffers reused from one update to the next (a cache: not pickled nor copied)."""
 
     def __init__(self):
         self._buffers = {}
 
-    def get(self, key, shape, like: torch.Tensor, owner=None) -> torch.Tensor:
-        buf, ref = self._buffers.get(key, (None, None))
-        if ref is not None and ref() is not None:  # still saved by a live graph
-            return like.new_empty(shape)
+    def get(self, key, shape, like: torch.Tensor) -> torch.Tensor:
+        buf = self._buffers.get(key)
         if buf is None or buf.shape != shape or buf.dtype != like.dtype or buf.device != like.device:
-            buf = like.new_empty(shape)
-        self._buffers[key] = (buf, None if owner is None else weakref.ref(owner))
+            buf = self._buffers[key] = like.new_empty(shape)
         return buf
 
     def clear(self) -> None:
         self._buffers.clear()
 
-    def __getstate__(self):  # buffers are a cache (and weak references do not pickle)
+    def __getstate__(self):
         return {}
 
     def __setstate__(self, state):
@@ -243,10 +245,10 @@ def _add_relu_(h, bias):
         _ADD_RELU(h, bias)
 
 
-def _buffers(workspace, name, like, owner=None):
+def _buffers(workspace, name, like):
     if workspace is None:
         return lambda i, shape: None if torch.compiler.is_compiling() else like.new_empty(shape)
-    return lambda i, shape: workspace.get((name, i), shape, like, owner)
+    return lambda i, shape: workspace.get((name, i), shape, like)
 
 
 def _hidden_grad(grad, weight, hidden, out):
@@ -304,106 +306,25 @@ def stacked_mlp(x: torch.Tensor, params: list, workspace: Workspace | None = Non
     return _forward(h, params, _buffers(workspace, "target", h))[0]
 
 
-def _saved_layers(ctx):
-    """What a pass's forward saved: every layer's input, every weight, the split row ``n``, and an
-    empty list of parameter gradients (weight, bias per layer)."""
-    saved = ctx.saved_tensors
-    n_layers = len(saved) // 2
-    return saved[:n_layers], saved[n_layers:], ctx.n, [None] * (2 * n_layers)
-
-
-class _CriticPass(torch.autograd.Function):
-    """``stacked_mlp(cat([x_data, x_pi]), params)`` with a split backward (see the module docstring)."""
-
-    @staticmethod
-    def forward(ctx, workspace, x_data, x_pi, *params):
-        h = torch.cat([x_data, x_pi]).expand(params[0].shape[0], -1, -1)
-        out, inputs = _forward(h, params, _buffers(workspace, "critic", h, ctx))
-        ctx.n, ctx.workspace = x_data.shape[0], workspace
-        ctx.save_for_backward(*inputs, *params[0::2])
-        return out
-
-    @staticmethod
-    @once_differentiable
-    def backward(ctx, grad):
-        inputs, weights, n, grads = _saved_layers(ctx)
-        grad = relu_mlp_backward(grad, inputs, weights, slice(0, n), _buffers(ctx.workspace, "critic_grad", grad), grads)
-        grad_x_pi = torch.bmm(grad[:, n:], weights[0]).sum(0) if ctx.needs_input_grad[2] else None
-        return None, None, grad_x_pi, *grads
-
-
-def critic_pass(x_data, x_pi, params: list, workspace: Workspace | None = None) -> torch.Tensor:
-    """``[N, 2B, 1]``: rows ``:B`` are ``Q_i(x_data)`` (weight gradients), rows ``B:`` ``Q_i(x_pi)``
-    (gradient to ``x_pi`` only)."""
-    return _CriticPass.apply(workspace, x_data, x_pi, *params)
-
-
-class _ActorPass(torch.autograd.Function):
-    """An MLP on ``cat([x_next, x])`` whose backward uses the rows of ``x`` only (no input grad)."""
-
-    @staticmethod
-    def forward(ctx, workspace, x_next, x, *params):
-        h = torch.cat([x_next, x])
-        h, inputs = _forward(h, params, _buffers(workspace, "actor", h, ctx))
-        ctx.n, ctx.workspace = x_next.shape[0], workspace
-        ctx.save_for_backward(*inputs, *params[0::2])
-        return h
-
-    @staticmethod
-    @once_differentiable
-    def backward(ctx, grad):
-        inputs, weights, n, grads = _saved_layers(ctx)
-        grad = grad[n:]
-        buffer = _buffers(ctx.workspace, "actor_grad", grad)
-        relu_mlp_backward(grad, [h[n:] for h in inputs], weights, slice(None), buffer, grads)
-        return None, None, None, *grads
-
-
-def actor_loc_scale(plan: FastPlan, params: list, x_next, x, workspace: Workspace | None = None):
-    """``loc, scale`` ``[2B, |A|]`` of the actor's ReLU MLP (``params``: its Linear weights and
-    biases in order) and extractor on ``cat([x_next, x])``; only the rows of ``x`` carry
-    gradients to the parameters."""
-    return plan.actor_extractor(_ActorPass.apply(workspace, x_next, x, *params))
-
-
-def draw_noise(like: torch.Tensor, n_next: int) -> torch.Tensor:
-    """Standard normal noise shaped like ``like``: rows ``:n_next`` first, then the others, each as
-    ``Normal.rsample`` draws it (``empty(...).normal_()``)."""
-    eps = torch.empty_like(like)
+def draw_noise(eps: torch.Tensor, n_next: int) -> torch.Tensor:
+    """``eps`` filled with standard normal noise: rows ``:n_next`` first, then the others, each as
+    ``Normal.rsample`` draws it (``empty(...).normal_()``), so the same RNG state gives the loss's
+    draws (the target's ``a'`` first, then ``a~``)."""
     eps[:n_next].normal_()
     eps[n_next:].normal_()
     return eps
 
 
-def tanh_normal_draw(plan: FastPlan, loc, scale, n_next: int, eps: torch.Tensor | None = None):
-    """``eps, u, tanh(u), log π``: the noise (``draw_noise(loc, n_next)`` unless given), the Normal
-    draw ``loc + eps·scale``, its squashed value in ``[-1, 1]`` (before the action bounds) and the
-    log-probability (see :func:`tanh_normal`)."""
-    if eps is None:
-        eps = draw_noise(loc, n_next)
+def tanh_normal_draw(plan: FastPlan, loc, scale, eps: torch.Tensor):
+    """``u, tanh(u), log π``: the Normal draw ``u = loc + eps·scale`` from the noise ``eps``, its
+    squashed value in ``[-1, 1]`` (before the action bounds) and TanhNormal's log-probability; no grad."""
     u = torch.addcmul(loc, eps, scale)
-    if not plan.safe_tanh:
-        squashed = u.tanh()
-    elif torch.is_grad_enabled():
-        squashed = safetanh_noeps(u)
-    else:  # safetanh_noeps's numbers without its autograd.Function
+    squashed = u.tanh()
+    if plan.safe_tanh:  # safetanh_noeps's numbers without its autograd.Function
         lim = 1.0 - torch.finfo(u.dtype).resolution
-        squashed = u.tanh().clamp_(-lim, lim)
+        squashed.clamp_(-lim, lim)
     # log N(u; loc, scale) - log|d tanh(u)/du|, summed over the action, with (u - loc) / scale = eps
     # and TanhTransform's 2 (log 2 - u - softplus(-2u)).
     log_prob = torch.addcmul(2.0 * (u + nn.functional.softplus(-2.0 * u)) - scale.log(), eps, eps, value=-0.5)
     log_prob = log_prob.sum(-1) - (loc.shape[-1] * (_HALF_LOG_2PI + 2.0 * _LOG2) + plan.log_half_range_sum)
-    return eps, u, squashed, log_prob
-
-
-def tanh_normal(plan: FastPlan, loc, scale, n_next: int):
-    """Reparametrised TanhNormal actions and log-probabilities, as ``TanhNormal.rsample_and_log_prob``.
-
-    The noise of rows ``:n_next`` is drawn first, then that of the other rows, each as
-    ``Normal.rsample`` draws it (``empty(...).normal_()``), so the same RNG state gives the same
-    actions as SACLoss (which samples the target action first).
-    """
-    _, _, squashed, log_prob = tanh_normal_draw(plan, loc, scale, n_next)
-    if plan.center is None:
-        return squashed, log_prob
-    return torch.addcmul(plan.center.to(loc.device), plan.half_range.to(loc.device), squashed), log_prob
+    return u, squashed, log_prob

@@ -1,13 +1,12 @@
 """BPQL's gradients written by hand, for :class:`~lazy_torchrl.objectives.BPQLUpdater` (no autograd).
 
-Nothing here is public. On the loss's fast path with a ReLU ``MLP`` + ``NormalParamExtractor``
-actor (what :func:`~lazy_torchrl.objectives.make_bpql_modules` builds), :class:`FusedGradients`
-computes the same losses as ``BPQLLoss.forward`` and writes ``∂(loss_actor + loss_qvalue +
-loss_alpha)/∂θ`` straight into every parameter's ``.grad``: what ``forward`` followed by
-``backward()`` gives, to float rounding, from the same noise draws. BPQL's update is one fixed
-graph, so autograd's engine and bookkeeping buy nothing here; in ``benchmarks/update_speed.py``
-the same fast path with one autograd backward ran at 1.29–1.37× the plain-PyTorch update, this
-one at 1.55–1.58× eagerly and 1.73–1.76× compiled (``compile=True``).
+Nothing here is public. With a ReLU ``MLP`` critic and a ReLU ``MLP`` + ``NormalParamExtractor``
+TanhNormal actor (what :func:`~lazy_torchrl.objectives.make_bpql_modules` builds; the conditions
+are :func:`~lazy_torchrl.objectives._fast.build_fast_plan`'s), :class:`FusedGradients` computes
+the same losses as ``BPQLLoss.forward`` and writes ``∂(loss_actor + loss_qvalue + loss_alpha)/∂θ``
+straight into every parameter's ``.grad``: what ``forward`` followed by ``backward()`` gives, to
+float rounding, from the same noise draws. BPQL's update is one fixed graph, so autograd's engine
+and bookkeeping buy nothing here (``benchmarks/update_speed.py`` measures both paths).
 
 :func:`fused_core` does the arithmetic on plain tensors only (the TensorDict reads and the noise
 draws stay in :class:`FusedGradients`), so ``torch.compile`` traces it into one graph; eagerly it
@@ -31,32 +30,18 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn.utils import biased_softplus
+from tensordict.utils import unravel_key
 from torch import nn
 
-from ._modules import trainable
-from ._fast import (bootstrap_target, critic_input, draw_noise, relu_mlp_backward, tanh_normal_draw, Workspace,
-                    _buffers, _forward, _hidden_grad)
+from ._fast import (bootstrap_target, build_fast_plan, critic_input, draw_noise, fast_tensors, relu_mlp_backward,
+                    tanh_normal_draw, Workspace, _buffers, _forward, _hidden_grad)
 
 __all__ = ["FusedGradients", "fused_core", "fused_unsupported"]
 
 
 def fused_unsupported(loss) -> str:
     """Why :class:`FusedGradients` cannot compute ``loss``'s gradients, or ``""`` if it can."""
-    plan = loss._plan
-    if plan is None:
-        return f"the loss is not on its fast path ({loss.fast_path_reason})"
-    if plan.actor_names is None:
-        return "the actor is not a ReLU MLP followed by a NormalParamExtractor"
-    mapping = plan.actor_extractor.scale_mapping
-    if not isinstance(mapping, biased_softplus):
-        return f"the actor's scale mapping is {mapping!r}, not a biased softplus"
-    online, _, actor = loss._fast_tensors()
-    for name, params, used in (("actor", loss.actor_network_params, actor),
-                               ("critic", loss.qvalue_network_params, online)):
-        if {id(p) for p in trainable(params)} != {id(p) for p in used}:
-            return f"the {name}'s trainable parameters are not exactly its MLP's weights and biases"
-    return ""
+    return build_fast_plan(loss)[1]
 
 
 def _min_critic_action_grad(argmin, inputs, weights, action_cols: slice, grad_value: float):
@@ -114,9 +99,8 @@ def fused_core(plan, x_next, x, parts, next_parts, action_pos: int, reward, term
     unclamped = scale if mapping.min_val < scale_lb else None
     if unclamped is not None:
         scale = unclamped.clamp_min(scale_lb)
-    eps, u, squashed, log_probs = tanh_normal_draw(plan, loc, scale, n, eps)
-    actions = squashed if plan.center is None else torch.addcmul(
-        plan.center.to(u.device), plan.half_range.to(u.device), squashed)
+    u, squashed, log_probs = tanh_normal_draw(plan, loc, scale, eps)
+    actions = squashed if plan.center is None else torch.addcmul(plan.center, plan.half_range, squashed)
 
     # critic: the target, then Q(s, a) (rows :n) and Q(s, a~) (rows n:) in one stacked pass
     target_value = bootstrap_target(critic_input(next_parts, action_pos, actions[:n]), reward, terminated,
@@ -146,7 +130,7 @@ def fused_core(plan, x_next, x, parts, next_parts, action_pos: int, reward, term
     # actor backward: through the squashing, the draw and the scale mapping, then the MLP
     k = alpha / n
     if plan.half_range is not None:
-        grad_action = grad_action * plan.half_range.to(u.device)
+        grad_action = grad_action * plan.half_range
     sq = squashed[n:]
     grad_u = torch.addcmul(grad_action, grad_action, sq * sq, value=-1.0).addcmul_(sq, k, value=2.0)  # = ∂/∂loc
     grad_raw = torch.addcmul(-k / scale[n:], grad_u, eps[n:]).mul_(torch.sigmoid(shifted[n:]))
@@ -165,13 +149,14 @@ class FusedGradients:
     live in tensors reused from call to call, so keep no reference to them across calls. With
     ``compile=True`` the computation (:func:`fused_core`, the noise drawn outside it) is
     ``torch.compile``-d on its first call, which takes seconds and needs a C++ compiler on CPU.
+    The batch must be on the parameters' device; the noise is drawn there.
     """
 
     def __init__(self, loss, compile: bool = False):
-        reason = fused_unsupported(loss)
-        if reason:
+        plan, reason = build_fast_plan(loss)
+        if plan is None:
             raise ValueError(f"the fused gradients cannot be computed: {reason}")
-        self.loss = loss
+        self.loss, self.plan = loss, plan
         self.compiled = bool(compile)
         self._core = torch.compile(fused_core, dynamic=False, fullgraph=True) if compile else fused_core
         self._workspace = Workspace()
@@ -188,19 +173,25 @@ class FusedGradients:
 
     @torch.no_grad()
     def __call__(self, tensordict: TensorDictBase) -> TensorDict:
-        loss = self.loss
-        online, target, actor = loss._fast_tensors()
-        data, terminated, parts, next_parts, reward = loss._fast_batch(tensordict, loss._terminated(tensordict))
+        loss, plan = self.loss, self.plan
+        online, target, actor = fast_tensors(loss, plan)
+        data = tensordict if tensordict.ndim == 1 else tensordict.reshape(-1)
         x = data.get(loss._actor_keys[0])
+        if x.device != actor[0].device:
+            raise ValueError(f"the batch is on {x.device}, the loss's parameters on {actor[0].device}: "
+                             f"move it there first (tensordict.to({str(actor[0].device)!r}))")
+        parts = [data.get(k) for k in loss._critic_keys]
+        next_parts = [data.get(("next", *k)) for k in loss._critic_keys]
+        reward = data.get(unravel_key(("next", loss.tensor_keys.reward)))
         n, n_act = x.shape[0], actor[-1].shape[0] // 2
-        eps = draw_noise(x.new_empty(2 * n, n_act), n)  # x' first, as the loss draws them
+        eps = draw_noise(actor[-1].new_empty(2 * n, n_act), n)  # x' first, as the loss draws them
         fixed, alpha = loss.fixed_alpha or loss.target_entropy is None, loss._alpha
         buffers = None if self.compiled else self._grad_buffers("critic", online) + self._grad_buffers("actor", actor)
         losses, error, critic_grads, actor_grads, alpha_grad = self._core(
-            loss._plan, data.get(("next", *loss._actor_keys[0])), x, parts, next_parts, loss._action_pos, reward,
-            terminated, eps, alpha, loss.log_alpha.detach(), None if fixed else loss.target_entropy,
+            plan, data.get(("next", *loss._actor_keys[0])), x, parts, next_parts, loss._action_pos, reward,
+            loss._terminated(data), eps, alpha, loss.log_alpha.detach(), None if fixed else loss.target_entropy,
             loss.value_estimator.gamma, actor, online, target, None if self.compiled else self._workspace, buffers)
-        loss._set_priority(tensordict, error)
+        tensordict.set(loss.tensor_keys.priority, error.abs().amax(0).reshape(tensordict.batch_size))
         for p, g in zip((*online, *actor), (*critic_grads, *actor_grads)):
             p.grad = g
         log_alpha = loss.log_alpha

@@ -31,16 +31,15 @@ def test_the_timed_bpql_variants_are_the_paths_they_name():
     def updater(fn):  # the BPQLUpdater a variant's closure steps
         return dict(zip(fn.__code__.co_freevars, (c.cell_contents for c in fn.__closure__)))["u"]
 
-    paths = {name: (updater(fn).uses_fused, updater(fn).loss_module.uses_fast_path)
-             for name, fn in fns.items() if name.startswith("bpql")}
+    paths = {name: updater(fn).uses_fused for name, fn in fns.items() if name.startswith("bpql")}
     compiled = {name: updater(fn)._fused is not None and updater(fn)._fused.compiled
                 for name, fn in fns.items() if name.startswith("bpql")}
-    assert paths == {"bpql": (True, True), "bpql_autograd": (False, True), "bpql_compiled": (True, True),
-                     "bpql_generic": (False, False), "bpql_unchecked": (True, True), "bpql_autograd_unchecked": (False, True)}
+    assert paths == {"bpql": True, "bpql_autograd": False, "bpql_compiled": True, "bpql_unchecked": True,
+                     "bpql_autograd_unchecked": False}
     assert {name for name, c in compiled.items() if c} == {"bpql_compiled"}
     checks = {name: updater(fn).on_nonfinite for name, fn in fns.items() if name.startswith("bpql")}
     assert {name for name, c in checks.items() if c == "ignore"} == set(update_speed.UNCHECKED.values())
-    assert {name for name, c in checks.items() if c == "error"} == {"bpql", "bpql_autograd", "bpql_compiled", "bpql_generic"}
+    assert {name for name, c in checks.items() if c == "error"} == {"bpql", "bpql_autograd", "bpql_compiled"}
 
 
 def test_the_unchecked_variants_let_a_nan_through_and_the_cost_is_reported():

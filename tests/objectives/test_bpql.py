@@ -1,23 +1,24 @@
-"""BPQLLoss against eqs. 9-10 written in plain PyTorch, its fast path against TorchRL's generic
-path, which keys each network reads, gradient isolation, bootstrapping, keys and arguments."""
+"""BPQLLoss against eqs. 9-10 written in plain PyTorch and against stock SACLoss, as a TorchRL loss
+(one backward of the summed losses, SoftUpdate, torchrl's Trainer), which keys each network reads,
+gradient isolation, bootstrapping, keys and arguments. The updater's fast path against this loss:
+``test_bpql_updater.py``."""
 from __future__ import annotations
 
 import copy
 import math
-import re
 import warnings
 
 import pytest
 import torch
 from tensordict import TensorDict
-from tensordict.nn import NormalParamExtractor, TensorDictModule
+from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.data import Bounded
 from torchrl.modules import MLP
-from torchrl.objectives import SoftUpdate
+from torchrl.objectives import SACLoss, SoftUpdate
+from torchrl.trainers import TargetNetUpdaterHook, Trainer
 
 from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, make_bpql_modules, make_bpql_optimizer
-from lazy_torchrl.objectives._fused import FusedGradients
 from tests.objectives._reference import mlp
 
 S, A, O_MAX, B = 4, 2, 3, 32
@@ -54,32 +55,19 @@ def make_batch(seed=0, batch=(B,), terminated=None, truncated=None, keys=None):
     return TensorDict({**frame(), "action": torch.rand(*shape, A, generator=g) * 2 - 1, "next": nxt}, list(shape))
 
 
-def make_loss(fast=True, spec=A, seed=0, **kwargs):
+def make_loss(spec=A, seed=0, **kwargs):
     torch.manual_seed(seed)
-    loss = BPQLLoss(*make_bpql_modules(S, AUG, spec, hidden=HIDDEN), fast=fast, **kwargs)
+    loss = BPQLLoss(*make_bpql_modules(S, AUG, spec, hidden=HIDDEN), **kwargs)
     loss.make_value_estimator(gamma=GAMMA)
     return loss
 
 
-def twin(loss, **kwargs):
-    """The same loss (same parameters and options) on the other path."""
-    other = BPQLLoss(copy.deepcopy(loss.actor_network), copy.deepcopy(loss.qvalue_network),
-                     fast=not loss.uses_fast_path, **kwargs)
-    other.make_value_estimator(gamma=GAMMA)
-    other.load_state_dict(loss.state_dict())
-    return other
-
-
-def run(loss, td, seed=1, fused=False):
-    """Losses and the gradients of ONE backward of their sum (the updater's way), or those of the
-    updater's hand-written gradients (``fused``)."""
+def run(loss, td, seed=1):
+    """Losses and the gradients of ONE backward of their sum (the updater's way)."""
     torch.manual_seed(seed)
     loss.zero_grad(set_to_none=True)
-    if fused:
-        out = FusedGradients(loss)(td)
-    else:
-        out = loss(td)
-        (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
+    out = loss(td)
+    (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
     grads = {k: None if p.grad is None else p.grad.clone() for k, p in loss.named_parameters()}
     return out.detach(), grads
 
@@ -171,156 +159,133 @@ def _loss_grads(loss, grads):
 # ------------------------------------------------------------------------------------ tests
 @pytest.mark.parametrize("fixed_alpha", [False, True])
 @pytest.mark.parametrize("bounded", [False, True])
-def test_fast_equals_generic_equals_plain_reference(fixed_alpha, bounded):
+def test_loss_equals_plain_reference(fixed_alpha, bounded):
     kwargs = {"fixed_alpha": fixed_alpha, "alpha_init": 0.2 if fixed_alpha else 0.7}
-    fast = make_loss(spec=BOUNDS if bounded else A, **kwargs)
-    generic = twin(fast, **kwargs)
-    assert fast.uses_fast_path and not generic.uses_fast_path
+    loss = make_loss(spec=BOUNDS if bounded else A, **kwargs)
     td = make_batch()
     low, high = (BOUNDS.space.low, BOUNDS.space.high) if bounded else (-1.0, 1.0)
-    ref, ref_grads, _ = reference(fast, td, low=low, high=high)
-    for loss, fused in ((fast, False), (generic, False), (fast, True)):
-        out, grads = run(loss, td.clone(), fused=fused)
-        for key, value in ref.items():
-            assert out[key].item() == pytest.approx(value, rel=1e-5, abs=1e-5), (loss.uses_fast_path, fused, key)
-        assert out["alpha"].item() == pytest.approx(0.2 if fixed_alpha else 0.7, rel=1e-6)
-        q, actor, log_alpha = _loss_grads(loss, grads)
-        for got, want in zip(q + actor, list(ref_grads["q"]) + list(ref_grads["actor"])):
-            torch.testing.assert_close(got.double(), want, rtol=1e-4, atol=1e-5)
-        if fixed_alpha:
-            assert log_alpha is None and out["loss_alpha"].item() == 0.0
-        else:
-            assert log_alpha.item() == pytest.approx(ref_grads["alpha"][0].item(), rel=1e-4, abs=1e-6)
+    ref, ref_grads, _ = reference(loss, td, low=low, high=high)
+    out, grads = run(loss, td.clone())
+    for key, value in ref.items():
+        assert out[key].item() == pytest.approx(value, rel=1e-5, abs=1e-5), key
+    assert out["alpha"].item() == pytest.approx(0.2 if fixed_alpha else 0.7, rel=1e-6)
+    q, actor, log_alpha = _loss_grads(loss, grads)
+    for got, want in zip(q + actor, list(ref_grads["q"]) + list(ref_grads["actor"])):
+        torch.testing.assert_close(got.double(), want, rtol=1e-4, atol=1e-5)
+    if fixed_alpha:
+        assert log_alpha is None and out["loss_alpha"].item() == 0.0
+    else:
+        assert log_alpha.item() == pytest.approx(ref_grads["alpha"][0].item(), rel=1e-4, abs=1e-6)
+
+
+@pytest.mark.parametrize("bounded", [False, True])
+def test_loss_equals_stock_sacloss(bounded):
+    """Stock ``SACLoss(loss_function="l2")`` with the same parameters and noise: the same losses,
+    gradients and ``td_error`` (DESIGN.md §6)."""
+    loss = make_loss(spec=BOUNDS if bounded else A, alpha_init=0.7)
+    sac = SACLoss(loss.actor_network, loss.qvalue_network, num_qvalue_nets=2, loss_function="l2", alpha_init=0.7)
+    sac.make_value_estimator(gamma=GAMMA)
+    sac.load_state_dict(loss.state_dict())
+    td = make_batch()
+    ours, ours_td = run(loss, tdo := td.clone()), tdo
+    (out, grads), theirs_td = run(sac, tds := td.clone()), tds
+    assert_same(ours, (out.select(*ours[0].keys()), grads))
+    torch.testing.assert_close(ours_td["td_error"], theirs_td["td_error"], rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.parametrize("num_qvalue_nets", [1, 3])
-def test_fast_equals_generic_other_critic_counts_and_batch_dims(num_qvalue_nets):
-    fast = make_loss(num_qvalue_nets=num_qvalue_nets)
-    generic = twin(fast, num_qvalue_nets=num_qvalue_nets)
+def test_other_critic_counts_and_batch_dims(num_qvalue_nets):
+    """One or three critics against the reference; a [4, 8] batch is its 32 rows flattened."""
+    loss = make_loss(num_qvalue_nets=num_qvalue_nets)
+    ref, _, _ = reference(loss, make_batch())
+    out, grads = run(loss, make_batch())
+    for key, value in ref.items():
+        assert out[key].item() == pytest.approx(value, rel=1e-5, abs=1e-5), key
     td = make_batch(batch=(4, 8))
-    out_g, g_g = run(generic, tdg := td.clone())
-    for fused in (False, True):
-        out_f, g_f = run(fast, tdf := td.clone(), fused=fused)
-        assert_same((out_f, g_f), (out_g, g_g))
-        assert tdf["td_error"].shape == (4, 8)
-        torch.testing.assert_close(tdf["td_error"], tdg["td_error"], rtol=1e-5, atol=1e-6)
+    (out_2d, grads_2d), flat = run(loss, td2 := td.clone()), td.reshape(-1)
+    assert_same((out_2d, grads_2d), run(loss, flat))
+    assert td2["td_error"].shape == (4, 8)
+    torch.testing.assert_close(td2["td_error"].reshape(-1), flat["td_error"])
 
 
-@pytest.mark.parametrize("hidden", [(16,), (16, 8, 4)])
-def test_fused_gradients_for_other_depths(hidden):
-    """Actor and critic with one or three hidden layers: the fused gradients equal the generic path's."""
-    torch.manual_seed(0)
-    fast = BPQLLoss(*make_bpql_modules(S, AUG, A, hidden=hidden))
-    fast.make_value_estimator(gamma=GAMMA)
-    assert BPQLUpdater(fast).uses_fused
-    generic = twin(fast)
-    td = make_batch(4)
-    (out_f, g_f), (out_g, g_g) = run(fast, td.clone(), fused=True), run(generic, td.clone())
-    assert_same((out_f, g_f), (out_g, g_g))
-
-
-@pytest.mark.parametrize("critic_hidden", [HIDDEN, (16,), ()])
-def test_fused_gradients_with_the_action_first_and_a_custom_scale_mapping(critic_hidden):
-    """A critic reading [action, observation] (with 2, 1 or no hidden layers) and a biased softplus
-    of other constants: the fused gradients still equal autograd's on the generic path."""
-    torch.manual_seed(0)
-    actor, _ = make_bpql_modules(S, AUG, A, hidden=HIDDEN)
-    actor.module[0].module[1].scale_mapping = NormalParamExtractor("biased_softplus_0.5_0.05").scale_mapping
-    actor.module[0].module[1].scale_lb = 0.52  # binds on some entries: their scale gets no gradient
-    critic = TensorDictModule(MLP(in_features=S + A, out_features=1, num_cells=critic_hidden, activation_class=nn.ReLU),
-                              in_keys=["action", "observation"], out_keys=["state_action_value"])
-    fast = BPQLLoss(actor, critic)
-    fast.make_value_estimator(gamma=GAMMA)
-    assert BPQLUpdater(fast).uses_fused
-    generic = twin(fast)
-    td = make_batch(3)
-    extractor = actor.module[0].module[1]
-    unbounded = extractor.scale_mapping(actor.module[0].module[0](td["lazy", "augmented"]).chunk(2, -1)[1])
-    assert 0.2 < (unbounded < extractor.scale_lb).float().mean() < 0.8  # both branches are tested
-    (out_f, g_f), (out_g, g_g) = run(fast, td.clone(), fused=True), run(generic, td.clone())
-    assert_same((out_f, g_f), (out_g, g_g))
-
-
-def test_fused_gradients_overwrite_and_updater_fused_option():
+def test_trains_as_a_torchrl_loss_with_soft_update():
+    """What a TorchRL user does: sum the loss_* entries, one backward (every network gets its
+    gradient), an optimizer step, ``SoftUpdate.step()``."""
     loss = make_loss()
-    td = make_batch()
-    _, once = run(loss, td, fused=True)
-    fused = FusedGradients(loss)
-    for _ in range(2):  # .grad is overwritten, not accumulated
-        torch.manual_seed(1)
-        fused(td)
-    for key, p in loss.named_parameters():
-        assert torch.equal(p.grad, once[key]), key
-    assert BPQLUpdater(loss).uses_fused and BPQLUpdater(loss, fused=True).uses_fused
-    for fused in (True, False):  # the logged losses carry no graph either way
-        assert not any(v.requires_grad for v in BPQLUpdater(loss, fused=fused).step(td.clone()).values())
-    replaced = BPQLUpdater(loss)  # a loss_module replaced after building is back-propagated by autograd
-    replaced.loss_module = other = make_loss(seed=5)
-    before = [p.detach().clone() for p in loss.parameters()]
-    replaced.step(td.clone())
-    assert all(p.grad is not None for p in other.parameters())  # autograd's, on the new loss
-    assert all(torch.equal(p, q) for p, q in zip(loss.parameters(), before))  # the old loss got no gradient
-    off = BPQLUpdater(loss, fused=False)
-    assert not off.uses_fused and off.fused_reason == "fused=False"
-    with pytest.raises(ValueError, match="fused must be 'auto', True or False, got 'yes'"):
-        BPQLUpdater(loss, fused="yes")
-    # outside what the fused gradients compute: auto falls back to autograd, True says why
-    tanh_actor, _ = make_bpql_modules(S, AUG, A, hidden=HIDDEN, activation=nn.Tanh)
-    other = BPQLLoss(tanh_actor, make_bpql_modules(S, AUG, A, hidden=HIDDEN)[1])
-    generic = make_loss(fast=False)
-    frozen = make_loss()
-    frozen.actor_network_params.get(("module", "0", "module", "0", "0", "weight")).requires_grad_(False)
-    with pytest.raises(TypeError, match="compile must be a bool, got 'yes'"):
-        BPQLUpdater(loss, compile="yes")
-    with pytest.raises(ValueError, match="compile=True compiles the fused gradients, which this loss cannot use: fused=False"):
-        BPQLUpdater(loss, fused=False, compile=True)
-    for bad, reason in ((other, "the actor is not a ReLU MLP followed by a NormalParamExtractor"),
-                        (generic, r"the loss is not on its fast path \(fast=False\)"),
-                        (frozen, "the actor's trainable parameters are not exactly")):
-        updater = BPQLUpdater(bad)
-        assert not updater.uses_fused and re.search(reason, updater.fused_reason), updater.fused_reason
-        with pytest.raises(ValueError, match="fused=True but " + reason):
-            BPQLUpdater(bad, fused=True)
-        with pytest.raises(ValueError, match="the fused gradients cannot be computed: " + reason):
-            FusedGradients(bad)
+    target_updater = SoftUpdate(loss, eps=0.9)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=1e-2)
+    before = {k: p.detach().clone() for k, p in loss.named_parameters()}
+    targets = loss.target_qvalue_network_params.clone()
+    out = loss(make_batch())
+    sum(value for key, value in out.items() if key.startswith("loss_")).backward()
+    for owner in ("actor_network_params", "qvalue_network_params", "log_alpha"):
+        grads = [p.grad for k, p in loss.named_parameters() if k.startswith(owner)]
+        assert grads and all(g is not None and g.abs().sum() > 0 for g in grads), owner
+    optimizer.step()
+    target_updater.step()
+    assert all(not torch.equal(p, before[k]) for k, p in loss.named_parameters())
+    online = loss.qvalue_network_params
+    for key in online.keys(True, True):  # θ̄ ← 0.9 θ̄ + 0.1 θ, θ after the step
+        want = targets.get(key) + 0.1 * (online.get(key).detach() - targets.get(key))
+        torch.testing.assert_close(loss.target_qvalue_network_params.get(key), want)
 
 
-def test_fast_path_with_another_actor_architecture():
-    """An actor that is not a ReLU MLP runs as a module inside the fast path, same numbers."""
-    torch.manual_seed(0)
-    tanh_actor, _ = make_bpql_modules(S, AUG, A, hidden=HIDDEN, activation=nn.Tanh)
-    _, critic = make_bpql_modules(S, AUG, A, hidden=HIDDEN)
-    fast = BPQLLoss(tanh_actor, critic)
-    fast.make_value_estimator(gamma=GAMMA)
-    assert fast.uses_fast_path and fast._plan.actor_names is None
-    generic = twin(fast)
-    (out_f, g_f), (out_g, g_g) = run(fast, make_batch()), run(generic, make_batch())
-    assert_same((out_f, g_f), (out_g, g_g))
+class _Batches:
+    """A collector stand-in for torchrl's Trainer: yields stored batches."""
+
+    init_random_frames = 0
+
+    def __init__(self, batches):
+        self.batches = batches
+
+    def __iter__(self):
+        return iter(self.batches)
+
+    def update_policy_weights_(self, *args, **kwargs):
+        pass
+
+    def shutdown(self):
+        pass
+
+
+@pytest.mark.filterwarnings("ignore::FutureWarning")  # the Trainer's own deprecation of its 'optimizer' stage
+def test_trains_in_torchrl_trainer_with_target_net_updater_hook():
+    loss = make_loss()
+    optimizer = torch.optim.Adam(loss.parameters(), lr=1e-3)
+    before = {k: p.detach().clone() for k, p in loss.named_parameters()}
+    targets = loss.target_qvalue_network_params.clone()
+    trainer = Trainer(collector=_Batches([make_batch(i) for i in range(3)]), total_frames=3 * B, frame_skip=1,
+                      optim_steps_per_batch=2, loss_module=loss, optimizer=optimizer, progress_bar=False,
+                      clip_grad_norm=False)
+    TargetNetUpdaterHook(SoftUpdate(loss, eps=0.995)).register(trainer, "target_net_updater")
+    trainer.train()
+    assert trainer._optim_count == 6
+    assert all(not torch.equal(p, before[k]) for k, p in loss.named_parameters())
+    assert (loss.target_qvalue_network_params != targets).any()
 
 
 def test_critic_never_reads_augmented_and_actor_never_reads_observation():
-    for loss in (fast := make_loss(), twin(fast)):
-        base, _ = run(loss, make_batch())
-        changed = {}
-        for key in [("lazy", "augmented"), "observation", ("next", "observation"), ("next", "lazy", "augmented")]:
-            td = make_batch()
-            td.set(key, td.get(key) + 10 * torch.randn_like(td.get(key)))
-            changed[key], _ = run(loss, td)
-        same = lambda k, name: changed[k][name].item() == base[name].item()  # noqa: E731
-        # the critic pass and target read (s, a) and s' only: x changes the actor's terms only
-        assert same(("lazy", "augmented"), "loss_qvalue") and not same(("lazy", "augmented"), "loss_actor")
-        # the actor reads x only: the log-probabilities (entropy) ignore s and s'
-        assert same("observation", "entropy") and same(("next", "observation"), "entropy")
-        assert not same("observation", "loss_actor") and not same("observation", "loss_qvalue")
-        assert same(("next", "observation"), "loss_actor") and not same(("next", "observation"), "loss_qvalue")
-        # x' only enters the target through a' ~ π(·|x')
-        next_x = ("next", "lazy", "augmented")
-        assert same(next_x, "loss_actor") and not same(next_x, "loss_qvalue")
+    loss = make_loss()
+    base, _ = run(loss, make_batch())
+    changed = {}
+    for key in [("lazy", "augmented"), "observation", ("next", "observation"), ("next", "lazy", "augmented")]:
+        td = make_batch()
+        td.set(key, td.get(key) + 10 * torch.randn_like(td.get(key)))
+        changed[key], _ = run(loss, td)
+    same = lambda k, name: changed[k][name].item() == base[name].item()  # noqa: E731
+    # the critic pass and target read (s, a) and s' only: x changes the actor's terms only
+    assert same(("lazy", "augmented"), "loss_qvalue") and not same(("lazy", "augmented"), "loss_actor")
+    # the actor reads x only: the log-probabilities (entropy) ignore s and s'
+    assert same("observation", "entropy") and same(("next", "observation"), "entropy")
+    assert not same("observation", "loss_actor") and not same("observation", "loss_qvalue")
+    assert same(("next", "observation"), "loss_actor") and not same(("next", "observation"), "loss_qvalue")
+    # x' only enters the target through a' ~ π(·|x')
+    next_x = ("next", "lazy", "augmented")
+    assert same(next_x, "loss_actor") and not same(next_x, "loss_qvalue")
 
 
-@pytest.mark.parametrize("fast", [True, False])
-def test_each_loss_reaches_only_its_own_parameters(fast):
-    loss = make_loss(fast=fast)
+def test_each_loss_reaches_only_its_own_parameters():
+    loss = make_loss()
     groups = {"loss_actor": "actor_network_params", "loss_qvalue": "qvalue_network_params", "loss_alpha": "log_alpha"}
     total = {k: torch.zeros_like(p) for k, p in loss.named_parameters()}
     for name, owner in groups.items():
@@ -339,9 +304,23 @@ def test_each_loss_reaches_only_its_own_parameters(fast):
         torch.testing.assert_close(g, total[key], rtol=1e-5, atol=1e-7)
 
 
-@pytest.mark.parametrize("fast", [True, False])
-def test_bootstrapping_stops_on_terminated_not_on_truncated(fast):
-    loss = make_loss(fast=fast)
+def test_the_methods_are_the_forward_terms():
+    """``qvalue_loss``, ``actor_loss`` and ``alpha_loss`` called in forward's order give its entries."""
+    loss = make_loss()
+    td = make_batch()
+    torch.manual_seed(1)
+    out = loss(td.clone())
+    torch.manual_seed(1)
+    loss_q, value_meta = loss.qvalue_loss(td)
+    loss_actor, actor_meta = loss.actor_loss(td)
+    assert torch.equal(loss_q, out["loss_qvalue"]) and torch.equal(loss_actor, out["loss_actor"])
+    assert torch.equal(loss.alpha_loss(actor_meta["log_prob"]), out["loss_alpha"])
+    assert torch.equal(-actor_meta["log_prob"].mean(), out["entropy"])
+    assert value_meta["td_error"].shape == (B,) and not actor_meta["log_prob"].requires_grad
+
+
+def test_bootstrapping_stops_on_terminated_not_on_truncated():
+    loss = make_loss()
     rows = torch.arange(B)[:, None]
     terminated, truncated = rows < 8, (rows >= 8) & (rows < 16)
     td = make_batch(terminated=terminated, truncated=truncated)
@@ -371,9 +350,8 @@ def test_bootstrapping_stops_on_terminated_not_on_truncated(fast):
         loss(td_missing)
 
 
-@pytest.mark.parametrize("fast", [True, False])
-def test_set_keys(fast):
-    loss = make_loss(fast=fast)
+def test_set_keys():
+    loss = make_loss()
     base, _ = run(loss, make_batch())
     keys = {"observation": "state", "augmented": ("ordered", "augmented"), "reward": "r", "terminated": "term",
             "done": "d"}
@@ -426,37 +404,7 @@ def test_auto_alpha_target_entropy_and_init():
     assert make_loss(target_entropy=-1.5).target_entropy.item() == -1.5
 
 
-def test_updater_fast_equals_generic_and_soft_update():
-    fast = make_loss()
-    generic = twin(fast)
-    updaters = [BPQLUpdater(loss, torch.optim.SGD(loss.parameters(), lr=0.05)) for loss in (fast, generic)]
-    for step in range(3):
-        before = fast.target_qvalue_network_params.clone()
-        for updater in updaters:
-            torch.manual_seed(step)
-            updater.step(make_batch(step))
-        online, target = fast.qvalue_network_params, fast.target_qvalue_network_params
-        for key in online.keys(True, True):  # θ̄ ← 0.995 θ̄ + 0.005 θ, with θ after the step
-            want = before.get(key) + (1 - 0.995) * (online.get(key).detach() - before.get(key))
-            torch.testing.assert_close(target.get(key), want, rtol=0, atol=1e-7)
-            assert not torch.equal(target.get(key), online.get(key).detach())
-    for (k1, p1), (k2, p2) in zip(fast.named_parameters(), generic.named_parameters()):
-        assert k1 == k2
-        torch.testing.assert_close(p1, p2, rtol=1e-4, atol=1e-6)
-    targets = [loss.target_qvalue_network_params.to_dict() for loss in (fast, generic)]
-    torch.testing.assert_close(*targets, rtol=1e-4, atol=1e-6)
-    # the updater's foreach target update is its SoftUpdate's step()
-    updater = updaters[0]
-    assert isinstance(updater.target_updater, SoftUpdate) and updater.target_updater.eps == 0.995
-    saved = fast.target_qvalue_network_params.clone()
-    updater.target_updater.step()
-    via_soft_update = fast.target_qvalue_network_params.clone()
-    fast.target_qvalue_network_params.update_(saved)
-    updater.update_targets()
-    assert (fast.target_qvalue_network_params == via_soft_update).all()
-
-
-def test_graphs_alive_together_keep_their_activations():
+def test_graphs_alive_together():
     """Two forward passes before one backward (and a retained graph) get the right gradients."""
     loss = make_loss()
     td1, td2 = make_batch(1), make_batch(2)
@@ -476,29 +424,29 @@ def test_graphs_alive_together_keep_their_activations():
 
 def test_deepcopy_trains_its_own_parameters():
     loss = make_loss()
-    run(loss, make_batch())  # fill the caches first
+    run(loss, make_batch())  # fill the caches first (the detached critics of the actor loss)
     clone = copy.deepcopy(loss)
     (out, grads), (out_c, _) = run(loss, make_batch(3)), run(clone, make_batch(3))
     for key in out.keys():
         assert torch.equal(out[key], out_c[key])
     for key, p in clone.named_parameters():
         assert p.grad is not None and torch.equal(p.grad, grads[key]), key
+    with torch.no_grad():  # the copy's actor loss reads the copy's critics, not the original's
+        for p in clone.qvalue_network_params.values(True, True):
+            p.add_(0.5)
+    changed, _ = run(clone, make_batch(3))
+    assert changed["loss_actor"].item() != out["loss_actor"].item()
 
 
-def test_generic_path_for_other_networks():
+def test_other_networks_and_loss_functions():
     actor, _ = make_bpql_modules(S, AUG, A, hidden=HIDDEN)
-    from tensordict.nn import TensorDictModule
-
     tanh_critic = TensorDictModule(MLP(in_features=S + A, out_features=1, num_cells=HIDDEN, activation_class=nn.Tanh),
                                    in_keys=["observation", "action"], out_keys=["state_action_value"])
-    loss = BPQLLoss(actor, tanh_critic)
-    assert not loss.uses_fast_path and "Tanh" in loss.fast_path_reason
-    out, grads = run(loss, make_batch())
-    assert all(torch.isfinite(v) for v in out.values())
-    with pytest.raises(ValueError, match="fast=True"):
-        BPQLLoss(actor, tanh_critic, fast=True)
-    smooth = BPQLLoss(*make_bpql_modules(S, AUG, A, hidden=HIDDEN), loss_function="smooth_l1")
-    assert not smooth.uses_fast_path
+    for loss in (BPQLLoss(actor, tanh_critic), BPQLLoss(*make_bpql_modules(S, AUG, A, hidden=HIDDEN),
+                                                        loss_function="smooth_l1")):
+        out, grads = run(loss, make_batch())
+        assert all(torch.isfinite(v) for v in out.values())
+        assert all(g is not None for g in grads.values())
 
 
 def test_make_bpql_modules_and_optimizer():
@@ -512,7 +460,7 @@ def test_make_bpql_modules_and_optimizer():
     assert opt.defaults.get("fused") or opt.defaults.get("foreach")
     n_params = sum(len(g["params"]) for g in opt.param_groups)
     assert n_params == len(list(loss.parameters()))
-    # the fast path's actor parameters are the optimizer's
+    # the actor module's parameters are the optimizer's
     assert {id(p) for p in loss.actor_network.parameters()} <= {id(p) for p in opt.param_groups[0]["params"]}
 
 
@@ -528,7 +476,6 @@ def test_make_bpql_modules_and_optimizer():
         ({"min_alpha": 0.5, "max_alpha": 0.1}, ValueError, "min_alpha"),
         ({"fixed_alpha": "yes"}, TypeError, "fixed_alpha"),
         ({"target_entropy": "high"}, ValueError, "target_entropy"),
-        ({"fast": "always"}, ValueError, "fast"),
     ],
 )
 def test_bad_loss_arguments(kwargs, error, match):
@@ -542,8 +489,6 @@ def test_bad_arguments_elsewhere():
         BPQLLoss(qvalue, qvalue)
     with pytest.raises(TypeError, match="qvalue_network"):
         BPQLLoss(actor, nn.Linear(3, 1))
-    from tensordict.nn import TensorDictModule
-
     no_action = TensorDictModule(nn.Linear(S, 1), in_keys=["observation"], out_keys=["state_action_value"])
     with pytest.raises(ValueError, match="action"):
         BPQLLoss(actor, no_action)
@@ -565,21 +510,3 @@ def test_bad_arguments_elsewhere():
     for (obs_dim, aug_dim, action_spec, hidden), match in bad_modules:
         with pytest.raises(ValueError, match=match):
             make_bpql_modules(obs_dim, aug_dim, action_spec, hidden=hidden)
-
-
-
-def test_compiled_fused_gradients_equal_the_eager_ones():
-    """``torch.compile`` of the fused computation (three critics, a bounded action, a binding scale
-    bound: every branch) gives the eager fused numbers; the noise is drawn outside the graph."""
-    torch.manual_seed(0)
-    actor, critic = make_bpql_modules(S, AUG, BOUNDS, hidden=HIDDEN)
-    actor.module[0].module[1].scale_lb = 0.52
-    loss = BPQLLoss(actor, critic, num_qvalue_nets=3)
-    loss.make_value_estimator(gamma=GAMMA)
-    td = make_batch(3)
-    torch.manual_seed(1)
-    eager = FusedGradients(loss)(td.clone()), {k: p.grad.clone() for k, p in loss.named_parameters()}
-    compiled = FusedGradients(loss, compile=True)
-    assert compiled.compiled
-    torch.manual_seed(1)
-    assert_same(eager, (compiled(td.clone()), {k: p.grad.clone() for k, p in loss.named_parameters()}))

@@ -1,0 +1,224 @@
+"""One BPQL update step, the recipes' default: :class:`BPQLUpdater` and :func:`make_bpql_optimizer`.
+
+The fast path lives here, not in the loss: when the networks are those
+:func:`~lazy_torchrl.objectives.make_bpql_modules` builds (ReLU MLPs, a TanhNormal actor with a
+``NormalParamExtractor``), :class:`BPQLUpdater` computes the losses of
+:class:`~lazy_torchrl.objectives.BPQLLoss` with the critics stacked into batched matrix products
+and writes their gradients by hand, without autograd (``_fused.py``, whose docstring gives the
+formulas; the kernels are in ``_fast.py``), optionally ``torch.compile``-d. Otherwise it steps the
+loss's autograd path: ``loss(batch)``, one ``backward()``, the optimizer, the target update. Both
+paths give the same numbers from the same noise draws (``tests/objectives/test_bpql_updater.py``).
+
+- :class:`BPQLUpdater`: one full update step (losses, gradients, optimizer, target update),
+  shared by the recipes and ``benchmarks/update_speed.py``.
+- :func:`make_bpql_optimizer`: Adam (fused where available) with one group per network.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+from torchrl.objectives import SoftUpdate
+
+from ._fused import FusedGradients, fused_unsupported
+from ._modules import NONFINITE_SKIPPED, trainable, UpdaterState
+from ._modules import is_real as _is_real
+from .bpql import BPQLLoss
+
+__all__ = ["BPQLUpdater", "make_bpql_optimizer"]
+
+
+def make_bpql_optimizer(
+    loss_module: BPQLLoss,
+    *,
+    lr: float = 3e-4,
+    actor_lr: float | None = None,
+    critic_lr: float | None = None,
+    alpha_lr: float | None = None,
+    **adam_kwargs,
+) -> torch.optim.Adam:
+    """One Adam over the actor, the critics and the temperature, one parameter group each.
+
+    The groups are named ``"actor"``, ``"qvalue"`` and ``"alpha"`` (absent with ``fixed_alpha``);
+    Adam is per-parameter, so this is three Adam optimizers stepped by one call. Fused Adam is used
+    where torch supports it, else the foreach implementation (pass ``fused``/``foreach`` to choose).
+
+    Args:
+        loss_module (BPQLLoss): the loss whose parameters are optimized.
+
+    Keyword Args:
+        lr (float, optional): learning rate of every group (paper: 3e-4). Defaults to ``3e-4``.
+        actor_lr, critic_lr, alpha_lr (float, optional): per-group learning rates; default ``lr``.
+        **adam_kwargs: passed to :class:`torch.optim.Adam` (``betas``, ``eps``, ``fused``, ...).
+
+    Examples:
+        >>> from lazy_torchrl.objectives import BPQLLoss, make_bpql_modules, make_bpql_optimizer
+        >>> loss = BPQLLoss(*make_bpql_modules(3, 7, 2, hidden=(8,)))
+        >>> optimizer = make_bpql_optimizer(loss, critic_lr=1e-3)
+        >>> [(g["name"], g["lr"]) for g in optimizer.param_groups]
+        [('actor', 0.0003), ('qvalue', 0.001), ('alpha', 0.0003)]
+    """
+    if not isinstance(loss_module, BPQLLoss):
+        raise TypeError(f"loss_module must be a BPQLLoss, got {type(loss_module).__name__}")
+    rates = {"lr": lr, "actor_lr": actor_lr, "critic_lr": critic_lr, "alpha_lr": alpha_lr}
+    for name, value in rates.items():
+        if value is not None and not (_is_real(value) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+
+    groups = [
+        {"params": trainable(loss_module.actor_network_params), "lr": actor_lr or lr, "name": "actor"},
+        {"params": trainable(loss_module.qvalue_network_params), "lr": critic_lr or lr, "name": "qvalue"},
+    ]
+    if isinstance(loss_module.log_alpha, nn.Parameter):
+        groups.append({"params": [loss_module.log_alpha], "lr": alpha_lr or lr, "name": "alpha"})
+    if "fused" in adam_kwargs or "foreach" in adam_kwargs:
+        return torch.optim.Adam(groups, **adam_kwargs)
+    try:
+        return torch.optim.Adam(groups, fused=True, **adam_kwargs)
+    except (RuntimeError, ValueError, TypeError):  # fused Adam not available for these tensors
+        return torch.optim.Adam(groups, foreach=True, **adam_kwargs)
+
+
+class BPQLUpdater(UpdaterState):
+    """One BPQL update step: losses, one backward of their sum, the optimizer step, the target update.
+
+    ``step(batch)`` computes ``loss_module(batch)``, back-propagates
+    ``loss_actor + loss_qvalue + loss_alpha`` once (each term reaches only its own parameters, so
+    this is the three separate gradients), steps ``optimizer`` and then the target critics as
+    ``SoftUpdate(loss_module, eps=eps).step()`` does, ``θ̄ ← eps·θ̄ + (1 − eps)·θ`` (the paper's
+    ξ = 0.995 is ``eps``), in one foreach call (:meth:`update_targets`). The ``SoftUpdate`` is
+    :attr:`target_updater`; like any ``SoftUpdate``, building it copies the critics into their
+    targets, so build the updater before loading a checkpoint (``loss.load_state_dict``).
+
+    Fused gradients: when the networks are ReLU MLPs with a TanhNormal actor ending in a
+    ``NormalParamExtractor`` (as :func:`~lazy_torchrl.objectives.make_bpql_modules` builds them)
+    and ``loss_function="l2"``, the losses and their gradients are computed by hand, without
+    autograd, and written into the parameters' ``.grad`` (overwritten, not accumulated): the same
+    numbers as ``loss_module(batch)`` + ``backward()`` from the same noise, in fewer operations.
+    :attr:`uses_fused` says whether it runs (:attr:`fused_reason` why not). Gradient hooks on the
+    parameters are not called on this path, and it reads ``requires_grad`` when the updater is
+    built: build the updater after freezing any parameter, or pass ``fused=False``. The batch must
+    be on the parameters' device (the fused path raises a ``ValueError`` otherwise); the noise,
+    buffers and constants of the fused path are created there, never on torch's default device.
+
+    Args:
+        loss_module (BPQLLoss): the loss.
+        optimizer (torch.optim.Optimizer, optional): defaults to ``make_bpql_optimizer(loss_module, lr=lr)``.
+
+    Keyword Args:
+        eps (float, optional): the SoftUpdate decay, in ``[0, 1]``. Defaults to ``0.995``.
+        lr (float, optional): learning rate of the default optimizer. Defaults to ``3e-4``.
+        fused (bool or "auto", optional): ``"auto"`` (default) uses the fused gradients when the
+            loss allows them, ``True`` requires them (``ValueError`` with the reason otherwise),
+            ``False`` always back-propagates with autograd.
+        compile (bool, optional): ``torch.compile`` the fused gradients' computation (it needs
+            them: ``ValueError`` otherwise). The first step then compiles for seconds (on CPU with
+            a C++ compiler); the noise is still drawn eagerly, so the numbers stay those of
+            ``forward`` + ``backward()``. Defaults to ``False``.
+        on_nonfinite (str, optional): what :meth:`step` does when a loss or a gradient is NaN or
+            infinite, checked after the gradients and before the optimizer step: ``"error"``
+            (default) raises :class:`~lazy_torchrl.objectives.NonFiniteError` naming the update,
+            with the parameters, targets and optimizer state untouched; ``"skip"`` leaves them
+            untouched too, counts the update in :attr:`nonfinite_updates` and returns its losses
+            with ``nonfinite_skipped=True``; ``"ignore"`` does not check. The check is one sum
+            per tensor, stacked (``benchmarks/update_speed.py``'s ``*_unchecked`` variants give
+            its cost); on a GPU it costs one device-to-host sync per update.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, NonFiniteError, make_bpql_modules
+        >>> loss = BPQLLoss(*make_bpql_modules(3, 5, 1, hidden=(8,)))
+        >>> updater = BPQLUpdater(loss)
+        >>> frames = lambda: {"observation": torch.randn(4, 3), ("lazy", "augmented"): torch.randn(4, 5)}
+        >>> flags = {k: torch.zeros(4, 1, dtype=torch.bool) for k in ("terminated", "truncated", "done")}
+        >>> batch = TensorDict({**frames(), "action": torch.zeros(4, 1),
+        ...                     "next": {**frames(), **flags, "reward": torch.ones(4, 1)}}, [4])
+        >>> logs = updater.step(batch)
+        >>> sorted(logs.keys())
+        ['alpha', 'entropy', 'loss_actor', 'loss_alpha', 'loss_qvalue']
+        >>> loss.log_alpha.item() != 0.0  # alpha_init=1 has moved
+        True
+        >>> updater.uses_fused, BPQLUpdater(loss, fused=False).uses_fused
+        (True, False)
+        >>> batch["next", "reward"][0] = float("nan")
+        >>> try:
+        ...     updater.step(batch)
+        ... except NonFiniteError as err:
+        ...     print(str(err)[:61])
+        BPQLUpdater: non-finite loss or gradient in update 1 (counted
+        >>> skipping = BPQLUpdater(loss, on_nonfinite="skip")
+        >>> bool(skipping.step(batch)["nonfinite_skipped"]), skipping.nonfinite_updates
+        (True, 1)
+    """
+
+    def __init__(
+        self,
+        loss_module: BPQLLoss,
+        optimizer: torch.optim.Optimizer | None = None,
+        *,
+        eps: float = 0.995,
+        lr: float = 3e-4,
+        fused: bool | str = "auto",
+        compile: bool = False,
+        on_nonfinite: str = "error",
+    ):
+        self._init_nonfinite(on_nonfinite)
+        if not isinstance(loss_module, BPQLLoss):
+            raise TypeError(f"loss_module must be a BPQLLoss, got {type(loss_module).__name__}")
+        if fused not in ("auto", True, False):
+            raise ValueError(f"fused must be 'auto', True or False, got {fused!r}")
+        if not isinstance(compile, bool):
+            raise TypeError(f"compile must be a bool, got {compile!r}")
+        if not (_is_real(eps) and 0.0 <= eps <= 1.0):
+            raise ValueError(f"eps must be a number in [0, 1], got {eps!r}")
+        if optimizer is not None and not isinstance(optimizer, torch.optim.Optimizer):
+            raise TypeError(f"optimizer must be a torch.optim.Optimizer, got {type(optimizer).__name__}")
+        self.loss_module = loss_module
+        self.optimizer = make_bpql_optimizer(loss_module, lr=lr) if optimizer is None else optimizer
+        self.target_updater = SoftUpdate(loss_module, eps=eps)
+        self.eps = eps
+        # SoftUpdate.step's update (target.lerp_(source, 1 - eps)) as one foreach call.
+        online, target = loss_module.qvalue_network_params, loss_module.target_qvalue_network_params
+        keys = list(online.keys(True, True))
+        self._soft_pairs = ([target.get(k) for k in keys], [online.get(k) for k in keys])
+        self.fused_reason = fused_unsupported(loss_module) if fused else "fused=False"
+        if fused is True and self.fused_reason:
+            raise ValueError(f"fused=True but {self.fused_reason}")
+        if compile and self.fused_reason:
+            raise ValueError(f"compile=True compiles the fused gradients, which this loss cannot use: {self.fused_reason}")
+        self._fused = None if self.fused_reason else FusedGradients(loss_module, compile=compile)
+
+    @property
+    def uses_fused(self) -> bool:
+        """Whether :meth:`step` computes the gradients by hand (see :attr:`fused_reason` if not)."""
+        return self._fused is not None
+
+    def step(self, batch: TensorDictBase) -> TensorDictBase:
+        """One update on ``batch``; returns the (detached) loss tensordict for logging.
+
+        A non-finite loss or gradient is handled as ``on_nonfinite`` says, before the optimizer step.
+        """
+        self.optimizer.zero_grad(set_to_none=True)
+        if self._fused is not None and self._fused.loss is self.loss_module:  # (not if loss_module was replaced)
+            losses = self._fused(batch)  # computed without autograd: nothing to detach
+        else:
+            losses = self.loss_module(batch)
+            (losses.get("loss_actor") + losses.get("loss_qvalue") + losses.get("loss_alpha")).backward()
+            losses = losses.detach()
+        if self._skip_nonfinite({k: losses.get(k) for k in ("loss_actor", "loss_qvalue", "loss_alpha")}):
+            losses.set(NONFINITE_SKIPPED, torch.tensor(True))
+            return losses
+        self.optimizer.step()
+        self.update_targets()
+        self.updates += 1
+        return losses
+
+    __call__ = step
+
+    @torch.no_grad()
+    def update_targets(self) -> None:
+        """``θ̄ ← eps·θ̄ + (1 − eps)·θ``: what ``self.target_updater.step()`` does, in one foreach call."""
+        torch._foreach_lerp_(*self._soft_pairs, 1.0 - self.eps)
