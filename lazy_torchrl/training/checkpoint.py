@@ -110,7 +110,9 @@ def buffer_state_dict(buffer) -> dict[str, Any]:
 
     Holds the first ``len(buffer)`` storage rows (copies, so that saving them does not write the
     whole capacity), the storage's capacity, the writer's state (cursor, write count), the
-    sampler's ``state_dict()`` and the buffer's own generator state, if it has one.
+    sampler's ``state_dict()`` and the buffer's own generator state, if it has one. For a
+    :class:`~lazy_torchrl.data.HistoryStorage` (a storage with ``history_state_dict``) it also
+    holds, under ``"history"``, the states and actions those rows are rebuilt from.
 
     Args:
         buffer (TensorDictReplayBuffer): the buffer.
@@ -138,7 +140,7 @@ def buffer_state_dict(buffer) -> dict[str, Any]:
             raise TypeError(f"buffer_state_dict needs a TensorDict storage, got {type(data).__name__}")
         rows = data[:n].clone().to_dict()  # a copy: a saved view would carry the whole capacity
     rng = getattr(buffer, "_rng", None)
-    return {
+    state = {
         "rows": rows,
         "len": n,
         "capacity": int(storage.max_size),
@@ -146,6 +148,10 @@ def buffer_state_dict(buffer) -> dict[str, Any]:
         "sampler": buffer._sampler.state_dict(),
         "rng": None if rng is None else rng.get_state(),
     }
+    history = getattr(storage, "history_state_dict", None)
+    if history is not None:
+        state["history"] = history()
+    return state
 
 
 def load_buffer_state_dict(buffer, state: Mapping[str, Any]) -> None:
@@ -180,11 +186,20 @@ def load_buffer_state_dict(buffer, state: Mapping[str, Any]) -> None:
         )
     if len(storage):
         raise ValueError(f"load_buffer_state_dict needs an empty buffer, this one holds {len(storage)} rows")
+    load_history = getattr(storage, "load_history_state_dict", None)
+    if (load_history is not None) != ("history" in state):
+        saved = "a HistoryStorage (rows and history)" if "history" in state else "a storage without a history"
+        raise ValueError(
+            f"the saved replay buffer has {saved}, this one a {type(storage).__name__}: "
+            "build the buffer with the same storage type to resume"
+        )
     n = int(state["len"])
     if n:
         rows = TensorDict(state["rows"], batch_size=[n])
         storage.set(torch.arange(n), rows)
         storage._len = n
+    if load_history is not None:
+        load_history(state["history"])
     buffer._writer.load_state_dict(state["writer"])
     buffer._sampler.load_state_dict(state["sampler"])
     if state.get("rng") is not None:

@@ -1,0 +1,437 @@
+"""``HistoryStorage``: a replay storage that keeps each state and action once.
+
+Today's buffer stores, per frame, the state, the next state, the action and the re-timed
+vectors ``x_n`` and ``x_{n+1}`` (``("lazy", "augmented")`` and its ``"next"`` copy), which are
+constant shifts of states and actions stored anyway: 68-86% of the bytes of a frame.
+:class:`HistoryStorage` stores, per kept frame, only the keys it cannot rebuild (reward, flags,
+episode ids, ...) plus the frame's position in a :class:`~lazy_torchrl.data.history.FrameHistory`
+(and its age and episode step for streams with an age), and rebuilds the rest at every ``get``,
+as frame-stacking replay buffers do. A sample is bit for bit the one a ``LazyTensorStorage``
+holding the same kept frames returns.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase, unravel_key
+from torchrl.data import LazyTensorStorage
+from torchrl.envs import Compose, EnvBase, TransformedEnv
+
+from .history import NO_BOUND, FrameHistory, bit_equal
+from .streams import Stream
+
+__all__ = ["HistoryStorage"]
+
+#: where the storage keeps its per-row bookkeeping (never returned by ``get``)
+HIDDEN = "_history"
+
+
+def _transforms_of(env, built: list) -> list:
+    """The transforms of ``env`` (nested ``TransformedEnv`` and ``Compose`` flattened, outermost last).
+
+    For a batched env one worker's env is built and appended to ``built`` (for the caller to close
+    once it has read the transforms, whose layouts need their env alive).
+    """
+    from torchrl.envs.batched_envs import BatchedEnvBase
+
+    if isinstance(env, BatchedEnvBase):  # the transforms live in the workers: build one worker's env
+        fns, kwargs = env.create_env_fn, env.create_env_kwargs
+        fn = fns[0] if isinstance(fns, Sequence) else fns
+        kw = kwargs[0] if isinstance(kwargs, Sequence) else kwargs
+        one = fn(**(kw or {}))
+        built.append(one)
+        return _transforms_of(one, built)
+    if isinstance(env, TransformedEnv):
+        out = _transforms_of(env.base_env, built)
+
+        def flat(t):
+            return [u for s in t.transforms for u in flat(s)] if isinstance(t, Compose) else [t]
+
+        return out + flat(env.transform)
+    return []
+
+
+class HistoryStorage(LazyTensorStorage):
+    """A ``LazyTensorStorage`` whose rows rebuild their states, actions and re-timed vectors.
+
+    Written by :meth:`extend_frames` with whole collected batches (every frame, valid or not);
+    read like any TorchRL storage, through a ``TensorDictReplayBuffer`` and its sampler
+    (``RandomSampler``, :class:`~lazy_torchrl.training.dcac.WindowSampler`, ...). Capacity counts
+    stored frames, overwritten first in, first out, as with ``LazyTensorStorage``.
+
+    Rebuilt (when listed in ``buffer_keys``): ``state_key`` and ``("next", state_key)``,
+    ``action_key``, and for every stream ``(p, "augmented")``, ``(p, "observation")``,
+    ``(p, "valid")``, ``(p, "age")`` (streams with an age) and their ``("next", p, ...)`` copies.
+    Every other key is stored as it is. With ``check=True`` every :meth:`extend_frames` compares
+    the rebuilt keys of the new rows with the batch's, bit for bit, before storing them.
+
+    Args:
+        max_size (int): capacity, in stored frames.
+        buffer_keys (sequence of nested keys): the keys a sample holds.
+
+    Keyword Args:
+        state_key (nested key): the delayed state (``RandomDelay``'s in-key). Defaults to ``"observation"``.
+        action_key (nested key): the action the re-timers record. Defaults to ``"action"``.
+        streams (sequence of Stream): the re-timed streams to rebuild. Defaults to none.
+        done_key (nested key or None): ends episodes in the history. Defaults to ``("next", "done")``.
+        check (bool): verify the rebuilt keys of every new row. Defaults to True.
+        device: as for ``LazyTensorStorage`` (the history stays on the CPU). Defaults to ``"cpu"``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl.data import TensorDictReplayBuffer
+        >>> from torchrl.envs import Compose, TransformedEnv
+        >>> from lazy_torchrl import LazyRetiming, RandomDelay, UniformDelay
+        >>> from lazy_torchrl.data import HistoryStorage
+        >>> from lazy_torchrl.envs import StepCountingEnv
+        >>> env = TransformedEnv(StepCountingEnv(max_steps=10), Compose(RandomDelay(UniformDelay(2)), LazyRetiming()))
+        >>> keys = ["observation", "action", ("lazy", "augmented"), ("next", "lazy", "augmented"), ("next", "reward")]
+        >>> storage = HistoryStorage.from_env(env, keys, 100)
+        >>> rb = TensorDictReplayBuffer(storage=storage, batch_size=4)
+        >>> batch = env.rollout(10)
+        >>> rb.storage.extend_frames(batch, batch["lazy", "valid"].squeeze(-1))   # frames 2 .. 9
+        8
+        >>> row = rb.storage[0]   # frame 2: x_2 = [s_0, a_0, a_1], rebuilt from the history
+        >>> row["lazy", "augmented"][0].item(), torch.equal(row["lazy", "augmented"], batch[2]["lazy", "augmented"])
+        (0.0, True)
+        >>> sample = rb.sample()
+        >>> sorted(map(str, sample.keys(True, True)))
+        ["('lazy', 'augmented')", "('next', 'lazy', 'augmented')", "('next', 'reward')", 'action', 'index', 'observation']
+        >>> storage.stored_keys   # what the rows hold besides their place in the history
+        [('next', 'reward')]
+    """
+
+    def __init__(
+        self,
+        max_size: int,
+        buffer_keys: Sequence,
+        *,
+        state_key="observation",
+        action_key="action",
+        streams: Sequence[Stream] = (),
+        done_key=("next", "done"),
+        check: bool = True,
+        device="cpu",
+    ):
+        if isinstance(max_size, bool) or not isinstance(max_size, int) or max_size < 1:
+            raise ValueError(f"max_size must be a positive int, got max_size={max_size!r}.")
+        if isinstance(buffer_keys, (str, tuple)) or not isinstance(buffer_keys, Sequence) or not buffer_keys:
+            raise ValueError(f"buffer_keys must be a non-empty list of keys, got buffer_keys={buffer_keys!r}.")
+        streams = tuple(streams)
+        for s in streams:
+            if not isinstance(s, Stream):
+                raise ValueError(f"streams must hold Stream objects, got {s!r} in streams={streams!r}.")
+        if len({s.prefix for s in streams}) != len(streams):
+            raise ValueError(f"streams must have distinct prefixes, got streams={streams!r}.")
+        if not isinstance(check, bool):
+            raise ValueError(f"check must be a bool, got check={check!r}.")
+        super().__init__(max_size, device=device)
+        self.buffer_keys = [unravel_key(k) for k in buffer_keys]
+        if HIDDEN in [k if isinstance(k, str) else k[0] for k in self.buffer_keys]:
+            raise ValueError(f"buffer_keys: {HIDDEN!r} is reserved for the storage's bookkeeping.")
+        self.state_key = unravel_key(state_key)
+        self.action_key = unravel_key(action_key)
+        self.done_key = None if done_key is None else unravel_key(done_key)
+        self.check = check
+        wanted = set(self.buffer_keys)
+        own = [self.state_key, unravel_key(("next", self.state_key)), self.action_key]
+        self.streams = tuple(s for s in streams if wanted & set(s.keys()))
+        rebuilt = set(own) | {k for s in self.streams for k in s.keys()}
+        #: the buffer keys rebuilt at every get
+        self.rebuilt_keys = [k for k in self.buffer_keys if k in rebuilt]
+        #: the buffer keys stored in the rows as they are
+        self.stored_keys = [k for k in self.buffer_keys if k not in rebuilt]
+        self.back = max([s.slots for s in self.streams], default=0)
+        self._ages = [s for s in self.streams if s.has_age]
+        self._specs = {}  # rebuilt key -> (dtype, shape of one frame), from the first batch
+        self._live_from = None  # [W] lower bound of the positions the stored rows need (None: unknown)
+        self.history = None
+
+    @classmethod
+    def from_env(cls, env: EnvBase, buffer_keys: Sequence, max_size: int, **kwargs) -> "HistoryStorage":
+        """A storage for ``env``'s frames: the state, action and streams its transforms define.
+
+        Finds the ``RandomDelay`` and the re-timers among the transforms of ``env`` (a
+        ``TransformedEnv``, possibly nested, or a ``ParallelEnv``/``SerialEnv`` of them, one of
+        whose envs is then built and closed). Streams whose delay reads another state, or whose
+        re-timer records another action, are stored as they are.
+
+        Args:
+            env (EnvBase): the delayed env (batched or not).
+            buffer_keys (sequence of nested keys): the keys a sample holds.
+            max_size (int): capacity, in stored frames.
+            **kwargs: the other keyword arguments of :class:`HistoryStorage`.
+        """
+        from ..transforms import RandomDelay, Retiming
+
+        if not isinstance(env, EnvBase):
+            raise ValueError(f"env must be a TorchRL EnvBase, got env={env!r}.")
+        built = []
+        try:
+            transforms = _transforms_of(env, built)
+            delays = {t.out_prefix: t for t in transforms if isinstance(t, RandomDelay)}
+            retimers = [t for t in transforms if isinstance(t, Retiming) and t.in_prefix in delays]
+            state_key = kwargs.pop("state_key", None)
+            if state_key is None:
+                source = retimers[0].in_prefix if retimers else next(iter(delays), None)
+                state_key = delays[source].in_keys[0] if source is not None else "observation"
+            state_key = unravel_key(state_key)
+            action_key = unravel_key(kwargs.pop("action_key", retimers[0].action_key if retimers else "action"))
+            streams = [
+                Stream.from_retiming(t) for t in retimers
+                if unravel_key(delays[t.in_prefix].in_keys[0]) == state_key and unravel_key(t.action_key) == action_key
+            ]
+        finally:
+            for one in built:
+                one.close()
+        return cls(max_size, buffer_keys, state_key=state_key, action_key=action_key, streams=streams, **kwargs)
+
+    # -- writing ------------------------------------------------------------------------------
+    @property
+    def buffer(self):
+        """The replay buffer this storage is attached to (the one ``extend_frames`` writes through)."""
+        owners = list(self._attached_entities)
+        if len(owners) != 1:
+            raise RuntimeError(
+                f"HistoryStorage.extend_frames writes through its replay buffer; the storage is attached to "
+                f"{len(owners)} (build exactly one TensorDictReplayBuffer(storage=...) with it)."
+            )
+        return owners[0]
+
+    def extend_frames(self, batch: TensorDictBase, keep: torch.Tensor) -> int:
+        """Store the frames of a collected batch where ``keep`` is True; returns how many.
+
+        Args:
+            batch (TensorDictBase): a whole collected batch, ``[workers, steps]`` (a batched env)
+                or ``[steps]`` (one env), every frame in time order, valid or not, with the state,
+                next state, action and re-timer keys. Each worker's frames continue those of the
+                previous call (or start new episodes).
+            keep (bool tensor): the frames to store, of ``batch``'s shape; they must be valid for
+                every rebuilt stream (e.g. ``("lazy", "valid")``, and finite).
+
+        Rows are stored in the order ``batch.reshape(-1)[keep.reshape(-1)]`` (worker-major), through
+        the attached replay buffer's writer (so its sampler sees them), exactly as
+        ``rb.extend(batch.reshape(-1)[keep.reshape(-1)].select(*buffer_keys))`` would.
+        """
+        buffer = self.buffer
+        if not isinstance(batch, TensorDictBase):
+            raise ValueError(f"batch must be a TensorDict, got batch={type(batch).__name__}.")
+        if batch.ndim not in (1, 2):
+            raise ValueError(f"batch must be [workers, steps] or [steps], got batch.shape={tuple(batch.shape)}.")
+        if not isinstance(keep, torch.Tensor) or keep.dtype != torch.bool or keep.shape != batch.shape:
+            what = f"a {keep.dtype} tensor of shape {tuple(keep.shape)}" if isinstance(keep, torch.Tensor) else repr(keep)
+            raise ValueError(f"keep must be a bool tensor of batch's shape {tuple(batch.shape)}, got keep={what}.")
+        frames = batch if batch.ndim == 2 else batch.unsqueeze(0)
+        keep = keep.reshape(frames.shape).cpu()
+        w, t = frames.shape
+        obs = self._frame_key(frames, self.state_key, w, t)
+        nxt = self._frame_key(frames, ("next", self.state_key), w, t)
+        act = self._frame_key(frames, self.action_key, w, t)
+        done = None
+        if self.done_key is not None and self.done_key in frames.keys(True, True):
+            done = frames.get(self.done_key).reshape(w, t, -1).any(-1).cpu()
+        if self.history is None:
+            self._start(frames, w, obs, act)
+        elif w != self.history.workers or obs.shape[-1] != self.history.obs.shape[1] or act.shape[-1] != self.history.act.shape[1]:
+            raise ValueError(
+                f"batch: shape {tuple(batch.shape)} with states of {obs.shape[-1]} and actions of {act.shape[-1]} "
+                f"values; this storage holds {self.history.workers} workers, states of {self.history.obs.shape[1]} "
+                f"and actions of {self.history.act.shape[1]} values."
+            )
+        h = self.history
+        plan = h.plan(obs, nxt, done, keep)
+        flat_keep = keep.reshape(-1)
+        count = int(flat_keep.sum())
+        worker = torch.arange(w).repeat_interleave(t)[flat_keep]
+        hidden = {"worker": worker.to(torch.int16), "pos": plan["pos"].reshape(-1)[flat_keep]}
+        if self._ages:
+            hidden["n"] = plan["n"].reshape(-1)[flat_keep].clamp_max(self.back).to(torch.int16)
+        flat = frames.reshape(-1)
+        for s in self._ages:
+            hidden[("age", s.prefix)] = self._frame_key(frames, (s.prefix, "age"), w, t).reshape(-1)[flat_keep].to(torch.int16)
+            hidden[("next_age", s.prefix)] = (
+                self._frame_key(frames, ("next", s.prefix, "age"), w, t).reshape(-1)[flat_keep].to(torch.int16)
+            )
+        # keep every position a stored or new row needs: grow the rings first if needed
+        need = self._need_from(hidden)
+        oldest = h.oldest()
+        if count and bool((need < oldest[worker]).any()):
+            bad = int((need < oldest[worker]).nonzero()[0])
+            place = int(flat_keep.nonzero()[bad])
+            raise ValueError(
+                f"keep: the kept frame at worker {place // t}, step {place % t} of the batch needs the state "
+                f"{int(plan['pos'].reshape(-1)[place] - need[bad])} steps before it, which this storage never saw "
+                "(keep only frames whose re-timed state is valid, and give extend_frames every collected batch)."
+            )
+        new_from = torch.full((w,), NO_BOUND, dtype=torch.int64).scatter_reduce(0, worker.long(), need, "amin")
+        live = self._live_from
+        if live is None or bool((plan["end"] - torch.minimum(live, new_from) > h.size).any()):
+            live = self._live_from_rows(w)  # the cached bound may be stale (rows overwritten since)
+        self._live_from = torch.minimum(live, new_from)
+        h.reserve(self._live_from, plan["end"])
+        h.write(plan, obs, nxt, act)
+        if not count:
+            return 0
+        kept = flat[flat_keep]
+        rows = kept.select(*self.stored_keys)
+        rows.set(HIDDEN, TensorDict(hidden, batch_size=[count]))
+        if self.check:
+            self._verify(rows, kept, flat_keep, t)
+        buffer.extend(rows)
+        return count
+
+    def _frame_key(self, frames, key, w, t) -> torch.Tensor:
+        value = frames.get(key, None)
+        if value is None:
+            raise KeyError(f"batch: no {key!r}; extend_frames needs every frame's {key!r} to rebuild its rows.")
+        return value.reshape(w, t, -1).cpu()
+
+    def _start(self, frames, w, obs, act) -> None:
+        """First batch: allocate the history and record the rebuilt keys' dtypes and shapes."""
+        for key in self.rebuilt_keys:
+            value = frames.get(key, None)
+            if value is None:
+                raise KeyError(f"batch: no {key!r} (a buffer key); the batch must hold every buffer key.")
+            self._specs[key] = (value.dtype, tuple(value.shape[2:]))
+        size = -(-self.max_size // w) + self.back + 2
+        self.history = FrameHistory(size, self.back)
+        self.history.allocate(w, obs.shape[-1], obs.dtype, act.shape[-1], act.dtype)
+
+    def _need_from(self, hidden) -> torch.Tensor:
+        """The oldest position each row reads (its rebuilt vectors reach ``back`` steps, or to the episode's start)."""
+        pos = hidden["pos"]
+        if self._ages:
+            return pos - hidden["n"].long()
+        return pos - self.back
+
+    def _live_from_rows(self, w: int) -> torch.Tensor:
+        n = len(self)
+        out = torch.full((w,), NO_BOUND, dtype=torch.int64)
+        if not n:
+            return out
+        hidden = self._storage.get(HIDDEN)[:n]
+        return out.scatter_reduce(0, hidden["worker"].long(), self._need_from(hidden), "amin")
+
+    def _verify(self, rows, kept, flat_keep, t) -> None:
+        rebuilt = self._rebuild(rows)
+        for key in self.rebuilt_keys:
+            a, b = rebuilt.get(key), kept.get(key).cpu()
+            same = a.dtype == b.dtype and a.shape == b.shape and bit_equal(a.reshape(a.shape[0], -1), b.reshape(b.shape[0], -1))
+            if not (same if isinstance(same, bool) else bool(same.all())):
+                bad = 0 if isinstance(same, bool) else int((~same).nonzero()[0])
+                place = int(flat_keep.nonzero()[bad])
+                raise RuntimeError(
+                    f"HistoryStorage: the rebuilt {key!r} of the kept frame at worker {place // t}, step {place % t} "
+                    f"differs from the batch's ({b[bad].reshape(-1)[:8].tolist()} ... vs rebuilt "
+                    f"{a[bad].reshape(-1)[:8].tolist()} ...): the frames are not what this storage's layout "
+                    f"(state {self.state_key!r}, action {self.action_key!r}, streams {list(self.streams)}) assumes, "
+                    "or keep holds frames that are not valid. Store this key as it is (leave it out of the streams)."
+                )
+
+    # -- reading ------------------------------------------------------------------------------
+    def get(self, index):
+        rows = super().get(index)
+        if rows.ndim == 0:
+            return self._rebuild(rows.unsqueeze(0))[0]
+        shape = rows.shape
+        return self._rebuild(rows.reshape(-1)).reshape(shape)
+
+    def _rebuild(self, rows: TensorDictBase) -> TensorDictBase:
+        hidden = rows.get(HIDDEN)
+        out = rows.exclude(HIDDEN).clone(False)  # new containers: rows itself is left as it is
+        b = rows.shape[0]
+        h = self.history
+        worker = hidden.get("worker").long()
+        pos = hidden.get("pos")
+        h.check(worker, self._need_from(hidden), "a stored row ")
+        n = hidden.get("n").long() if self._ages else None
+        ages = {s.prefix: (hidden.get(("age", s.prefix)).long(), hidden.get(("next_age", s.prefix)).long()) for s in self._ages}
+        # every state the rows need, in one gather: the frame's own, its next one, each stream's used ones
+        offsets = [torch.zeros_like(pos), torch.ones_like(pos)]
+        for s in self.streams:
+            age, next_age = ages.get(s.prefix, (None, None))
+            offsets.extend(torch.as_tensor(o).expand(b) for o in s.state_offsets(age, next_age))
+        states = h.states(worker[:, None], pos[:, None] + torch.stack(offsets, 1))  # [B, k, d]
+        window = h.actions(worker[:, None], pos[:, None] + torch.arange(-self.back, 1))  # [B, back + 1, a]
+        values = {self.state_key: states[:, 0], unravel_key(("next", self.state_key)): states[:, 1], self.action_key: window[:, -1]}
+        for i, s in enumerate(self.streams):
+            p = s.prefix
+            age, next_age = ages.get(p, (None, None))
+            used, used_next = states[:, 2 + 2 * i], states[:, 3 + 2 * i]
+            values[(p, "observation")] = used
+            values[("next", p, "observation")] = used_next
+            values[(p, "augmented")] = lambda s=s, u=used, a=age: s.augmented(u, window, self.back, a, n)
+            values[("next", p, "augmented")] = lambda s=s, u=used_next, a=next_age: s.augmented(u, window, self.back, a, n, nxt=True)
+            values[(p, "valid")] = values[("next", p, "valid")] = lambda: torch.ones(b, dtype=torch.bool)
+            if s.has_age:
+                values[(p, "age")], values[("next", p, "age")] = age, next_age
+        for key in self.rebuilt_keys:
+            value = values[key]
+            value = value() if callable(value) else value
+            dtype, shape = self._specs[key]
+            out.set(key, value.to(dtype).reshape(b, *shape))
+        return out
+
+    # -- bookkeeping --------------------------------------------------------------------------
+    @property
+    def nbytes(self) -> int:
+        """Bytes held: the rows (allocated for the whole capacity) and the history rings."""
+        total = 0
+        if self.initialized:
+            total += sum(v.numel() * v.element_size() for v in self._storage.values(True, True))
+        if self.history is not None:
+            total += sum(x.numel() * x.element_size() for x in (self.history.obs, self.history.act))
+        return total
+
+    def _empty(self):
+        super()._empty()
+        self.history = None
+        self._live_from = None
+        self._specs = {}
+
+    def _layout(self) -> list:
+        return [repr(self.buffer_keys), repr(self.state_key), repr(self.action_key), repr(self.streams)]
+
+    def history_state_dict(self) -> dict:
+        """The history the stored rows (and the trajectories still open) need, for a checkpoint.
+
+        Plain tensors, ints, strings and lists (loads with ``torch.load(weights_only=True)``);
+        :func:`~lazy_torchrl.training.checkpoint.buffer_state_dict` adds it to the stored rows.
+        """
+        if self.history is None:
+            return {"layout": self._layout(), "history": None}
+        h = self.history
+        keep_from = torch.minimum(self._live_from_rows(h.workers), h.end - 1 - self.back)
+        return {
+            "layout": self._layout(),
+            "history": h.state_dict(keep_from),
+            "specs": [[k, str(d).removeprefix("torch."), list(s)] for k, (d, s) in self._specs.items()],
+        }
+
+    def load_history_state_dict(self, state: dict) -> None:
+        """Restore :meth:`history_state_dict` (after the rows: see ``load_buffer_state_dict``)."""
+        if state.get("layout") != self._layout():
+            raise ValueError(
+                f"state: the saved HistoryStorage layout {state.get('layout')} differs from this one's "
+                f"{self._layout()} (same buffer keys, state, action and streams are needed)."
+            )
+        self._live_from = None
+        if state["history"] is None:
+            self.history = None
+            return
+        self._specs = {unravel_key(k if isinstance(k, str) else tuple(k)): (getattr(torch, d), tuple(s)) for k, d, s in state["specs"]}
+        self.history = FrameHistory(1, self.back)
+        self.history.load_state_dict(state["history"])
+
+    def dumps(self, path):
+        raise NotImplementedError(
+            "HistoryStorage: save it with lazy_torchrl.training.checkpoint.buffer_state_dict (the stored rows and "
+            "the history they need); TorchRL's dumps would lose the history."
+        )
+
+    loads = dumps
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(max_size={self.max_size}, len={len(self)}, state_key={self.state_key!r}, "
+                f"action_key={self.action_key!r}, streams={list(self.streams)}, stored_keys={self.stored_keys})")
