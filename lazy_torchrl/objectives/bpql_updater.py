@@ -88,7 +88,7 @@ class BPQLUpdater(UpdaterState):
     ``loss_actor + loss_qvalue + loss_alpha`` once (each term reaches only its own parameters, so
     this is the three separate gradients), steps ``optimizer`` and then the target critics as
     ``SoftUpdate(loss_module, eps=eps).step()`` does, ``θ̄ ← eps·θ̄ + (1 − eps)·θ`` (the paper's
-    ξ = 0.995 is ``eps``), in one foreach call (:meth:`update_targets`). The ``SoftUpdate`` is
+    ξ = 0.995 is ``eps``), tensor by tensor (:meth:`update_targets`). The ``SoftUpdate`` is
     :attr:`target_updater`; like any ``SoftUpdate``, building it copies the critics into their
     targets, so build the updater before loading a checkpoint (``loss.load_state_dict``).
 
@@ -180,10 +180,11 @@ class BPQLUpdater(UpdaterState):
         self.optimizer = make_bpql_optimizer(loss_module, lr=lr) if optimizer is None else optimizer
         self.target_updater = SoftUpdate(loss_module, eps=eps)
         self.eps = eps
-        # SoftUpdate.step's update (target.lerp_(source, 1 - eps)) as one foreach call.
+        # SoftUpdate.step's update (target.lerp_(source, 1 - eps)) on the tensors themselves: SoftUpdate.step
+        # walks the parameter tensordicts on every call (0.20 ms vs 0.04 ms here at HalfCheetah sizes).
         online, target = loss_module.qvalue_network_params, loss_module.target_qvalue_network_params
         keys = list(online.keys(True, True))
-        self._soft_pairs = ([target.get(k) for k in keys], [online.get(k) for k in keys])
+        self._soft_pairs = [(target.get(k), online.get(k)) for k in keys]
         self.fused_reason = fused_unsupported(loss_module) if fused else "fused=False"
         if fused is True and self.fused_reason:
             raise ValueError(f"fused=True but {self.fused_reason}")
@@ -220,5 +221,6 @@ class BPQLUpdater(UpdaterState):
 
     @torch.no_grad()
     def update_targets(self) -> None:
-        """``θ̄ ← eps·θ̄ + (1 − eps)·θ``: what ``self.target_updater.step()`` does, in one foreach call."""
-        torch._foreach_lerp_(*self._soft_pairs, 1.0 - self.eps)
+        """``θ̄ ← eps·θ̄ + (1 − eps)·θ``: what ``self.target_updater.step()`` does."""
+        for target, online in self._soft_pairs:
+            target.lerp_(online, 1.0 - self.eps)
