@@ -182,7 +182,18 @@ class TrainedPolicy:
         info (dict): the other entries of the file (``frames``, ``updates``, ``in_keys``, ...).
 
     Examples:
-        See :func:`load_policy`.
+        :func:`load_policy` makes them from a run folder; by hand:
+
+        >>> import torch
+        >>> from pathlib import Path
+        >>> from lazy_torchrl.training.playback import TrainedPolicy
+        >>> config = {"algorithm": "lazy_bpql", "env": {"name": "InvertedPendulum-v5", "kwargs": {}},
+        ...           "delay": {"kind": "uniform", "o_max": 5}}
+        >>> trained = TrainedPolicy(torch.nn.Identity(), config, "lazy_bpql", ("lazy", "valid"), Path("run/policy.pt"), {"frames": 1000})
+        >>> trained.describe()
+        'lazy_bpql on InvertedPendulum-v5, uniform delays, o_max=5 (1000 frames)'
+        >>> trained.make_env().observation_spec["lazy", "augmented"].shape  # |S| + o_max |A| = 4 + 5
+        torch.Size([9])
     """
 
     policy: torch.nn.Module
