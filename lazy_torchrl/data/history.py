@@ -19,7 +19,9 @@ than the delay holds no usable frame, and nothing can refer to it later).
 
 The ring of a worker holds its last ``size`` entries; :meth:`FrameHistory.reserve` grows it (all
 workers together, keeping every entry) before entries still needed would be overwritten, and
-:meth:`FrameHistory.check` raises ``RuntimeError`` for a position no longer held.
+:meth:`FrameHistory.check` raises ``RuntimeError`` for a position no longer held. Each ring is
+followed by a copy of its first ``back + 1`` slots, so that the ``back + 1`` entries from any
+position are adjacent in memory and :meth:`FrameHistory.windows` gathers them as one row each.
 """
 from __future__ import annotations
 
@@ -42,9 +44,9 @@ def bit_equal(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 class FrameHistory:
     """Per-worker rings of states and actions, written a collected batch at a time.
 
-    Allocated by the first :meth:`plan` (shapes and dtypes from the data). Positions are absolute
-    (``int64``, counted from 0 per worker); entry ``p`` of worker ``w`` lives at ring slot
-    ``w * size + p % size``.
+    Allocated by :meth:`allocate`. Positions are absolute (``int64``, counted from 0 per worker);
+    entry ``p`` of worker ``w`` lives at slot ``w * (size + margin) + p % size``, and slots
+    ``size ... size + margin - 1`` of each worker repeat its first ``margin = back + 2`` slots.
 
     Args:
         size (int): the initial ring length per worker (it grows when needed).
@@ -72,10 +74,11 @@ class FrameHistory:
             raise ValueError(f"size must be a positive int, got size={size!r}.")
         if isinstance(back, bool) or not isinstance(back, int) or back < 0:
             raise ValueError(f"back must be a non-negative int, got back={back!r}.")
-        self.size = size
         self.back = back
-        self.obs = None  # [W * size, d]
-        self.act = None  # [W * size, a]
+        self.margin = back + 2  # the repeated slots after each ring
+        self.size = max(size, self.margin)
+        self.obs = None  # [W * (size + margin), d]
+        self.act = None  # [W * (size + margin), a]
         self.end = None  # [W]: the next position to write (entries 0 .. end - 1 were written)
         self.has_tail = None  # [W]: the last entry is a tail a continuing frame may overwrite
         self.tail_n = None  # [W]: the segment index of the tail's state
@@ -90,8 +93,9 @@ class FrameHistory:
         return self.obs is not None
 
     def allocate(self, workers: int, state_dim: int, state_dtype, action_dim: int, action_dtype) -> None:
-        self.obs = torch.zeros(workers * self.size, state_dim, dtype=state_dtype)
-        self.act = torch.zeros(workers * self.size, action_dim, dtype=action_dtype)
+        rows = workers * (self.size + self.margin)
+        self.obs = torch.zeros(rows, state_dim, dtype=state_dtype)
+        self.act = torch.zeros(rows, action_dim, dtype=action_dtype)
         self.end = torch.zeros(workers, dtype=torch.int64)
         self.has_tail = torch.zeros(workers, dtype=torch.bool)
         self.tail_n = torch.zeros(workers, dtype=torch.int64)
@@ -102,7 +106,7 @@ class FrameHistory:
         return torch.maximum(self.end - self.size, self.floor)
 
     def slot(self, worker: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
-        return worker * self.size + pos.remainder(self.size)
+        return worker * (self.size + self.margin) + pos.remainder(self.size)
 
     def states(self, worker: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
         """The states at positions ``pos`` (any shape) of ``worker`` (broadcast), ``[*pos.shape, d]``."""
@@ -110,6 +114,36 @@ class FrameHistory:
 
     def actions(self, worker: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
         return self.act[self.slot(worker, pos)]
+
+    @staticmethod
+    def _windows(ring: torch.Tensor, slot: torch.Tensor, length: int) -> torch.Tensor:
+        width = ring.shape[1]
+        view = ring.as_strided((ring.shape[0] - length + 1, length * width), (width, 1))
+        return view.index_select(0, slot).view(slot.shape[0], length, width)
+
+    def windows(self, worker: torch.Tensor, start: torch.Tensor, length: int, actions: bool = True) -> torch.Tensor:
+        """``[B, length, .]``: the actions (or states) at positions ``start ... start + length - 1``.
+
+        ``worker`` and ``start`` are ``[B]``; ``length`` is at most ``back + 2``.
+        """
+        if length > self.margin:
+            raise ValueError(f"length must be at most back + 2 = {self.margin}, got length={length}.")
+        return self._windows(self.act if actions else self.obs, self.slot(worker, start), length)
+
+    def _put(self, ring: torch.Tensor, worker: torch.Tensor, pos: torch.Tensor, values) -> None:
+        """Write entries (and their repeats after the ring)."""
+        slot = self.slot(worker, pos)
+        ring[slot] = values
+        low = pos.remainder(self.size) < self.margin
+        if bool(low.any()):
+            ring[slot[low] + self.size] = values if not isinstance(values, torch.Tensor) or values.ndim == 0 else values[low]
+
+    def _repeat(self) -> None:
+        """Refresh the repeated slots after every ring from its first slots."""
+        for ring in (self.obs, self.act):
+            view = ring.view(-1, self.size + self.margin, ring.shape[1])
+            m = min(self.margin, self.size)
+            view[:, self.size:self.size + m] = view[:, :m]
 
     # -- writing a batch ----------------------------------------------------------------------
     def plan(self, obs: torch.Tensor, nxt: torch.Tensor, done: torch.Tensor | None, keep: torch.Tensor) -> dict:
@@ -176,13 +210,14 @@ class FrameHistory:
         held = torch.arange(old)  # the last `old` positions of each worker (some never written)
         pos = torch.maximum(self.end[:, None] - old + held, self.floor[:, None])  # [W, old]
         worker = torch.arange(w)[:, None]
-        src = worker * old + pos.remainder(old)
-        dst = worker * size + pos.remainder(size)
-        obs = torch.zeros(w * size, self.obs.shape[1], dtype=self.obs.dtype)
-        act = torch.zeros(w * size, self.act.shape[1], dtype=self.act.dtype)
+        src = self.slot(worker, pos)
+        dst = worker * (size + self.margin) + pos.remainder(size)
+        obs = torch.zeros(w * (size + self.margin), self.obs.shape[1], dtype=self.obs.dtype)
+        act = torch.zeros(w * (size + self.margin), self.act.shape[1], dtype=self.act.dtype)
         obs[dst.reshape(-1)] = self.obs[src.reshape(-1)]
         act[dst.reshape(-1)] = self.act[src.reshape(-1)]
         self.obs, self.act, self.size = obs, act, size
+        self._repeat()
 
     def write(self, plan: dict, obs: torch.Tensor, nxt: torch.Tensor, act: torch.Tensor) -> None:
         """Write a planned batch (the rings must already be large enough: :meth:`reserve`)."""
@@ -192,12 +227,12 @@ class FrameHistory:
         # only the last `size` entries of the batch: earlier ones would collide in the ring
         frames = plan["alive"] & (plan["pos"] >= end - self.size)
         breaks = plan["brk"] & (plan["pos"] + 1 >= end - self.size)
-        slot = self.slot(worker[frames], plan["pos"][frames])
-        self.obs[slot] = obs[frames].to(self.obs.dtype)
-        self.act[slot] = act[frames].to(self.act.dtype)
-        slot = self.slot(worker[breaks], plan["pos"][breaks] + 1)
-        self.obs[slot] = nxt[breaks].to(self.obs.dtype)
-        self.act[slot] = 0
+        wf, pf = worker[frames], plan["pos"][frames]
+        self._put(self.obs, wf, pf, obs[frames].to(self.obs.dtype))
+        self._put(self.act, wf, pf, act[frames].to(self.act.dtype))
+        wb, pb = worker[breaks], plan["pos"][breaks] + 1
+        self._put(self.obs, wb, pb, nxt[breaks].to(self.obs.dtype))
+        self._put(self.act, wb, pb, 0)
         self.end = plan["end"].clone()
         self.tail_n = plan["tail_n"].clone()
         self.has_tail = plan["has_tail"].clone()
@@ -231,7 +266,7 @@ class FrameHistory:
         lo, end = state["from"], state["end"]
         w = end.shape[0]
         need = int((end - lo).max()) if w else 0
-        self.size = max(int(state["size"]), need, 1)
+        self.size = max(int(state["size"]), need, self.margin)
         self.allocate(w, state["obs"].shape[1], state["obs"].dtype, state["act"].shape[1], state["act"].dtype)
         self.end = end.clone()
         self.has_tail = state["has_tail"].clone()
@@ -242,3 +277,4 @@ class FrameHistory:
         slot = self.slot(worker, pos)
         self.obs[slot] = state["obs"]
         self.act[slot] = state["act"]
+        self._repeat()

@@ -314,7 +314,7 @@ class HistoryStorage(LazyTensorStorage):
         return out.scatter_reduce(0, hidden["worker"].long(), self._need_from(hidden), "amin")
 
     def _verify(self, rows, kept, flat_keep, t) -> None:
-        rebuilt = self._rebuild(rows)
+        rebuilt = self._rebuild(rows.clone(False))  # fresh containers: rows is stored as it is
         for key in self.rebuilt_keys:
             a, b = rebuilt.get(key), kept.get(key).cpu()
             same = a.dtype == b.dtype and a.shape == b.shape and bit_equal(a.reshape(a.shape[0], -1), b.reshape(b.shape[0], -1))
@@ -334,34 +334,45 @@ class HistoryStorage(LazyTensorStorage):
         rows = super().get(index)
         if rows.ndim == 0:
             return self._rebuild(rows.unsqueeze(0))[0]
+        if rows.ndim == 1:
+            return self._rebuild(rows)
         shape = rows.shape
         return self._rebuild(rows.reshape(-1)).reshape(shape)
 
     def _rebuild(self, rows: TensorDictBase) -> TensorDictBase:
+        """The rows with their rebuilt keys (``rows``' own nested containers get them: pass a fresh one)."""
         hidden = rows.get(HIDDEN)
-        out = rows.exclude(HIDDEN).clone(False)  # new containers: rows itself is left as it is
+        out = rows.exclude(HIDDEN)
         b = rows.shape[0]
         h = self.history
         worker = hidden.get("worker").long()
         pos = hidden.get("pos")
-        h.check(worker, self._need_from(hidden), "a stored row ")
         n = hidden.get("n").long() if self._ages else None
+        need = pos - n if self._ages else pos - self.back
+        if bool((need < h.oldest().index_select(0, worker)).any()):
+            h.check(worker, need, "a stored row ")  # raises, naming the missing position
         ages = {s.prefix: (hidden.get(("age", s.prefix)).long(), hidden.get(("next_age", s.prefix)).long()) for s in self._ages}
-        # every state the rows need, in one gather: the frame's own, its next one, each stream's used ones
-        offsets = [torch.zeros_like(pos), torch.ones_like(pos)]
+        # adjacent entries are gathered as one row: (s_p, s_{p+1}), (a_{p-back} ... a_p), (s_{p-o}, s_{p-o+1})
+        states = h.windows(worker, pos, 2, actions=False)
+        window = h.windows(worker, pos - self.back, self.back + 1)
+        used = {}
         for s in self.streams:
-            age, next_age = ages.get(s.prefix, (None, None))
-            offsets.extend(torch.as_tensor(o).expand(b) for o in s.state_offsets(age, next_age))
-        states = h.states(worker[:, None], pos[:, None] + torch.stack(offsets, 1))  # [B, k, d]
-        window = h.actions(worker[:, None], pos[:, None] + torch.arange(-self.back, 1))  # [B, back + 1, a]
+            if s.has_age:
+                age, next_age = ages[s.prefix]
+                slot = torch.cat([h.slot(worker, pos - age), h.slot(worker, pos + 1 - next_age)])
+                pair = h.obs.index_select(0, slot).view(2, b, -1)
+                used[s.prefix] = (pair[0], pair[1])
+            else:
+                pair = h.windows(worker, pos - s.o, 2, actions=False)
+                used[s.prefix] = (pair[:, 0], pair[:, 1])
         values = {self.state_key: states[:, 0], unravel_key(("next", self.state_key)): states[:, 1], self.action_key: window[:, -1]}
-        for i, s in enumerate(self.streams):
+        for s in self.streams:
             p = s.prefix
             age, next_age = ages.get(p, (None, None))
-            used, used_next = states[:, 2 + 2 * i], states[:, 3 + 2 * i]
-            values[(p, "observation")] = used
+            used_now, used_next = used[p]
+            values[(p, "observation")] = used_now
             values[("next", p, "observation")] = used_next
-            values[(p, "augmented")] = lambda s=s, u=used, a=age: s.augmented(u, window, self.back, a, n)
+            values[(p, "augmented")] = lambda s=s, u=used_now, a=age: s.augmented(u, window, self.back, a, n)
             values[("next", p, "augmented")] = lambda s=s, u=used_next, a=next_age: s.augmented(u, window, self.back, a, n, nxt=True)
             values[(p, "valid")] = values[("next", p, "valid")] = lambda: torch.ones(b, dtype=torch.bool)
             if s.has_age:

@@ -86,12 +86,15 @@ class Stream:
         """
         s = self.slots
         first = back - s + int(nxt)
-        acts = window[:, first:first + s].to(torch.float32)
-        b = state.shape[0]
-        if not self.has_age:
-            return torch.cat([state.to(torch.float32), acts.reshape(b, -1)], -1)
-        j = torch.arange(s)
-        seen = (j >= s - (n + int(nxt))[:, None])[..., None]  # in the episode (else +0.0, as after a reset)
-        kept = (j >= s - age[:, None]).to(torch.float32)[..., None]
-        acts = torch.where(seen, acts, torch.zeros((), dtype=torch.float32)) * kept
-        return torch.cat([state.to(torch.float32), acts.reshape(b, -1), age.to(torch.float32)[:, None]], -1)
+        b, d = state.shape
+        out = torch.empty(b, d + s * window.shape[-1] + int(self.has_age), dtype=torch.float32)
+        out[:, :d] = state
+        acts = out[:, d:d + s * window.shape[-1]].view(b, s, window.shape[-1])
+        acts.copy_(window[:, first:first + s])
+        if self.has_age:
+            j = torch.arange(s)
+            seen = (j >= s - (n + int(nxt))[:, None])[..., None]  # in the episode (else +0.0, as after a reset)
+            kept = (j >= s - age[:, None]).to(torch.float32)[..., None]
+            acts.copy_(torch.where(seen, acts, torch.zeros((), dtype=torch.float32)) * kept)
+            out[:, -1] = age
+        return out
