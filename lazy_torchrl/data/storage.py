@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-from tensordict import TensorDict, TensorDictBase, unravel_key
+from tensordict import TensorDictBase, unravel_key
 from torchrl.data import LazyTensorStorage
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
@@ -23,8 +23,10 @@ from .streams import Stream
 
 __all__ = ["HistoryStorage"]
 
-#: where the storage keeps its per-row bookkeeping (never returned by ``get``)
+#: the storage's per-row bookkeeping (never returned by ``get``): ``position * workers + worker``
 HIDDEN = "_history"
+#: and, for streams with an age, the episode step (clipped) and each stream's age and next age (int16)
+HIDDEN_AGES = "_history_ages"
 
 
 def _transforms_of(env, built: list) -> list:
@@ -128,8 +130,8 @@ class HistoryStorage(LazyTensorStorage):
             raise ValueError(f"check must be a bool, got check={check!r}.")
         super().__init__(max_size, device=device)
         self.buffer_keys = [unravel_key(k) for k in buffer_keys]
-        if HIDDEN in [k if isinstance(k, str) else k[0] for k in self.buffer_keys]:
-            raise ValueError(f"buffer_keys: {HIDDEN!r} is reserved for the storage's bookkeeping.")
+        if {HIDDEN, HIDDEN_AGES} & {k if isinstance(k, str) else k[0] for k in self.buffer_keys}:
+            raise ValueError(f"buffer_keys: {HIDDEN!r} and {HIDDEN_AGES!r} are reserved for the storage's bookkeeping.")
         self.state_key = unravel_key(state_key)
         self.action_key = unravel_key(action_key)
         self.done_key = None if done_key is None else unravel_key(done_key)
@@ -244,17 +246,17 @@ class HistoryStorage(LazyTensorStorage):
         flat_keep = keep.reshape(-1)
         count = int(flat_keep.sum())
         worker = torch.arange(w).repeat_interleave(t)[flat_keep]
-        hidden = {"worker": worker.to(torch.int16), "pos": plan["pos"].reshape(-1)[flat_keep]}
+        pos = plan["pos"].reshape(-1)[flat_keep]
+        hidden = {HIDDEN: pos * w + worker}
         if self._ages:
-            hidden["n"] = plan["n"].reshape(-1)[flat_keep].clamp_max(self.back).to(torch.int16)
+            cols = [plan["n"].reshape(-1)[flat_keep].clamp_max(self.back)]
+            for s in self._ages:
+                cols.append(self._frame_key(frames, (s.prefix, "age"), w, t).reshape(-1)[flat_keep])
+                cols.append(self._frame_key(frames, ("next", s.prefix, "age"), w, t).reshape(-1)[flat_keep])
+            hidden[HIDDEN_AGES] = torch.stack(cols, -1).to(torch.int16)
         flat = frames.reshape(-1)
-        for s in self._ages:
-            hidden[("age", s.prefix)] = self._frame_key(frames, (s.prefix, "age"), w, t).reshape(-1)[flat_keep].to(torch.int16)
-            hidden[("next_age", s.prefix)] = (
-                self._frame_key(frames, ("next", s.prefix, "age"), w, t).reshape(-1)[flat_keep].to(torch.int16)
-            )
         # keep every position a stored or new row needs: grow the rings first if needed
-        need = self._need_from(hidden)
+        need = self._need_from(pos, hidden[HIDDEN_AGES].long() if self._ages else None)
         oldest = h.oldest()
         if count and bool((need < oldest[worker]).any()):
             bad = int((need < oldest[worker]).nonzero()[0])
@@ -275,7 +277,7 @@ class HistoryStorage(LazyTensorStorage):
             return 0
         kept = flat[flat_keep]
         rows = kept.select(*self.stored_keys)
-        rows.set(HIDDEN, TensorDict(hidden, batch_size=[count]))
+        rows.update(hidden)
         if self.check:
             self._verify(rows, kept, flat_keep, t)
         buffer.extend(rows)
@@ -298,20 +300,28 @@ class HistoryStorage(LazyTensorStorage):
         self.history = FrameHistory(size, self.back)
         self.history.allocate(w, obs.shape[-1], obs.dtype, act.shape[-1], act.dtype)
 
-    def _need_from(self, hidden) -> torch.Tensor:
+    def _unpack(self, rows):
+        """A row's worker and position, and (streams with an age) its episode step and ages."""
+        code = rows.get(HIDDEN)
+        w = self.history.workers
+        worker, pos = code.remainder(w), code.div(w, rounding_mode="floor")
+        ages = rows.get(HIDDEN_AGES).long() if self._ages else None
+        return worker, pos, ages
+
+    def _need_from(self, pos, ages) -> torch.Tensor:
         """The oldest position each row reads (its rebuilt vectors reach ``back`` steps, or to the episode's start)."""
-        pos = hidden["pos"]
-        if self._ages:
-            return pos - hidden["n"].long()
-        return pos - self.back
+        return pos - ages[:, 0] if ages is not None else pos - self.back
 
     def _live_from_rows(self, w: int) -> torch.Tensor:
         n = len(self)
         out = torch.full((w,), NO_BOUND, dtype=torch.int64)
         if not n:
             return out
-        hidden = self._storage.get(HIDDEN)[:n]
-        return out.scatter_reduce(0, hidden["worker"].long(), self._need_from(hidden), "amin")
+        worker, pos, ages = self._unpack(self._storage[:n].select(*self._hidden_keys()))
+        return out.scatter_reduce(0, worker, self._need_from(pos, ages), "amin")
+
+    def _hidden_keys(self) -> list:
+        return [HIDDEN, HIDDEN_AGES] if self._ages else [HIDDEN]
 
     def _verify(self, rows, kept, flat_keep, t) -> None:
         rebuilt = self._rebuild(rows.clone(False))  # fresh containers: rows is stored as it is
@@ -341,17 +351,15 @@ class HistoryStorage(LazyTensorStorage):
 
     def _rebuild(self, rows: TensorDictBase) -> TensorDictBase:
         """The rows with their rebuilt keys (``rows``' own nested containers get them: pass a fresh one)."""
-        hidden = rows.get(HIDDEN)
-        out = rows.exclude(HIDDEN)
+        worker, pos, packed = self._unpack(rows)
+        out = rows.exclude(*self._hidden_keys())
         b = rows.shape[0]
         h = self.history
-        worker = hidden.get("worker").long()
-        pos = hidden.get("pos")
-        n = hidden.get("n").long() if self._ages else None
-        need = pos - n if self._ages else pos - self.back
+        n = packed[:, 0] if self._ages else None
+        need = self._need_from(pos, packed)
         if bool((need < h.oldest().index_select(0, worker)).any()):
             h.check(worker, need, "a stored row ")  # raises, naming the missing position
-        ages = {s.prefix: (hidden.get(("age", s.prefix)).long(), hidden.get(("next_age", s.prefix)).long()) for s in self._ages}
+        ages = {s.prefix: (packed[:, 1 + 2 * i], packed[:, 2 + 2 * i]) for i, s in enumerate(self._ages)}
         # adjacent entries are gathered as one row: (s_p, s_{p+1}), (a_{p-back} ... a_p), (s_{p-o}, s_{p-o+1})
         states = h.windows(worker, pos, 2, actions=False)
         window = h.windows(worker, pos - self.back, self.back + 1)
