@@ -116,7 +116,8 @@ class FrameHistory:
         return self.act[self.slot(worker, pos)]
 
     @staticmethod
-    def _windows(ring: torch.Tensor, slot: torch.Tensor, length: int) -> torch.Tensor:
+    def rows(ring: torch.Tensor, slot: torch.Tensor, length: int) -> torch.Tensor:
+        """``[B, length, .]``: the ``length`` adjacent slots of ``ring`` from each of ``slot`` (``[B]``), one row each."""
         width = ring.shape[1]
         view = ring.as_strided((ring.shape[0] - length + 1, length * width), (width, 1))
         return view.index_select(0, slot).view(slot.shape[0], length, width)
@@ -128,7 +129,7 @@ class FrameHistory:
         """
         if length > self.margin:
             raise ValueError(f"length must be at most back + 2 = {self.margin}, got length={length}.")
-        return self._windows(self.act if actions else self.obs, self.slot(worker, start), length)
+        return self.rows(self.act if actions else self.obs, self.slot(worker, start), length)
 
     def _put(self, ring: torch.Tensor, worker: torch.Tensor, pos: torch.Tensor, values) -> None:
         """Write entries (and their repeats after the ring)."""

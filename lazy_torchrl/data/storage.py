@@ -361,18 +361,17 @@ class HistoryStorage(LazyTensorStorage):
             h.check(worker, need, "a stored row ")  # raises, naming the missing position
         ages = {s.prefix: (packed[:, 1 + 2 * i], packed[:, 2 + 2 * i]) for i, s in enumerate(self._ages)}
         # adjacent entries are gathered as one row: (s_p, s_{p+1}), (a_{p-back} ... a_p), (s_{p-o}, s_{p-o+1})
-        states = h.windows(worker, pos, 2, actions=False)
-        window = h.windows(worker, pos - self.back, self.back + 1)
-        used = {}
-        for s in self.streams:
-            if s.has_age:
-                age, next_age = ages[s.prefix]
-                slot = torch.cat([h.slot(worker, pos - age), h.slot(worker, pos + 1 - next_age)])
-                pair = h.obs.index_select(0, slot).view(2, b, -1)
-                used[s.prefix] = (pair[0], pair[1])
-            else:
-                pair = h.windows(worker, pos - s.o, 2, actions=False)
-                used[s.prefix] = (pair[:, 0], pair[:, 1])
+        base, size = worker * (h.size + h.margin), h.size
+        lazy = [s for s in self.streams if not s.has_age]
+        slots = torch.cat([base + pos.remainder(size)] + [base + (pos - s.o).remainder(size) for s in lazy])
+        pairs = h.rows(h.obs, slots, 2).view(1 + len(lazy), b, 2, -1)
+        states = pairs[0]
+        used = {s.prefix: (pairs[1 + i, :, 0], pairs[1 + i, :, 1]) for i, s in enumerate(lazy)}
+        window = h.rows(h.act, base + (pos - self.back).remainder(size), self.back + 1)
+        if self._ages:
+            slots = torch.cat([base + (pos + o).remainder(size) for s in self._ages for o in s.state_offsets(*ages[s.prefix])])
+            single = h.obs.index_select(0, slots).view(len(self._ages), 2, b, -1)
+            used.update({s.prefix: (single[i, 0], single[i, 1]) for i, s in enumerate(self._ages)})
         values = {self.state_key: states[:, 0], unravel_key(("next", self.state_key)): states[:, 1], self.action_key: window[:, -1]}
         for s in self.streams:
             p = s.prefix
