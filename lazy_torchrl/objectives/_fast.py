@@ -37,7 +37,6 @@ __all__ = [
 
 _LOG2 = math.log(2.0)
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
-_ADD_RELU = getattr(getattr(torch.ops.aten, "_add_relu_", None), "Tensor", None)  # a private aten kernel, CPU only
 # TanhNormal options the kernels reproduce; any other keyword keeps the autograd path.
 _TANH_NORMAL_KWARGS = {"low", "high", "tanh_loc", "safe_tanh", "event_dims", "upscale"}
 
@@ -230,19 +229,11 @@ def _forward(h, params, buffer):
             bias = bias.unsqueeze(1)
         if i == last:
             h = torch.baddbmm(bias, h, weight.transpose(1, 2)) if stacked else torch.addmm(bias, h, weight.t())
-        else:  # the product into the buffer, then bias and ReLU in one pass (not a bias copy first)
+        else:  # the product into the buffer, then bias and ReLU in place (not a bias copy first)
             out = buffer(i, shape)
             h = torch.bmm(h, weight.transpose(1, 2), out=out) if stacked else torch.mm(h, weight.t(), out=out)
-            _add_relu_(h, bias)
+            h.add_(bias).relu_()
     return h, inputs
-
-
-def _add_relu_(h, bias):
-    """``h = relu(h + bias)`` in place, in one pass where torch has the fused kernel (CPU only)."""
-    if _ADD_RELU is None or h.device.type != "cpu" or torch.compiler.is_compiling():
-        h.add_(bias).relu_()  # (what the compiler fuses itself)
-    else:
-        _ADD_RELU(h, bias)
 
 
 def _buffers(workspace, name, like):

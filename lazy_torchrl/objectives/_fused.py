@@ -149,7 +149,9 @@ class FusedGradients:
     live in tensors reused from call to call, so keep no reference to them across calls. With
     ``compile=True`` the computation (:func:`fused_core`, the noise drawn outside it) is
     ``torch.compile``-d on its first call, which takes seconds and needs a C++ compiler on CPU.
-    The batch must be on the parameters' device; the noise is drawn there.
+    The batch must be on the parameters' device; the noise is drawn there. The parameter tensors
+    are read from the loss on the first call and kept; a copy (``copy.deepcopy``, pickle) reads its
+    own loss's again.
     """
 
     def __init__(self, loss, compile: bool = False):
@@ -159,8 +161,12 @@ class FusedGradients:
         self.loss, self.plan = loss, plan
         self.compiled = bool(compile)
         self._core = torch.compile(fused_core, dynamic=False, fullgraph=True) if compile else fused_core
+        self._tensors = None  # the critics', their targets' and the actor's parameter tensors, as lists
         self._workspace = Workspace()
         self._grads = {}  # "critic" / "actor": [(parameter, its gradient tensor)]
+
+    def __getstate__(self):  # the caches hold the loss's tensors, which a deep copy of the loss replaces
+        return {**self.__dict__, "_tensors": None, "_grads": {}}
 
     def _grad_buffers(self, name: str, params: list) -> list:
         """One gradient tensor per parameter, reused while the parameters are the same tensors."""
@@ -174,7 +180,9 @@ class FusedGradients:
     @torch.no_grad()
     def __call__(self, tensordict: TensorDictBase) -> TensorDict:
         loss, plan = self.loss, self.plan
-        online, target, actor = fast_tensors(loss, plan)
+        if self._tensors is None:
+            self._tensors = fast_tensors(loss, plan)
+        online, target, actor = self._tensors
         data = tensordict if tensordict.ndim == 1 else tensordict.reshape(-1)
         x = data.get(loss._actor_keys[0])
         if x.device != actor[0].device:

@@ -180,11 +180,7 @@ class BPQLUpdater(UpdaterState):
         self.optimizer = make_bpql_optimizer(loss_module, lr=lr) if optimizer is None else optimizer
         self.target_updater = SoftUpdate(loss_module, eps=eps)
         self.eps = eps
-        # SoftUpdate.step's update (target.lerp_(source, 1 - eps)) on the tensors themselves: SoftUpdate.step
-        # walks the parameter tensordicts on every call (0.20 ms vs 0.04 ms here at HalfCheetah sizes).
-        online, target = loss_module.qvalue_network_params, loss_module.target_qvalue_network_params
-        keys = list(online.keys(True, True))
-        self._soft_pairs = [(target.get(k), online.get(k)) for k in keys]
+        self._soft_pairs = None  # (target, online) critic tensors, read on the first update_targets
         self.fused_reason = fused_unsupported(loss_module) if fused else "fused=False"
         if fused is True and self.fused_reason:
             raise ValueError(f"fused=True but {self.fused_reason}")
@@ -219,8 +215,18 @@ class BPQLUpdater(UpdaterState):
 
     __call__ = step
 
+    def __getstate__(self):  # the cached tensors are the loss's, which a deep copy of the loss replaces
+        return {**self.__dict__, "_soft_pairs": None}
+
     @torch.no_grad()
     def update_targets(self) -> None:
-        """``θ̄ ← eps·θ̄ + (1 − eps)·θ``: what ``self.target_updater.step()`` does."""
+        """``θ̄ ← eps·θ̄ + (1 − eps)·θ``: what ``self.target_updater.step()`` does.
+
+        On the tensors themselves, read once: ``SoftUpdate.step`` walks the parameter tensordicts on
+        every call (0.20 ms against 0.04 ms at HalfCheetah sizes).
+        """
+        if self._soft_pairs is None:
+            online, target = self.loss_module.qvalue_network_params, self.loss_module.target_qvalue_network_params
+            self._soft_pairs = [(target.get(k), online.get(k)) for k in online.keys(True, True)]
         for target, online in self._soft_pairs:
             target.lerp_(online, 1.0 - self.eps)

@@ -202,6 +202,23 @@ def test_updater_state_dict_round_trip():
         assert torch.equal(p, q), k
 
 
+def test_a_deep_copy_reads_its_own_loss_tensors():
+    """The fused path's and the target update's cached tensors are not carried into a deep copy:
+    the copy computes on, and writes the gradients and targets of, its own loss."""
+    loss = make_loss()
+    updater = BPQLUpdater(loss)
+    updater.step(make_batch(0))  # fill the caches
+    copied = copy.deepcopy({"loss": loss, "updater": updater})
+    clone, clone_updater = copied["loss"], copied["updater"]
+    before = [p.detach().clone() for p in loss.parameters()]
+    targets = clone.target_qvalue_network_params.clone()
+    loss.zero_grad(set_to_none=True)
+    clone_updater.step(make_batch(1))
+    assert all(p.grad is not None for p in clone.parameters())
+    assert all(p.grad is None for p in loss.parameters()) and all(torch.equal(p, q) for p, q in zip(loss.parameters(), before))
+    assert (clone.target_qvalue_network_params != targets).any()
+
+
 @pytest.mark.parametrize("fused", [True, False])
 def test_nothing_is_created_on_the_default_device(fused):
     """With torch's default device set to ``meta``, a tensor created without a device would land
