@@ -68,6 +68,13 @@ class HistoryStorage(LazyTensorStorage):
     Every other key is stored as it is. With ``check=True`` every :meth:`extend_frames` compares
     the rebuilt keys of the new rows with the batch's, bit for bit, before storing them.
 
+    Memory: the history holds every frame of each worker from the oldest stored row's delayed
+    state on (invalid frames too; episodes that end with no frame kept are skipped), plus one
+    entry per episode end, and grows by an eighth when it must. With long episodes that is about
+    one state and one action per stored frame (HalfCheetah-v5, ``o_max`` 20: 128 B a frame instead
+    of 1,270; ``benchmarks/replay_memory.py``); with episodes barely longer than ``o_max`` most of
+    an episode is warm-up whose states its few stored frames still need.
+
     Args:
         max_size (int): capacity, in stored frames.
         buffer_keys (sequence of nested keys): the keys a sample holds.
@@ -441,6 +448,18 @@ class HistoryStorage(LazyTensorStorage):
         self._specs = {unravel_key(k if isinstance(k, str) else tuple(k)): (getattr(torch, d), tuple(s)) for k, d, s in state["specs"]}
         self.history = FrameHistory(1, self.back)
         self.history.load_state_dict(state["history"])
+
+    def state_dict(self) -> dict:
+        """TorchRL's storage state (every row of the capacity) with the history under ``"history"``."""
+        return {**super().state_dict(), "history": self.history_state_dict()}
+
+    def load_state_dict(self, state_dict) -> None:
+        state_dict = dict(state_dict)
+        history = state_dict.pop("history", None)
+        if history is None:
+            raise ValueError("state_dict: no 'history'; it was not saved from a HistoryStorage.")
+        super().load_state_dict(state_dict)
+        self.load_history_state_dict(history)
 
     def dumps(self, path):
         raise NotImplementedError(

@@ -217,6 +217,22 @@ def test_checkpoint_round_trip(retimer, one_thread):
         assert_samples_equal(plain, restored)
 
 
+def test_torchrl_state_dict_round_trip(one_thread):
+    """``rb.state_dict()`` / ``load_state_dict`` (TorchRL's own) carry the history too; ``dumps`` refuses."""
+    torch.manual_seed(7)
+    env = counting_env("ordered", o_max=2, max_steps=8)
+    batches = collect(env, 2, 15)
+    keys = all_keys(batches[0])
+    _, ours = buffers(env, keys, capacity=50)
+    for batch in batches:
+        ours.storage.extend_frames(batch, keep_of(batch, ("ordered", "valid")))
+    restored = TensorDictReplayBuffer(storage=HistoryStorage.from_env(env, keys, 50), batch_size=16)
+    restored.load_state_dict(ours.state_dict())
+    assert_samples_equal(ours, restored)
+    with pytest.raises(NotImplementedError, match="buffer_state_dict"):
+        ours.dumps("/tmp/never-written")
+
+
 def test_checkpoint_of_plain_buffer_unchanged():
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(4))
     rb.extend(TensorDict({"x": torch.arange(6.0)}, [6]))
