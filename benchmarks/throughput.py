@@ -115,7 +115,7 @@ def training_section(frames: int = 12_000, warmup: int = 2000) -> dict:
     agent = make_sac_agent(eval_env)
     cfg = TrainerConfig(total_frames=frames, frames_per_batch=1000, update_after=1000,
                         eval_every=frames, eval_episodes=1, eval_max_steps=10, checkpoint_every=0)
-    rb = make_replay_buffer(agent.buffer_keys, 1_000_000, 256)
+    rb = make_replay_buffer(agent.buffer_keys, 1_000_000, 256, env=eval_env)
     collector = make_collector(train_env, agent.policy, rb, frames_per_batch=1000, total_frames=frames,
                                init_random_frames=warmup)
     with tempfile.TemporaryDirectory() as tmp:

@@ -6,7 +6,8 @@ HalfCheetah-v5, a constant observation delay of 5 (``delay.kind=constant``: BPQL
 ``--reps`` rounds, medians reported, so a slow phase of the shared machine hits every variant:
 
 - ``updater``: ``agent.step(replay_buffer.sample())`` alone, on the buffer a sync run filled: the
-  rate the loop would reach if collection cost nothing;
+  rate the loop would reach if collection cost nothing; also from a plain ``LazyTensorStorage``
+  of the same rows, alternating (what the state-once ``HistoryStorage`` costs an update);
 - ``sync``: ``OffPolicyTrainer`` with ``collector.async=false`` (collect ``frames_per_batch``
   frames, store, update), 2 ``ParallelEnv`` workers, as ``recipes/lazy_bpql.py`` runs;
 - ``async``: the same with ``collector.async=true`` (a background collector thread writes the
@@ -70,7 +71,7 @@ def ours(asynchronous: bool, frames: int, warmup: int, frames_per_batch: int, sy
     train_env = make_parallel_env(workers, TASK, {}, delay, "lazy", num_threads=1)
     eval_env = make_env(TASK, {}, delay, "lazy")
     agent = make_sac_agent(eval_env)
-    rb = make_replay_buffer(agent.buffer_keys, 1_000_000, 256)
+    rb = make_replay_buffer(agent.buffer_keys, 1_000_000, 256, env=eval_env)
     collector = make_collector(train_env, agent.policy, rb, frames_per_batch=frames_per_batch, total_frames=frames,
                                init_random_frames=warmup, copy_policy=asynchronous)
     cfg = TrainerConfig(total_frames=frames, frames_per_batch=frames_per_batch, update_after=warmup // 2,
@@ -84,13 +85,26 @@ def ours(asynchronous: bool, frames: int, warmup: int, frames_per_batch: int, sy
         trainer.train()
     steady = [s for s in stamps if s[1] > warmup]
     fps = _rate(steady)
-    n = 300  # the updater alone, on this buffer
-    t0 = time.perf_counter()
-    for _ in range(n):
-        agent.step(rb.sample())
-    ups = n / (time.perf_counter() - t0)
+    ups = updater_alone(agent, rb) if not asynchronous else None
     eval_env.close()
     return fps, ups
+
+
+def updater_alone(agent, rb, rounds: int = 6, n: int = 50) -> dict:
+    """``agent.step(rb.sample())`` updates/s on ``rb`` (a history storage) and on a plain
+    ``LazyTensorStorage`` holding the same rows, alternating ``rounds`` x ``n`` updates; medians."""
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    plain_rb = TensorDictReplayBuffer(storage=LazyTensorStorage(len(rb)), batch_size=rb.batch_size)
+    plain_rb.extend(rb.storage[: len(rb)].exclude("index"))
+    times = {"history": [], "tensor": []}
+    for _ in range(rounds):
+        for name, buffer in (("history", rb), ("tensor", plain_rb)):
+            t0 = time.perf_counter()
+            for _ in range(n):
+                agent.step(buffer.sample())
+            times[name].append(n / (time.perf_counter() - t0))
+    return {k: statistics.median(v) for k, v in times.items()}
 
 
 def plain(frames: int, warmup: int):
@@ -150,12 +164,13 @@ def plain(frames: int, warmup: int):
 def run(frames: int = 4000, warmup: int = 1000, reps: int = 2, frames_per_batch: int = 1000, async_batch: int = 100,
         sync_every: int = 50, workers: int = 2) -> dict:
     torch.set_num_threads(1)
-    samples = {name: [] for name in (*PHASES, "updater")}
+    samples = {name: [] for name in (*PHASES, "updater", "updater_tensor")}
     load = [os.getloadavg()[0]]
     for _ in range(reps):
         fps, ups = ours(False, frames, warmup, frames_per_batch, sync_every, workers)
         samples["sync"].append(fps)
-        samples["updater"].append(ups)
+        samples["updater"].append(ups["history"])
+        samples["updater_tensor"].append(ups["tensor"])
         samples["async"].append(ours(True, frames, warmup, async_batch, sync_every, workers)[0])
         samples["plain"].append(plain(frames, warmup))
         load.append(os.getloadavg()[0])
@@ -163,6 +178,7 @@ def run(frames: int = 4000, warmup: int = 1000, reps: int = 2, frames_per_batch:
     return {
         "frames_per_s": {k: round(med[k], 1) for k in PHASES},
         "updater_updates_per_s": round(med["updater"], 1),
+        "updater_updates_per_s_tensor_storage": round(med["updater_tensor"], 1),
         "vs_updater": {k: round(med[k] / med["updater"], 3) for k in ("sync", "async")},
         "vs_plain": {k: round(med[k] / med["plain"], 3) for k in ("sync", "async")},
         "samples": {k: [round(x, 1) for x in v] for k, v in samples.items()},
@@ -188,7 +204,8 @@ def main(argv=None):
         return r
     print(f"# training loop, {TASK}, constant delay {DELAY}, UTD 1, 256-256, batch 256, 1 learner thread; "
           f"{args.reps} rounds, medians; 1-min load average {r['loadavg_1min']}")
-    print(f"updater alone (sample + step): {r['updater_updates_per_s']:.1f} updates/s")
+    print(f"updater alone (sample + step): {r['updater_updates_per_s']:.1f} updates/s from the history storage, "
+          f"{r['updater_updates_per_s_tensor_storage']:.1f} from a plain LazyTensorStorage of the same rows")
     for k in PHASES:
         extra = "" if k == "plain" else f"  x{r['vs_updater'][k]:.2f} of the updater, x{r['vs_plain'][k]:.2f} of plain"
         print(f"{k:<6}{r['frames_per_s'][k]:>8.1f} frames/s{extra}")

@@ -51,7 +51,8 @@ def main(cfg: DictConfig) -> dict:
     # 3. Replay buffer: valid frames with their episode id, sampled as windows of o_max
     #    consecutive frames of one episode (agent.sampler, a WindowSampler).
     replay_buffer = make_replay_buffer(
-        agent.buffer_keys, valid_key=valid, sampler=agent.sampler, slice_len=agent.slice_len, **buffer_kwargs(cfg)
+        agent.buffer_keys, valid_key=valid, sampler=agent.sampler, slice_len=agent.slice_len, env=eval_env,
+        **buffer_kwargs(cfg),
     )
 
     # 4. Collector: acts with the actor (no-ops while not valid, random warm-up), writes the buffer.

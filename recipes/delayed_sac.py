@@ -46,7 +46,7 @@ def main(cfg: DictConfig) -> dict:
     )
 
     # 3. Replay buffer: valid frames, the keys of SAC and of the model (true transitions).
-    replay_buffer = make_replay_buffer(agent.buffer_keys, valid_key=valid, **buffer_kwargs(cfg))
+    replay_buffer = make_replay_buffer(agent.buffer_keys, valid_key=valid, env=eval_env, **buffer_kwargs(cfg))
 
     # 4. Collector: acts with the model-predicting policy (no-ops while not valid, random warm-up).
     collector = make_collector(train_env, agent.policy, replay_buffer, valid_key=valid, **collector_kwargs(cfg))

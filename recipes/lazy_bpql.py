@@ -37,7 +37,7 @@ def main(cfg: DictConfig) -> dict:
     agent = make_sac_agent(eval_env, actor_key=("lazy", "augmented"), critic_key="observation", **sac_kwargs(cfg))
 
     # 3. Replay buffer: only frames whose lazy state is valid, only the loss's keys.
-    replay_buffer = make_replay_buffer(agent.buffer_keys, valid_key=("lazy", "valid"), **buffer_kwargs(cfg))
+    replay_buffer = make_replay_buffer(agent.buffer_keys, valid_key=("lazy", "valid"), env=eval_env, **buffer_kwargs(cfg))
 
     # 4. Collector: acts with the actor (no-ops while not valid, random warm-up), writes the buffer.
     collector = make_collector(train_env, agent.policy, replay_buffer, valid_key=("lazy", "valid"), **collector_kwargs(cfg))

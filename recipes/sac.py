@@ -41,7 +41,7 @@ def main(cfg: DictConfig) -> dict:
     # 3. Replay buffer: frames where the variant's valid flag is set; agent.prepare derives the
     #    normal agent's reward (the rewards summed since its last fresh state) before storing.
     replay_buffer = make_replay_buffer(
-        agent.buffer_keys, valid_key=variant.valid_key, prepare=agent.prepare, **buffer_kwargs(cfg)
+        agent.buffer_keys, valid_key=variant.valid_key, prepare=agent.prepare, env=eval_env, **buffer_kwargs(cfg)
     )
 
     # 4. Collector: acts with the actor where valid (no-ops otherwise), random warm-up.

@@ -7,16 +7,18 @@
   finite, :class:`StoreCounts`), :func:`make_collector` (a TorchRL ``Collector`` writing into it,
   behind the :class:`WarmupPolicy` no-op mask);
 * the loop: :class:`OffPolicyTrainer` with :class:`TrainerConfig`;
+* playback (``recipes/evaluate.py``): :func:`load_policy`, :func:`make_eval_env`, :func:`run_episodes`;
 * loggers: :func:`make_logger`, :func:`run_name`, :func:`log_hparams`;
 * from a recipe config: :func:`setup`, :func:`make_envs`, :func:`buffer_kwargs`,
   :func:`collector_kwargs`, :func:`sac_kwargs`, :func:`trainer_config`, :func:`make_run_logger`, :func:`run`.
 """
-from .agents import Agent, make_sac_agent
+from .agents import Agent, make_sac_agent, resolve_device
 from .dcac import make_dcac_agent
 from .delayed_sac import DelayedSACAgent, make_delayed_sac_agent
 from .envs import DELAY_KINDS, RETIMERS, make_delay, make_env, make_parallel_env
 from .logging import LOGGER_BACKENDS, close_logger, hparams, log_hparams, make_logger, run_name
 from .collect import make_collector
+from .playback import Episodes, TrainedPolicy, load_policy, make_eval_env, run_episodes
 from .policy import WarmupPolicy
 from .recipe import buffer_kwargs, collector_kwargs, make_envs, make_run_logger, run, sac_kwargs, setup, trainer_config
 from .replay import DelayReplayBuffer, StoreCounts, make_replay_buffer
@@ -29,12 +31,14 @@ __all__ = [
     "DelayReplayBuffer",
     "DelayedSACAgent",
     "EPISODE_KEY",
+    "Episodes",
     "LOGGER_BACKENDS",
     "OffPolicyTrainer",
     "RETIMERS",
     "SACVariant",
     "SAC_VARIANTS",
     "StoreCounts",
+    "TrainedPolicy",
     "TrainerConfig",
     "WarmupPolicy",
     "buffer_kwargs",
@@ -42,6 +46,7 @@ __all__ = [
     "collector_kwargs",
     "evaluate",
     "hparams",
+    "load_policy",
     "log_hparams",
     "make_collector",
     "make_dcac_agent",
@@ -49,13 +54,16 @@ __all__ = [
     "make_delayed_sac_agent",
     "make_env",
     "make_envs",
+    "make_eval_env",
     "make_logger",
     "make_parallel_env",
     "make_replay_buffer",
     "make_run_logger",
     "make_sac_agent",
     "make_sac_variant_agent",
+    "resolve_device",
     "run",
+    "run_episodes",
     "run_name",
     "sac_kwargs",
     "sac_variant",

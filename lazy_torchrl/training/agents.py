@@ -17,7 +17,33 @@ from torchrl.envs import EnvBase
 
 from ..objectives import BPQLLoss, BPQLUpdater, make_bpql_modules
 
-__all__ = ["Agent", "make_sac_agent"]
+__all__ = ["Agent", "make_sac_agent", "resolve_device"]
+
+
+def resolve_device(device) -> torch.device:
+    """``device`` (``"cpu"``, ``"cuda"``, ``"cuda:1"``, a ``torch.device``) checked to exist here.
+
+    Examples:
+        >>> from lazy_torchrl.training import resolve_device
+        >>> resolve_device("cpu")
+        device(type='cpu')
+        >>> resolve_device("gpu")
+        Traceback (most recent call last):
+        ...
+        ValueError: device must be cpu, cuda or cuda:<index>, got device='gpu'
+    """
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"device must be cpu, cuda or cuda:<index>, got device={device!r}") from None
+    if dev.type not in ("cpu", "cuda"):
+        raise ValueError(f"device must be cpu, cuda or cuda:<index>, got device={device!r}")
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device={device!r}, but CUDA is not available on this machine (torch {torch.__version__})")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"device={device!r}, but this machine has {torch.cuda.device_count()} CUDA device(s)")
+    return dev
 
 
 @dataclass
@@ -83,6 +109,7 @@ def make_sac_agent(
     target_eps: float = 0.995,
     compile: bool = False,
     on_nonfinite: str = "error",
+    device="cpu",
 ) -> Agent:
     """Actor on ``actor_key``, twin critics on ``critic_key``, BPQL/SAC loss, one-call update.
 
@@ -102,12 +129,14 @@ def make_sac_agent(
             off by default, since the default job's updates are a fraction of its time.
         on_nonfinite (str): ``"error"`` (default), ``"skip"`` or ``"ignore"``: what an update with a
             non-finite loss or gradient does (``BPQLUpdater(on_nonfinite=...)``).
+        device: where the networks, targets, temperature and optimizer state live and the
+            updates run (``"cpu"``, default, or ``"cuda"``): :func:`resolve_device`.
 
     Examples:
         >>> from lazy_torchrl.training import make_env, make_sac_agent
         >>> env = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 2})
         >>> agent = make_sac_agent(env, hidden=(32, 32))
-        >>> agent.loss.uses_fast_path, ("next", "lazy", "augmented") in agent.buffer_keys
+        >>> agent.updater.uses_fused, ("next", "lazy", "augmented") in agent.buffer_keys
         (True, True)
     """
     specs = env.observation_spec
@@ -124,5 +153,6 @@ def make_sac_agent(
     )
     loss = BPQLLoss(actor, qvalue, alpha_init=alpha_init, fixed_alpha=fixed_alpha, target_entropy=target_entropy)
     loss.make_value_estimator(gamma=gamma)
+    loss.to(resolve_device(device))  # before the updater builds its optimizer and fast-path plan
     updater = BPQLUpdater(loss, eps=target_eps, lr=lr, compile=bool(compile), on_nonfinite=on_nonfinite)
     return Agent(policy=actor, loss=loss, updater=updater)

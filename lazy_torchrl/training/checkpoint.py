@@ -524,8 +524,8 @@ def save_policy(path, policy: torch.nn.Module, *, config: Mapping | None = None,
     """Write ``policy.pt``: the acting policy's ``state_dict``, its keys and the run's resolved config.
 
     Written to a temporary name and renamed, so the file is whole or absent. It loads with
-    ``torch.load(weights_only=True)``; rebuild the policy from ``config`` (e.g. with the recipe's
-    agent factory) and ``load_state_dict(saved["state_dict"])``.
+    ``torch.load(weights_only=True)``; :func:`~lazy_torchrl.training.playback.load_policy` rebuilds
+    the policy from ``config`` with the recipe's agent factory and loads ``saved["state_dict"]``.
 
     Args:
         path (path): the file (``<run>/policy.pt``).

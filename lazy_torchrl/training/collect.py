@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import copy
 
+import torch
+
 from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
 
@@ -39,6 +41,7 @@ def make_collector(
     init_random_frames: int = 0,
     valid_key=("lazy", "valid"),
     copy_policy: bool = False,
+    device="cpu",
 ) -> Collector:
     """A ``Collector`` over ``env`` acting with ``policy`` (masked), extending ``replay_buffer``.
 
@@ -56,12 +59,14 @@ def make_collector(
         copy_policy (bool): act with a copy of ``policy`` (for a collector running beside the
             learner, refreshed by ``collector.update_policy_weights_``). Defaults to False: the
             learner's own module.
+        device: where the policy runs (the agent's device); the envs and the collected batches
+            stay on the CPU. Defaults to ``"cpu"``.
 
     Examples:
         >>> from lazy_torchrl.training import make_collector, make_env, make_replay_buffer, make_sac_agent
         >>> env = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 2})
         >>> agent = make_sac_agent(env, hidden=(8,))
-        >>> rb = make_replay_buffer(agent.buffer_keys, 1000, 4)
+        >>> rb = make_replay_buffer(agent.buffer_keys, 1000, 4, env=env)
         >>> collector = make_collector(env, agent.policy, rb, frames_per_batch=20, total_frames=40, init_random_frames=20)
         >>> for _ in collector:
         ...     pass
@@ -89,4 +94,5 @@ def make_collector(
         init_random_frames=init_random_frames,
         replay_buffer=replay_buffer,
         auto_register_policy_transforms=False,  # the policy needs no extra env transforms
+        **({} if torch.device(device).type == "cpu" else {"policy_device": device, "env_device": "cpu", "storing_device": "cpu"}),
     )

@@ -31,7 +31,7 @@ from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs import EnvBase
 
 from ..objectives import DCACLoss, DCACUpdater, make_dcac_modules
-from .agents import Agent
+from .agents import Agent, resolve_device
 from .trainer import EPISODE_KEY
 
 __all__ = ["DCACAgent", "WindowSampler", "make_dcac_agent"]
@@ -230,6 +230,7 @@ def make_dcac_agent(
     age_one_hot: bool = True,
     compile: bool = False,
     on_nonfinite: str = "error",
+    device="cpu",
 ) -> DCACAgent:
     """DC/AC on a re-timed stream: actor ``π(a|x)``, twin critics ``V(x)``, windows of ``K`` frames.
 
@@ -257,6 +258,7 @@ def make_dcac_agent(
             break at the window's horizon; not measured to pay on CPU).
         on_nonfinite (str): ``"error"`` (default), ``"skip"`` or ``"ignore"``: what an update with a
             non-finite loss or gradient does (``DCACUpdater(on_nonfinite=...)``).
+        device: where the networks live and the updates run (``"cpu"``, default, or ``"cuda"``).
 
     Examples:
         >>> from lazy_torchrl.training import make_dcac_agent, make_env
@@ -295,6 +297,7 @@ def make_dcac_agent(
         target_entropy=target_entropy, actor_weight=actor_weight, reward_scale=reward_scale,
     )
     loss.set_keys(**keys)
+    loss.to(resolve_device(device))  # before the updater builds its optimizer
     updater = DCACUpdater(loss, eps=target_eps, lr=lr, on_nonfinite=on_nonfinite)
     if compile:
         updater.loss_module = torch.compile(loss)

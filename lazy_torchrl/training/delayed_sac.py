@@ -153,6 +153,7 @@ def make_delayed_sac_agent(
     sac = make_sac_agent(env, actor_key="observation", critic_key="observation", **sac_kwargs)
     state_dim, action_dim = specs["observation"].shape[-1], env.action_spec.shape[-1]
     model = ForwardModel(state_dim, action_dim, hidden=model_hidden, normalize=model_normalize)
+    model.to(next(sac.loss.parameters()).device)  # where make_sac_agent put the networks (sac_kwargs' device)
     policy = ModelRolloutPolicy.from_stream(model, sac.policy, retiming, specs[aug_key].shape[-1])
     return DelayedSACAgent(
         policy=policy,

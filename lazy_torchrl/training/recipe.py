@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 import torch
 
 from ..objectives._modules import alpha_init_or_default, check_on_nonfinite
+from .agents import resolve_device
 from .envs import make_env, make_parallel_env
 from .logging import close_logger, log_hparams, make_logger, run_name
 from .trainer import OffPolicyTrainer, TrainerConfig
@@ -56,6 +57,7 @@ def trainer_config(cfg) -> TrainerConfig:
         seed=int(cfg.seed),
         asynchronous=_asynchronous(cfg),
         sync_every=int(cfg.collector.get("sync_every", 50)),
+        device=str(cfg.get("device", "cpu")),
     )
 
 
@@ -70,19 +72,27 @@ def buffer_kwargs(cfg) -> dict:
     """The replay buffer's settings of a recipe config, as keywords of
     :func:`~lazy_torchrl.training.make_replay_buffer`: ``capacity`` (``optim.buffer_size``),
     ``batch_size`` (``optim.batch_size``), ``on_nonfinite`` (``optim.on_nonfinite``, ``"error"``
-    when absent).
+    when absent), ``storage`` (``optim.buffer_storage``, ``"history"`` when absent).
 
     Examples:
         >>> from omegaconf import OmegaConf
         >>> from lazy_torchrl.training import buffer_kwargs
         >>> buffer_kwargs(OmegaConf.load("recipes/config/common.yaml"))
-        {'capacity': 1000000, 'batch_size': 256, 'on_nonfinite': 'error'}
+        {'capacity': 1000000, 'batch_size': 256, 'on_nonfinite': 'error', 'storage': 'history'}
     """
     return dict(
         capacity=int(cfg.optim.buffer_size),
         batch_size=int(cfg.optim.batch_size),
         on_nonfinite=check_on_nonfinite(_on_nonfinite(cfg), "optim.on_nonfinite"),
+        storage=_storage(cfg),
     )
+
+
+def _storage(cfg) -> str:
+    value = cfg.optim.get("buffer_storage", "history")
+    if value not in ("history", "tensor"):
+        raise ValueError(f"optim.buffer_storage must be history or tensor, got optim.buffer_storage={value!r}")
+    return value
 
 
 def collector_kwargs(cfg) -> dict:
@@ -102,6 +112,7 @@ def collector_kwargs(cfg) -> dict:
         total_frames=int(cfg.collector.total_frames),
         init_random_frames=int(cfg.collector.init_random_frames),
         copy_policy=_asynchronous(cfg),
+        device=str(cfg.get("device", "cpu")),
     )
 
 
@@ -122,7 +133,8 @@ def sac_kwargs(cfg) -> dict:
     Args:
         cfg (DictConfig): the recipe config (``network.hidden``, ``loss.alpha_init``,
             ``loss.fixed_alpha``, ``loss.target_entropy``, ``optim.gamma``, ``optim.lr``,
-            ``optim.target_eps``, ``optim.on_nonfinite`` (``"error"`` when absent), ``compile``).
+            ``optim.target_eps``, ``optim.on_nonfinite`` (``"error"`` when absent), ``compile``,
+            ``device`` (``"cpu"`` when absent)).
 
     Examples:
         >>> from omegaconf import OmegaConf
@@ -154,11 +166,13 @@ def sac_kwargs(cfg) -> dict:
         target_eps=float(cfg.optim.target_eps),
         compile=bool(cfg.compile),
         on_nonfinite=check_on_nonfinite(_on_nonfinite(cfg), "optim.on_nonfinite"),
+        device=str(cfg.get("device", "cpu")),
     )
 
 
 def setup(cfg: DictConfig) -> dict:
-    """Set the learner's torch threads and seed; return the resolved config as a plain dict."""
+    """Check ``cfg.device``, set the learner's torch threads and seed; return the resolved config as a plain dict."""
+    resolve_device(cfg.get("device", "cpu"))  # before any env is built
     torch.set_num_threads(int(cfg.threads))
     torch.manual_seed(int(cfg.seed))  # network initialisation and the in-process eval env's delays
     return _resolved(cfg)

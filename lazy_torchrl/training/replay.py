@@ -12,6 +12,12 @@ collected frames, stored frames, dropped non-finite frames), which is what the t
 schedule, warm-up and checkpoints read; :attr:`~DelayReplayBuffer.write_count` is the number of
 *collected* frames, so a collector's ``init_random_frames`` counts env frames, as without a buffer.
 
+With a :class:`~lazy_torchrl.data.HistoryStorage` (``make_replay_buffer(..., env=...)``, the
+recipes' default ``optim.buffer_storage=history``) each state and action is stored once and the
+re-timed vectors (``("lazy", "augmented")`` and its ``next`` copy, the other streams') are
+rebuilt when a batch is sampled, bit for bit; the buffer hands it the whole batch and the mask of
+frames to keep (:meth:`HistoryStorage.extend_frames`).
+
 Why a subclass and not a replay-buffer transform: the filtering changes the number of rows (a
 transform's ``inv`` must keep the batch shape), and the episode ids and counters are state that
 a checkpoint must save and restore with the rows.
@@ -26,6 +32,7 @@ import torch
 from tensordict import TensorDictBase, unravel_key
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import Sampler
+from torchrl.envs import EnvBase
 
 from ..objectives._modules import NonFiniteError, check_on_nonfinite
 
@@ -120,6 +127,8 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
         self.error: BaseException | None = None
         self._episode_ids = EPISODE_KEY in [unravel_key(k) for k in self.keys]
         self._gate = threading.Lock()  # held by extend, and by the learner while it checkpoints
+        self._frames_storage = callable(getattr(storage, "extend_frames", None))  # HistoryStorage: whole batches
+        self._writing_rows = False  # True while such a storage writes its rows through this buffer
 
     @property
     def write_count(self) -> int:
@@ -135,6 +144,8 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
 
         Returns the storage indices written (empty if none).
         """
+        if self._writing_rows:  # a HistoryStorage's own rows (extend_frames writes through the buffer)
+            return super().extend(batch, *args, **kwargs)
         with self._gate:
             try:
                 return self._store(batch)
@@ -150,20 +161,27 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
         if self._episode_ids:
             self._label_episodes(batch)
         shape, start = batch.shape, self.counts.frames
-        batch = batch.reshape(-1)
-        index = torch.arange(batch.numel())  # each frame's place in the collected batch, to name it
+        flat = batch.reshape(-1)
+        keep = torch.ones(flat.numel(), dtype=torch.bool)
         if self.valid_key is not None:
-            valid = batch.get(self.valid_key).reshape(-1)
-            batch, index = batch[valid], index[valid]
+            keep = flat.get(self.valid_key).reshape(-1).clone()
+        if self.on_nonfinite != "ignore" and keep.any():
+            index = keep.nonzero().squeeze(-1)  # each kept frame's place in the collected batch, to name it
+            bad = self._nonfinite(flat[index].select(*self.keys), index, shape, start)
+            if bad is not None:
+                keep[index[bad]] = False
         written = torch.zeros(0, dtype=torch.long)
-        if batch.numel():
-            batch = batch.select(*self.keys)
-            if self.on_nonfinite != "ignore":
-                batch = self._drop_nonfinite(batch, index, shape, start)
-            if batch.numel():
-                written = super().extend(batch)
+        stored = int(keep.sum())
+        if self._frames_storage:  # every frame goes to the history; the kept ones become rows
+            self._writing_rows = True
+            try:
+                self.storage.extend_frames(batch, keep.reshape(shape))
+            finally:
+                self._writing_rows = False
+        elif stored:
+            written = super().extend(flat[keep].select(*self.keys))
         self.counts.frames += shape.numel()
-        self.counts.stored += batch.numel()
+        self.counts.stored += stored
         return written
 
     def _label_episodes(self, batch: TensorDictBase) -> None:
@@ -186,10 +204,11 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
         """Every worker starts a new episode (the envs are reset, e.g. after a checkpoint)."""
         self.counts.episodes = [e + 1 for e in self.counts.episodes]
 
-    def _drop_nonfinite(self, batch: TensorDictBase, index: torch.Tensor, shape: torch.Size, start: int) -> TensorDictBase:
-        """The frames of ``batch`` whose floating entries are all finite; with ``on_nonfinite="error"``
-        a :class:`NonFiniteError` naming the first other frame instead. ``index``: each frame's
-        place in the collected batch of ``shape``, whose first frame is the run's ``start``-th."""
+    def _nonfinite(self, batch: TensorDictBase, index: torch.Tensor, shape: torch.Size, start: int) -> torch.Tensor | None:
+        """The rows of ``batch`` (the frames to store) holding a NaN or inf in a floating entry, or
+        None; with ``on_nonfinite="error"`` a :class:`NonFiniteError` naming the first of them
+        instead. ``index``: each row's place in the collected batch of ``shape``, whose first frame
+        is the run's ``start``-th."""
         bad, first = None, {}  # first: key -> its first non-finite frame
         for key, value in batch.items(True, True):
             if value.is_floating_point():
@@ -198,10 +217,10 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
                     first[key] = int(rows.nonzero()[0])
                     bad = rows if bad is None else bad | rows
         if bad is None:
-            return batch
+            return None
         if self.on_nonfinite == "skip":
             self.counts.nonfinite_frames += int(bad.sum())
-            return batch[~bad]
+            return bad
         row = min(first.values())
         key = next(k for k, r in first.items() if r == row)
         entry = batch.get(key)[row].reshape(-1)
@@ -215,12 +234,17 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
             "(on_nonfinite='skip') drops such frames."
         )
 
-    def checksum(self) -> float:
-        """Sum of every stored float entry: equal for equal buffers (resume checks)."""
-        if not len(self):
-            return 0.0
-        data = self.storage[: len(self)]
-        return float(sum(v.double().sum() for v in data.values(True, True) if v.is_floating_point()))
+    def checksum(self, chunk: int = 65536) -> float:
+        """Sum of every stored float entry (rebuilt ones included): equal for equal buffers (resume
+        checks). Read ``chunk`` rows at a time, so that a rebuilding storage never materialises the
+        whole buffer."""
+        total = torch.zeros((), dtype=torch.float64)
+        for i in range(0, len(self), chunk):
+            data = self.storage[i : min(i + chunk, len(self))]
+            for v in data.values(True, True):
+                if v.is_floating_point():
+                    total += v.double().sum()
+        return float(total)
 
 
 def make_replay_buffer(
@@ -233,8 +257,10 @@ def make_replay_buffer(
     slice_len: int = 1,
     prepare: Callable | None = None,
     on_nonfinite: str = "error",
+    env: EnvBase | None = None,
+    storage: str = "history",
 ) -> DelayReplayBuffer:
-    """The replay buffer of a recipe: a :class:`DelayReplayBuffer` over a ``LazyTensorStorage``.
+    """The replay buffer of a recipe: a :class:`DelayReplayBuffer` over one state-once storage.
 
     Args:
         keys (sequence of nested keys): the loss's keys (``agent.buffer_keys``).
@@ -246,17 +272,37 @@ def make_replay_buffer(
         valid_key, prepare, on_nonfinite: see :class:`DelayReplayBuffer`.
         sampler (Sampler, optional): e.g. DC/AC's window sampler. Defaults to uniform frames.
         slice_len (int): frames per sampled sub-trajectory. Defaults to 1.
+        env (EnvBase, optional): the delayed env (the eval env will do), whose transforms say what a
+            ``"history"`` storage rebuilds; required for it.
+        storage (str): ``"history"`` (default): a :class:`~lazy_torchrl.data.HistoryStorage`,
+            each state and action stored once, the re-timed vectors rebuilt at sampling (bit for
+            bit; HalfCheetah at ``o_max`` 20: 128 instead of 1,270 bytes per frame, see
+            ``benchmarks/replay_memory.py``); ``"tensor"``: a ``LazyTensorStorage`` of the rows as
+            they are.
 
     Examples:
-        >>> from lazy_torchrl.training import make_replay_buffer
-        >>> rb = make_replay_buffer(["observation", "action"], 1000, 256, valid_key=None)
-        >>> rb.batch_size, len(rb)
-        (256, 0)
+        >>> from lazy_torchrl.training import make_env, make_replay_buffer
+        >>> env = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 2})
+        >>> rb = make_replay_buffer(["observation", "action", ("lazy", "augmented")], 1000, 256, env=env)
+        >>> type(rb.storage).__name__, rb.batch_size, len(rb)
+        ('HistoryStorage', 256, 0)
+        >>> type(make_replay_buffer(["observation"], 1000, 256, storage="tensor").storage).__name__
+        'LazyTensorStorage'
     """
     for name, value in (("capacity", capacity), ("batch_size", batch_size), ("slice_len", slice_len)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{name} must be a positive int, got {name}={value!r}")
+    if storage == "history":
+        if env is None:
+            raise ValueError("storage='history' rebuilds the re-timed vectors from the env's transforms: pass env=")
+        from ..data import HistoryStorage
+
+        store = HistoryStorage.from_env(env, list(keys), capacity)
+    elif storage == "tensor":
+        store = LazyTensorStorage(capacity)
+    else:
+        raise ValueError(f"storage must be 'history' or 'tensor', got storage={storage!r}")
     return DelayReplayBuffer(
-        keys, LazyTensorStorage(capacity), valid_key=valid_key, prepare=prepare, on_nonfinite=on_nonfinite,
+        keys, store, valid_key=valid_key, prepare=prepare, on_nonfinite=on_nonfinite,
         sampler=sampler, batch_size=batch_size * slice_len,
     )

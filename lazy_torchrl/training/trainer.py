@@ -74,6 +74,8 @@ class TrainerConfig:
             docstring). Defaults to False.
         sync_every (int): in the asynchronous mode, updates between two copies of the learner's
             policy weights to the collector. Defaults to 50.
+        device (str): where sampled batches go for the updates (the agent's device). Defaults to
+            ``"cpu"``.
 
     Examples:
         >>> from lazy_torchrl.training import TrainerConfig
@@ -96,6 +98,7 @@ class TrainerConfig:
     seed: int = 0
     asynchronous: bool = False
     sync_every: int = 50
+    device: str = "cpu"
 
     def __post_init__(self):
         positive = ("total_frames", "frames_per_batch", "eval_every", "eval_episodes", "eval_max_steps", "sync_every")
@@ -139,7 +142,7 @@ def evaluate(env: EnvBase, policy, episodes: int, max_steps: int) -> tuple[float
     returns = []
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):
-            td = env.rollout(max_steps, policy, break_when_any_done=True)
+            td = env.rollout(max_steps, policy, break_when_any_done=True, auto_cast_to_device=True)
             returns.append(float(td["next", "reward"].sum()))
     t = torch.tensor(returns, dtype=torch.float64)
     return float(t.mean()), float(t.std(unbiased=False))
@@ -208,7 +211,7 @@ class OffPolicyTrainer:
         ...     make_replay_buffer, make_sac_agent)
         >>> env, eval_env = (make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 2}) for _ in range(2))
         >>> agent = make_sac_agent(eval_env, hidden=(8,))
-        >>> rb = make_replay_buffer(agent.buffer_keys, 1000, 16)
+        >>> rb = make_replay_buffer(agent.buffer_keys, 1000, 16, env=eval_env)
         >>> config = TrainerConfig(total_frames=200, frames_per_batch=100, update_after=50, eval_every=100,
         ...                        eval_episodes=1, eval_max_steps=20, checkpoint_every=0)
         >>> trainer = OffPolicyTrainer(config, collector=make_collector(env, agent.policy, rb, frames_per_batch=100,
@@ -256,6 +259,7 @@ class OffPolicyTrainer:
         # the eval policy masks as the collector's does; the same structure carries the weights to it
         self.policy = WarmupPolicy(policy, eval_env.action_spec, valid_key=valid_key)
         self.progress = _Progress()
+        self._on_cpu = torch.device(config.device).type == "cpu"
         #: (frames, updates, seconds) of every collection batch of this process: steady-state speed
         self.batch_times: list[tuple[int, int, float]] = []
 
@@ -338,7 +342,8 @@ class OffPolicyTrainer:
         """One gradient step on a sampled batch; its scalars, or None if the updater skipped it."""
         p = self.progress
         try:
-            out = self.updater.step(self.buffer.sample())
+            batch = self.buffer.sample()
+            out = self.updater.step(batch if self._on_cpu else batch.to(self.cfg.device, non_blocking=True))
         except NonFiniteError as err:
             raise NonFiniteError(
                 f"update {p.updates} of the run (counted from 0, after {self.counts.frames} frames): {err} "

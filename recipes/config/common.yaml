@@ -28,6 +28,8 @@ optim:
   gamma: 0.99                     # discount (paper: 0.99)
   target_eps: 0.995               # SoftUpdate decay of the target critics (paper's xi = 0.995)
   buffer_size: 1000000            # replay capacity (paper: 1e6)
+  buffer_storage: history         # history: each state and action stored once, the augmented states rebuilt when
+                                  # sampled (HalfCheetah o_max 20: 128 B a frame); tensor: the rows as they are (1,270 B)
   on_nonfinite: error             # a NaN/inf observation or reward when stored, or loss or gradient in an update:
                                   # error: stop with a message naming the frame or update (the last checkpoint is kept);
                                   # skip: drop those frames / that update and count them (train/nonfinite_frames,
@@ -59,6 +61,8 @@ logger:
 checkpoint:
   every: 10000                    # frames between checkpoints (0: none); a final one is always written at the end
 
+device: cpu                       # cpu | cuda | cuda:<index>: the networks, their updates and replay sampling
+                                  # (the envs, collection and the buffer stay on the CPU)
 seed: 0                           # seeds torch, the train env workers (seed + i) and the eval env
 threads: 1                        # torch threads of the learner (2 threads on this 2-core machine are slower)
 compile: false                    # torch.compile the update: BPQL/SAC its hand-written gradients (~10 s once, then ~10% faster), DC/AC its loss

@@ -105,8 +105,15 @@ def test_async_sigkill_then_resume_loses_and_duplicates_no_frame(tmp_path):
     resumed = _run("lazy_bpql", run_dir, *extra, "resume=true")
     assert resumed["frames"] == 1200 and resumed["config"]["collector"]["async"] is True
     assert resumed["updates"] == resumed["stored_frames"] == resumed["buffer_frames"] > 0
-    rows = torch.load(run_dir / "checkpoint" / "buffer.pt", weights_only=True)["rows"]
-    frame = torch.cat([rows["observation"], rows["action"], rows["next"]["observation"]], -1)
+    from lazy_torchrl.training import make_env, make_replay_buffer, make_sac_agent
+    from lazy_torchrl.training.checkpoint import find_checkpoint
+
+    config = resumed["config"]
+    env = make_env(config["env"]["name"], config["env"]["kwargs"], config["delay"], "lazy")
+    rb = make_replay_buffer(make_sac_agent(env, hidden=config["network"]["hidden"]).buffer_keys, 1_000_000, 32, env=env)
+    find_checkpoint(run_dir).load(rb)
+    rows = rb.storage[: len(rb)]
+    frame = torch.cat([rows["observation"], rows["action"], rows["next", "observation"]], -1)
     assert frame.shape[0] == resumed["stored_frames"] and torch.unique(frame, dim=0).shape[0] == frame.shape[0]
 
 

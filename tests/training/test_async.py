@@ -77,6 +77,7 @@ class NaNAt(Transform):
         return next_tensordict
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # the thread ends with it
 def test_an_error_in_the_collectors_thread_reaches_the_learner(tmp_path):
     env = TransformedEnv(StepCountingEnv(EPISODE, obs_dim=2, batch_size=(2,)), NaNAt(100))
     trainer, _ = _trainer(tmp_path, train_env=env)

@@ -243,7 +243,7 @@ def test_config_key_reaches_the_replay_buffer_and_every_agent_factory():
     assert _cfg().optim.on_nonfinite == "error"  # common.yaml's default
     assert buffer_kwargs(_cfg())["on_nonfinite"] == "error" and sac_kwargs(_cfg())["on_nonfinite"] == "error"
     cfg = _cfg(on_nonfinite="skip")
-    assert make_replay_buffer(["x"], valid_key=None, **buffer_kwargs(cfg)).on_nonfinite == "skip"
+    assert make_replay_buffer(["x"], valid_key=None, **{**buffer_kwargs(cfg), "storage": "tensor"}).on_nonfinite == "skip"
     kwargs = {**sac_kwargs(cfg), "hidden": [8]}
     assert kwargs["on_nonfinite"] == "skip"
     delay = {"kind": "uniform", "o_max": 2}
@@ -259,7 +259,7 @@ def test_bad_values_are_value_errors_naming_the_argument_and_value():
     with pytest.raises(ValueError, match=re.escape("optim.on_nonfinite='drop'")):
         buffer_kwargs(_cfg(on_nonfinite="drop"))
     with pytest.raises(ValueError, match=re.escape("on_nonfinite=True")):
-        make_replay_buffer(["x"], 10, 2, on_nonfinite=True)
+        make_replay_buffer(["x"], 10, 2, on_nonfinite=True, storage="tensor")
     env = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 2})
     with pytest.raises(ValueError, match=re.escape("on_nonfinite='Error'")):
         make_sac_agent(env, hidden=(8,), on_nonfinite="Error")

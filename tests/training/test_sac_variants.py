@@ -105,16 +105,15 @@ def test_normal_agent_bootstraps_on_the_stream_terminated_flag():
     agent = make_sac_variant_agent("normal", env, hidden=(16,))
     assert agent.loss.tensor_keys.terminated == ("ordered", "terminated")
     assert ("next", "ordered", "terminated") in agent.buffer_keys and ("next", "terminated") not in agent.buffer_keys
-    assert agent.loss.uses_fast_path and agent.updater.uses_fused
+    assert agent.updater.uses_fused
     batch = agent.prepare(env.rollout(16, break_when_any_done=False)).select(*agent.buffer_keys, ("next", "terminated"))
     batch["next", "ordered", "fresh_reward"] = torch.randn_like(batch["next", "ordered", "fresh_reward"])
-    # the same losses from the generic (SACLoss) path, with the variant's keys
-    generic = BPQLLoss(agent.loss.actor_network, agent.loss.qvalue_network, fast=False)
+    # the same losses from a new loss (the readable path) on the same networks, with the variant's keys
+    generic = BPQLLoss(agent.loss.actor_network, agent.loss.qvalue_network)
     generic.set_keys(reward=agent.loss.tensor_keys.reward, terminated=agent.loss.tensor_keys.terminated)
     generic.make_value_estimator(gamma=0.99)
-    assert not generic.uses_fast_path
 
-    def fast(b):
+    def fast(b):  # the agent's own loss module
         return agent.loss(b)
 
     def fused(b):  # one updater step on a copy: its losses come from the parameters before the step

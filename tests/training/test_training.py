@@ -221,3 +221,21 @@ def test_trainer_keeps_the_learner_threads_when_the_collector_closes_its_paralle
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
+
+
+def test_device_key_checks_its_value_and_cpu_runs_as_the_default():
+    from omegaconf import OmegaConf
+
+    from lazy_torchrl.training import collector_kwargs, resolve_device, sac_kwargs, setup
+
+    cfg = OmegaConf.load("recipes/config/common.yaml")
+    assert cfg.device == "cpu" and sac_kwargs(cfg)["device"] == collector_kwargs(cfg)["device"] == "cpu"
+    for bad in ("gpu", "cuda:x", 3.5):
+        with pytest.raises(ValueError, match="device must be cpu, cuda or cuda:<index>"):
+            resolve_device(bad)
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="device='cuda', but CUDA is not available"):
+            setup(OmegaConf.merge(cfg, {"device": "cuda"}))
+    env = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 2})
+    agent = make_sac_agent(env, hidden=(8,), device="cpu")
+    assert {p.device.type for p in agent.loss.parameters()} == {"cpu"}
