@@ -10,8 +10,11 @@ HalfCheetah-v5, a constant observation delay of 5 (``delay.kind=constant``: BPQL
   of the same rows, alternating (what the state-once ``HistoryStorage`` costs an update);
 - ``sync``: ``OffPolicyTrainer`` with ``collector.async=false`` (collect ``frames_per_batch``
   frames, store, update), 2 ``ParallelEnv`` workers, as ``recipes/lazy_bpql.py`` runs;
-- ``async``: the same with ``collector.async=true`` (a background collector thread writes the
-  buffer while the learner updates; weights copied every ``sync_every`` updates);
+- ``async``: the same with ``collector.async=true`` (a collector process of its own, the 2 envs
+  stepped in turn there, collects the next batch while the learner stores and updates; weights
+  copied every ``sync_every`` updates);
+- ``async_compiled``: ``async`` with ``compile=true`` (the update's hand-written gradients
+  compiled; compiling happens before the timed part);
 - ``plain``: one gymnasium env stepped inline in the learner's process, a queue of the last
   ``d`` observations and actions building the augmented state, a plain tensor ring buffer, one
   plain-PyTorch update (``update_speed.PlainBPQL``, the same networks) per env step: the
@@ -30,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import json
 import os
 import statistics
@@ -41,39 +45,54 @@ import torch
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 TASK, DELAY = "HalfCheetah-v5", 5
-PHASES = ("sync", "async", "plain")
+PHASES = ("sync", "async", "async_compiled", "plain")
 
 
 def _stamp(agent, stamps, counts):
-    """Record (time, frames collected) at every update of ``agent``."""
+    """Record (end time, frames collected, seconds in the step) at every update of ``agent``."""
     step = agent.step
 
     def timed(batch):
+        t0 = time.perf_counter()
         out = step(batch)
-        stamps.append((time.perf_counter(), counts().frames))
+        t1 = time.perf_counter()
+        stamps.append((t1, counts().frames, t1 - t0))
         return out
 
     agent.step = timed
 
 
 def _rate(stamps) -> float:
-    (t0, f0), (t1, f1) = stamps[0], stamps[-1]
-    return (f1 - f0) / (t1 - t0)
+    """Frames/s between the last update made at the first frame count and the last update made at
+    the last one (the updates a batch owes end a cycle of collect + store + update)."""
+    last = {}
+    for t, f, _ in stamps:
+        last[f] = t
+    frames = sorted(last)
+    return (frames[-1] - frames[0]) / (last[frames[-1]] - last[frames[0]])
 
 
-def ours(asynchronous: bool, frames: int, warmup: int, frames_per_batch: int, sync_every: int, workers: int):
+def _inner_rate(stamps) -> float:
+    """Updates/s counting the time inside the update steps only (what collection beside them costs an update)."""
+    return len(stamps) / sum(s[2] for s in stamps)
+
+
+def ours(asynchronous: bool, frames: int, warmup: int, frames_per_batch: int, sync_every: int, workers: int,
+         compile: bool = False):
     """Our loop on the recipe's factories; returns (frames/s, updater-alone updates/s on its buffer)."""
     from lazy_torchrl.training import (
         OffPolicyTrainer, TrainerConfig, make_collector, make_env, make_parallel_env, make_replay_buffer, make_sac_agent,
+        make_serial_env,
     )
 
     delay = {"kind": "constant", "o_max": DELAY}
-    train_env = make_parallel_env(workers, TASK, {}, delay, "lazy", num_threads=1)
+    train_env = (functools.partial(make_serial_env, workers, TASK, {}, delay, "lazy") if asynchronous
+                 else make_parallel_env(workers, TASK, {}, delay, "lazy", num_threads=1))
     eval_env = make_env(TASK, {}, delay, "lazy")
-    agent = make_sac_agent(eval_env)
+    agent = make_sac_agent(eval_env, compile=compile)
     rb = make_replay_buffer(agent.buffer_keys, 1_000_000, 256, env=eval_env)
     collector = make_collector(train_env, agent.policy, rb, frames_per_batch=frames_per_batch, total_frames=frames,
-                               init_random_frames=warmup, copy_policy=asynchronous)
+                               init_random_frames=warmup, asynchronous=asynchronous)
     cfg = TrainerConfig(total_frames=frames, frames_per_batch=frames_per_batch, update_after=warmup // 2,
                         eval_every=frames, eval_episodes=1, eval_max_steps=10, checkpoint_every=0,
                         asynchronous=asynchronous, sync_every=sync_every)
@@ -84,10 +103,10 @@ def ours(asynchronous: bool, frames: int, warmup: int, frames_per_batch: int, sy
                                    eval_env=eval_env, run_dir=tmp, progress=False)
         trainer.train()
     steady = [s for s in stamps if s[1] > warmup]
-    fps = _rate(steady)
+    fps, inner = _rate(steady), _inner_rate(steady)
     ups = updater_alone(agent, rb) if not asynchronous else None
     eval_env.close()
-    return fps, ups
+    return fps, ups, inner
 
 
 def updater_alone(agent, rb, rounds: int = 6, n: int = 50) -> dict:
@@ -156,7 +175,7 @@ def plain(frames: int, warmup: int):
         if frame >= warmup // 2 and size >= 256:
             idx = torch.randint(0, min(size, cap), (256,))
             agent.train(*(buf[k][idx] for k in ("x", "s", "a", "r", "t", "x2", "s2")))
-            stamps.append((time.perf_counter(), frame + 1))
+            stamps.append((time.perf_counter(), frame + 1, 0.0))
     env.close()
     return _rate([st for st in stamps if st[1] > warmup])
 
@@ -164,14 +183,21 @@ def plain(frames: int, warmup: int):
 def run(frames: int = 4000, warmup: int = 1000, reps: int = 2, frames_per_batch: int = 1000, async_batch: int = 100,
         sync_every: int = 50, workers: int = 2) -> dict:
     torch.set_num_threads(1)
-    samples = {name: [] for name in (*PHASES, "updater", "updater_tensor")}
+    samples = {name: [] for name in (*PHASES, "updater", "updater_tensor", "inner_sync", "inner_async",
+                                     "inner_async_compiled")}
     load = [os.getloadavg()[0]]
     for _ in range(reps):
-        fps, ups = ours(False, frames, warmup, frames_per_batch, sync_every, workers)
+        fps, ups, inner = ours(False, frames, warmup, frames_per_batch, sync_every, workers)
         samples["sync"].append(fps)
+        samples["inner_sync"].append(inner)
         samples["updater"].append(ups["history"])
         samples["updater_tensor"].append(ups["tensor"])
-        samples["async"].append(ours(True, frames, warmup, async_batch, sync_every, workers)[0])
+        fps, _, inner = ours(True, frames, warmup, async_batch, sync_every, workers)
+        samples["async"].append(fps)
+        samples["inner_async"].append(inner)
+        fps, _, inner = ours(True, frames, warmup, async_batch, sync_every, workers, compile=True)
+        samples["async_compiled"].append(fps)
+        samples["inner_async_compiled"].append(inner)
         samples["plain"].append(plain(frames, warmup))
         load.append(os.getloadavg()[0])
     med = {k: statistics.median(v) for k, v in samples.items()}
@@ -179,8 +205,9 @@ def run(frames: int = 4000, warmup: int = 1000, reps: int = 2, frames_per_batch:
         "frames_per_s": {k: round(med[k], 1) for k in PHASES},
         "updater_updates_per_s": round(med["updater"], 1),
         "updater_updates_per_s_tensor_storage": round(med["updater_tensor"], 1),
-        "vs_updater": {k: round(med[k] / med["updater"], 3) for k in ("sync", "async")},
-        "vs_plain": {k: round(med[k] / med["plain"], 3) for k in ("sync", "async")},
+        "update_steps_per_s_inside": {k: round(med[f"inner_{k}"], 1) for k in ("sync", "async", "async_compiled")},
+        "vs_updater": {k: round(med[k] / med["updater"], 3) for k in ("sync", "async", "async_compiled")},
+        "vs_plain": {k: round(med[k] / med["plain"], 3) for k in ("sync", "async", "async_compiled")},
         "samples": {k: [round(x, 1) for x in v] for k, v in samples.items()},
         "settings": {"task": TASK, "delay": DELAY, "frames": frames, "warmup": warmup, "reps": reps,
                      "frames_per_batch": {"sync": frames_per_batch, "async": async_batch}, "sync_every": sync_every,
@@ -206,9 +233,11 @@ def main(argv=None):
           f"{args.reps} rounds, medians; 1-min load average {r['loadavg_1min']}")
     print(f"updater alone (sample + step): {r['updater_updates_per_s']:.1f} updates/s from the history storage, "
           f"{r['updater_updates_per_s_tensor_storage']:.1f} from a plain LazyTensorStorage of the same rows")
+    inside = r["update_steps_per_s_inside"]
+    print("update steps alone while the loop runs: " + ", ".join(f"{v:.1f}/s ({k})" for k, v in inside.items()))
     for k in PHASES:
         extra = "" if k == "plain" else f"  x{r['vs_updater'][k]:.2f} of the updater, x{r['vs_plain'][k]:.2f} of plain"
-        print(f"{k:<6}{r['frames_per_s'][k]:>8.1f} frames/s{extra}")
+        print(f"{k:<15}{r['frames_per_s'][k]:>8.1f} frames/s{extra}")
     return r
 
 

@@ -244,6 +244,47 @@ def run(
     }
 
 
+def check_time(reps: int = 3, calls: int = 2000, threads: int = 1) -> dict:
+    """The non-finite check alone: ``all_finite`` over the three losses and every gradient of a
+    ``BPQLUpdater`` at HalfCheetah sizes (what ``on_nonfinite="error"`` adds to each update),
+    timed over ``calls`` calls, against that updater's own step; medians of ``reps``. The A/B of
+    whole updates (``bpql`` vs ``bpql_unchecked``) cannot resolve a cost this small on a shared
+    machine: its round-to-round noise is a few percent."""
+    from torchrl.data import Bounded
+
+    from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, make_bpql_modules
+    from lazy_torchrl.objectives._modules import all_finite, optimizer_grads
+
+    previous_threads, rng_state = torch.get_num_threads(), torch.get_rng_state()
+    torch.set_num_threads(threads)
+    try:
+        torch.manual_seed(0)
+        batch = make_batch()
+        actor, qvalue = make_bpql_modules(OBS_DIM, OBS_DIM + O_MAX * ACTION_DIM, Bounded(-1.0, 1.0, shape=(ACTION_DIM,)))
+        loss = BPQLLoss(actor, qvalue)
+        loss.make_value_estimator(gamma=0.99)
+        updater = BPQLUpdater(loss)
+        for _ in range(10):
+            out = updater.step(batch)
+        checked = [out[k] for k in ("loss_actor", "loss_qvalue", "loss_alpha")] + optimizer_grads(updater.optimizer)
+        check, update = [], []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                all_finite(checked)
+            check.append((time.perf_counter() - t0) / calls)
+            t0 = time.perf_counter()
+            for _ in range(100):
+                updater.step(batch)
+            update.append((time.perf_counter() - t0) / 100)
+    finally:
+        torch.set_num_threads(previous_threads)
+        torch.set_rng_state(rng_state)
+    c, u = statistics.median(check), statistics.median(update)
+    return {"check_us": c * 1e6, "update_ms": u * 1e3, "fraction": c / u, "tensors": len(checked),
+            "entries": sum(t.numel() for t in checked)}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reps", type=int, default=7)
@@ -263,6 +304,9 @@ def main(argv=None):
         print(f"{name:<24}{ups:>10.1f}{1e3 / ups:>11.2f}{result['ratio_vs_plain'][name]:>9.2f}x")
     for name, cost in result["nonfinite_check_cost"].items():
         print(f"non-finite check, {name}: {100 * cost:+.2f}% of an update (median over rounds vs {UNCHECKED[name]})")
+    c = check_time(threads=args.threads)
+    print(f"non-finite check alone (all_finite over {c['tensors']} tensors, {c['entries']} entries): {c['check_us']:.1f} us "
+          f"per update of {c['update_ms']:.2f} ms: {100 * c['fraction']:.2f}%")
     print("load average (1, 5, 15 min) before: {:.2f} {:.2f} {:.2f}".format(*result["loadavg_before"]),
           " after: {:.2f} {:.2f} {:.2f}".format(*result["loadavg_after"]), f" on {os.cpu_count()} CPUs")
 

@@ -24,7 +24,7 @@ def build_trainer(train_env, eval_env, agent, run_dir, *, valid_key=("lazy", "va
     )
     collector = make_collector(
         train_env, agent.policy, replay_buffer, frames_per_batch=cfg.frames_per_batch, total_frames=cfg.total_frames,
-        init_random_frames=init_random_frames, valid_key=valid_key, copy_policy=cfg.asynchronous,
+        init_random_frames=init_random_frames, valid_key=valid_key, asynchronous=cfg.asynchronous,
     )
     return OffPolicyTrainer(
         cfg, collector=collector, replay_buffer=replay_buffer, updater=agent, policy=agent.policy, eval_env=eval_env,

@@ -15,7 +15,7 @@
 from .agents import Agent, make_sac_agent, resolve_device
 from .dcac import make_dcac_agent
 from .delayed_sac import DelayedSACAgent, make_delayed_sac_agent
-from .envs import DELAY_KINDS, RETIMERS, make_delay, make_env, make_parallel_env
+from .envs import DELAY_KINDS, RETIMERS, make_delay, make_env, make_parallel_env, make_serial_env
 from .logging import LOGGER_BACKENDS, close_logger, hparams, log_hparams, make_logger, run_name
 from .collect import make_collector
 from .playback import Episodes, TrainedPolicy, load_policy, make_eval_env, run_episodes
@@ -61,6 +61,7 @@ __all__ = [
     "make_run_logger",
     "make_sac_agent",
     "make_sac_variant_agent",
+    "make_serial_env",
     "resolve_device",
     "run",
     "run_episodes",

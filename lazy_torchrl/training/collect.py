@@ -1,29 +1,30 @@
-"""``make_collector``: the TorchRL collector of a recipe, writing into its replay buffer.
+"""``make_collector``: the TorchRL collector of a recipe, feeding its replay buffer.
 
 The collector acts in the delayed env with the agent's policy behind a no-op mask
 (:class:`~lazy_torchrl.training.WarmupPolicy`: zeros while the re-timed state is not valid,
 Algorithm 1's no-op actions), with uniform random actions for the first ``init_random_frames``
-collected frames (the collector's own warm-up; it counts the buffer's ``write_count``, the
-collected frames, so a resumed run continues the warm-up where it stopped), and hands every
-batch to the replay buffer (``Collector(replay_buffer=...)``).
+collected frames (the collector's own warm-up), and its batches go to the replay buffer.
 
-Two modes, chosen by the trainer (``TrainerConfig.asynchronous``):
+Two modes, chosen by ``asynchronous`` (the recipe key ``collector.async``):
 
-* synchronous (``asynchronous=False``): the learner iterates the collector; each batch is stored,
-  then the learner updates. The policy is the learner's own module: every batch is collected with
-  the newest weights. Bit-exact resume.
-* asynchronous (``asynchronous=True``): ``collector.start()`` collects in a background thread
-  while the learner updates; the collector acts with its *own copy* of the policy
-  (``copy_policy=True``), whose weights the trainer refreshes every ``sync_every`` updates
-  through ``collector.update_policy_weights_``. The env workers step while the learner computes.
+* synchronous (default): a ``Collector`` in the learner's process over the env (usually a
+  ``ParallelEnv``), writing every batch into the buffer itself (``Collector(replay_buffer=...)``;
+  its ``init_random_frames`` counts the buffer's ``write_count``, the collected frames, so a
+  resumed run continues the warm-up where it stopped). The learner iterates it: collect a batch,
+  then update. The policy is the learner's own module: every batch acts with the newest weights.
+* asynchronous: a ``MultiAsyncCollector`` with one collector process of its own, which builds
+  the env from ``env`` (a picklable env factory, e.g. ``functools.partial(make_serial_env, ...)``)
+  and acts with its own copy of the policy. It collects the next batch while the learner
+  stores the last one and makes the updates it owes, so env steps and policy calls run beside the
+  updates (on another core, outside the learner's GIL); the trainer copies the learner's weights
+  to it every ``sync_every`` updates (``collector.update_policy_weights_``).
 """
 from __future__ import annotations
 
 import copy
 
 import torch
-
-from torchrl.collectors import Collector
+from torchrl.collectors import Collector, MultiAsyncCollector
 from torchrl.envs import EnvBase
 
 from .policy import WarmupPolicy
@@ -32,7 +33,7 @@ __all__ = ["make_collector"]
 
 
 def make_collector(
-    env: EnvBase,
+    env,
     policy,
     replay_buffer,
     *,
@@ -40,27 +41,29 @@ def make_collector(
     total_frames: int,
     init_random_frames: int = 0,
     valid_key=("lazy", "valid"),
-    copy_policy: bool = False,
+    asynchronous: bool = False,
     device="cpu",
-) -> Collector:
-    """A ``Collector`` over ``env`` acting with ``policy`` (masked), extending ``replay_buffer``.
+):
+    """A TorchRL collector over ``env`` acting with ``policy`` (masked), feeding ``replay_buffer``.
 
     Args:
-        env (EnvBase): the (usually ``ParallelEnv``) delayed env.
+        env (EnvBase or callable): the delayed env (usually a ``ParallelEnv``); with
+            ``asynchronous=True`` a picklable factory of it, built in the collector's process.
         policy (TensorDictModuleBase): the agent's stochastic acting policy.
-        replay_buffer: where every collected batch goes (a :class:`~lazy_torchrl.training.DelayReplayBuffer`).
+        replay_buffer: where every collected batch goes (a :class:`~lazy_torchrl.training.DelayReplayBuffer`):
+            written by the collector itself in the synchronous mode, by the trainer otherwise.
 
     Keyword Args:
-        frames_per_batch (int): frames per collection batch (all workers together).
+        frames_per_batch (int): frames per collection batch (all envs together).
         total_frames (int): frames to collect.
         init_random_frames (int): first collected frames acted with uniform random actions.
         valid_key (nested key or None): the re-timer's ``valid`` flag, under which actions are
             no-ops; ``None`` for an undelayed env.
-        copy_policy (bool): act with a copy of ``policy`` (for a collector running beside the
-            learner, refreshed by ``collector.update_policy_weights_``). Defaults to False: the
-            learner's own module.
-        device: where the policy runs (the agent's device); the envs and the collected batches
-            stay on the CPU. Defaults to ``"cpu"``.
+        asynchronous (bool): a collector process beside the learner (see the module docstring).
+            Defaults to False.
+        device: where the policy runs in the synchronous mode (the agent's device); the envs and
+            the collected batches stay on the CPU, and an asynchronous collector acts on the CPU.
+            Defaults to ``"cpu"``.
 
     Examples:
         >>> from lazy_torchrl.training import make_collector, make_env, make_replay_buffer, make_sac_agent
@@ -85,10 +88,21 @@ def make_collector(
                 f"{name}={value} must be a multiple of frames_per_batch={frames_per_batch} "
                 "(budgets are exact, in whole collection batches)"
             )
-    actor = copy.deepcopy(policy) if copy_policy else policy
+    if asynchronous:
+        if isinstance(env, EnvBase) or not callable(env):
+            raise TypeError(
+                "asynchronous=True builds the env in the collector's own process: pass a picklable env factory "
+                f"(e.g. functools.partial(make_serial_env, ...)), got env={type(env).__name__}"
+            )
+        actor = copy.deepcopy(policy).to("cpu")  # the collector process's own copy
+        spec = env.action_spec if isinstance(env, EnvBase) else None
+        return MultiAsyncCollector(
+            [env], WarmupPolicy(actor, spec, valid_key=valid_key), frames_per_batch=frames_per_batch,
+            total_frames=total_frames, init_random_frames=init_random_frames,
+        )
     return Collector(
         env,
-        WarmupPolicy(actor, env.action_spec, valid_key=valid_key),
+        WarmupPolicy(policy, env.action_spec, valid_key=valid_key),
         frames_per_batch=frames_per_batch,
         total_frames=total_frames,
         init_random_frames=init_random_frames,

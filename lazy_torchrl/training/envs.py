@@ -19,12 +19,12 @@ from __future__ import annotations
 from functools import partial
 from typing import Any, Mapping
 
-from torchrl.envs import Compose, DoubleToFloat, EnvCreator, GymEnv, ParallelEnv, RewardSum, StepCounter, TransformedEnv
+from torchrl.envs import Compose, DoubleToFloat, EnvCreator, GymEnv, ParallelEnv, RewardSum, SerialEnv, StepCounter, TransformedEnv
 
 from .. import delays as D
 from ..transforms import LazyRetiming, NewestRetiming, OrderedRetiming, RandomDelay, UnorderedRetiming
 
-__all__ = ["DELAY_KINDS", "RETIMERS", "make_delay", "make_env", "make_parallel_env"]
+__all__ = ["DELAY_KINDS", "RETIMERS", "make_delay", "make_env", "make_parallel_env", "make_serial_env"]
 
 #: the re-timers by config name (``None``: no delay at all, the delay-free MDP)
 RETIMERS = {"lazy": LazyRetiming, "ordered": OrderedRetiming, "unordered": UnorderedRetiming, "newest": NewestRetiming}
@@ -142,3 +142,19 @@ def make_parallel_env(num_workers: int, env_name: str, env_kwargs=None, delay=No
     if num_workers == 1:
         return factory()
     return ParallelEnv(num_workers, EnvCreator(factory), mp_start_method="spawn", num_threads=num_threads)
+
+
+def make_serial_env(num_workers: int, env_name: str, env_kwargs=None, delay=None, retiming="lazy", **kwargs):
+    """``num_workers`` :func:`make_env` envs stepped in turn in one process (a ``SerialEnv``; one
+    env: that env), the env of an asynchronous collector's own process
+    (``make_collector(functools.partial(make_serial_env, ...), ..., asynchronous=True)``).
+
+    Examples:
+        >>> from lazy_torchrl.training import make_serial_env
+        >>> make_serial_env(2, "InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 2}).batch_size
+        torch.Size([2])
+    """
+    if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
+        raise ValueError(f"num_workers must be a positive int, got num_workers={num_workers!r}.")
+    factory = partial(make_env, env_name, dict(env_kwargs or {}), None if delay is None else dict(delay), retiming, **kwargs)
+    return factory() if num_workers == 1 else SerialEnv(num_workers, factory)

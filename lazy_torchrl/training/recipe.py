@@ -13,13 +13,14 @@ recipe's factory calls are one line each and what differs between recipes stands
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import TYPE_CHECKING
 
 import torch
 
 from ..objectives._modules import alpha_init_or_default, check_on_nonfinite
 from .agents import resolve_device
-from .envs import make_env, make_parallel_env
+from .envs import make_env, make_parallel_env, make_serial_env
 from .logging import close_logger, log_hparams, make_logger, run_name
 from .trainer import OffPolicyTrainer, TrainerConfig
 
@@ -98,8 +99,8 @@ def _storage(cfg) -> str:
 def collector_kwargs(cfg) -> dict:
     """The collector's settings of a recipe config, as keywords of
     :func:`~lazy_torchrl.training.make_collector`: ``frames_per_batch``, ``total_frames``,
-    ``init_random_frames`` (``collector.*``) and ``copy_policy`` (``collector.async``: a collector
-    beside the learner acts with its own copy of the policy).
+    ``init_random_frames`` (``collector.*``), ``asynchronous`` (``collector.async``: a collector
+    process beside the learner) and ``device``.
 
     Examples:
         >>> from omegaconf import OmegaConf
@@ -111,7 +112,7 @@ def collector_kwargs(cfg) -> dict:
         frames_per_batch=int(cfg.collector.frames_per_batch),
         total_frames=int(cfg.collector.total_frames),
         init_random_frames=int(cfg.collector.init_random_frames),
-        copy_policy=_asynchronous(cfg),
+        asynchronous=_asynchronous(cfg),
         device=str(cfg.get("device", "cpu")),
     )
 
@@ -181,6 +182,10 @@ def setup(cfg: DictConfig) -> dict:
 def make_envs(cfg: DictConfig, retiming: str | None = "lazy", *, with_reward: bool = False):
     """The collection env (``cfg.collector.num_workers`` workers) and an evaluation env.
 
+    The collection env is a ``ParallelEnv`` of the workers (one worker: the env itself); with
+    ``collector.async=true`` it is a factory of them (:func:`make_serial_env`), which the
+    collector's own process builds and steps.
+
     Args:
         cfg (DictConfig): the recipe config (``env``, ``delay``, ``collector``, ``threads``).
         retiming (str or None): ``"lazy"``, ``"ordered"`` or ``"unordered"``: which re-timed
@@ -196,10 +201,13 @@ def make_envs(cfg: DictConfig, retiming: str | None = "lazy", *, with_reward: bo
     run_config = _resolved(cfg)
     delay = None if retiming is None else run_config["delay"]
     env_kwargs = run_config["env"]["kwargs"]
-    train_env = make_parallel_env(
-        int(cfg.collector.num_workers), cfg.env.name, env_kwargs, delay, retiming, num_threads=int(cfg.threads),
-        with_reward=with_reward,
-    )
+    workers = int(cfg.collector.num_workers)
+    if _asynchronous(cfg):  # built in the collector's own process: its factory, the envs stepped in turn there
+        train_env = partial(make_serial_env, workers, cfg.env.name, env_kwargs, delay, retiming, with_reward=with_reward)
+    else:
+        train_env = make_parallel_env(
+            workers, cfg.env.name, env_kwargs, delay, retiming, num_threads=int(cfg.threads), with_reward=with_reward,
+        )
     eval_env = make_env(cfg.env.name, env_kwargs, delay, retiming, with_reward=with_reward)
     return train_env, eval_env
 

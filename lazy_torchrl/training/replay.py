@@ -4,8 +4,7 @@ A collection batch of the delayed env holds frames the agent cannot learn from: 
 first usable re-timed state (``valid`` False; they act with no-ops), and keys the loss never
 reads. :class:`DelayReplayBuffer` is a ``TensorDictReplayBuffer`` whose :meth:`~DelayReplayBuffer.extend`
 takes the *whole* collected batch, as TorchRL's collectors hand it over (``Collector(replay_buffer=...)``
-calls ``extend`` itself, in the learner's thread or, after ``collector.start()``, in the
-collector's), and stores only the valid frames' loss keys. On the way it derives the agent's extra
+calls ``extend`` itself; the trainer calls it with an asynchronous collector's batches), and stores only the valid frames' loss keys. On the way it derives the agent's extra
 keys (``prepare``), writes each frame's episode id (:data:`EPISODE_KEY`, for window samplers), and
 checks that every stored value is finite. It counts what it saw (:attr:`~DelayReplayBuffer.counts`:
 collected frames, stored frames, dropped non-finite frames), which is what the trainer's update
@@ -24,7 +23,6 @@ a checkpoint must save and restore with the rows.
 """
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -90,10 +88,6 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
         sampler (Sampler, optional): Defaults to uniform sampling of stored frames.
         batch_size (int, optional): rows per :meth:`sample`.
 
-    In a collector's thread (``collector.start()``) an error raised by :meth:`extend` ends that
-    thread; the buffer keeps it in :attr:`error` for the learner to raise. :meth:`paused` holds
-    the writer out (a call of ``extend`` waits) while the learner saves a consistent checkpoint.
-
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
@@ -124,9 +118,7 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
         self.prepare = prepare
         self.on_nonfinite = check_on_nonfinite(on_nonfinite)
         self.counts = StoreCounts()
-        self.error: BaseException | None = None
         self._episode_ids = EPISODE_KEY in [unravel_key(k) for k in self.keys]
-        self._gate = threading.Lock()  # held by extend, and by the learner while it checkpoints
         self._frames_storage = callable(getattr(storage, "extend_frames", None))  # HistoryStorage: whole batches
         self._writing_rows = False  # True while such a storage writes its rows through this buffer
 
@@ -135,10 +127,6 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
         """Collected frames handed to :meth:`extend` (a collector's ``init_random_frames`` counts these)."""
         return self.counts.frames
 
-    def paused(self):
-        """A context in which no :meth:`extend` runs (a writer thread waits at its next call)."""
-        return self._gate
-
     def extend(self, batch: TensorDictBase, *args, **kwargs) -> torch.Tensor:
         """Store the valid, finite frames of a collected batch (``[workers, steps]`` or ``[steps]``).
 
@@ -146,12 +134,7 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
         """
         if self._writing_rows:  # a HistoryStorage's own rows (extend_frames writes through the buffer)
             return super().extend(batch, *args, **kwargs)
-        with self._gate:
-            try:
-                return self._store(batch)
-            except BaseException as err:  # kept for the learner when raised in a collector thread
-                self.error = err
-                raise
+        return self._store(batch)
 
     def _store(self, batch: TensorDictBase) -> torch.Tensor:
         if not batch.is_contiguous():  # a collector with a replay buffer hands over a lazy stack

@@ -18,14 +18,15 @@ Two modes (``TrainerConfig.asynchronous``):
   and resumed from it continues exactly as the uninterrupted run would have: same frames, same
   replay buffer, same parameters (CPU, one thread). The price: episodes are cut (truncated, which
   does not stop bootstrapping) at checkpoints.
-* **asynchronous**: the collector runs in a background thread (``collector.start()``) and
-  extends the buffer while the learner updates; the collector's policy copy gets the learner's
-  weights every ``sync_every`` updates. Updates stay ``utd_ratio`` per stored frame: the learner
-  waits when it is ahead, and finishes the updates it owes when collection ends. Not bit-exact
-  (thread timing decides which weights act), but resume keeps the counts exact: a checkpoint is
-  taken with the buffer's writer held out, so a run killed and resumed collects exactly
+* **asynchronous**: the collector has a process of its own (``make_collector(...,
+  asynchronous=True)``) that collects the next batch while the learner stores the last one and
+  makes the updates it owes; the collector's policy copy gets the learner's weights every
+  ``sync_every`` updates. Updates stay ``utd_ratio`` per stored frame. Not bit-exact (process
+  timing decides which weights act on which frame), but resume keeps the counts exact: a
+  checkpoint falls between batches, so a run killed and resumed collects exactly
   ``total_frames`` frames, stores each of them at most once, and makes ``utd_ratio`` updates per
-  stored frame; frames collected after the last checkpoint are lost and collected again.
+  stored frame; the batch in flight at a checkpoint and everything after it are lost and
+  collected again.
 
 The end of a run is always saved: a final checkpoint after the last batch and the final
 evaluation (networks, targets, temperature, optimisers, counters, replay buffer), then
@@ -189,9 +190,9 @@ class OffPolicyTrainer:
         config (TrainerConfig): the loop's settings.
 
     Keyword Args:
-        collector (Collector): a TorchRL collector writing into ``replay_buffer``
-            (:func:`~lazy_torchrl.training.make_collector`; with ``copy_policy=True`` in the
-            asynchronous mode). Its budget is set to the frames still to collect.
+        collector: a TorchRL collector (:func:`~lazy_torchrl.training.make_collector`) writing into
+            ``replay_buffer`` or yielding batches, which the trainer stores there (an
+            asynchronous one). Its budget is set to the frames still to collect.
         replay_buffer (DelayReplayBuffer): the buffer the collector extends and the updates
             sample (:func:`~lazy_torchrl.training.make_replay_buffer`).
         updater: one gradient step per ``step(batch) -> mapping of scalars``, with
@@ -243,8 +244,8 @@ class OffPolicyTrainer:
                 f"the collector collects {fpb} frames per batch, config.frames_per_batch={config.frames_per_batch}: "
                 "they must be equal (evaluations and checkpoints fall between batches)"
             )
-        if getattr(collector, "replay_buffer", replay_buffer) is not replay_buffer:
-            raise ValueError("the collector must write into replay_buffer (make_collector(env, policy, replay_buffer, ...))")
+        if getattr(collector, "replay_buffer", None) not in (None, replay_buffer):
+            raise ValueError("the collector writes into another replay buffer (make_collector(env, policy, replay_buffer, ...))")
         self.cfg = config
         self.collector = collector
         self.buffer = replay_buffer
@@ -271,15 +272,13 @@ class OffPolicyTrainer:
     # -- checkpoints (written and verified by lazy_torchrl.training.checkpoint) ----------------
     def save_checkpoint(self) -> None:
         """Write ``run_dir/checkpoint`` (see :func:`~lazy_torchrl.training.checkpoint.save_checkpoint`):
-        the updater's state, the counters, the global RNGs and the replay buffer's stored rows,
-        with the buffer's writer held out (an asynchronous collector waits)."""
+        the updater's state, the counters, the global RNGs and the replay buffer's stored rows."""
         p = self.progress
-        with self.buffer.paused():
-            state = {"updater": self.updater.state_dict(), "progress": p.state(), "counts": self.counts.state(),
-                     "rng": GlobalRNGState().state_dict()}
-            save_checkpoint(self.run_dir, state, self.buffer,
-                            progress={"frames": self.counts.frames, "updates": p.updates, "checkpoints": p.checkpoints})
-        self._checkpoint_frames = state["counts"]["frames"]
+        state = {"updater": self.updater.state_dict(), "progress": p.state(), "counts": self.counts.state(),
+                 "rng": GlobalRNGState().state_dict()}
+        save_checkpoint(self.run_dir, state, self.buffer,
+                        progress={"frames": self.counts.frames, "updates": p.updates, "checkpoints": p.checkpoints})
+        self._checkpoint_frames = self.counts.frames
 
     def load_checkpoint(self) -> bool:
         """Restore the newest complete checkpoint of ``run_dir``; False if there is none.
@@ -405,10 +404,10 @@ class OffPolicyTrainer:
             self._reseed()
             self.collector.reset()
             self.collector.total_frames = cfg.total_frames - self.counts.frames  # the frames still to collect
-            if cfg.asynchronous:
-                self._run_async(threads)
-            else:
-                self._run_sync(threads)
+            if getattr(self.collector, "replay_buffer", None) is None:
+                # a collector without the buffer counts its warm-up in its own frames, from 0 on
+                self.collector.init_random_frames = max(0, self.collector.init_random_frames - self.counts.frames)
+            self._run(threads)
             self.collector.shutdown()
             _keep_threads(threads)
         if self._bar is not None:
@@ -439,40 +438,47 @@ class OffPolicyTrainer:
         )
         return json.loads(summary.read_text())
 
-    # -- synchronous: collect a batch, then update -----------------------------------------------
-    def _run_sync(self, threads: int) -> None:
+    # -- the loop: collect (or receive) a batch, store it, update ------------------------------
+    def _run(self, threads: int) -> None:
+        cfg, p = self.cfg, self.progress
+        asynchronous = cfg.asynchronous
+        weights = TensorDict.from_module(self.policy)  # the learner's, in the collector policy's structure
+        if asynchronous:
+            self.collector.update_policy_weights_(weights)
         t_batch = time.perf_counter()
         before = self.counts.frames
-        for _ in self.collector:  # the collector has stored the batch in the buffer
+        for batch in self.collector:
             _keep_threads(threads)
+            if batch is not None:  # an asynchronous collector hands the batch over; a synchronous one stored it
+                self.buffer.extend(batch)
             new = self.counts.frames - before
             self._credit()
-            n = int(self.progress.update_credit)
-            self.progress.update_credit -= n
+            n = int(p.update_credit)
+            p.update_credit -= n
             t_upd = time.perf_counter()
             out = None
             for _ in range(n):
                 step = self._update()
                 out = out if step is None else step
+                if asynchronous and p.updates % cfg.sync_every == 0:
+                    self.collector.update_policy_weights_(weights)
             now = time.perf_counter()
-            self.batch_times.append((new, n, now - t_batch))  # collect + store + update
+            self.batch_times.append((new, n, now - t_batch))  # collect (or wait) + store + update
             logs = self._train_logs(out)
             if logs:
                 logs.update(updates_per_s=n / max(now - t_upd, 1e-9), frames_per_s=new / (now - t_batch))
                 self._log({f"train/{k}": v for k, v in logs.items()})
-            self._after_batch(new, reset=True)
+            self._after_batch(new, reset=not asynchronous)
             before, t_batch = self.counts.frames, time.perf_counter()
 
     def _after_batch(self, new: int, *, reset: bool) -> None:
         """Evaluate and checkpoint where the frame count has reached their schedule.
 
         ``reset``: the synchronous mode, where the envs are re-seeded and reset after each
-        checkpoint and the final evaluation comes with the last batch; the asynchronous one
-        evaluates at the end once the learner has made the updates it owes.
+        checkpoint (the asynchronous collector's process runs on).
         """
         cfg, p, frames = self.cfg, self.progress, self.counts.frames
-        last = frames >= cfg.total_frames
-        if (frames // cfg.eval_every > (frames - new) // cfg.eval_every and not (last and not reset)) or (last and reset):
+        if frames // cfg.eval_every > (frames - new) // cfg.eval_every or frames >= cfg.total_frames:
             self._last_eval, _ = self._evaluate()
         p.wall_time_s = time.perf_counter() - self._start
         if (cfg.checkpoint_every and frames // cfg.checkpoint_every > (frames - new) // cfg.checkpoint_every
@@ -487,52 +493,6 @@ class OffPolicyTrainer:
         if self._bar is not None:
             self._bar.update(new)
             self._bar.set_postfix(eval_return=f"{self._last_eval:.1f}", updates=p.updates, refresh=False)
-
-    # -- asynchronous: the collector's thread stores, the learner updates -------------------------
-    def _check_writer(self) -> None:
-        err = self.buffer.error
-        if err is not None:
-            raise err
-
-    def _run_async(self, threads: int) -> None:
-        cfg, p = self.cfg, self.progress
-        collector = self.collector
-        weights = TensorDict.from_module(self.policy)  # the learner's, in the collector policy's structure
-        collector.update_policy_weights_(weights)
-        collector.start()
-        seen, updates_seen, since_sync, out, t0 = self.counts.frames, p.updates, 0, None, time.perf_counter()
-        while True:
-            self._check_writer()
-            with self.buffer.paused():  # frames and stored of the same batches
-                self._credit()
-                frames = self.counts.frames
-            if frames > seen:
-                now = time.perf_counter()
-                self.batch_times.append((frames - seen, p.updates - updates_seen, now - t0))
-                logs = self._train_logs(out)
-                if logs:
-                    logs.update(frames_per_s=(frames - seen) / max(now - t0, 1e-9))
-                    self._log({f"train/{k}": v for k, v in logs.items()})
-                _keep_threads(threads)
-                self._after_batch(frames - seen, reset=False)
-                seen, updates_seen, t0 = frames, p.updates, now
-            if p.update_credit >= 1:  # owed updates stay in the credit until made (a checkpoint keeps them)
-                step = self._update()
-                out = out if step is None else step
-                p.update_credit -= 1
-                since_sync += 1
-                if since_sync >= cfg.sync_every:
-                    collector.update_policy_weights_(weights)
-                    since_sync = 0
-            elif frames >= cfg.total_frames:
-                break
-            elif not collector.is_running():
-                self._check_writer()
-                raise RuntimeError(
-                    f"the collector's thread stopped after {frames} of {cfg.total_frames} frames without an error"
-                )
-            else:
-                time.sleep(0.0005)  # the learner is ahead: wait for the next stored batch
 
     def buffer_checksum(self) -> float:
         """Sum of every stored float entry: equal for equal replay buffers (resume checks)."""

@@ -60,3 +60,8 @@ def test_the_unchecked_variants_let_a_nan_through_and_the_cost_is_reported():
 def test_bad_arguments(kwargs):
     with pytest.raises(ValueError):
         update_speed.run(**{"updates": 1, **kwargs})
+
+
+def test_check_time_measures_the_nonfinite_check_against_an_update():
+    c = update_speed.check_time(reps=1, calls=20)
+    assert c["tensors"] == 3 + 13 and c["check_us"] > 0 and 0 < c["fraction"] < 1

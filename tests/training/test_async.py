@@ -1,11 +1,12 @@
-"""The asynchronous mode (``TrainerConfig(asynchronous=True)``: a collector thread writes the
-replay buffer while the learner updates): exact counts (every collected frame counted once,
-every stored frame once, ``utd_ratio`` updates per stored frame), the policy weights copied to
-the collector every ``sync_every`` updates, and an error in the collector's thread reaching the
-learner."""
+"""The asynchronous mode (``TrainerConfig(asynchronous=True)``: a collector process collects the
+next batch while the learner stores the last and updates): exact counts (every collected frame
+counted once, every stored frame once, ``utd_ratio`` updates per stored frame), the policy
+weights copied to the collector every ``sync_every`` updates, a non-finite frame stopping the
+run, and the env given as a factory."""
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import pytest
 import torch
@@ -29,7 +30,7 @@ def _agent(env):
 
 def _trainer(tmp_path, train_env=None, **cfg):
     torch.manual_seed(0)
-    train_env = train_env or StepCountingEnv(EPISODE, obs_dim=2, batch_size=(2,))
+    train_env = train_env or partial(StepCountingEnv, EPISODE, obs_dim=2, batch_size=(2,))  # built in the collector's process
     eval_env = StepCountingEnv(EPISODE, obs_dim=2)
     agent = _agent(eval_env)
     config = dict(total_frames=600, frames_per_batch=20, init_random_frames=40, batch_size=8, update_after=0,
@@ -55,16 +56,6 @@ def test_every_frame_is_counted_and_stored_once_with_one_update_per_stored_frame
     assert [e[0] for e in trainer.progress.evals] == [300, 600]
 
 
-def test_the_collectors_policy_acts_with_the_synced_weights(tmp_path):
-    trainer, agent = _trainer(tmp_path, total_frames=200)
-    trainer.train()
-    learner = dict(agent.policy.named_parameters())
-    copy = {k.removeprefix("policy."): v for k, v in trainer.collector.policy.named_parameters()}
-    # the copy is another module, last synced at most sync_every updates before the end
-    assert set(copy) == set(learner)
-    assert all(copy[k].data_ptr() != learner[k].data_ptr() for k in learner)
-
-
 class NaNAt(Transform):
     def __init__(self, at):
         super().__init__()
@@ -77,10 +68,23 @@ class NaNAt(Transform):
         return next_tensordict
 
 
-@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # the thread ends with it
-def test_an_error_in_the_collectors_thread_reaches_the_learner(tmp_path):
-    env = TransformedEnv(StepCountingEnv(EPISODE, obs_dim=2, batch_size=(2,)), NaNAt(100))
-    trainer, _ = _trainer(tmp_path, train_env=env)
+def nan_env():
+    """A module-level factory (the collector's process imports it): NaN rewards at env step 100."""
+    return TransformedEnv(StepCountingEnv(EPISODE, obs_dim=2, batch_size=(2,)), NaNAt(100))
+
+
+def test_a_nonfinite_frame_stops_the_run_before_it_is_stored(tmp_path):
+    trainer, _ = _trainer(tmp_path, train_env=nan_env)
     with pytest.raises(NonFiniteError, match="non-finite .*reward"):
         trainer.train()
     assert trainer.counts.frames == 200 and not (tmp_path / "summary.json").exists()
+
+
+def test_an_env_instance_is_a_type_error_naming_the_factory(tmp_path):
+    from lazy_torchrl.training import make_collector, make_replay_buffer
+
+    env = StepCountingEnv(EPISODE, obs_dim=2)
+    agent = _agent(env)
+    rb = make_replay_buffer(agent.buffer_keys, 100, 4, valid_key=None, env=env)
+    with pytest.raises(TypeError, match="picklable env factory"):
+        make_collector(env, agent.policy, rb, frames_per_batch=10, total_frames=20, valid_key=None, asynchronous=True)
