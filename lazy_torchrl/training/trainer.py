@@ -71,7 +71,7 @@ class TrainerConfig:
         checkpoint_every (int): frames between checkpoints (0: none but the final one, which is
             always written).
         seed (int): seed of torch, of the train env (workers get ``seed + i``) and eval env.
-        asynchronous (bool): collect in a background thread beside the updates (see the module
+        asynchronous (bool): collect in a collector process beside the updates (see the module
             docstring). Defaults to False.
         sync_every (int): in the asynchronous mode, updates between two copies of the learner's
             policy weights to the collector. Defaults to 50.

@@ -16,8 +16,9 @@ collector:
   frames_per_batch: 1000          # frames per collection batch; updates run between batches
   num_workers: 2                  # ParallelEnv workers collecting in parallel (1: in this process)
   init_random_frames: 5000        # first frames acted with uniform random actions (official BPQL: 10000); the collector's own warm-up
-  async: false                    # false: collect a batch, then update (bit-exact resume); true: collect in a background
-                                  # thread beside the updates (faster; resume keeps exact counts, not bit-exact numbers)
+  async: false                    # false: collect a batch, then update (bit-exact resume); true: a collector process of
+                                  # its own collects the next batch during the updates (faster, with frames_per_batch
+                                  # about sync_every, e.g. 100; resume keeps exact counts, not bit-exact numbers)
   sync_every: 50                  # with async: updates between two copies of the learner's policy weights to the collector
 
 optim:
