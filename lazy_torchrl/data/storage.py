@@ -224,6 +224,18 @@ class HistoryStorage(LazyTensorStorage):
         ``rb.extend(batch.reshape(-1)[keep.reshape(-1)].select(*buffer_keys))`` would.
         """
         buffer = self.buffer
+        rows = self.frame_rows(batch, keep)
+        if rows is None:
+            return 0
+        buffer.extend(rows)
+        return rows.shape[0]
+
+    def frame_rows(self, batch: TensorDictBase, keep: torch.Tensor) -> TensorDictBase | None:
+        """Write every frame of ``batch`` into the history and return the rows of the kept ones
+        (their stored keys and their place in the history), for the caller to extend the buffer
+        with; ``None`` if none is kept. :meth:`extend_frames` is this plus that ``extend``: a
+        replay buffer with its own ``extend`` (``DelayReplayBuffer``) calls this instead.
+        """
         if not isinstance(batch, TensorDictBase):
             raise ValueError(f"batch must be a TensorDict, got batch={type(batch).__name__}.")
         if batch.ndim not in (1, 2):
@@ -281,14 +293,13 @@ class HistoryStorage(LazyTensorStorage):
         h.reserve(self._live_from, plan["end"])
         h.write(plan, obs, nxt, act)
         if not count:
-            return 0
+            return None
         kept = flat[flat_keep]
         rows = kept.select(*self.stored_keys)
         rows.update(hidden)
         if self.check:
             self._verify(rows, kept, flat_keep, t)
-        buffer.extend(rows)
-        return count
+        return rows
 
     def _frame_key(self, frames, key, w, t) -> torch.Tensor:
         value = frames.get(key, None)

@@ -119,8 +119,7 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
         self.on_nonfinite = check_on_nonfinite(on_nonfinite)
         self.counts = StoreCounts()
         self._episode_ids = EPISODE_KEY in [unravel_key(k) for k in self.keys]
-        self._frames_storage = callable(getattr(storage, "extend_frames", None))  # HistoryStorage: whole batches
-        self._writing_rows = False  # True while such a storage writes its rows through this buffer
+        self._frames_storage = callable(getattr(storage, "frame_rows", None))  # HistoryStorage: whole batches
 
     @property
     def write_count(self) -> int:
@@ -132,8 +131,6 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
 
         Returns the storage indices written (empty if none).
         """
-        if self._writing_rows:  # a HistoryStorage's own rows (extend_frames writes through the buffer)
-            return super().extend(batch, *args, **kwargs)
         return self._store(batch)
 
     def _store(self, batch: TensorDictBase) -> torch.Tensor:
@@ -148,21 +145,21 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
         keep = torch.ones(flat.numel(), dtype=torch.bool)
         if self.valid_key is not None:
             keep = flat.get(self.valid_key).reshape(-1).clone()
-        if self.on_nonfinite != "ignore" and keep.any():
-            index = keep.nonzero().squeeze(-1)  # each kept frame's place in the collected batch, to name it
-            bad = self._nonfinite(flat[index].select(*self.keys), index, shape, start)
+        index = keep.nonzero().squeeze(-1)  # each kept frame's place in the collected batch, to name it
+        check = self.on_nonfinite != "ignore" and index.numel() > 0
+        # the kept frames' stored keys: checked, then stored (a history storage builds its own rows)
+        rows = flat[index].select(*self.keys) if check or not self._frames_storage else None
+        if check:
+            bad = self._nonfinite(rows, index, shape, start)
             if bad is not None:
                 keep[index[bad]] = False
+                rows = rows[~bad]
+        if self._frames_storage:  # every frame goes to the history; the kept ones become its rows
+            rows = self.storage.frame_rows(batch, keep.reshape(shape))
         written = torch.zeros(0, dtype=torch.long)
         stored = int(keep.sum())
-        if self._frames_storage:  # every frame goes to the history; the kept ones become rows
-            self._writing_rows = True
-            try:
-                self.storage.extend_frames(batch, keep.reshape(shape))
-            finally:
-                self._writing_rows = False
-        elif stored:
-            written = super().extend(flat[keep].select(*self.keys))
+        if stored:
+            written = super().extend(rows)
         self.counts.frames += shape.numel()
         self.counts.stored += stored
         return written

@@ -132,7 +132,6 @@ class _Progress:
     nonfinite_updates: int = 0  # updates the updater skipped for a NaN/inf loss or gradient
     wall_time_s: float = 0.0
     evals: list = field(default_factory=list)  # [frames, mean, std]
-    seen_stored: int = 0  # stored frames the update schedule has accounted for
 
     def state(self) -> dict:
         return dict(self.__dict__)
@@ -328,14 +327,15 @@ class OffPolicyTrainer:
             w.writerow(["frames", "eval_return_mean", "eval_return_std"])
             w.writerows(self.progress.evals)
 
-    def _credit(self) -> None:
-        """Add the updates owed for the frames stored since the last call to ``update_credit``
-        (``utd_ratio`` per stored frame, once ``update_after`` frames are stored)."""
+    def _owed_updates(self, new_stored: int) -> int:
+        """The updates a batch of ``new_stored`` stored frames earns (``utd_ratio`` per stored frame,
+        once ``update_after`` frames are stored); the fraction left over stays in ``update_credit``."""
         p, cfg = self.progress, self.cfg
-        stored = self.counts.stored
-        new, p.seen_stored = stored - p.seen_stored, stored
-        if stored >= cfg.update_after:
-            p.update_credit += cfg.utd_ratio * new
+        if self.counts.stored >= cfg.update_after:
+            p.update_credit += cfg.utd_ratio * new_stored
+        n = int(p.update_credit)
+        p.update_credit -= n
+        return n
 
     def _update(self) -> dict | None:
         """One gradient step on a sampled batch; its scalars, or None if the updater skipped it."""
@@ -446,15 +446,13 @@ class OffPolicyTrainer:
         if asynchronous:
             self.collector.update_policy_weights_(weights)
         t_batch = time.perf_counter()
-        before = self.counts.frames
+        before, stored_before = self.counts.frames, self.counts.stored
         for batch in self.collector:
             _keep_threads(threads)
             if batch is not None:  # an asynchronous collector hands the batch over; a synchronous one stored it
                 self.buffer.extend(batch)
             new = self.counts.frames - before
-            self._credit()
-            n = int(p.update_credit)
-            p.update_credit -= n
+            n = self._owed_updates(self.counts.stored - stored_before)
             t_upd = time.perf_counter()
             out = None
             for _ in range(n):
@@ -469,7 +467,7 @@ class OffPolicyTrainer:
                 logs.update(updates_per_s=n / max(now - t_upd, 1e-9), frames_per_s=new / (now - t_batch))
                 self._log({f"train/{k}": v for k, v in logs.items()})
             self._after_batch(new, reset=not asynchronous)
-            before, t_batch = self.counts.frames, time.perf_counter()
+            before, stored_before, t_batch = self.counts.frames, self.counts.stored, time.perf_counter()
 
     def _after_batch(self, new: int, *, reset: bool) -> None:
         """Evaluate and checkpoint where the frame count has reached their schedule.
