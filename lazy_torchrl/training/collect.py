@@ -95,9 +95,9 @@ def make_collector(
                 f"(e.g. functools.partial(make_serial_env, ...)), got env={type(env).__name__}"
             )
         actor = copy.deepcopy(policy).to("cpu")  # the collector process's own copy
-        spec = env.action_spec if isinstance(env, EnvBase) else None
+        # no action spec: the mask needs none, and the random warm-up is the collector's own
         return MultiAsyncCollector(
-            [env], WarmupPolicy(actor, spec, valid_key=valid_key), frames_per_batch=frames_per_batch,
+            [env], WarmupPolicy(actor, None, valid_key=valid_key), frames_per_batch=frames_per_batch,
             total_frames=total_frames, init_random_frames=init_random_frames,
         )
     return Collector(

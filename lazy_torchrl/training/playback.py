@@ -25,7 +25,7 @@ from typing import Any, Mapping
 
 import numpy as np
 import torch
-from torchrl.envs import Compose, EnvBase, ExplorationType, TransformedEnv, set_exploration_type
+from torchrl.envs import Compose, EnvBase, TransformedEnv
 
 from .agents import make_sac_agent
 from .checkpoint import POLICY
@@ -34,6 +34,7 @@ from .delayed_sac import make_delayed_sac_agent
 from .envs import make_env
 from .policy import WarmupPolicy
 from .sac_variants import make_sac_variant_agent, sac_variant
+from .trainer import play_episodes
 
 __all__ = [
     "RECIPES",
@@ -371,14 +372,7 @@ def run_episodes(env: EnvBase, policy, episodes: int, max_steps: int, *, seed: i
     if seed is not None:
         torch.manual_seed(seed)
         env.set_seed(seed)
-    returns, lengths = [], []
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        for i in range(episodes):
-            player = first_env if (i == 0 and first_env is not None) else env
-            td = player.rollout(max_steps, policy, break_when_any_done=True)
-            returns.append(float(td["next", "reward"].sum()))
-            lengths.append(int(td.shape[-1]))
-    return Episodes(returns, lengths)
+    return Episodes(*play_episodes(env, policy, episodes, max_steps, first_env=first_env))
 
 
 # -- video ----------------------------------------------------------------------------------------

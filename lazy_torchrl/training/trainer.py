@@ -137,14 +137,22 @@ class _Progress:
         return dict(self.__dict__)
 
 
+def play_episodes(env: EnvBase, policy, episodes: int, max_steps: int, *, first_env: EnvBase | None = None):
+    """Returns and lengths of ``episodes`` deterministic episodes (``env.rollout`` each, no grad);
+    ``first_env`` (a wrapper of ``env``, e.g. a video recorder) plays the first one."""
+    returns, lengths = [], []
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for i in range(episodes):
+            player = first_env if (i == 0 and first_env is not None) else env
+            td = player.rollout(max_steps, policy, break_when_any_done=True, auto_cast_to_device=True)
+            returns.append(float(td["next", "reward"].sum()))
+            lengths.append(int(td.shape[-1]))
+    return returns, lengths
+
+
 def evaluate(env: EnvBase, policy, episodes: int, max_steps: int) -> tuple[float, float]:
     """Mean and std of the undiscounted return of ``episodes`` deterministic episodes."""
-    returns = []
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(episodes):
-            td = env.rollout(max_steps, policy, break_when_any_done=True, auto_cast_to_device=True)
-            returns.append(float(td["next", "reward"].sum()))
-    t = torch.tensor(returns, dtype=torch.float64)
+    t = torch.tensor(play_episodes(env, policy, episodes, max_steps)[0], dtype=torch.float64)
     return float(t.mean()), float(t.std(unbiased=False))
 
 
@@ -442,8 +450,8 @@ class OffPolicyTrainer:
     def _run(self, threads: int) -> None:
         cfg, p = self.cfg, self.progress
         asynchronous = cfg.asynchronous
-        weights = TensorDict.from_module(self.policy)  # the learner's, in the collector policy's structure
-        if asynchronous:
+        if asynchronous:  # the learner's weights, in the collector policy's structure (WarmupPolicy)
+            weights = TensorDict.from_module(self.policy)
             self.collector.update_policy_weights_(weights)
         t_batch = time.perf_counter()
         before, stored_before = self.counts.frames, self.counts.stored
