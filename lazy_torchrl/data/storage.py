@@ -294,7 +294,7 @@ class HistoryStorage(LazyTensorStorage):
         h.write(plan, obs, nxt, act)
         if not count:
             return None
-        kept = flat[flat_keep]
+        kept = flat.select(*self.buffer_keys)[flat_keep]  # only the keys a row holds or is checked on
         rows = kept.select(*self.stored_keys)
         rows.update(hidden)
         if self.check:

@@ -3,9 +3,10 @@
 A collection batch of the delayed env holds frames the agent cannot learn from: those before the
 first usable re-timed state (``valid`` False; they act with no-ops), and keys the loss never
 reads. :class:`DelayReplayBuffer` is a ``TensorDictReplayBuffer`` whose :meth:`~DelayReplayBuffer.extend`
-takes the *whole* collected batch, as TorchRL's collectors hand it over (``Collector(replay_buffer=...)``
-calls ``extend`` itself; the trainer calls it with an asynchronous collector's batches), and stores only the valid frames' loss keys. On the way it derives the agent's extra
-keys (``prepare``), writes each frame's episode id (:data:`EPISODE_KEY`, for window samplers), and
+takes the *whole* collected batch, as TorchRL's collectors hand it over
+(``Collector(replay_buffer=...)`` calls ``extend`` itself; the trainer calls it with an
+asynchronous collector's batches), and stores only the valid frames' loss keys. On the way it
+derives the agent's extra keys (``prepare``), writes each frame's episode id (:data:`EPISODE_KEY`, for window samplers), and
 checks that every stored value is finite. It counts what it saw (:attr:`~DelayReplayBuffer.counts`:
 collected frames, stored frames, dropped non-finite frames), which is what the trainer's update
 schedule, warm-up and checkpoints read; :attr:`~DelayReplayBuffer.write_count` is the number of
@@ -15,7 +16,7 @@ With a :class:`~lazy_torchrl.data.HistoryStorage` (``make_replay_buffer(..., env
 recipes' default ``optim.buffer_storage=history``) each state and action is stored once and the
 re-timed vectors (``("lazy", "augmented")`` and its ``next`` copy, the other streams') are
 rebuilt when a batch is sampled, bit for bit; the buffer hands it the whole batch and the mask of
-frames to keep (:meth:`HistoryStorage.extend_frames`).
+frames to keep and extends itself with the rows it returns (:meth:`HistoryStorage.frame_rows`).
 
 Why a subclass and not a replay-buffer transform: the filtering changes the number of rows (a
 transform's ``inv`` must keep the batch shape), and the episode ids and counters are state that
@@ -131,9 +132,6 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
 
         Returns the storage indices written (empty if none).
         """
-        return self._store(batch)
-
-    def _store(self, batch: TensorDictBase) -> torch.Tensor:
         if not batch.is_contiguous():  # a collector with a replay buffer hands over a lazy stack
             batch = batch.contiguous()
         if self.prepare is not None:
@@ -148,7 +146,7 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
         index = keep.nonzero().squeeze(-1)  # each kept frame's place in the collected batch, to name it
         check = self.on_nonfinite != "ignore" and index.numel() > 0
         # the kept frames' stored keys: checked, then stored (a history storage builds its own rows)
-        rows = flat[index].select(*self.keys) if check or not self._frames_storage else None
+        rows = flat.select(*self.keys)[index] if check or not self._frames_storage else None
         if check:
             bad = self._nonfinite(rows, index, shape, start)
             if bad is not None:
