@@ -5,15 +5,16 @@ at most 10 (``p = 0.3418``): the true bound is 30, but a bound of 10 misses only
 Three agents, each trained with ``recipes/lazy_bpql.py`` for every seed:
 
 * ``true``: the true bound, ``o_max = 30`` (every state used 30 steps late, none missing);
-* ``auto``: ``delay.agent_o_max=auto lazy.o_cap=30 lazy.on_missing=hold``: the bound estimated from each
-  env's first ``lazy.warmup`` (1000) steps (the 0.99-quantile plus 1, i.e. about 11), later states held;
+* ``auto``: ``delay.agent_o_max=auto lazy.o_cap=30 lazy.on_missing=hold``: the bound estimated once, from a
+  ``lazy.warmup``-step (1000) calibration of the delays (the 0.99-quantile plus 1, i.e. about 11), which
+  every env of the run uses; later states held;
 * ``o10_hold``: ``delay.agent_o_max=10 lazy.on_missing=hold``: a bound of 10, later states held.
 
 For each run it reports the final evaluation return and the *mean effective delay*: the mean age
 ``t - n`` of the state ``s_n`` the agent used, over the steps where it used one (a held state keeps
 ageing while it is held). The delays do not depend on the actions, so the effective delay is
 measured on the same delay model, agent settings and seed with ``StepCountingEnv`` (observation
-= step index, so the used state's age is exact), for ``--delay-steps`` steps after the warm-up,
+= step index, so the used state's age is exact), for ``--delay-steps`` steps,
 rather than on the training envs (whose states do not reveal their step). Skips runs whose
 ``summary.json`` exists (an interrupted benchmark continues), then writes into ``--out``:
 ``results.csv`` (one row per run) and ``results.md`` (mean ± std over seeds).
@@ -105,26 +106,30 @@ def run_one(args, agent: str, seed: int, p: float) -> dict:
 
 def effective_delay(agent: str, seed: int, p: float, steps: int, warmup: int = 1000) -> dict:
     """The mean age of the used state, the fraction of used states that were substituted, and the
-    bound in force, over ``steps`` steps after ``warmup`` steps, on ``StepCountingEnv``."""
+    bound in force, over ``steps`` steps on ``StepCountingEnv``; the ``auto`` agent uses its run's
+    bound (the recipe's calibration of ``warmup`` steps with the run's seed)."""
     import torch
     from omegaconf import OmegaConf
     from torchrl.envs import Compose, TransformedEnv
 
     from lazy_torchrl import LazyRetiming, RandomDelay, TruncatedGeometricDelay
     from lazy_torchrl.envs import StepCountingEnv
-    from lazy_torchrl.training import lazy_kwargs
+    from lazy_torchrl.training import calibrate_bound, lazy_kwargs
 
     base = OmegaConf.load(ROOT / "recipes" / "config" / "lazy_bpql.yaml")
     cfg = OmegaConf.merge(base, OmegaConf.from_dotlist(AGENTS[agent] + [f"lazy.warmup={warmup}"]))
-    lazy = LazyRetiming(cfg.delay.agent_o_max, **lazy_kwargs(cfg))
+    kwargs = lazy_kwargs(cfg)
+    if cfg.delay.agent_o_max == "auto":  # the run's own estimate: the recipe's calibration, same seed
+        delay = {"kind": "geometric", "o_max": O_MAX, "p": p}
+        kwargs["estimate"] = calibrate_bound(delay, kwargs, seed=seed)
+    lazy = LazyRetiming(cfg.delay.agent_o_max, **kwargs)
     env = TransformedEnv(StepCountingEnv(max_steps=1000), Compose(RandomDelay(TruncatedGeometricDelay(O_MAX, p), generator="fork"), lazy))
     torch.manual_seed(seed)
 
     def zero(td):
         return td.set("action", torch.zeros(1))
 
-    env.rollout(warmup, zero, break_when_any_done=False)
-    td = env.rollout(steps, zero, break_when_any_done=False, auto_reset=False, tensordict=env.reset())
+    td = env.rollout(steps, zero, break_when_any_done=False)
     valid = td["next", "lazy", "valid"].squeeze(-1)
     age = (td["next", "observation"] - td["next", "lazy", "observation"]).squeeze(-1)[valid]
     missing = td["next", "lazy", "missing"].squeeze(-1)[valid].double().mean() if ("next", "lazy", "missing") in td.keys(True) else 0.0

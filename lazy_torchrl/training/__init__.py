@@ -1,6 +1,7 @@
 """Factories and the training loop shared by the recipes (``recipes/*.py``) and their tests.
 
 * envs: :func:`make_delay`, :func:`make_action_delay`, :func:`make_env`, :func:`make_parallel_env`;
+  :func:`calibrate_bound` (the one bound estimate of an ``agent_o_max=auto`` run);
 * agents: :func:`make_sac_agent` (BPQL and plain SAC), :class:`Agent`; the SAC baselines
   :data:`SAC_VARIANTS` and :func:`make_sac_variant_agent`;
 * data: :func:`make_replay_buffer` (:class:`DelayReplayBuffer`: valid frames, loss keys, checked
@@ -14,6 +15,7 @@
   :func:`collector_kwargs`, :func:`sac_kwargs`, :func:`trainer_config`, :func:`make_run_logger`, :func:`run`.
 """
 from .agents import Agent, make_sac_agent, resolve_device, store_action
+from .calibrate import calibrate_bound
 from .dcac import make_dcac_agent
 from .delayed_sac import DelayedSACAgent, make_delayed_sac_agent
 from .envs import (
@@ -54,6 +56,7 @@ from .trainer import EPISODE_KEY, OffPolicyTrainer, TrainerConfig, evaluate, wri
 __all__ = [
     "APPLIED_ACTION_KEY",
     "Agent",
+    "calibrate_bound",
     "DELAY_KINDS",
     "DelayReplayBuffer",
     "DelayedSACAgent",

@@ -28,6 +28,7 @@ import torch
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
 from .agents import make_sac_agent
+from .calibrate import with_calibrated_bound
 from .checkpoint import POLICY
 from .dcac import make_dcac_agent
 from .delayed_sac import make_delayed_sac_agent
@@ -121,7 +122,8 @@ def make_eval_env(config: Mapping, **gym_kwargs) -> TransformedEnv:
     Args:
         config (mapping): the run's resolved config (``env.name``, ``env.kwargs``, ``delay``,
             ``action_delay`` (lazy-BPQL), ``algorithm`` and the recipe's keys, e.g. lazy-BPQL's ``lazy``
-            group; with ``delay.agent_o_max: auto`` the env estimates its bound anew, from its own warm-up).
+            group; with ``delay.agent_o_max: auto`` the run's estimated bound, recomputed from its
+            ``seed`` by :func:`~lazy_torchrl.training.calibrate_bound`).
 
     Keyword Args:
         gym_kwargs: more keyword arguments of ``gymnasium.make``, over the run's ``env.kwargs``
@@ -144,6 +146,8 @@ def make_eval_env(config: Mapping, **gym_kwargs) -> TransformedEnv:
     env_kwargs = {**dict(_get(config, "env.kwargs", "config") or {}), **gym_kwargs}
     delay = None if retiming is None else dict(_get(config, "delay", "config"))
     retiming_kwargs = lazy_kwargs(config) if recipe == "lazy_bpql" else {}  # the run's `lazy` group, if any
+    if delay is not None and delay.get("agent_o_max") == "auto":  # the bound the run trained with: same calibration, seed
+        retiming_kwargs = with_calibrated_bound(delay, retiming_kwargs, seed=int(_get(config, "seed", "config")))
     action_delay = action_delay_of(config) if recipe == "lazy_bpql" else None  # the other recipes have none
     return make_env(_get(config, "env.name", "config"), env_kwargs, delay, retiming, with_reward=with_reward,
                     retiming_kwargs=retiming_kwargs, action_delay=action_delay)

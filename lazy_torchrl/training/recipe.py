@@ -22,6 +22,7 @@ import torch
 
 from ..objectives._modules import alpha_init_or_default, check_on_nonfinite
 from .agents import resolve_device
+from .calibrate import with_calibrated_bound
 from .envs import APPLIED_ACTION_KEY, TOTAL_PREFIX, action_delay_of, make_env, make_parallel_env, make_serial_env
 from .logging import close_logger, log_hparams, make_logger, run_name
 from .resume import finished_run, resume_mode, resumes
@@ -274,7 +275,9 @@ def make_envs(cfg: DictConfig, retiming: str | None = "lazy", *, with_reward: bo
         )
     env_kwargs = run_config["env"]["kwargs"]
     workers = int(cfg.collector.num_workers)
-    extra = dict(with_reward=with_reward, retiming_kwargs=dict(retiming_kwargs or {}), action_delay=action_delay)
+    # delay.agent_o_max=auto: one bound estimate, before training, for every env (calibrate.py)
+    retiming_kwargs = with_calibrated_bound(delay, retiming_kwargs or {}, seed=int(cfg.seed))
+    extra = dict(with_reward=with_reward, retiming_kwargs=retiming_kwargs, action_delay=action_delay)
     if _asynchronous(cfg):  # built in the collector's own process: its factory, the envs stepped in turn there
         train_env = partial(make_serial_env, workers, cfg.env.name, env_kwargs, delay, retiming, **extra)
     else:

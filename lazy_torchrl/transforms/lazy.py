@@ -19,6 +19,8 @@ Beyond the paper (its stated limitation is that the agent needs ``o_max``):
 """
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 import torch
 from torchrl.data import Categorical
@@ -79,6 +81,11 @@ class LazyRetiming(Retiming):
         warmup (int, optional): steps whose arrivals the estimate counts. Defaults to 1000.
         quantile (float, optional): in ``(0, 1]``. Defaults to 0.99.
         margin (int, optional): steps added to the quantile. Defaults to 1.
+        estimate (int, optional): with ``o_max="auto"``, a bound estimated beforehand (``0 ...
+            o_cap``: by a calibration rollout, or by another env of the same delays), frozen from
+            the start: no warm-up. The recipes estimate once and give every env this, so that the
+            collection workers and the evaluation env use the same bound
+            (:func:`~lazy_torchrl.training.calibrate_bound`).
         on_missing (str, optional): ``"error"``, ``"hold"`` or ``"predict"``. Defaults to ``"error"``.
         forward_model (callable, optional): with ``"predict"``, ``f(state [B, |S|], action [B, |A|])
             -> [B, |S|]``, e.g. a :class:`~lazy_torchrl.modules.ForwardModel`, called under
@@ -138,6 +145,7 @@ class LazyRetiming(Retiming):
         warmup: int = 1000,
         quantile: float = 0.99,
         margin: int = 1,
+        estimate: int | None = None,
         on_missing: str = "error",
         forward_model=None,
         in_prefix: str = "delay",
@@ -161,8 +169,11 @@ class LazyRetiming(Retiming):
             raise TypeError(f"forward_model must be callable f(state, action) -> state, got forward_model={forward_model!r}.")
         if auto:
             o_cap, warmup, quantile, margin = check_bound_args(o_cap, warmup, quantile, margin)
-        elif o_cap is not None:
-            raise ValueError(f'o_cap is for o_max="auto" only, got o_cap={o_cap!r} with o_max={o_max!r}.')
+        elif o_cap is not None or estimate is not None:
+            raise ValueError(f'o_cap and estimate are for o_max="auto" only, got o_cap={o_cap!r}, estimate={estimate!r} with o_max={o_max!r}.')
+        if estimate is not None and (isinstance(estimate, bool) or not isinstance(estimate, numbers.Integral)
+                                     or not 0 <= int(estimate) <= o_cap):
+            raise ValueError(f"estimate must be an int in [0, o_cap={o_cap}], got estimate={estimate!r}.")
         if pending_key is not None and (auto or on_missing != "error"):
             raise ValueError(
                 "pending_key (action delays) needs a known bound and no on_missing policy: the total delay "
@@ -183,7 +194,7 @@ class LazyRetiming(Retiming):
         if auto:  # fixed shapes, so that a fresh instance loads them; counts of delays 0..o_cap and "> o_cap"
             self.register_buffer("delay_counts", torch.zeros(o_cap + 2, dtype=torch.int64))
             self.register_buffer("warmup_steps", torch.zeros((), dtype=torch.int64))
-            self.register_buffer("frozen_bound", torch.full((), -1, dtype=torch.int64))
+            self.register_buffer("frozen_bound", torch.full((), -1 if estimate is None else int(estimate), dtype=torch.int64))
 
     # per-row: the bound of the row's episode, the last used state, whether the due state is
     # missing, and the action that left the window at the last step (predict's input)
@@ -212,10 +223,11 @@ class LazyRetiming(Retiming):
 
     @property
     def bounds(self) -> torch.Tensor:
-        """The bound each batch row's current episode uses (int64, the env's batch shape)."""
+        """The bound each batch row's current episode uses (int64, the env's batch shape); before the
+        first reset, the bound the first episodes will use."""
         L = self.layout
         if self._plain or not self.initialized:
-            return torch.full(L["batch"], L["o"], dtype=torch.int64)
+            return torch.full(L["batch"], L["o"] if self.estimate is None else self.estimate, dtype=torch.int64)
         return self.bound.clone().reshape(L["batch"])
 
     def _masks_slots(self):
@@ -338,5 +350,6 @@ class LazyRetiming(Retiming):
     def __repr__(self) -> str:
         o = "'auto'" if self.auto else self.o_max
         extra = f", o_cap={self.o_cap}, warmup={self.warmup}" if self.auto else ""
+        extra += f", estimate={self.estimate}" if self.auto and self.estimate is not None else ""
         extra += f", on_missing={self.on_missing!r}" if self.on_missing != "error" else ""
         return f"LazyRetiming(o_max={o}{extra}, in_prefix={self.in_prefix!r}, out_prefix={self.out_prefix!r})"

@@ -90,8 +90,10 @@ def test_tiny_recipe_run_with_an_estimated_bound(tmp_path):
     assert summary["config"]["delay"]["agent_o_max"] == "auto" and summary["config"]["lazy"]["on_missing"] == "hold"
     from lazy_torchrl.training import load_policy, run_episodes
 
-    trained = load_policy(run_dir)  # playback rebuilds the same agent (o_cap slots), which estimates anew
+    trained = load_policy(run_dir)  # playback rebuilds the same agent (o_cap slots) with the run's estimate
     env = trained.make_env()
     assert env.observation_spec["lazy", "augmented"].shape == (4 + 4,)
+    (lazy,) = [t for t in env.transform if isinstance(t, LazyRetiming)]
+    assert f"calibration steps: {lazy.estimate} (o_cap 4)" in out.stdout  # the bound the run trained with
     episodes = run_episodes(env, trained.acting_policy(env), 2, max_steps=20, seed=0)
     assert len(episodes.returns) == 2

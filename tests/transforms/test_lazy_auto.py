@@ -104,6 +104,34 @@ def test_after_the_freeze_the_stream_is_the_constant_delay_stream():
     assert torch.equal(td[20:]["action"], tc["action"])
 
 
+def test_a_given_estimate_is_frozen_from_the_start():
+    # estimate=2 from the start equals the warmed-up transform after its freeze (test above)
+    trace = [2, 0, 1, 2, 1, 0, 2, 1]
+    given = LazyRetiming("auto", o_cap=5, estimate=2)
+    env = TransformedEnv(StepCountingEnv(max_steps=10), Compose(RandomDelay(TraceDelay(trace)), given))
+    assert given.estimate == 2 and "estimate=2" in repr(given)
+    td = env.rollout(30, StepPolicy(1), break_when_any_done=False)
+    assert given.bounds.tolist() == 2 and int(given.delay_counts.sum()) == 0 and int(given.warmup_steps) == 0
+    const = TransformedEnv(StepCountingEnv(max_steps=10), Compose(RandomDelay(ConstantDelay(2)), LazyRetiming(2)))
+    tc = const.rollout(30, StepPolicy(1), break_when_any_done=False)
+    assert torch.equal(td["next", "lazy", "valid"], tc["next", "lazy", "valid"])
+    assert torch.equal(td["next", "lazy", "observation"], tc["next", "lazy", "observation"])
+    # the augmented vector keeps o_cap action slots, the first o_cap - 2 zero
+    assert torch.equal(td["next", "lazy", "augmented"][..., -2:], tc["next", "lazy", "augmented"][..., -2:])
+    assert not td["next", "lazy", "augmented"][..., 1:4].any()
+
+
+@pytest.mark.parametrize("estimate", [-1, 6, 2.0, True])
+def test_a_given_estimate_must_be_within_o_cap(estimate):
+    with pytest.raises(ValueError, match=rf"estimate must be an int in \[0, o_cap=5\], got estimate={estimate!r}"):
+        LazyRetiming("auto", o_cap=5, estimate=estimate)
+
+
+def test_estimate_needs_auto():
+    with pytest.raises(ValueError, match="o_cap and estimate are for o_max=\"auto\" only"):
+        LazyRetiming(3, estimate=2)
+
+
 def test_heavy_tail_estimate_and_missing_rate():
     torch.manual_seed(0)
     delay = TruncatedGeometricDelay(30, p=0.35)  # P(d <= 10) = 0.99: the quantile is 10
@@ -175,7 +203,7 @@ def test_bad_arguments(kwargs, match):
 
 
 def test_o_cap_needs_auto():
-    with pytest.raises(ValueError, match="o_cap is for o_max=\"auto\""):
+    with pytest.raises(ValueError, match="o_cap and estimate are for o_max=\"auto\" only"):
         LazyRetiming(3, o_cap=5)
 
 
