@@ -1,8 +1,12 @@
 """Throughput: the delay transforms against the bare env, the BPQL update, the training loop.
 
 Frames per second of ``GymEnv("HalfCheetah-v5")`` bare and wrapped in
-``Compose(RandomDelay(UniformDelay(o)), LazyRetiming())`` for o in {5, 10, 20}, and of each
-re-timer at o = 10, for a single env and for ``ParallelEnv(2)`` with the transforms outside.
+``Compose(RandomDelay(UniformDelay(o), inbox=False), LazyRetiming())`` for o in {5, 10, 20} (the
+packets passed to the re-timer directly, as the training factories build it), the same at o = 10
+with the inbox keys written (``RandomDelay``'s default), each re-timer at o = 10, and the
+transforms beyond the paper (held lost states, an estimated bound, ``RandomActionDelay``, lazy
+actuation with the lazy agent), for a single env and for ``ParallelEnv(2)`` with the transforms
+outside.
 Rollouts use ``break_when_any_done=False`` (episodes reset inside the rollout) and the same
 uniform random policy (``RandomPolicy``) for every variant. Variants run in
 alternation (A/B/C/... then again), ``--reps`` times each, and the medians are compared, so slow
@@ -43,23 +47,45 @@ def make_base():
     return GymEnv("HalfCheetah-v5")
 
 
-def delayed(base, o: int, retimer: str = "LazyRetiming"):
-    """``base`` wrapped in RandomDelay(UniformDelay(o)) + the named re-timer (sharing ``base``)."""
+def delayed(base, o: int, retimer: str = "LazyRetiming", *, inbox: bool = False, **kwargs):
+    """``base`` wrapped in RandomDelay(UniformDelay(o), inbox=inbox) + the named re-timer (sharing ``base``)."""
     import lazy_torchrl
     from torchrl.envs import Compose, TransformedEnv
 
-    return TransformedEnv(base, Compose(lazy_torchrl.RandomDelay(lazy_torchrl.UniformDelay(o)), getattr(lazy_torchrl, retimer)()))
+    return TransformedEnv(base, Compose(lazy_torchrl.RandomDelay(lazy_torchrl.UniformDelay(o), inbox=inbox),
+                                        getattr(lazy_torchrl, retimer)(**kwargs)))
+
+
+def actuated(base, o: int, a: int):
+    """``base`` with lazy actuation (``a_max = a``) and the lazy agent (``o``), as ``make_env(action_delay=...)`` builds it."""
+    from torchrl.envs import Compose, TransformedEnv
+
+    from lazy_torchrl import LazyActuation, LazyRetiming, RandomDelay, UniformDelay
+    from lazy_torchrl.training import PENDING_KEY, TOTAL_PREFIX
+
+    return TransformedEnv(base, Compose(
+        LazyActuation(UniformDelay(a)), RandomDelay(UniformDelay(o), inbox=False),
+        LazyRetiming(o, del_keys=False, pending_key=PENDING_KEY), LazyRetiming(o + a, out_prefix=TOTAL_PREFIX),
+    ))
 
 
 def variants(base):
     from torchrl.envs import TransformedEnv
 
+    from lazy_torchrl import RandomActionDelay, UniformDelay
+
     # "TransformedEnv()" is the floor of any transform: TorchRL's wrapper with nothing inside
     out = {"bare": base, "TransformedEnv()": TransformedEnv(base)}
-    for o in DELAYS:
+    for o in DELAYS:  # the packets passed directly (inbox=False), as the training factories build it
         out[f"lazy o={o}"] = delayed(base, o)
+    out["lazy o=10, inbox keys"] = delayed(base, 10, inbox=True)  # RandomDelay's default: the inbox written
     for r in RETIMERS[1:]:
         out[f"{r.replace('Retiming', '').lower()} o=10"] = delayed(base, 10, r)
+    # beyond the paper: held lost states, an estimated bound, random action delays, lazy actuation
+    out["lazy o=10, hold"] = delayed(base, 10, on_missing="hold")
+    out["lazy auto, o_cap=10"] = delayed(base, 10, o_max="auto", o_cap=10, on_missing="hold")
+    out["RandomActionDelay a=3"] = TransformedEnv(base, RandomActionDelay(UniformDelay(3)))
+    out["lazy o=10 + actuation a=3"] = actuated(base, 10, 3)
     return out
 
 
@@ -175,9 +201,9 @@ def main(argv=None):
                   f"{r['updates_per_s']:.1f} updates/s, {r['updates_per_frame']} updates per frame ({r['batches']} batches)")
             continue
         print(f"\n## {s} env ({'1 env' if s == 'single' else 'ParallelEnv(2), transforms outside'})")
-        print(f"{'variant':<18}{'frames/s':>10}{'ratio':>8}{'us/frame added':>16}")
+        print(f"{'variant':<28}{'frames/s':>10}{'ratio':>8}{'us/frame added':>16}")
         for name, r in results[s].items():
-            print(f"{name:<18}{r['fps']:>10.0f}{r['ratio']:>8.2f}{r['us_per_frame_added']:>16.1f}")
+            print(f"{name:<28}{r['fps']:>10.0f}{r['ratio']:>8.2f}{r['us_per_frame_added']:>16.1f}")
     return results
 
 

@@ -49,7 +49,8 @@ def make_delay(trace=None, o_max: int = 3):
 
 
 def make_transforms(
-    retimers=("lazy",), trace=None, o_max: int = 3, retimer_o_max=None, generator_seed=None, keep_inbox: bool = False
+    retimers=("lazy",), trace=None, o_max: int = 3, retimer_o_max=None, generator_seed=None, keep_inbox: bool = False,
+    inbox: bool = True,
 ):
     """``Compose(RandomDelay(delay), *re-timers)`` built fresh.
 
@@ -61,6 +62,7 @@ def make_transforms(
         generator_seed: seed of a private ``torch.Generator`` for :class:`RandomDelay`.
         keep_inbox: keep the ``("delay", ...)`` inbox keys in the output (``del_keys=False`` on the
             last re-timer too); by default the last re-timer consumes them, as users run it.
+        inbox: ``RandomDelay``'s ``inbox`` (False: the re-timers read its packets directly).
     """
     if isinstance(retimers, str):
         retimers = (retimers,)
@@ -68,7 +70,7 @@ def make_transforms(
     delay = make_delay(trace, o_max)
     last = len(retimers) - 1
     return Compose(
-        RandomDelay(delay, generator=gen),
+        RandomDelay(delay, generator=gen, inbox=inbox),
         *[
             RETIMERS[r](o_max=retimer_o_max, del_keys=not (keep_inbox or i < last))
             for i, r in enumerate(retimers)
@@ -90,10 +92,11 @@ def delayed_counting_env(
     step_counter: bool = False,
     batch_size=(),
     keep_inbox: bool = False,
+    inbox: bool = True,
 ):
     """``StepCountingEnv`` with ``RandomDelay`` and re-timers (optionally a ``StepCounter`` first)."""
     env = StepCountingEnv(max_steps=max_steps, batch_size=batch_size)
-    t = make_transforms(retimers, trace=trace, o_max=o_max, retimer_o_max=retimer_o_max, keep_inbox=keep_inbox)
+    t = make_transforms(retimers, trace=trace, o_max=o_max, retimer_o_max=retimer_o_max, keep_inbox=keep_inbox, inbox=inbox)
     if step_counter:
         t = Compose(StepCounter(), *t.transforms)
     return TransformedEnv(env, t)

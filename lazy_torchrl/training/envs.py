@@ -203,7 +203,7 @@ def make_env(
         told = _agent_o_max(agent_o_max, model.o_max, retiming, dict(retiming_kwargs or {}))
         if action_delay is None:
             transforms += [
-                RandomDelay(model, generator=delay_generator),
+                RandomDelay(model, generator=delay_generator, inbox=False),
                 RETIMERS[retiming](with_reward=with_reward, **told, **dict(retiming_kwargs or {})),
             ]
         else:
@@ -211,7 +211,7 @@ def make_env(
             o = told.get("o_max", model.o_max)
             transforms += [
                 actuation,
-                RandomDelay(model, generator=delay_generator),
+                RandomDelay(model, generator=delay_generator, inbox=False),
                 LazyRetiming(o, with_reward=with_reward, del_keys=False, pending_key=PENDING_KEY),
                 LazyRetiming(o + actuation.a_max, out_prefix=TOTAL_PREFIX, with_reward=with_reward),
             ]

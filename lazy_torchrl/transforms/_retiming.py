@@ -43,8 +43,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Unbounded
 
-from ._state import StatefulTransform, check_key, fast_get, fast_set, reset_rows, sub_tensordict, to_numpy, to_torch
-from .random_delay import INBOX_KEYS
+from ._state import StatefulTransform, check_key, in_order, fast_get, fast_set, reset_rows, sub_tensordict, to_numpy, to_torch
+from .random_delay import INBOX_KEYS, RandomDelay
 
 __all__ = ["Retiming"]
 
@@ -258,13 +258,32 @@ class Retiming(StatefulTransform):
             arrived=torch.zeros((n, k), dtype=torch.bool),
         )
 
+    def _link_source(self) -> None:
+        """Find (at every reset: clones and unpickled copies link to their own) the
+        ``RandomDelay(inbox=False)`` before this transform in its ``Compose`` whose packets it reads."""
+        source = None
+        env = self.container  # the env this transform is in (None: outside one, which _call refuses)
+        for t in in_order(env.transform) if env is not None else ():
+            if t is self:
+                break
+            if isinstance(t, RandomDelay) and t.out_prefix == self.in_prefix:
+                source = t
+        self.__dict__["_source"] = source if source is not None and not source.inbox else None
+
     def _read_inbox(self, td: TensorDictBase) -> dict:
-        """The arriving packets as NumPy arrays ``[N, W, ...]``; removes them if ``del_keys``."""
+        """The arriving packets as NumPy arrays ``[N, W, ...]``: from the ``RandomDelay(inbox=False)``
+        of this ``Compose``, else from the inbox keys (removed if ``del_keys``)."""
+        source = self.__dict__.get("_source")
+        if source is not None:
+            return source.packets()
         L, p = self.layout, self.in_prefix
         n, w = L["n"], L["width"]
         sub = fast_get(td, p)
         if sub is None:
-            raise KeyError(f"{type(self).__name__}: no {p!r} inbox in the tensordict; is RandomDelay before it?")
+            raise KeyError(
+                f"{type(self).__name__}: no {p!r} inbox in the tensordict; is RandomDelay before it? (A "
+                "RandomDelay(inbox=False) passes its packets only to the re-timers after it in its own Compose.)"
+            )
         inbox = dict(
             obs=to_numpy(fast_get(sub, "inbox"), (n, w, L["d"])),
             rew=to_numpy(fast_get(sub, "inbox_reward"), (n, w, L["r"])),
@@ -379,6 +398,7 @@ class Retiming(StatefulTransform):
             rows = reset_rows(tensordict, n)
             for name in self._state_names:
                 self._np(name)[rows] = 0
+        self._link_source()
         self._restart(rows)
         arriving = self._absorb(rows, self._read_inbox(tensordict_reset))
         self._check()

@@ -17,9 +17,20 @@ from __future__ import annotations
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.envs.transforms import Transform
+from torchrl.envs.transforms import Compose, Transform
 
-__all__ = ["StatefulTransform", "reset_rows", "check_key", "to_numpy", "to_torch", "sub_tensordict", "fast_get", "fast_set"]
+__all__ = [
+    "StatefulTransform", "reset_rows", "check_key", "to_numpy", "to_torch", "sub_tensordict", "fast_get", "fast_set", "in_order",
+]
+
+
+def in_order(transform):
+    """The transforms of ``transform`` (nested ``Compose`` flattened) in the order they run."""
+    if isinstance(transform, Compose):
+        for t in transform.transforms:
+            yield from in_order(t)
+    else:
+        yield transform
 
 
 def check_key(name: str, key):
