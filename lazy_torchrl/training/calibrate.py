@@ -1,16 +1,14 @@
 """The delay bound of an ``agent_o_max=auto`` run, estimated once before training.
 
 ``LazyRetiming(o_max="auto")`` estimates its bound from the delays it sees during a warm-up, per
-env. In a run that is three problems: inside ``ParallelEnv`` each collection worker estimates its
-own bound; the evaluation env, which steps only during evaluations, acts with ``o_cap`` for the
-many episodes its own warm-up takes (on InvertedPendulum every one of them ends before a valid
-state); and short episodes bias every estimate low, because a reset drops the packets in flight,
-which are the long delays (random-action InvertedPendulum episodes gave 7 or 8 where the delays'
-0.99-quantile plus 1 is 11).
+env. In a run that is two problems: inside ``ParallelEnv`` each collection worker estimates its
+own bound, and the evaluation env, which steps only during evaluations, acts with ``o_cap`` for
+the many episodes its own warm-up takes (on InvertedPendulum every one of them ends before a
+valid state, so an early ``auto`` run measured its untrained warm-up policy).
 
 So the recipes estimate the bound once, from the run's delay model alone: :func:`calibrate_bound`
 rolls that model for ``warmup`` steps in one episode of a :class:`~lazy_torchrl.envs.StepCountingEnv`
-(the delays depend neither on the task nor on the actions, and no reset cuts a delay short), and
+(the delays depend neither on the task nor on the actions, and no reset censors a delay), and
 every env of the run is built with that frozen estimate (``LazyRetiming(estimate=...)``), so the
 collection workers and the evaluation env use the bound the agent is trained with. The rollout is
 seeded from the run's seed in a forked RNG: it leaves the run's random streams alone and a resumed

@@ -44,16 +44,17 @@ class LazyRetiming(Retiming):
     ``o_max``) or ``fresh``.
 
     **Unknown bound** (``o_max="auto"``): the transform counts the delays of the packets that
-    arrive at its resets and first ``warmup`` steps (all batch rows pooled), then freezes the
-    bound ``ô = min(q + margin, o_cap)``, ``q`` the ``quantile`` of those delays. The augmented
+    arrive at its resets and first ``warmup`` steps, and the packets at risk of arriving at each
+    age (all batch rows pooled), then freezes the bound ``ô = min(q + margin, o_cap)``, ``q`` the
+    ``quantile`` of the Kaplan–Meier estimate of the delays (``transforms/bound.py``: a packet a
+    reset drops in flight counts as censored, so short episodes do not bias the bound low). The augmented
     vector keeps the fixed size of ``o_cap`` action slots (specs are static); each episode uses the
     bound in force when it starts: ``o_cap`` until the estimate is frozen, ``ô`` after, with the
     first ``o_cap − ô`` action slots zero. Every episode is thus a constant-delay MDP. The count
     and the estimate are buffers (``clone()``, ``state_dict`` and pickling carry them); inside
     ``ParallelEnv`` workers each worker estimates its own bound from its own delays (outside, on
-    the batched env, one estimate serves every row). The delays are those the packets arrived
-    with: lost packets never show, so they do not raise the estimate, and neither do the packets
-    a reset drops in flight (with episodes barely longer than the delays, the estimate is low).
+    the batched env, one estimate serves every row). The CDF is that of the delays of the
+    packets that arrive within ``o_cap``, so lost packets do not raise the estimate.
 
     **Missing states**: at step ``t >= o`` (``o`` the row's bound) the agent needs ``s_{t-o}``.
     When it has not arrived (lost, or later than ``o``; a later arrival is never used):
@@ -193,6 +194,7 @@ class LazyRetiming(Retiming):
             self.out_keys = self.out_keys + [(self.out_prefix, "missing")]
         if auto:  # fixed shapes, so that a fresh instance loads them; counts of delays 0..o_cap and "> o_cap"
             self.register_buffer("delay_counts", torch.zeros(o_cap + 2, dtype=torch.int64))
+            self.register_buffer("risk_counts", torch.zeros(o_cap + 2, dtype=torch.int64))  # Kaplan-Meier's at-risk
             self.register_buffer("warmup_steps", torch.zeros((), dtype=torch.int64))
             self.register_buffer("frozen_bound", torch.full((), -1 if estimate is None else int(estimate), dtype=torch.int64))
 
@@ -267,8 +269,13 @@ class LazyRetiming(Retiming):
         super()._advance(action, td)
 
     def _absorb(self, rows, inbox):
+        counting = self.auto and self.estimate is None
+        if counting:  # the packets of ages 0..K-1 that have not arrived before now are at risk of arriving now
+            k = min(self.o_cap + 2, self.layout["width"])
+            at_risk = rows[:, None] & (self._np("steps")[:, None] >= np.arange(k)) & ~self._np("arrived")[:, :k]
+            self._np("risk_counts")[:k] += at_risk.sum(0)
         arriving = super()._absorb(rows, inbox)
-        if self.auto and self.estimate is None:
+        if counting:
             per_age = arriving.sum(0)
             counts = self._np("delay_counts")
             cap = self.o_cap
@@ -344,7 +351,8 @@ class LazyRetiming(Retiming):
         if self.auto and self.estimate is None:
             self.warmup_steps += 1
             if int(self.warmup_steps) >= self.warmup:
-                self.frozen_bound.fill_(estimate_bound(self.delay_counts, self.quantile, self.margin, self.o_cap))
+                self.frozen_bound.fill_(estimate_bound(self.delay_counts, self.quantile, self.margin, self.o_cap,
+                                                       at_risk=self.risk_counts))
         return out
 
     def __repr__(self) -> str:

@@ -51,8 +51,8 @@ def test_calibration_leaves_the_global_rng_alone():
 
 def test_no_reset_cuts_a_long_delay_short():
     # truncated geometric on 0..30 with 99% of the delays <= 10: the 0.99-quantile is 10 (9 or 11 by
-    # sampling), plus margin 1. Estimated in the envs of random-action InvertedPendulum episodes (~20
-    # steps, whose resets drop the packets in flight), the same warm-up gave 7 or 8.
+    # sampling), plus margin 1. (From the arrivals alone, in random-action InvertedPendulum episodes,
+    # whose resets drop the packets in flight, the same warm-up gave 7 or 8.)
     delay = {"kind": "geometric", "o_max": 30, "p": 0.3418}
     estimates = [calibrate_bound(delay, {"o_cap": 30, "warmup": 1000}, seed=s) for s in range(4)]
     assert all(10 <= e <= 12 for e in estimates), estimates

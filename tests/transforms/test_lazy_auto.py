@@ -1,7 +1,8 @@
 """``LazyRetiming(o_max="auto")``: the bound estimated from the delays of a warm-up, then frozen.
 
-* the estimate equals, for random traces and warm-up lengths, the one computed by hand from the
-  arrivals of the resets and first ``warmup`` steps (``min(quantile + margin, o_cap)``);
+* the estimate equals, for random traces and warm-up lengths, the Kaplan-Meier estimate computed
+  by hand from the resets and first ``warmup`` steps (``min(quantile + margin, o_cap)``), and
+  short episodes do not bias it low;
 * each episode uses the bound in force at its start (``o_cap`` before the freeze, ``ô`` after):
   every frame matches the reference lazy stream of that bound, with ``o_cap`` action slots;
 * after the freeze, with every delay within ``ô``, the stream is the constant-delay-``ô`` stream
@@ -23,6 +24,7 @@ from torchrl.envs.utils import check_env_specs
 
 from lazy_torchrl import ConstantDelay, LazyRetiming, LossyDelay, RandomDelay, TraceDelay, TruncatedGeometricDelay
 from lazy_torchrl.envs import StepCountingEnv
+from lazy_torchrl.transforms.bound import estimate_bound
 
 from ._lazy_reference import KEYS, ShiftModel, reference
 from ._reference import StepPolicy, delayed_env
@@ -30,20 +32,34 @@ from tests._factories import step_manually
 
 
 def hand_estimate(trace, max_steps, warmup, quantile, margin, cap):
-    """The estimate from the arrivals at the resets and the first ``warmup`` steps of a rollout."""
-    seen = []
+    """The Kaplan-Meier estimate from the resets and the first ``warmup`` steps of a rollout.
 
-    def arrivals(t):  # delays of the packets arriving at episode step t (the trace restarts each episode)
-        return [trace[n % len(trace)] for n in range(t + 1) if n + trace[n % len(trace)] == t]
+    At each of those steps (episode step ``t``; the trace restarts each episode), the packet sent
+    at ``t - k`` with delay ``d`` is at risk at age ``k`` if ``d >= k`` (it has not arrived
+    before) and arrives if ``d == k``, for the ages the inbox holds (``0 ... max(trace)``).
+    ``F(k) = 1 - prod_{j<=k} (1 - arrived_j / at_risk_j)`` for ``k <= cap``; beyond ``cap``, one
+    bin: the packets arriving later than ``cap`` over those at risk at age ``cap + 1``. ``q`` is
+    the first ``k`` with ``F(k) >= quantile * F(beyond)`` (``cap + 1`` if only the last bin reaches it)."""
+    arrived, at_risk = [0] * (cap + 2), [0] * (cap + 2)
 
-    seen += arrivals(0)
+    def absorb(t):
+        for k in range(min(t, max(trace)) + 1):
+            d = trace[(t - k) % len(trace)]
+            if k <= cap + 1:
+                at_risk[k] += d >= k
+            arrived[min(k, cap + 1)] += d == k
+
+    absorb(0)
     for j in range(1, warmup + 1):
         t = (j - 1) % max_steps + 1
-        seen += arrivals(t)
+        absorb(t)
         if t == max_steps and j < warmup:  # the auto-reset after step j, before the freeze
-            seen += arrivals(0)
-    seen.sort()
-    q = next(d for i, d in enumerate(seen) if (i + 1) >= quantile * len(seen) * (1 - 1e-12))
+            absorb(0)
+    survive, cdf = 1.0, []
+    for k in range(cap + 2):
+        survive *= 1 - (min(1.0, arrived[k] / at_risk[k]) if at_risk[k] else 0.0)
+        cdf.append(1 - survive)
+    q = next(k for k in range(cap + 2) if cdf[k] >= quantile * cdf[-1] * (1 - 1e-12))
     return min(q + margin, cap)
 
 
@@ -150,6 +166,19 @@ def test_heavy_tail_estimate_and_missing_rate():
     assert torch.equal(used, true - lazy.estimate)
 
 
+def test_short_episodes_do_not_bias_the_estimate_low():
+    # 12-step episodes under the heavy tail (0.99-quantile 10, plus margin 1): each reset drops the
+    # packets in flight, the long delays; Kaplan-Meier counts them as censored, the arrivals alone
+    # would give 8 or 9
+    for seed in range(4):
+        torch.manual_seed(seed)
+        lazy = LazyRetiming("auto", o_cap=30, warmup=2000, on_missing="hold")
+        env = delayed_env(lazy, TruncatedGeometricDelay(30, p=0.3418), 12)
+        env.rollout(2000, StepPolicy(1), break_when_any_done=False)
+        assert 10 <= lazy.estimate <= 13, (seed, lazy.estimate)
+        assert estimate_bound(lazy.delay_counts, 0.99, 1, 30) <= 9  # the arrivals-only estimate of the same counts
+
+
 def test_batched_env_pools_its_rows():
     traces = [[0, 1, 2], [3, 3, 3]]
     env, lazy = auto_env(traces, 20, warmup=10, quantile=1.0, margin=0, cap=5, batch_size=[2])
@@ -223,10 +252,12 @@ def test_count_and_estimate_survive_pickle_clone_and_state_dict(how):
     other.base_env.count = env.base_env.count.clone()
     copy = other.transform[1]
     assert torch.equal(copy.delay_counts, lazy.delay_counts) and copy.delay_counts is not lazy.delay_counts
+    assert torch.equal(copy.risk_counts, lazy.risk_counts) and copy.risk_counts is not lazy.risk_counts
     assert int(copy.warmup_steps) == 4 and copy.estimate is None
     a, _ = step_manually(env, td, 60, StepPolicy(1))  # both finish the warm-up, then start new episodes
     b, _ = step_manually(other, td, 60, StepPolicy(1))
     assert copy.estimate == lazy.estimate == 2 and torch.equal(copy.delay_counts, lazy.delay_counts)
+    assert torch.equal(copy.risk_counts, lazy.risk_counts) and int(lazy.risk_counts.sum()) > 0
     for key in KEYS:
         assert torch.equal(a["next", "lazy", key], b["next", "lazy", key]), key
     lazy.delay_counts[0] += 100
