@@ -48,7 +48,7 @@ class RandomDelay(DelayDraws):
     A re-timer placed after this transform consumes the inbox and, by default (``del_keys=True``),
     removes it from the output, as TorchRL's ``CatTensors`` does with its inputs. With
     ``inbox=False`` the inbox is not written at all: the re-timers after this transform in the
-    same ``Compose`` read its packets directly (about 13% more frames/s on HalfCheetah; the
+    same ``Compose`` read its packets directly, without the per-step tensordict work (the
     factories of :mod:`lazy_torchrl.training` build it so). The output and its specs are the same.
 
     Args:
