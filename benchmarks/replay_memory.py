@@ -52,7 +52,7 @@ def loadavg() -> str:
 
 
 def plain_bytes(storage) -> int:
-    return sum(v.numel() * v.element_size() for v in storage._storage.values(True, True))
+    return storage[: len(storage)].bytes()  # capacity = the rows stored: every byte allocated
 
 
 def collect(env, frames: int, frames_per_batch: int) -> list:

@@ -33,6 +33,8 @@ class StepCountingEnv(EnvBase):
         batch_size (torch.Size, optional): batch of independent counters. Defaults to ``()``.
         echo_action (bool, optional): add the observation ``"last_action"``: the action received at
             the step that produced the observation (zeros after a reset). Defaults to False.
+        pixels (tuple of int, optional): add the observation ``"pixels"`` (``uint8`` of this
+            shape, every entry the step index modulo 256): a small image env. Defaults to none.
 
     Examples:
         >>> from lazy_torchrl.envs import StepCountingEnv
@@ -50,7 +52,7 @@ class StepCountingEnv(EnvBase):
 
     def __init__(
         self, max_steps: int = 1000, obs_dim: int = 1, action_dim: int = 1, *, truncate: bool = False, batch_size=(),
-        echo_action: bool = False,
+        echo_action: bool = False, pixels: tuple | None = None,
     ):
         for name, v in (("max_steps", max_steps), ("obs_dim", obs_dim), ("action_dim", action_dim)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -66,6 +68,11 @@ class StepCountingEnv(EnvBase):
         if echo_action:
             self.observation_spec["last_action"] = Unbounded(shape=b + (action_dim,))
             self.register_buffer("last_action", torch.zeros(b + (action_dim,)))
+        if pixels is not None:
+            if not isinstance(pixels, tuple) or not pixels or not all(isinstance(k, int) and k > 0 for k in pixels):
+                raise ValueError(f"pixels must be a tuple of positive ints, got pixels={pixels!r}.")
+            self.observation_spec["pixels"] = Bounded(low=0, high=255, shape=b + pixels, dtype=torch.uint8)
+        self.pixels = pixels
         self.action_spec = Bounded(low=-1.0, high=1.0, shape=b + (action_dim,))
         self.reward_spec = Unbounded(shape=b + (1,))
         self.full_done_spec = Composite(
@@ -80,6 +87,13 @@ class StepCountingEnv(EnvBase):
     def _obs(self) -> torch.Tensor:
         return self.count.to(torch.float32).expand(self.batch_size + (self.obs_dim,)).clone()
 
+    def _observations(self) -> dict:
+        out = {"observation": self._obs()}
+        if self.pixels is not None:
+            image = (self.count % 256).to(torch.uint8).reshape(self.batch_size + (1,) * len(self.pixels))
+            out["pixels"] = image.expand(self.batch_size + self.pixels).clone()
+        return out
+
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         reset = None if tensordict is None else tensordict.get("_reset", None)
         if reset is None:
@@ -88,7 +102,7 @@ class StepCountingEnv(EnvBase):
             self.count = torch.where(reset.reshape(self.count.shape), 0, self.count)
         false = torch.zeros_like(self.count, dtype=torch.bool)
         out = TensorDict(
-            observation=self._obs(), done=false, terminated=false.clone(), truncated=false.clone(), batch_size=self.batch_size
+            **self._observations(), done=false, terminated=false.clone(), truncated=false.clone(), batch_size=self.batch_size
         )
         if self.echo_action:
             keep = torch.zeros_like(self.count, dtype=torch.bool) if reset is None else ~reset.reshape(self.count.shape)
@@ -101,7 +115,7 @@ class StepCountingEnv(EnvBase):
         end = self.count >= self.max_steps
         false = torch.zeros_like(end)
         out = TensorDict(
-            observation=self._obs(),
+            **self._observations(),
             reward=self.count.to(torch.float32),
             done=end,
             terminated=false if self.truncate else end,

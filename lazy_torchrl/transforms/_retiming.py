@@ -1,7 +1,9 @@
 """The core every re-timer shares: received packets kept by age, and one rule choosing which to use.
 
-A re-timer reads only the inbox written by :class:`~lazy_torchrl.RandomDelay` (never the
-undelayed ``"observation"``) and the action of each step. Its state, per batch row (the batch is
+A re-timer reads only the packets of :class:`~lazy_torchrl.RandomDelay` (its inbox keys, or, with
+``RandomDelay(inbox=False)`` in the same ``Compose``, the packets themselves; never the undelayed
+``"observation"``) and the action of each step. A packet of several keys is handled as their bytes
+(:mod:`._packets`) and written back as the keys. Its state, per batch row (the batch is
 flattened to ``N`` rows):
 
 * the packets received so far, **indexed by age**: slot ``k`` of ``obs``/``rew``/``term`` holds
@@ -27,7 +29,8 @@ newest                      the youngest state arriving now, if younger than the
 
 Outputs (under the re-timer's prefix) are functions of the state: the used packet's state,
 ``augmented = [s_m, action slots right-aligned (the last `age` kept), age]`` (no age column for the
-lazy agent), ``valid``, and ``age``/``fresh``; zeros where ``valid`` is False. A reset zeroes the
+lazy agent; ``augmented=False`` leaves it out), the action slots alone as ``actions`` (with
+``action_history=True``), ``valid``, and ``age``/``fresh``; zeros where ``valid`` is False. A reset zeroes the
 rows it resets and absorbs their first inbox; the other rows keep their state.
 
 A state generated ``W - 1`` steps ago (``W`` the inbox width) that has not arrived is a lost
@@ -41,10 +44,24 @@ import numbers
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import Bounded, Categorical, Unbounded
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
 
 from ._state import StatefulTransform, check_key, in_order, fast_get, fast_set, reset_rows, sub_tensordict, to_numpy, to_torch
-from .random_delay import INBOX_KEYS, RandomDelay
+from ._packets import Packing
+from .random_delay import INBOX_KEYS, RandomDelay, _path
+
+#: the re-timers' own output names, which a delayed key of a packet may not take ("observation" is the delayed "observation")
+_OUTPUT_NAMES = ("augmented", "actions", "valid", "age", "fresh", "reward", "terminated", "missing")
+
+
+def _nest(out: dict, values: dict, batch, device) -> None:
+    """Put ``{nested key: tensor [N, *shape]}`` into ``out`` as nested dicts of ``batch``-shaped tensors."""
+    for key, value in values.items():
+        *head, leaf = _path(key)
+        node = out
+        for name in head:
+            node = node.setdefault(name, {})
+        node[leaf] = value.reshape(batch + value.shape[1:]).to(device)
 
 __all__ = ["Retiming"]
 
@@ -76,6 +93,12 @@ class Retiming(StatefulTransform):
             must then record the applied actions (placed after the actuator in the same
             ``Compose``), and it checks at every step that the action it records is the first
             pending one. Defaults to ``None``.
+        augmented (bool, optional): write ``(out_prefix, "augmented")``. Defaults to True. False
+            for image observations, where the flattened image in a float vector is large and a
+            CNN reads ``(out_prefix, "observation")`` instead.
+        action_history (bool, optional): also write ``(out_prefix, "actions")`` ``[*B, slots,
+            |A|]`` (float32): the action part of the augmented vector as its own key, oldest
+            first, for a network that reads the actions apart from the state. Defaults to False.
 
     Examples:
         >>> from torchrl.envs import Compose, TransformedEnv
@@ -112,7 +135,15 @@ class Retiming(StatefulTransform):
         with_reward: bool = False,
         del_keys: bool = True,
         pending_key=None,
+        augmented: bool = True,
+        action_history: bool = False,
     ):
+        for name, value in (("augmented", augmented), ("action_history", action_history)):
+            if not isinstance(value, bool):
+                raise TypeError(f"{name} must be a bool, got {name}={value!r}.")
+        if pending_key is not None and not augmented:
+            raise ValueError("pending_key appends the pending actions to the augmented vector: it needs augmented=True.")
+        self.augmented, self.action_history = augmented, action_history
         if o_max is not None:
             if isinstance(o_max, (bool, np.bool_)) or not isinstance(o_max, numbers.Integral):
                 raise TypeError(f"o_max must be an int or None, got o_max={o_max!r}.")
@@ -129,7 +160,8 @@ class Retiming(StatefulTransform):
         self.with_reward = bool(with_reward)
         self.del_keys = bool(del_keys)
         self.pending_key = None if pending_key is None else check_key("pending_key", pending_key)
-        names = ["observation", "augmented", "valid"] + (["age", "fresh"] if self.has_age else [])
+        names = ["observation"] + (["augmented"] if augmented else []) + (["actions"] if action_history else []) + ["valid"]
+        names += ["age", "fresh"] if self.has_age else []
         names += ["reward", "terminated"] if with_reward else []
         super().__init__(in_keys=[(in_prefix, k) for k in INBOX_KEYS], out_keys=[(self.out_prefix, n) for n in names])
 
@@ -166,14 +198,20 @@ class Retiming(StatefulTransform):
     @property
     def rebuildable(self) -> bool:
         """Whether the outputs are functions of the states and actions alone (a fixed rule of the
-        delays), which :class:`~lazy_torchrl.data.HistoryStorage` then rebuilds instead of storing."""
-        return True
+        delays), which :class:`~lazy_torchrl.data.HistoryStorage` then rebuilds instead of storing
+        (one delayed key with its augmented vector: not a packet of several keys)."""
+        return self.augmented and not self.packed
+
+    @property
+    def packed(self) -> bool:
+        """Whether the packets hold several keys (``RandomDelay(in_keys=[...])``, :mod:`._packets`)."""
+        return self.__dict__.get("_layout") is not None and self._layout.get("packing") is not None
 
     # -- layout and specs ---------------------------------------------------------------------
     def transform_output_spec(self, output_spec):
         output_spec = output_spec.clone()
         obs_specs = output_spec["full_observation_spec"]
-        keys = list(obs_specs.keys(True, True))
+        keys = list(obs_specs.keys(True))  # the inbox of several keys is a sub-spec
         for key in self.in_keys:
             if key not in keys:
                 raise ValueError(
@@ -188,14 +226,23 @@ class Retiming(StatefulTransform):
         nb = len(batch)
         inbox = obs_specs[(self.in_prefix, "inbox")]
         rew = obs_specs[(self.in_prefix, "inbox_reward")]
-        width = inbox.shape[nb]
+        width = obs_specs[(self.in_prefix, "inbox_mask")].shape[nb]
+        packing = None
+        if isinstance(inbox, Composite):  # several keys: one packet of their bytes (_packets.py)
+            packing = Packing(sorted(((k, v.shape[nb + 1 :], v.dtype) for k, v in inbox.items(True, True)),
+                                     key=lambda e: _path(e[0])))
+            clash = [k for k in packing.keys if _path(k)[0] in _OUTPUT_NAMES]
+            if clash:
+                raise ValueError(f"in_keys {clash} of RandomDelay would overwrite the re-timer's outputs {_OUTPUT_NAMES}: rename them.")
         o = self._agent_o(width)
         if o < width - 1 and not self._bound_below_delay_ok():
             raise ValueError(
                 f"o_max={o} is below the delay's o_max={width - 1}: the agent would need states that "
                 "have not arrived. Use o_max >= the delay model's o_max."
             )
-        obs_shape, rew_shape = inbox.shape[nb + 1 :], rew.shape[nb + 1 :]
+        rew_shape = rew.shape[nb + 1 :]
+        obs_shape = torch.Size([packing.nbytes]) if packing is not None else inbox.shape[nb + 1 :]
+        obs_dtype = torch.uint8 if packing is not None else inbox.dtype
         act_dim = action_specs[self.action_key].shape[nb:].numel()
         pending = 0
         if self.pending_key is not None:
@@ -212,8 +259,9 @@ class Retiming(StatefulTransform):
         self._layout = dict(
             o=o, width=width, slots=self.slots(o), max_age=max_age,
             ages=max(max_age + 2, width),  # the used state can be one step older than max_age before it is replaced
-            batch=batch, n=batch.numel(), obs_shape=obs_shape, obs_dtype=inbox.dtype,
-            d=obs_shape.numel(), rew_shape=rew_shape, rew_dtype=rew.dtype, r=max(rew_shape.numel(), 1),
+            batch=batch, n=batch.numel(), obs_shape=obs_shape, obs_dtype=obs_dtype, packing=packing,
+            d=obs_shape.numel(), features=obs_shape.numel() if packing is None else packing.numel,
+            rew_shape=rew_shape, rew_dtype=rew.dtype, r=max(rew_shape.numel(), 1),
             act_dim=act_dim, pending=pending, device=inbox.device,
         )
         if self.del_keys:
@@ -223,9 +271,17 @@ class Retiming(StatefulTransform):
                 del obs_specs[self.in_prefix]
         L, p = self._layout, self.out_prefix
         device = inbox.device
-        aug = L["d"] + L["slots"] * L["act_dim"] + int(self.has_age) + L["pending"]
-        obs_specs[(p, "observation")] = Unbounded(shape=batch + obs_shape, dtype=inbox.dtype, device=device)
-        obs_specs[(p, "augmented")] = Unbounded(shape=batch + (aug,), dtype=torch.float32, device=device)
+        aug = L["features"] + L["slots"] * L["act_dim"] + int(self.has_age) + L["pending"]
+        if packing is None:
+            obs_specs[(p, "observation")] = Unbounded(shape=batch + obs_shape, dtype=inbox.dtype, device=device)
+        else:  # each delayed key under the prefix, in its shape and dtype
+            for k, shape, dtype in zip(packing.keys, packing.shapes, packing.dtypes):
+                obs_specs[(p, *_path(k))] = Unbounded(shape=batch + shape, dtype=inbox[k].dtype, device=device)
+            self.out_keys = [(p, *_path(k)) for k in packing.keys] + [k for k in self.out_keys if k != (p, "observation")]
+        if self.augmented:
+            obs_specs[(p, "augmented")] = Unbounded(shape=batch + (aug,), dtype=torch.float32, device=device)
+        if self.action_history:
+            obs_specs[(p, "actions")] = Unbounded(shape=batch + (L["slots"], act_dim), dtype=torch.float32, device=device)
         obs_specs[(p, "valid")] = Categorical(2, shape=batch + (1,), dtype=torch.bool, device=device)
         if self.has_age:
             obs_specs[(p, "age")] = Bounded(low=0, high=max_age, shape=batch + (1,), dtype=torch.int64, device=device)
@@ -284,8 +340,14 @@ class Retiming(StatefulTransform):
                 f"{type(self).__name__}: no {p!r} inbox in the tensordict; is RandomDelay before it? (A "
                 "RandomDelay(inbox=False) passes its packets only to the re-timers after it in its own Compose.)"
             )
+        box = fast_get(sub, "inbox")
+        packing = L["packing"]
+        if packing is None:
+            obs = to_numpy(box, (n, w, L["d"]))
+        else:
+            obs = packing.pack({k: to_numpy(box.get(k), (n * w, -1)) for k in packing.keys}).reshape(n, w, -1)
         inbox = dict(
-            obs=to_numpy(fast_get(sub, "inbox"), (n, w, L["d"])),
+            obs=obs,
             rew=to_numpy(fast_get(sub, "inbox_reward"), (n, w, L["r"])),
             term=to_numpy(fast_get(sub, "inbox_terminated"), (n, w)),
             mask=to_numpy(fast_get(sub, "inbox_mask"), (n, w)),
@@ -358,17 +420,23 @@ class Retiming(StatefulTransform):
         if self._masks_slots():  # keep the last `age` slots: the actions taken since the used state was generated
             actions = actions * (np.arange(slots) >= (slots - age)[:, None])[..., None]
         # (the lazy agent's age is its slot count, every slot kept, unless it estimates its bound)
-        parts = [obs.astype(np.float32), actions.reshape(n, -1)]
-        if self.has_age:
-            parts.append(age[:, None].astype(np.float32))
-        if self.pending_key is not None:
-            parts.append(self._pending(td).astype(np.float32))
-        aug = np.concatenate(parts, -1) * v
-        out = {
-            "observation": to_torch(obs * v, batch + L["obs_shape"], device),
-            "augmented": to_torch(aug, batch + aug.shape[-1:], device),
-            "valid": to_torch(v, batch + (1,), device),
-        }
+        packing = L["packing"]
+        out = {}
+        if packing is None:
+            out["observation"] = to_torch(obs * v, batch + L["obs_shape"], device)
+        else:
+            _nest(out, {k: torch.from_numpy(a) for k, a in packing.unpack(obs * v).items()}, batch, device)
+        if self.augmented:
+            parts = [obs.astype(np.float32) if packing is None else packing.floats(obs), actions.reshape(n, -1)]
+            if self.has_age:
+                parts.append(age[:, None].astype(np.float32))
+            if self.pending_key is not None:
+                parts.append(self._pending(td).astype(np.float32))
+            aug = np.concatenate(parts, -1) * v
+            out["augmented"] = to_torch(aug, batch + aug.shape[-1:], device)
+        if self.action_history:
+            out["actions"] = to_torch(actions * v[..., None], batch + actions.shape[1:], device)
+        out["valid"] = to_torch(v, batch + (1,), device)
         if self.has_age:
             out["age"] = to_torch(age[:, None], batch + (1,), device)
             out["fresh"] = to_torch(self._np("fresh")[:, None], batch + (1,), device)

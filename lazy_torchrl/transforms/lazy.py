@@ -102,6 +102,8 @@ class LazyRetiming(Retiming):
         del_keys (bool, optional): remove the consumed inbox keys. Defaults to True.
         pending_key (nested key, optional): actions sent and not applied yet (``LazyActuation``'s
             ``("actuator", "pending")``), appended to the augmented vector (see :class:`Retiming`).
+        augmented (bool, optional): write ``("lazy", "augmented")``. Defaults to True (see :class:`Retiming`).
+        action_history (bool, optional): also write ``("lazy", "actions")`` ``[*B, o, |A|]``. Defaults to False.
 
     Examples:
         >>> from torchrl.envs import Compose, TransformedEnv
@@ -155,6 +157,8 @@ class LazyRetiming(Retiming):
         with_reward: bool = False,
         del_keys: bool = True,
         pending_key=None,
+        augmented: bool = True,
+        action_history: bool = False,
     ):
         auto = isinstance(o_max, str)
         if auto and o_max != "auto":
@@ -182,7 +186,8 @@ class LazyRetiming(Retiming):
             )
         super().__init__(
             None if auto else o_max, in_prefix=in_prefix, out_prefix=out_prefix, action_key=action_key,
-            with_reward=with_reward, del_keys=del_keys, pending_key=pending_key,
+            with_reward=with_reward, del_keys=del_keys, pending_key=pending_key, augmented=augmented,
+            action_history=action_history,
         )
         self.auto = auto
         self.o_cap, self.warmup, self.quantile, self.margin = o_cap, warmup, quantile, margin
@@ -214,7 +219,7 @@ class LazyRetiming(Retiming):
 
     @property
     def rebuildable(self) -> bool:
-        return self._plain
+        return self._plain and super().rebuildable
 
     @property
     def estimate(self) -> int | None:
@@ -238,6 +243,8 @@ class LazyRetiming(Retiming):
     def _extra_specs(self):
         L = self._layout
         dims = (getattr(self.forward_model, "state_dim", None), getattr(self.forward_model, "action_dim", None))
+        if self.forward_model is not None and L["packing"] is not None:
+            raise ValueError('on_missing="predict" needs one delayed state key (a forward model of a packet of several keys is not built).')
         if self.forward_model is not None and dims != (None, None) and dims != (L["d"], L["act_dim"]):
             raise ValueError(
                 f"forward_model maps |S|={dims[0]}, |A|={dims[1]}, but the env has |S|={L['d']}, |A|={L['act_dim']}."

@@ -11,6 +11,12 @@ At every step ``t`` the transform writes the packets that arrive exactly at ``t`
 
 ``"observation"`` itself is left untouched: it stays the true, undelayed (privileged) state.
 
+Several keys (``in_keys=["pos", "vel"]``, any shapes and dtypes) travel as one packet: one delay
+per step for all of them. Their inbox is then ``("delay", "inbox", <key>)`` ``[*B, o_max + 1,
+*shape]`` for each key, and the re-timers write each delayed key under their prefix
+(``("lazy", "pos")``, ...). An observation of the env left out of ``in_keys`` gives a warning:
+an agent that reads it sees the present.
+
 Randomness (the ``generator`` argument, see :mod:`lazy_torchrl.transforms._draws`): by default
 (``None``) delays come from torch's global RNG, as TorchRL's own random transforms do; a
 :class:`torch.Generator` is used as given. With ``generator="fork"`` the transform keeps a private
@@ -21,19 +27,27 @@ any delay bounded by ``o_max`` as under the constant delay ``o_max`` (Prop. 5.1)
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Unbounded
 
 from ..delays import DelayDistribution
 from ._draws import DelayDraws, check_delay
+from ._packets import Packing
 from ._state import in_order, check_key, fast_get, fast_set, sub_tensordict, to_numpy, to_torch
 
 __all__ = ["RandomDelay", "INBOX_KEYS"]
 
 #: the leaf names RandomDelay writes under its prefix
 INBOX_KEYS = ("inbox", "inbox_mask", "inbox_reward", "inbox_terminated")
+
+
+def _path(key) -> tuple:
+    """A nested key as a tuple of strings."""
+    return key if isinstance(key, tuple) else (key,)
 
 
 class RandomDelay(DelayDraws):
@@ -53,8 +67,8 @@ class RandomDelay(DelayDraws):
 
     Args:
         delay (DelayDistribution): the delay model, e.g. :class:`~lazy_torchrl.UniformDelay`.
-        in_keys (list of one nested key, optional): the state to delay. Defaults to
-            ``["observation"]``.
+        in_keys (list of nested keys, optional): the state to delay: one key, or several that
+            travel together as one packet. Defaults to ``["observation"]``.
 
     Keyword Args:
         out_prefix (str, optional): the sub-tensordict the inbox keys go to; the transform owns
@@ -108,6 +122,16 @@ class RandomDelay(DelayDraws):
         (True, False)
         >>> torch.equal(r1, r3)   # the global stream is the same under both models
         True
+
+        Two keys, an image and a vector, as one packet; the re-timer writes both, delayed alike:
+
+        >>> from torchrl.envs import Compose
+        >>> from lazy_torchrl import LazyRetiming
+        >>> env = TransformedEnv(StepCountingEnv(pixels=(2, 2)), Compose(
+        ...     RandomDelay(TraceDelay([2, 1, 2, 3, 1, 0, 3]), in_keys=["observation", "pixels"]), LazyRetiming()))
+        >>> td = env.rollout(6)
+        >>> td["lazy", "observation"].squeeze(-1).tolist(), td["lazy", "pixels"][:, 0, 0].tolist()
+        ([0.0, 0.0, 0.0, 0.0, 1.0, 2.0], [0, 0, 0, 0, 1, 2])
     """
 
     _state_names = ("obs_hist", "rew_hist", "term_hist") + DelayDraws.draw_names
@@ -131,10 +155,9 @@ class RandomDelay(DelayDraws):
             in_keys = ["observation"]
         if isinstance(in_keys, (str, tuple)):
             in_keys = [in_keys]
-        in_keys = list(in_keys)
-        if len(in_keys) != 1:
-            raise ValueError(f"in_keys must name exactly one state key, got in_keys={in_keys}.")
-        check_key("in_keys[0]", in_keys[0])
+        in_keys = [check_key(f"in_keys[{i}]", k) for i, k in enumerate(in_keys)]
+        if not in_keys or len(set(in_keys)) != len(in_keys):
+            raise ValueError(f"in_keys must name one or more distinct state keys, got in_keys={in_keys}.")
         if not isinstance(out_prefix, str) or not out_prefix:
             raise ValueError(f"out_prefix must be a non-empty string, got out_prefix={out_prefix!r}.")
         self.o_max = delay.o_max
@@ -149,12 +172,11 @@ class RandomDelay(DelayDraws):
     def transform_output_spec(self, output_spec):
         output_spec = output_spec.clone()
         obs_specs = output_spec["full_observation_spec"]
-        key = self.in_keys[0]
-        if key not in obs_specs.keys(True, True):
-            raise ValueError(
-                f"in_keys: {key!r} is not an observation of the env (observations: "
-                f"{list(obs_specs.keys(True, True))})."
-            )
+        present = list(obs_specs.keys(True, True))
+        for key in self.in_keys:
+            if key not in present:
+                raise ValueError(f"in_keys: {key!r} is not an observation of the env (observations: {present}).")
+        self._warn_undelayed()
         reward_specs = output_spec["full_reward_spec"]
         if self.reward_key not in reward_specs.keys(True, True):
             raise ValueError(f"reward_key: {self.reward_key!r} is not a reward key of the env.")
@@ -162,15 +184,24 @@ class RandomDelay(DelayDraws):
             raise ValueError(f"terminated_key: {self.terminated_key!r} is not a done key of the env.")
         batch = obs_specs.shape
         nb = len(batch)
-        obs_spec, rew_spec = obs_specs[key], reward_specs[self.reward_key]
+        obs_spec, rew_spec = obs_specs[self.in_keys[0]], reward_specs[self.reward_key]
         obs_shape, rew_shape = obs_spec.shape[nb:], rew_spec.shape[nb:]
+        obs_dtype, packing = obs_spec.dtype, None
+        if len(self.in_keys) > 1:  # one packet of bytes (_packets.py)
+            packing = Packing([(k, obs_specs[k].shape[nb:], obs_specs[k].dtype) for k in self.in_keys])
+            obs_shape, obs_dtype = torch.Size([packing.nbytes]), torch.uint8
         self._layout = dict(
-            batch=batch, n=batch.numel(), obs_shape=obs_shape, obs_dtype=obs_spec.dtype,
+            batch=batch, n=batch.numel(), obs_shape=obs_shape, obs_dtype=obs_dtype, packing=packing,
             rew_shape=rew_shape, rew_dtype=rew_spec.dtype, device=obs_spec.device,
         )
         device, w = obs_spec.device, (self.width,)
         p = self.out_prefix
-        obs_specs[(p, "inbox")] = Unbounded(shape=batch + w + obs_shape, dtype=obs_spec.dtype, device=device)
+        if packing is None:
+            obs_specs[(p, "inbox")] = Unbounded(shape=batch + w + obs_shape, dtype=obs_spec.dtype, device=device)
+        else:
+            for k in self.in_keys:
+                spec = obs_specs[k]
+                obs_specs[(p, "inbox", *_path(k))] = Unbounded(shape=batch + w + spec.shape[nb:], dtype=spec.dtype, device=device)
         obs_specs[(p, "inbox_mask")] = Categorical(2, shape=batch + w, dtype=torch.bool, device=device)
         obs_specs[(p, "inbox_reward")] = Unbounded(shape=batch + w + rew_shape, dtype=rew_spec.dtype, device=device)
         obs_specs[(p, "inbox_terminated")] = Categorical(2, shape=batch + w + (1,), dtype=torch.bool, device=device)
@@ -200,6 +231,22 @@ class RandomDelay(DelayDraws):
             "same Compose, or give inbox=True to write the inbox keys for a re-timer elsewhere."
         )
 
+    def _warn_undelayed(self) -> None:
+        """Warn about the env's own observations (its base env's) that are not delayed."""
+        try:
+            env = self.container
+        except AttributeError:
+            return
+        if env is None:
+            return
+        left = [k for k in env.base_env.observation_spec.keys(True, True) if k not in self.in_keys]
+        if left:
+            warnings.warn(
+                f"RandomDelay(in_keys={self.in_keys}): the observations {left} of the env are not delayed; an agent "
+                "that reads them sees the present (add them to in_keys to delay them in the same packet).",
+                stacklevel=2,
+            )
+
     # -- state --------------------------------------------------------------------------------
     def _allocate(self, n: int) -> dict:
         L, w = self.layout, self.width
@@ -212,8 +259,11 @@ class RandomDelay(DelayDraws):
 
     def _store(self, td: TensorDictBase, rows, first: bool) -> None:
         """Write the newest packet (from ``td``) into slot 0 of the given rows."""
-        n = self.layout["n"]
-        obs = to_numpy(fast_get(td, self.in_keys[0]), (n, -1))
+        n, packing = self.layout["n"], self.layout["packing"]
+        if packing is None:
+            obs = to_numpy(fast_get(td, self.in_keys[0]), (n, -1))
+        else:
+            obs = packing.pack({k: to_numpy(fast_get(td, k), (n, -1)) for k in self.in_keys})
         self._np("obs_hist")[rows, 0] = obs[rows]
         rew = None if first else fast_get(td, self.reward_key)
         self._np("rew_hist")[rows, 0] = 0 if rew is None else to_numpy(rew, (n, -1))[rows]
@@ -236,9 +286,15 @@ class RandomDelay(DelayDraws):
         batch, device = L["batch"], L["device"]
         mask = self._np("delays") == self._ages
         obs = self._np("obs_hist")
+        # zeros of the state's own dtype (a bare 0 would promote a bool state to int64)
+        packets = np.where(mask[..., None], obs, np.zeros((), obs.dtype))
+        if L["packing"] is None:
+            box = to_torch(packets, batch + w + L["obs_shape"], device)
+        else:  # one inbox entry per key, in its shape and dtype
+            box = TensorDict({k: torch.from_numpy(v).reshape(batch + w + v.shape[2:]).to(device)
+                              for k, v in L["packing"].unpack(packets).items()}, batch_size=batch, device=device)
         inbox = {
-            # zeros of the state's own dtype (a bare 0 would promote a bool state to int64)
-            "inbox": to_torch(np.where(mask[..., None], obs, np.zeros((), obs.dtype)), batch + w + L["obs_shape"], device),
+            "inbox": box,
             "inbox_mask": to_torch(mask, batch + w, device),
             "inbox_reward": to_torch(np.where(mask[..., None], self._np("rew_hist"), 0), batch + w + L["rew_shape"], device),
             "inbox_terminated": to_torch(self._np("term_hist") & mask, batch + w + (1,), device),

@@ -288,7 +288,7 @@ def test_bytes_per_frame_smaller(one_thread):
     plain, ours = buffers(env, keys, capacity=stored)
     for batch in batches:
         extend_both(plain, ours, batch, keep_of(batch, ("lazy", "valid")), keys)
-    plain_bytes = sum(v.numel() * v.element_size() for v in plain.storage._storage.values(True, True))
+    plain_bytes = plain.storage[: len(plain.storage)].bytes()
     assert ours.storage.nbytes < 0.45 * plain_bytes
     assert ours.storage.stored_keys == [("next", "reward"), ("next", "terminated")]
 

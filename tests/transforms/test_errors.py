@@ -44,11 +44,13 @@ def test_random_delay_needs_a_delay_distribution(bad):
         RandomDelay(bad)
 
 
-def test_random_delay_in_keys_must_be_one_key():
-    with pytest.raises(ValueError, match="in_keys"):
-        RandomDelay(UniformDelay(2), in_keys=["observation", "other"])
-    with pytest.raises(ValueError, match="in_keys"):
+def test_random_delay_in_keys_must_be_distinct_keys():
+    # several keys are one packet (tests/transforms/test_structured.py); none, or a key twice, is an error
+    with pytest.raises(ValueError, match="in_keys must name one or more distinct state keys"):
+        RandomDelay(UniformDelay(2), in_keys=["observation", "observation"])
+    with pytest.raises(ValueError, match="in_keys must name one or more distinct state keys"):
         RandomDelay(UniformDelay(2), in_keys=[])
+    assert RandomDelay(UniformDelay(2), in_keys=["observation", "other"]).in_keys == ["observation", "other"]
 
 
 @pytest.mark.parametrize("arg", ["in_keys", "reward_key", "terminated_key"])

@@ -238,7 +238,7 @@ def test_bad_arguments():
     with pytest.raises(TypeError, match="delay"):
         RandomDelay(3)
     with pytest.raises(ValueError, match="in_keys"):
-        RandomDelay(UniformDelay(2), in_keys=["a", "b"])
+        RandomDelay(UniformDelay(2), in_keys=["a", "a"])  # several distinct keys are one packet (test_structured.py)
     with pytest.raises(ValueError, match="out_prefix"):
         RandomDelay(UniformDelay(2), out_prefix="")
     with pytest.raises(TypeError, match="generator"):
