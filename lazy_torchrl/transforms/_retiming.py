@@ -277,7 +277,8 @@ class Retiming(StatefulTransform):
         else:  # each delayed key under the prefix, in its shape and dtype
             for k, shape, dtype in zip(packing.keys, packing.shapes, packing.dtypes):
                 obs_specs[(p, *_path(k))] = Unbounded(shape=batch + shape, dtype=inbox[k].dtype, device=device)
-            self.out_keys = [(p, *_path(k)) for k in packing.keys] + [k for k in self.out_keys if k != (p, "observation")]
+            per_key = [(p, *_path(k)) for k in packing.keys]
+            self.out_keys = per_key + [k for k in self.out_keys if k != (p, "observation") and k not in per_key]
         if self.augmented:
             obs_specs[(p, "augmented")] = Unbounded(shape=batch + (aug,), dtype=torch.float32, device=device)
         if self.action_history:

@@ -188,7 +188,9 @@ class RandomDelay(DelayDraws):
         obs_shape, rew_shape = obs_spec.shape[nb:], rew_spec.shape[nb:]
         obs_dtype, packing = obs_spec.dtype, None
         if len(self.in_keys) > 1:  # one packet of bytes (_packets.py)
-            packing = Packing([(k, obs_specs[k].shape[nb:], obs_specs[k].dtype) for k in self.in_keys])
+            # sorted by key, as the re-timers, which see only the inbox's keys, sort them
+            packing = Packing(sorted(((k, obs_specs[k].shape[nb:], obs_specs[k].dtype) for k in self.in_keys),
+                                     key=lambda e: _path(e[0])))
             obs_shape, obs_dtype = torch.Size([packing.nbytes]), torch.uint8
         self._layout = dict(
             batch=batch, n=batch.numel(), obs_shape=obs_shape, obs_dtype=obs_dtype, packing=packing,
@@ -207,17 +209,21 @@ class RandomDelay(DelayDraws):
         obs_specs[(p, "inbox_terminated")] = Categorical(2, shape=batch + w + (1,), dtype=torch.bool, device=device)
         return super().transform_output_spec(output_spec)
 
+    def _env(self):
+        """The env this transform is in, or None."""
+        try:
+            return self.container
+        except AttributeError:  # "transform parent uninitialized"
+            return None
+
     def _check_consumed(self) -> None:
         """``inbox=False`` writes no inbox: a re-timer after this transform, in its env, must take the
         packets (and drop the inbox specs), else the env would declare keys it never writes
         (``ParallelEnv`` would hand zeros to a re-timer outside its workers). Checked at every reset,
         in the env being reset (``transform_output_spec`` also runs in the partial copies of the env
         that TorchRL builds for the transforms after this one)."""
-        try:
-            env = self.container
-        except AttributeError:  # not in an env yet: checked again when it is
-            return
-        if env is None:
+        env = self._env()
+        if env is None:  # not in an env yet: checked again when it is
             return
         after = False
         for t in in_order(env.transform):
@@ -233,10 +239,7 @@ class RandomDelay(DelayDraws):
 
     def _warn_undelayed(self) -> None:
         """Warn about the env's own observations (its base env's) that are not delayed."""
-        try:
-            env = self.container
-        except AttributeError:
-            return
+        env = self._env()
         if env is None:
             return
         left = [k for k in env.base_env.observation_spec.keys(True, True) if k not in self.in_keys]

@@ -82,11 +82,23 @@ def check_packet_stream(multi, single, prefix):
 def test_two_keys_one_packet_every_retimer(kind, inbox):
     multi = env_of(kind, inbox=inbox)
     check_env_specs(multi)
+    retimer = multi.transform[1]
+    retimer.transform_output_spec(multi.transform[0].transform_output_spec(multi.base_env.output_spec))  # again
+    assert retimer.out_keys[:2] == [(kind, "observation"), (kind, "pixels")] and len(set(retimer.out_keys)) == len(retimer.out_keys)
     assert multi.observation_spec[kind, "pixels"].dtype == torch.uint8
     if inbox:
         box = multi.transform[0]
         assert box.layout["packing"].keys == ["observation", "pixels"]
     check_packet_stream(run(multi), run(env_of(kind, ["observation"])), kind)
+
+
+@pytest.mark.parametrize("inbox", [True, False])
+def test_the_order_of_in_keys_does_not_matter(inbox):
+    # the packet's bytes are in key order on both sides, whatever the order of in_keys
+    a = run(env_of("ordered", ["pixels", "observation"], inbox=inbox))
+    b = run(env_of("ordered", KEYS, inbox=inbox))
+    for key in a.keys(True, True):
+        assert torch.equal(a[key], b[key]), key
 
 
 @pytest.mark.parametrize("kind", KINDS)
