@@ -118,6 +118,14 @@ class LazyRetiming(Retiming):
         >>> td["lazy", "augmented"].shape   # 1 state dim + 3 actions of 1 dim
         torch.Size([7, 4])
 
+        For an image agent, the actions as their own key and no flattened vector:
+
+        >>> env = TransformedEnv(StepCountingEnv(pixels=(3, 8, 8)), Compose(
+        ...     RandomDelay(UniformDelay(3), in_keys=["pixels"]), LazyRetiming(augmented=False, action_history=True)))
+        >>> td = env.rollout(7)
+        >>> td["lazy", "observation"].shape, td["lazy", "actions"].shape, ("lazy", "augmented") in td.keys(True)
+        (torch.Size([7, 3, 8, 8]), torch.Size([7, 3, 1]), False)
+
         Lost packets held (``s_2`` is lost: ``s_1`` is used again at ``t = 4``):
 
         >>> from lazy_torchrl import TraceDelay
