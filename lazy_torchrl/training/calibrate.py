@@ -61,11 +61,12 @@ def calibrate_bound(delay: Mapping[str, Any], retiming_kwargs: Mapping[str, Any]
     return lazy.estimate
 
 
-def with_calibrated_bound(delay: Mapping[str, Any] | None, retiming_kwargs: Mapping[str, Any], *, seed: int) -> dict:
+def with_calibrated_bound(delay: Mapping[str, Any] | None, retiming_kwargs: Mapping[str, Any], *, seed) -> dict:
     """``retiming_kwargs`` with ``estimate`` (:func:`calibrate_bound`) when ``delay["agent_o_max"]`` is ``"auto"``.
 
     Every env of a run (the collection workers, the evaluation env, ``recipes/evaluate.py``'s env)
     is built with these, so all use the one bound of the run. Otherwise ``retiming_kwargs`` unchanged.
+    ``seed``: the run's seed, or a callable giving it (read only when the bound is estimated).
 
     Examples:
         >>> from lazy_torchrl.training.calibrate import with_calibrated_bound
@@ -75,7 +76,7 @@ def with_calibrated_bound(delay: Mapping[str, Any] | None, retiming_kwargs: Mapp
     out = dict(retiming_kwargs)
     if delay is None or delay.get("agent_o_max") != "auto":
         return out
-    out["estimate"] = calibrate_bound(delay, out, seed=seed)
+    out["estimate"] = calibrate_bound(delay, out, seed=seed() if callable(seed) else seed)
     print(f"delay bound estimated from {out.get('warmup', 1000)} calibration steps: {out['estimate']} "
           f"(o_cap {out.get('o_cap')}); every env of the run uses it")
     return out

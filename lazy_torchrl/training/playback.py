@@ -146,8 +146,8 @@ def make_eval_env(config: Mapping, **gym_kwargs) -> TransformedEnv:
     env_kwargs = {**dict(_get(config, "env.kwargs", "config") or {}), **gym_kwargs}
     delay = None if retiming is None else dict(_get(config, "delay", "config"))
     retiming_kwargs = lazy_kwargs(config) if recipe == "lazy_bpql" else {}  # the run's `lazy` group, if any
-    if delay is not None and delay.get("agent_o_max") == "auto":  # the bound the run trained with: same calibration, seed
-        retiming_kwargs = with_calibrated_bound(delay, retiming_kwargs, seed=int(_get(config, "seed", "config")))
+    # an estimated bound: the one the run trained with (the same calibration, from the run's seed)
+    retiming_kwargs = with_calibrated_bound(delay, retiming_kwargs, seed=lambda: int(_get(config, "seed", "config")))
     action_delay = action_delay_of(config) if recipe == "lazy_bpql" else None  # the other recipes have none
     return make_env(_get(config, "env.name", "config"), env_kwargs, delay, retiming, with_reward=with_reward,
                     retiming_kwargs=retiming_kwargs, action_delay=action_delay)

@@ -30,7 +30,8 @@ class Packing:
         >>> p.nbytes, p.numel
         (12, 6)
         >>> b = p.pack({"pos": np.array([[0.5, -1.0]], np.float32), "img": np.arange(4, dtype=np.uint8).reshape(1, 2, 2)})
-        >>> p.unpack(b)["img"].tolist(), p.floats(b).tolist()
+        >>> values = p.unpack(b)
+        >>> values["img"].tolist(), p.floats(values).tolist()
         ([[[0, 1], [2, 3]]], [[0.5, -1.0, 0.0, 1.0, 2.0, 3.0]])
     """
 
@@ -66,7 +67,8 @@ class Packing:
             for key, shape, dtype, start, size in zip(self.keys, self.shapes, self.dtypes, self.offsets, self.sizes)
         }
 
-    def floats(self, packed: np.ndarray) -> np.ndarray:
-        """bytes ``[..., nbytes]`` -> every key's values as ``float32``, flattened and side by side ``[..., numel]``."""
-        lead = packed.shape[:-1]
-        return np.concatenate([v.reshape(lead + (-1,)).astype(np.float32) for v in self.unpack(packed).values()], -1)
+    def floats(self, values: dict) -> np.ndarray:
+        """:meth:`unpack`'s ``{key: [..., *shape]}`` -> every key's values as ``float32``, flattened and
+        side by side in key order ``[..., numel]``."""
+        lead = values[self.keys[0]].shape[: -len(self.shapes[0]) or None]
+        return np.concatenate([values[k].reshape(lead + (-1,)).astype(np.float32) for k in self.keys], -1)

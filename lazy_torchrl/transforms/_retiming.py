@@ -55,13 +55,19 @@ _OUTPUT_NAMES = ("augmented", "actions", "valid", "age", "fresh", "reward", "ter
 
 
 def _nest(out: dict, values: dict, batch, device) -> None:
-    """Put ``{nested key: tensor [N, *shape]}`` into ``out`` as nested dicts of ``batch``-shaped tensors."""
+    """Put ``{nested key: array [N, *shape]}`` into ``out``, nested keys as sub-tensordicts of ``batch``."""
+    nested: dict = {}
     for key, value in values.items():
         *head, leaf = _path(key)
-        node = out
+        node = nested
         for name in head:
             node = node.setdefault(name, {})
-        node[leaf] = value.reshape(batch + value.shape[1:]).to(device)
+        node[leaf] = to_torch(value, batch + value.shape[1:], device)
+
+    def build(node):
+        return {k: sub_tensordict(build(v), batch, device) if isinstance(v, dict) else v for k, v in node.items()}
+
+    out.update(build(nested))
 
 __all__ = ["Retiming"]
 
@@ -205,7 +211,7 @@ class Retiming(StatefulTransform):
     @property
     def packed(self) -> bool:
         """Whether the packets hold several keys (``RandomDelay(in_keys=[...])``, :mod:`._packets`)."""
-        return self.__dict__.get("_layout") is not None and self._layout.get("packing") is not None
+        return self._layout is not None and self._layout["packing"] is not None
 
     # -- layout and specs ---------------------------------------------------------------------
     def transform_output_spec(self, output_spec):
@@ -426,9 +432,10 @@ class Retiming(StatefulTransform):
         if packing is None:
             out["observation"] = to_torch(obs * v, batch + L["obs_shape"], device)
         else:
-            _nest(out, {k: torch.from_numpy(a) for k, a in packing.unpack(obs * v).items()}, batch, device)
+            values = packing.unpack(obs * v)  # zero bytes where not valid: zero values
+            _nest(out, values, batch, device)
         if self.augmented:
-            parts = [obs.astype(np.float32) if packing is None else packing.floats(obs), actions.reshape(n, -1)]
+            parts = [obs.astype(np.float32) if packing is None else packing.floats(values), actions.reshape(n, -1)]
             if self.has_age:
                 parts.append(age[:, None].astype(np.float32))
             if self.pending_key is not None:

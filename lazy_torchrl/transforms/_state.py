@@ -95,7 +95,6 @@ def sub_tensordict(entries: dict, batch_size, device) -> TensorDict:
     per-entry validation of the public constructor (about half the cost of a step's writes) is
     skipped; ``td.set`` still validates the sub-tensordict as a whole.
     """
-    entries = {k: sub_tensordict(v, batch_size, device) if isinstance(v, dict) else v for k, v in entries.items()}
     return TensorDict._new_unsafe(entries, batch_size=batch_size, device=device)
 
 

@@ -279,16 +279,16 @@ class RandomDelay(DelayDraws):
         ``[N, W]``; slots where ``mask`` is False hold stale values. What a re-timer reads when
         ``inbox=False`` (valid from this transform's reset or step until its next one)."""
         self._require_state()
-        mask = self._np("delays") == self._ages
-        return dict(obs=self._np("obs_hist"), rew=self._np("rew_hist"), term=self._np("term_hist") & mask, mask=mask)
+        return self.__dict__["_packets"]
 
     def _write(self, td: TensorDictBase) -> TensorDictBase:
+        mask = self._np("delays") == self._ages  # once per step, for every reader
+        obs, rew, term = self._np("obs_hist"), self._np("rew_hist"), self._np("term_hist")
+        self.__dict__["_packets"] = dict(obs=obs, rew=rew, term=term, mask=mask)
         if not self.inbox:  # the re-timers read packets() directly
             return td
         L, w, p = self.layout, (self.width,), self.out_prefix
         batch, device = L["batch"], L["device"]
-        mask = self._np("delays") == self._ages
-        obs = self._np("obs_hist")
         # zeros of the state's own dtype (a bare 0 would promote a bool state to int64)
         packets = np.where(mask[..., None], obs, np.zeros((), obs.dtype))
         if L["packing"] is None:
@@ -299,8 +299,8 @@ class RandomDelay(DelayDraws):
         inbox = {
             "inbox": box,
             "inbox_mask": to_torch(mask, batch + w, device),
-            "inbox_reward": to_torch(np.where(mask[..., None], self._np("rew_hist"), 0), batch + w + L["rew_shape"], device),
-            "inbox_terminated": to_torch(self._np("term_hist") & mask, batch + w + (1,), device),
+            "inbox_reward": to_torch(np.where(mask[..., None], rew, 0), batch + w + L["rew_shape"], device),
+            "inbox_terminated": to_torch(term & mask, batch + w + (1,), device),
         }
         # one sub-tensordict set costs less than four nested-key sets
         fast_set(td, p, sub_tensordict(inbox, batch, td.device))
