@@ -118,13 +118,17 @@ class LazyRetiming(Retiming):
         >>> td["lazy", "augmented"].shape   # 1 state dim + 3 actions of 1 dim
         torch.Size([7, 4])
 
-        For an image agent, the actions as their own key and no flattened vector:
+        For an image agent, both observations in one packet, the actions as their own key and no
+        flattened vector:
 
         >>> env = TransformedEnv(StepCountingEnv(pixels=(3, 8, 8)), Compose(
-        ...     RandomDelay(UniformDelay(3), in_keys=["pixels"]), LazyRetiming(augmented=False, action_history=True)))
+        ...     RandomDelay(UniformDelay(3), in_keys=["observation", "pixels"]),
+        ...     LazyRetiming(augmented=False, action_history=True)))
         >>> td = env.rollout(7)
-        >>> td["lazy", "observation"].shape, td["lazy", "actions"].shape, ("lazy", "augmented") in td.keys(True)
+        >>> td["lazy", "pixels"].shape, td["lazy", "actions"].shape, ("lazy", "augmented") in td.keys(True)
         (torch.Size([7, 3, 8, 8]), torch.Size([7, 3, 1]), False)
+        >>> td["lazy", "pixels"][:, 0, 0, 0].tolist()   # the image of s_{t-3}, as the state
+        [0, 0, 0, 0, 1, 2, 3]
 
         Lost packets held (``s_2`` is lost: ``s_1`` is used again at ``t = 4``):
 

@@ -267,5 +267,7 @@ def test_pending_key_errors():
     # an outer env (auto_unwrap=False) records the sent actions, which pending_key cannot use
     inner = actuated_env(LazyActuation(UniformDelay(2)))
     outer = TransformedEnv(inner, Compose(RandomDelay(UniformDelay(1)), LazyRetiming(pending_key=PENDING)), auto_unwrap=False)
-    with pytest.raises(RuntimeError, match="must record the applied actions"):
+    # (the inner env's observations, its actuator's keys among them, are the outer RandomDelay's base env's)
+    with pytest.raises(RuntimeError, match="must record the applied actions"), \
+            pytest.warns(UserWarning, match=r"observations .*\('actuator', 'pending'\)\] of the env are not delayed"):
         outer.rollout(5, StepPolicy(1))
