@@ -10,7 +10,8 @@ import pytest
 
 from tests.sweep.test_run_folders import ROOT, _sweep
 
-pytestmark = pytest.mark.slow
+#: its own pool of processes (Ray, joblib): the README's command runs it after the -n 2 pass, alone
+pytestmark = [pytest.mark.slow, pytest.mark.serial]
 
 
 def test_two_runs_with_parallel_env_workers_run_in_joblib_workers(tmp_path):

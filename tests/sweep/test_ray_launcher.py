@@ -14,7 +14,8 @@ import pytest
 
 from tests.sweep.test_run_folders import ROOT, _sweep
 
-pytestmark = pytest.mark.slow
+#: its own pool of processes (Ray, joblib): the README's command runs it after the -n 2 pass, alone
+pytestmark = [pytest.mark.slow, pytest.mark.serial]
 
 
 def _processes_naming(text: str) -> list[int]:
