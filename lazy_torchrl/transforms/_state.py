@@ -110,7 +110,9 @@ class StatefulTransform(Transform):
     """A :class:`~torchrl.envs.transforms.Transform` whose state lives in lazily created buffers.
 
     Subclasses list their buffer names in ``_state_names``, create them with :meth:`_set_state`
-    and read them as NumPy arrays with :meth:`_np`.
+    and read them as NumPy arrays with :meth:`_np`. Views of the buffers kept between calls (``_views``,
+    and any name a subclass adds to ``_caches``) are dropped by pickling and :meth:`clone`: they are
+    rebuilt from the buffers, and a copy must not read the original's.
 
     Args:
         in_keys, out_keys: as for :class:`~torchrl.envs.transforms.Transform`.
@@ -131,6 +133,8 @@ class StatefulTransform(Transform):
     """
 
     _state_names: tuple[str, ...] = ()
+    #: ``__dict__`` entries derived from the buffers (views), never pickled or cloned
+    _caches: tuple[str, ...] = ("_views",)
 
     def __init__(self, in_keys=None, out_keys=None):
         super().__init__(in_keys=in_keys, out_keys=out_keys)
@@ -172,12 +176,14 @@ class StatefulTransform(Transform):
 
     def __getstate__(self):
         state = super().__getstate__()
-        state.pop("_views", None)
+        for name in self._caches:
+            state.pop(name, None)
         return state
 
     def clone(self):
         copy = super().clone()
-        copy.__dict__.pop("_views", None)
+        for name in self._caches:
+            copy.__dict__.pop(name, None)
         copy._buffers = {k: (None if v is None else v.clone()) for k, v in self._buffers.items()}
         return copy
 

@@ -135,6 +135,7 @@ class RandomDelay(DelayDraws):
     """
 
     _state_names = ("obs_hist", "rew_hist", "term_hist") + DelayDraws.draw_names
+    _caches = DelayDraws._caches + ("_packets",)  # packets(): this step's views, rewritten every step
 
     def __init__(
         self,

@@ -154,3 +154,15 @@ def test_inbox_must_be_a_bool():
     with pytest.raises(TypeError, match="inbox must be a bool, got inbox=0"):
         RandomDelay(UniformDelay(2), inbox=0)
     assert "inbox=False" in repr(RandomDelay(UniformDelay(2), inbox=False))
+
+
+def test_pickled_and_cloned_transforms_carry_no_packets_of_a_step():
+    """``packets()`` are views of this step's buffers: a pickled or cloned ``RandomDelay`` drops them
+    (its own next reset or step rebuilds them from its own buffers), as it drops its other views."""
+    delay = RandomDelay(UniformDelay(3), inbox=False)
+    env = TransformedEnv(StepCountingEnv(), Compose(delay, LazyRetiming()))
+    env.rollout(5, policy)
+    assert "_packets" in delay.__dict__ and "_views" in delay.__dict__
+    for copy in (pickle.loads(pickle.dumps(delay)), delay.clone()):
+        assert "_packets" not in copy.__dict__ and "_views" not in copy.__dict__
+        assert torch.equal(copy.obs_hist, delay.obs_hist) and copy.obs_hist is not delay.obs_hist
