@@ -41,6 +41,19 @@ class DelayedSACAgent(Agent):
         model (ForwardModel): the dynamics model.
         model_optimizer (torch.optim.Optimizer): its optimizer.
         retiming (str): the re-timed stream the policy reads.
+
+    Examples:
+        >>> import torch
+        >>> from lazy_torchrl.training import make_env, make_delayed_sac_agent
+        >>> env = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 2}, retiming="ordered")
+        >>> agent = make_delayed_sac_agent(env, hidden=(16,), model_hidden=(16,))
+        >>> batch = env.rollout(20, break_when_any_done=False).select(*agent.buffer_keys)
+        >>> before = [p.detach().clone() for p in agent.model.parameters()]
+        >>> logs = agent.step(batch)
+        >>> sorted(k for k in logs.keys() if k.startswith("loss_"))
+        ['loss_actor', 'loss_alpha', 'loss_model', 'loss_qvalue']
+        >>> any(not torch.equal(a, p) for a, p in zip(before, agent.model.parameters()))
+        True
     """
 
     model: ForwardModel | None = None
