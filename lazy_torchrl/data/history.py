@@ -34,7 +34,15 @@ NO_BOUND = torch.iinfo(torch.int64).max
 
 
 def bit_equal(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Row-wise bit-for-bit equality of two ``[..., d]`` tensors of one dtype (NaN equals itself, -0.0 is not 0.0)."""
+    """Row-wise bit-for-bit equality of two ``[..., d]`` tensors of one dtype (NaN equals itself, -0.0 is not 0.0).
+
+    Examples:
+        >>> import torch
+        >>> from lazy_torchrl.data.history import bit_equal
+        >>> nan = float("nan")
+        >>> bit_equal(torch.tensor([[nan, 1.0], [0.0, 1.0]]), torch.tensor([[nan, 1.0], [-0.0, 1.0]]))
+        tensor([ True, False])
+    """
     a, b = a.contiguous(), b.contiguous()
     if a.dtype.is_floating_point or a.dtype.is_complex:
         a, b = a.view(torch.uint8), b.view(torch.uint8)

@@ -156,13 +156,32 @@ def play_episodes(env: EnvBase, policy, episodes: int, max_steps: int, *, first_
 
 
 def evaluate(env: EnvBase, policy, episodes: int, max_steps: int) -> tuple[float, float]:
-    """Mean and std of the undiscounted return of ``episodes`` deterministic episodes."""
+    """Mean and std of the undiscounted return of ``episodes`` deterministic episodes.
+
+    Examples:
+        >>> from torchrl.envs.utils import RandomPolicy
+        >>> from lazy_torchrl.envs import StepCountingEnv
+        >>> from lazy_torchrl.training import evaluate
+        >>> env = StepCountingEnv(max_steps=5)  # reward: the step index + 1, done after 5 steps
+        >>> evaluate(env, RandomPolicy(env.action_spec), episodes=3, max_steps=100)
+        (15.0, 0.0)
+    """
     t = torch.tensor(play_episodes(env, policy, episodes, max_steps)[0], dtype=torch.float64)
     return float(t.mean()), float(t.std(unbiased=False))
 
 
 def write_learning_curve(evals: Sequence[Sequence[float]], path: Path, title: str) -> None:
-    """The evaluation returns (mean ± std) against frames, as a PNG."""
+    """The evaluation returns (mean ± std) against frames, as a PNG.
+
+    Examples:
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> from lazy_torchrl.training import write_learning_curve
+        >>> path = Path(tempfile.mkdtemp()) / "curve.png"
+        >>> write_learning_curve([(1000, 10.0, 2.0), (2000, 30.0, 5.0)], path, "a run")
+        >>> path.read_bytes()[:4]
+        b'\\x89PNG'
+    """
     import matplotlib
 
     matplotlib.use("Agg")
