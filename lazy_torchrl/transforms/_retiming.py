@@ -130,6 +130,8 @@ class Retiming(StatefulTransform):
     #: buffers indexed by age (slot ``k``: the state generated ``k`` steps ago); rolled every step
     _by_age: tuple[str, ...] = ("obs", "rew", "term", "arrived")
     _state_names = ("steps", "actions", "age", "valid", "fresh") + _by_age
+    #: derived: the linked ``RandomDelay(inbox=False)`` (relinked by a copy, see :meth:`_link_source`), row caches
+    _caches = StatefulTransform._caches + ("_source", "_arange", "_ones")
 
     def __init__(
         self,
@@ -322,8 +324,9 @@ class Retiming(StatefulTransform):
         )
 
     def _link_source(self) -> None:
-        """Find (at every reset: clones and unpickled copies link to their own) the
-        ``RandomDelay(inbox=False)`` before this transform in its ``Compose`` whose packets it reads."""
+        """Find (at every reset, and at the first read of a clone or an unpickled copy, which drop the
+        link: they must read their own) the ``RandomDelay(inbox=False)`` before this transform in its
+        ``Compose`` whose packets it reads."""
         source = None
         env = self.container  # the env this transform is in (None: outside one, which _call refuses)
         for t in in_order(env.transform) if env is not None else ():
@@ -336,7 +339,9 @@ class Retiming(StatefulTransform):
     def _read_inbox(self, td: TensorDictBase) -> dict:
         """The arriving packets as NumPy arrays ``[N, W, ...]``: from the ``RandomDelay(inbox=False)``
         of this ``Compose``, else from the inbox keys (removed if ``del_keys``)."""
-        source = self.__dict__.get("_source")
+        if "_source" not in self.__dict__:
+            self._link_source()
+        source = self.__dict__["_source"]
         if source is not None:
             return source.packets()
         L, p = self.layout, self.in_prefix

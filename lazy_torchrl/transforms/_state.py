@@ -110,9 +110,10 @@ class StatefulTransform(Transform):
     """A :class:`~torchrl.envs.transforms.Transform` whose state lives in lazily created buffers.
 
     Subclasses list their buffer names in ``_state_names``, create them with :meth:`_set_state`
-    and read them as NumPy arrays with :meth:`_np`. Views of the buffers kept between calls (``_views``,
-    and any name a subclass adds to ``_caches``) are dropped by pickling and :meth:`clone`: they are
-    rebuilt from the buffers, and a copy must not read the original's.
+    and read them as NumPy arrays with :meth:`_np`. What is derived and kept between calls (the
+    ``__dict__`` entries named in ``_caches``: the buffers' views ``_views``, and a subclass's own, such
+    as a re-timer's link to its ``RandomDelay``) is dropped by pickling and :meth:`clone`: it is
+    rebuilt on use, and a copy must not read the original's.
 
     Args:
         in_keys, out_keys: as for :class:`~torchrl.envs.transforms.Transform`.
@@ -133,7 +134,7 @@ class StatefulTransform(Transform):
     """
 
     _state_names: tuple[str, ...] = ()
-    #: ``__dict__`` entries derived from the buffers (views), never pickled or cloned
+    #: derived ``__dict__`` entries (rebuilt on use), never pickled or cloned
     _caches: tuple[str, ...] = ("_views",)
 
     def __init__(self, in_keys=None, out_keys=None):

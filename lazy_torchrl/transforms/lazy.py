@@ -218,6 +218,7 @@ class LazyRetiming(Retiming):
     # per-row: the bound of the row's episode, the last used state, whether the due state is
     # missing, and the action that left the window at the last step (predict's input)
     _state_names = Retiming._state_names + ("bound", "last", "missing", "dropped")
+    _caches = Retiming._caches + ("_ages",)  # the constant ages of the plain lazy agent, by batch size
 
     # -- layout ---------------------------------------------------------------------------------
     def max_age(self, o):

@@ -7,7 +7,7 @@ must give the same tensordicts, element for element, with the same specs and no 
   the next with ``del_keys=False``), unbatched and batched, with episode ends at different steps
   in different rows and a direct partial reset;
 * inside ``ParallelEnv`` workers (the training factories' layout), after pickling and after
-  ``clone()`` of the transforms (each copy reads its own ``RandomDelay``);
+  ``clone()`` of the transforms (each copy reads its own ``RandomDelay``, also when stepped on without a reset);
 * lost packets with ``on_missing="hold"`` and an estimated bound;
 * a re-timer that cannot reach the packets (outside the workers that hold ``RandomDelay``)
   raises, naming the cause; ``inbox`` must be a bool.
@@ -125,7 +125,7 @@ def test_copies_read_their_own_random_delay(how):
     b = copy.rollout(30, policy, break_when_any_done=False)
     assert_same(a, b)
     src = copy.transform[0]
-    assert all(t.__dict__["_source"] is src for t in copy.transform[1:])
+    assert all(t.__dict__["_source"] is src for t in copy.transform.transforms[1:])  # (Compose[1:] would clone them)
 
 
 @pytest.mark.slow
@@ -166,3 +166,25 @@ def test_pickled_and_cloned_transforms_carry_no_packets_of_a_step():
     for copy in (pickle.loads(pickle.dumps(delay)), delay.clone()):
         assert "_packets" not in copy.__dict__ and "_views" not in copy.__dict__
         assert torch.equal(copy.obs_hist, delay.obs_hist) and copy.obs_hist is not delay.obs_hist
+
+
+def test_copies_of_a_stepped_env_go_on_without_a_reset_reading_their_own_random_delay():
+    """The link to ``RandomDelay(inbox=False)`` is derived: a cloned or pickled re-timer drops it and
+    links again at its first read, so a copy stepped without a reset reads its own packets, not the
+    original's packets of the original's last step."""
+    env = delayed_counting_env(7, ("lazy", "ordered"), TRACE, inbox=False)
+    torch.manual_seed(0)
+    td = env.rollout(4, policy, break_when_any_done=False)[-1]["next"].clone()
+    for t in env.transform.transforms[1:]:  # (Compose[1:] would clone them)
+        assert "_source" in t.__dict__
+        assert "_source" not in t.clone().__dict__ and "_source" not in pickle.loads(pickle.dumps(t)).__dict__
+    pickled = pickle.loads(pickle.dumps(env))
+    cloned = TransformedEnv(pickle.loads(pickle.dumps(env.base_env)), env.transform.clone())
+    runs = []
+    for e in (cloned, pickled, env):  # the copies step first: the original's packets are still its 4th step's
+        torch.manual_seed(1)
+        runs.append(e.rollout(20, policy, break_when_any_done=False, auto_reset=False, tensordict=td.clone()))
+        src = e.transform[0]
+        assert all(t.__dict__["_source"] is src for t in e.transform.transforms[1:])
+    assert_same(runs[0], runs[2])
+    assert_same(runs[1], runs[2])
