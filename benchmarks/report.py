@@ -10,7 +10,9 @@ name. A run is *finished* when its ``summary.json`` is there; its result is its 
 and left out of every table. Writes into ``--out``:
 
 * ``evaluations.csv``: one row per evaluation of every run (tidy: algorithm, task, env version,
-  delay kind, o_max, agent o_max, seed, budget, frames, return mean and std, finished);
+  delay kind, o_max, agent o_max, seed, budget, frames, return mean and std, finished, run: the run
+  folder below its ``--runs`` root, led by the root's own name, so a committed report names no
+  machine's paths);
 * ``runs.csv``: one row per run with its final return and delay-free normalised score
   ``(R − R_random) / (R_delay_free − R_random)`` (App. B.1): ``R_random`` our own, from a uniform
   random policy on the delay-free task (delays do not change a random policy's return), computed
@@ -80,6 +82,10 @@ class Run:
     budget: int  # collector.total_frames
     evals: list = field(default_factory=list)  # (frames, mean, std)
     summary: dict | None = None
+    name: str = ""  # what the CSVs and report.md call it: the folder below its --runs root (default: the folder)
+
+    def __post_init__(self):
+        self.name = self.name or str(self.folder)
 
     @property
     def task(self) -> str:
@@ -167,6 +173,8 @@ def find_runs(roots) -> list[Run]:
             if config.parent.name != ".hydra":
                 continue
             run = read_run(config.parent.parent)
+            # a path that still means something in a committed report: <root's name>/<folder below the root>
+            run.name = str(Path(root.resolve().name) / run.folder.relative_to(root))
             if run.key() in seen:
                 raise ValueError(f"the same run is in two folders, {seen[run.key()]} and {run.folder}: pass only one of "
                                  "them in --runs")
@@ -462,13 +470,13 @@ def report(runs: list, r_random: dict, out: Path, *, reps: int = 10_000, seed: i
         w.writeheader()
         for r in runs:
             for frames, m, s in r.evals:
-                w.writerow({**r.row(), "frames": frames, "return_mean": m, "return_std": s, "finished": r.finished, "run": r.folder})
+                w.writerow({**r.row(), "frames": frames, "return_mean": m, "return_std": s, "finished": r.finished, "run": r.name})
     with open(out / "runs.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=[*CSV_FIELDS, "finished", "frames", "final_return", "score", "run"])
         w.writeheader()
         for r in runs:
             w.writerow({**r.row(), "finished": r.finished, "frames": r.evals[-1][0] if r.evals else 0,
-                        "final_return": r.final if r.finished else "", "score": results.scores.get(r.folder, ""), "run": r.folder})
+                        "final_return": r.final if r.finished else "", "score": results.scores.get(r.folder, ""), "run": r.name})
 
     finished = results.finished()
     lines = ["# Learning report", "",
@@ -481,7 +489,7 @@ def report(runs: list, r_random: dict, out: Path, *, reps: int = 10_000, seed: i
     unfinished = [r for r in runs if not r.finished]
     if unfinished:
         lines += ["Unfinished (left out of the tables): " + ", ".join(
-            f"`{r.folder}` ({r.evals[-1][0] if r.evals else 0} of {r.budget} frames)" for r in unfinished), ""]
+            f"`{r.name}` ({r.evals[-1][0] if r.evals else 0} of {r.budget} frames)" for r in unfinished), ""]
     aggregate_rows = []
     for budget in sorted({r.budget for r in finished}):
         lines += [f"## {budget:,} frames per run", ""]

@@ -102,11 +102,15 @@ def test_scores_iqm_and_tables_of_a_known_results_set(results, monkeypatch):
     assert by_run[("lazy_bpql", "uniform", "10", 8)]["finished"] == "False" and by_run[("lazy_bpql", "uniform", "10", 8)]["score"] == ""
     assert float(by_run[("bpql_constant", "constant", "10", 1)]["score"]) == pytest.approx(0.6)  # (64 - 10) / 90
     assert float(by_run[("sac_delay_free", "none", "", 0)]["score"]) == pytest.approx(100 / 90)  # (110 - 10) / 90
+    # each run named below its --runs root, led by the root's name: no machine's paths in a committed report
+    assert by_run[("lazy_bpql", "uniform", "10", 8)]["run"] == "runs/lazy_bpql/InvertedPendulum-v5/uniform10/s8"
+    assert by_run[("lazy_bpql", "uniform", "10", 0)]["run"] == "runs/old/lazy_bpql_inverted_pendulum_o99_s50"
 
     # every evaluation of every run, the unfinished one's included
     evaluations = _rows(out / "evaluations.csv")
     assert len(evaluations) == 2 * (2 + 8 + 2 + 1 + 2) + 1
     assert {e["finished"] for e in evaluations if e["seed"] == "8"} == {"False"}
+    assert {e["run"] for e in evaluations if e["seed"] == "8"} == {"runs/lazy_bpql/InvertedPendulum-v5/uniform10/s8"}
 
     # rliable's IQM of the scores 0.1 ... 0.8: the mean of the middle half, 0.3 ... 0.6
     (lazy,) = [a for a in _rows(out / "aggregates.csv") if a["algorithm"] == "lazy_bpql"]
@@ -124,7 +128,7 @@ def test_scores_iqm_and_tables_of_a_known_results_set(results, monkeypatch):
     assert cells[5] == "936.9 ± 38" and cells[6] == "0.45 ± 0.23"
     assert cells[7] == f"{(936.9 - 5.6) / (964.3 - 5.6):.2f}"  # the paper's score, from its own Table 1 numbers
     assert "R_random: ours 10.0, paper's InvertedPendulum-v2 5.6; R_delay_free: ours 100.0" in "\n".join(lines)
-    assert any("lazy_bpql/InvertedPendulum-v5/uniform10/s8" in line and "1000 of 2000 frames" in line for line in lines)
+    assert "Unfinished (left out of the tables): `runs/lazy_bpql/InvertedPendulum-v5/uniform10/s8` (1000 of 2000 frames)" in lines
     agg = _md_row(lines, "### Over the tasks, o_max = 10: scores", "lazy_bpql")
     assert agg[1:3] == ["1", "8"] and agg[3].startswith("0.45 [") and agg[4] == "0.45 ± 0.23"
 
