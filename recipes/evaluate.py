@@ -8,12 +8,15 @@ did), prints each return and their mean ± std, and writes them to ``<run>/evalu
     python recipes/evaluate.py run=<run folder>                       # 10 episodes, seed 0
     python recipes/evaluate.py run=<run folder> episodes=20 seed=1 max_steps=500
     python recipes/evaluate.py run=<run folder> video=true            # also record the first episode
+    python recipes/evaluate.py run=<delayed-SAC run> true_state=true  # its SAC actor on the true state
 
 ``video=true`` records the first episode with TorchRL's ``PixelRenderTransform`` and
 ``VideoRecorder`` into ``<run>/logs/evaluate/videos/episode_0.mp4`` (a ``CSVLogger``), once
 MuJoCo is found to render headless (``MUJOCO_GL=egl``, then ``osmesa``); where it cannot, or
 where the mp4 encoder (torchcodec) is missing, a one-line message says why and the episodes are
-played all the same. Every config key is described in ``recipes/config/evaluate.yaml``.
+played all the same. ``true_state=true`` (delayed-SAC runs only) plays the same episodes with
+the SAC actor on the undelayed state instead of the forward model's prediction: what a perfect
+model would score. Every config key is described in ``recipes/config/evaluate.yaml``.
 """
 from __future__ import annotations
 
@@ -62,7 +65,11 @@ def main(cfg: DictConfig) -> dict:
     run_dir = trained.path.parent
     out = Path(str(cfg.out)) if cfg.out is not None else run_dir / "evaluate.json"
     max_steps = int(cfg.max_steps if cfg.max_steps is not None else trained.config["eval"]["max_steps"])
-    print(f"evaluating {trained.describe()}: {trained.path}")
+    true_state = bool(cfg.true_state)
+    if true_state and trained.recipe != "delayed_sac":
+        raise SystemExit(f"evaluate.py: true_state=true needs a delayed-SAC run, got {trained.config.get('algorithm')!r}")
+    print(f"evaluating {trained.describe()}: {trained.path}"
+          + (" (its SAC actor on the true state, no forward model)" if true_state else ""))
 
     # 2. The run's env (rendering frames too when a video is recorded: the same episodes either way).
     video_format, note, video_path = (None, None, None)
@@ -75,7 +82,7 @@ def main(cfg: DictConfig) -> dict:
     else:
         width, height = (int(v) for v in cfg.video_size)
         env = trained.make_env(render_mode="rgb_array", width=width, height=height)
-    policy = trained.acting_policy(env)
+    policy = trained.acting_policy(env, true_state=true_state)
     first_env = recorder = None
     if video_format is not None:
         from torchrl.record import CSVLogger
@@ -102,6 +109,7 @@ def main(cfg: DictConfig) -> dict:
         "env": trained.config["env"]["name"],
         "delay": trained.config.get("delay") if trained.valid_key is not None else None,
         "action_delay": action_delay_of(trained.config),
+        "true_state": true_state,
         "frames": trained.info.get("frames"),
         "updates": trained.info.get("updates"),
         "episodes": len(episodes.returns),

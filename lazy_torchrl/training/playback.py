@@ -217,10 +217,24 @@ class TrainedPolicy:
         """The run's env (:func:`make_eval_env` of :attr:`config`)."""
         return make_eval_env(self.config, **gym_kwargs)
 
-    def acting_policy(self, env: EnvBase) -> WarmupPolicy:
+    def acting_policy(self, env: EnvBase, *, true_state: bool = False) -> WarmupPolicy:
         """:attr:`policy` behind the trainer's :class:`~lazy_torchrl.training.WarmupPolicy`: a no-op
-        (zeros) wherever :attr:`valid_key` is False, as in the run's evaluations."""
-        return WarmupPolicy(self.policy, env.action_spec, valid_key=self.valid_key)
+        (zeros) wherever :attr:`valid_key` is False, as in the run's evaluations.
+
+        ``true_state=True`` (delayed-SAC only) is a diagnostic, not a delayed agent: the SAC actor
+        acts on the env's undelayed ``"observation"`` instead of the forward model's prediction,
+        at the same steps (the same no-ops). Its return is what a perfect model would score; the
+        gap to the default is what the model's errors cost.
+        """
+        if not isinstance(true_state, bool):
+            raise TypeError(f"true_state must be a bool, got true_state={true_state!r}.")
+        policy = self.policy
+        if true_state:
+            if self.recipe != "delayed_sac":
+                raise ValueError(f"true_state=True: only a delayed-SAC policy has an actor on true states, "
+                                 f"this one is {self.config.get('algorithm')!r} (recipe {self.recipe!r}).")
+            policy = self.policy.actor  # ModelRolloutPolicy's SAC actor, on "observation"
+        return WarmupPolicy(policy, env.action_spec, valid_key=self.valid_key)
 
     def describe(self) -> str:
         """One line: the algorithm, task, delays and training progress."""

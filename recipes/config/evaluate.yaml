@@ -8,6 +8,8 @@ seed: 0                           # torch.manual_seed(seed) and env.set_seed(see
                                   # episodes (initial states and delays)
 max_steps: null                   # step limit of an episode; null: the run's eval.max_steps
 out: null                         # the results file (JSON); null: <run>/evaluate.json
+true_state: false                 # true (delayed-SAC runs only): the SAC actor acts on the undelayed state, not the forward
+                                  # model's prediction, at the same steps: what a perfect model would score (a diagnostic)
 threads: 1                        # torch threads (2 threads on this 2-core machine are slower)
 video: false                      # true: record the first episode with TorchRL's VideoRecorder (needs MuJoCo's headless
                                   # rendering, EGL or OSMesa; without it a one-line message says why, and the episodes

@@ -123,6 +123,23 @@ def test_every_recipe_evaluates(name, tmp_path):
                                        "transition": None} if name == "lazy_bpql_action_delay" else None)
 
 
+def test_true_state_of_a_delayed_sac_run(tmp_path):
+    """``true_state=true`` plays the episodes with delayed-SAC's actor on the undelayed state and says so
+    (which actions it takes: tests/training/test_playback.py); another recipe's run is refused with a
+    one-line message."""
+    run_dir = train("delayed_sac", tmp_path / "run")
+    modelled = evaluate(f"run={run_dir}", "episodes=2", f"out={tmp_path / 'modelled.json'}")
+    oracle = evaluate(f"run={run_dir}", "episodes=2", "true_state=true", f"out={tmp_path / 'oracle.json'}")
+    a, b = (json.loads((tmp_path / f).read_text()) for f in ("modelled.json", "oracle.json"))
+    assert (a["true_state"], b["true_state"]) == (False, True)
+    assert "(its SAC actor on the true state, no forward model)" in oracle.stdout and "true state" not in modelled.stdout
+    assert b["episodes"] == a["episodes"] == 2 and b["delay"] == a["delay"]
+    other = train("sac_normal", tmp_path / "other")
+    out = evaluate(f"run={other}", "true_state=true", check=False)
+    assert out.returncode != 0 and "true_state=true needs a delayed-SAC run, got 'sac_normal'" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
 # -- video ----------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def can_render() -> str:

@@ -138,6 +138,28 @@ def test_episodes_are_the_trainers_evaluation(saved, one_thread):
     assert again.returns == episodes.returns and again.lengths == episodes.lengths
 
 
+def test_true_state_acts_with_the_sac_actor_on_the_undelayed_state(saved, one_thread):
+    """``acting_policy(env, true_state=True)``: delayed-SAC's actor on ``"observation"`` at the same
+    steps (the same no-ops), not on the model's prediction; any other recipe is refused."""
+    name, config, agent, run_dir = saved
+    loaded = load_policy(run_dir)
+    env = make_eval_env({**config, "delay": {**config["delay"], "kind": "constant"}}) if loaded.valid_key else loaded.make_env()
+    if not name.startswith("delayed_sac_"):
+        with pytest.raises(ValueError, match=f"true_state=True: only a delayed-SAC policy.*'{name}'"):
+            loaded.acting_policy(env, true_state=True)
+        return
+    with pytest.raises(TypeError, match="true_state must be a bool, got true_state=1"):
+        loaded.acting_policy(env, true_state=1)
+    frames = _frames(env)
+    valid = frames[loaded.valid_key].squeeze(-1)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        oracle = loaded.acting_policy(env, true_state=True)(frames.clone())["action"]
+        modelled = loaded.acting_policy(env)(frames.clone())["action"]
+        on_true = agent.policy.actor(frames.select("observation").clone())["action"]
+    assert (oracle[~valid] == 0).all() and torch.equal(oracle[valid], on_true[valid])
+    assert not torch.allclose(oracle[valid], modelled[valid])  # a tiny model's predictions are not the true states
+
+
 def test_eval_env_is_the_runs(saved):
     name, config, agent, run_dir = saved
     env = make_eval_env(config)
