@@ -130,7 +130,7 @@ class Retiming(StatefulTransform):
     #: buffers indexed by age (slot ``k``: the state generated ``k`` steps ago); rolled every step
     _by_age: tuple[str, ...] = ("obs", "rew", "term", "arrived")
     _state_names = ("steps", "actions", "age", "valid", "fresh") + _by_age
-    #: derived: the linked ``RandomDelay(inbox=False)`` (relinked by a copy, see :meth:`_link_source`), row caches
+    #: derived: the linked ``RandomDelay(inbox=False)`` (see :meth:`_link_source`), row caches
     _caches = StatefulTransform._caches + ("_source", "_arange", "_ones")
 
     def __init__(
@@ -324,9 +324,9 @@ class Retiming(StatefulTransform):
         )
 
     def _link_source(self) -> None:
-        """Find (at every reset, and at the first read of a clone or an unpickled copy, which drop the
-        link: they must read their own) the ``RandomDelay(inbox=False)`` before this transform in its
-        ``Compose`` whose packets it reads."""
+        """Find the ``RandomDelay(inbox=False)`` before this transform in its ``Compose`` whose packets
+        it reads: at the first read after a reset (the ``Compose`` may have changed), or after a clone
+        or an unpickling (which drop the link: a copy must read its own)."""
         source = None
         env = self.container  # the env this transform is in (None: outside one, which _call refuses)
         for t in in_order(env.transform) if env is not None else ():
@@ -479,7 +479,7 @@ class Retiming(StatefulTransform):
             rows = reset_rows(tensordict, n)
             for name in self._state_names:
                 self._np(name)[rows] = 0
-        self._link_source()
+        self.__dict__.pop("_source", None)  # linked again by the read below
         self._restart(rows)
         arriving = self._absorb(rows, self._read_inbox(tensordict_reset))
         self._check()
