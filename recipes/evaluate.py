@@ -65,7 +65,9 @@ def main(cfg: DictConfig) -> dict:
     run_dir = trained.path.parent
     out = Path(str(cfg.out)) if cfg.out is not None else run_dir / "evaluate.json"
     max_steps = int(cfg.max_steps if cfg.max_steps is not None else trained.config["eval"]["max_steps"])
-    true_state = bool(cfg.true_state)
+    true_state = cfg.true_state
+    if not isinstance(true_state, bool):  # bool("no") would be True
+        raise SystemExit(f"evaluate.py: true_state must be true or false, got true_state={true_state!r}")
     if true_state and trained.recipe != "delayed_sac":
         raise SystemExit(f"evaluate.py: true_state=true needs a delayed-SAC run, got {trained.config.get('algorithm')!r}")
     print(f"evaluating {trained.describe()}: {trained.path}"

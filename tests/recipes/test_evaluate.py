@@ -134,6 +134,8 @@ def test_true_state_of_a_delayed_sac_run(tmp_path):
     assert (a["true_state"], b["true_state"]) == (False, True)
     assert "(its SAC actor on the true state, no forward model)" in oracle.stdout and "true state" not in modelled.stdout
     assert b["episodes"] == a["episodes"] == 2 and b["delay"] == a["delay"]
+    out = evaluate(f"run={run_dir}", "true_state=no", check=False)
+    assert out.returncode != 0 and "true_state must be true or false, got true_state='no'" in out.stderr
     other = train("sac_normal", tmp_path / "other")
     out = evaluate(f"run={other}", "true_state=true", check=False)
     assert out.returncode != 0 and "true_state=true needs a delayed-SAC run, got 'sac_normal'" in out.stderr
