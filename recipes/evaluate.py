@@ -3,12 +3,14 @@
 Rebuilds the run's env (task, env kwargs, delay model, re-timer) from the resolved config saved
 with the policy, loads the policy (``torch.load(weights_only=True)``), plays ``episodes``
 deterministic episodes (no-ops while the re-timed state is not valid, as the run's evaluations
-did), prints each return and their mean ± std, and writes them to ``<run>/evaluate.json``.
+did), prints each return and their mean ± std, and writes them to ``<run>/evaluate.json``
+(``<run>/evaluate_<frames>.json`` for a policy the run kept, ``run=<run>/policies/<frames>.pt``).
 
     python recipes/evaluate.py run=<run folder>                       # 10 episodes, seed 0
     python recipes/evaluate.py run=<run folder> episodes=20 seed=1 max_steps=500
     python recipes/evaluate.py run=<run folder> video=true            # also record the first episode
     python recipes/evaluate.py run=<delayed-SAC run> true_state=true  # its SAC actor on the true state
+    python recipes/evaluate.py run=<run folder>/policies/000500000.pt  # a kept policy (checkpoint.keep_policies)
 
 ``video=true`` records the first episode with TorchRL's ``PixelRenderTransform`` and
 ``VideoRecorder`` into ``<run>/logs/evaluate/videos/episode_0.mp4`` (a ``CSVLogger``), once
@@ -53,6 +55,7 @@ def main(cfg: DictConfig) -> dict:
     import torch
 
     from lazy_torchrl.training import action_delay_of
+    from lazy_torchrl.training.checkpoint import POLICIES
     from lazy_torchrl.training.playback import load_policy, recording_env, run_episodes
 
     torch.set_num_threads(int(cfg.threads))
@@ -62,8 +65,10 @@ def main(cfg: DictConfig) -> dict:
         trained = load_policy(Path(str(cfg.run)).expanduser())
     except (FileNotFoundError, ValueError) as e:
         raise SystemExit(f"evaluate.py: {e}")
-    run_dir = trained.path.parent
-    out = Path(str(cfg.out)) if cfg.out is not None else run_dir / "evaluate.json"
+    run_dir, default_out = trained.path.parent, "evaluate.json"
+    if run_dir.name == POLICIES:  # a kept policy, <run>/policies/<frames>.pt (checkpoint.keep_policies)
+        run_dir, default_out = run_dir.parent, f"evaluate_{trained.path.stem}.json"
+    out = Path(str(cfg.out)) if cfg.out is not None else run_dir / default_out
     max_steps = int(cfg.max_steps if cfg.max_steps is not None else trained.config["eval"]["max_steps"])
     true_state = cfg.true_state
     if not isinstance(true_state, bool):  # bool("no") would be True

@@ -71,6 +71,8 @@ MANIFEST = "manifest.json"
 STATE = "state.pt"
 BUFFER = "buffer.pt"
 POLICY = "policy.pt"
+#: the folder of a run's kept policies (``TrainerConfig.keep_policies``): ``<frames, 9 digits>.pt`` each
+POLICIES = "policies"
 _FORMAT = "lazy_torchrl.checkpoint"
 _POLICY_FORMAT = "lazy_torchrl.policy"
 #: the folders a checkpoint can be in, oldest first (the rank breaks ties of equal progress)
@@ -528,7 +530,7 @@ def save_policy(path, policy: torch.nn.Module, *, config: Mapping | None = None,
     the policy from ``config`` with the recipe's agent factory and loads ``saved["state_dict"]``.
 
     Args:
-        path (path): the file (``<run>/policy.pt``).
+        path (path): the file (``<run>/policy.pt``, or ``<run>/policies/<frames>.pt``); its folder is made if missing.
         policy (nn.Module): the acting policy (e.g. a ``ProbabilisticActor``).
 
     Keyword Args:
@@ -559,6 +561,7 @@ def save_policy(path, policy: torch.nn.Module, *, config: Mapping | None = None,
     }
     part = path.with_name(path.name + ".part")
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)  # <run>/policies/ for a kept policy
         _write(payload, part)
         os.replace(part, path)
     except OSError as e:

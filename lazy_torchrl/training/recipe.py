@@ -62,6 +62,7 @@ def trainer_config(cfg) -> TrainerConfig:
         eval_episodes=int(cfg.eval.episodes),
         eval_max_steps=int(cfg.eval.max_steps),
         checkpoint_every=int(cfg.checkpoint.every),
+        keep_policies=cfg.checkpoint.get("keep_policies", False),
         seed=int(cfg.seed),
         asynchronous=_asynchronous(cfg),
         sync_every=int(cfg.collector.get("sync_every", 50)),

@@ -25,7 +25,7 @@ __all__ = ["SAME_RUN_IGNORES", "config_differences", "finished_note", "finished_
 
 #: config keys that change how a run is computed or recorded, not what it computes: two configs that
 #: differ only there describe the same run (a sweep relaunched with other threads or another logger)
-SAME_RUN_IGNORES = ("resume", "progress", "threads", "device", "compile", "logger", "delay_tag")
+SAME_RUN_IGNORES = ("resume", "progress", "threads", "device", "compile", "logger", "delay_tag", "checkpoint.keep_policies")
 
 
 def resume_mode(resume) -> bool | str:

@@ -8,7 +8,9 @@ to this loop, which builds none of them. The loop runs the update schedule (``ut
 steps per *stored* frame once ``update_after`` frames are stored), deterministic evaluation,
 logging, the progress bar, checkpoints and resume (written and verified by
 :mod:`lazy_torchrl.training.checkpoint`), and writes the run folder's ``summary.json``,
-``eval.csv``, ``learning_curve.png`` and ``policy.pt``.
+``eval.csv``, ``learning_curve.png`` and ``policy.pt`` (with ``keep_policies``, also the acting
+policy of every checkpoint in ``policies/``, so that any point of a long run's curve can be
+re-played later, e.g. by ``recipes/evaluate.py``).
 
 Two modes (``TrainerConfig.asynchronous``):
 
@@ -47,7 +49,7 @@ from tensordict import TensorDict
 from torchrl.checkpoint import GlobalRNGState
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
-from .checkpoint import POLICY, CheckpointError, find_checkpoint, save_checkpoint, save_policy
+from .checkpoint import POLICIES, POLICY, CheckpointError, find_checkpoint, save_checkpoint, save_policy
 from ..objectives._modules import NONFINITE_SKIPPED, NonFiniteError
 from .policy import WarmupPolicy
 from .replay import EPISODE_KEY, StoreCounts
@@ -71,6 +73,11 @@ class TrainerConfig:
         eval_max_steps (int): step limit of an evaluation episode.
         checkpoint_every (int): frames between checkpoints (0: none but the final one, which is
             always written).
+        keep_policies (bool): also keep the acting policy of every checkpoint, the final one
+            included, as ``run_dir/policies/<frames>.pt`` (frames in 9 digits; the format of
+            ``policy.pt``, read by :func:`~lazy_torchrl.training.load_policy`). Each is written
+            before its checkpoint, so a resume rewrites any it had not yet covered; the run is
+            the same with or without them. Defaults to False.
         seed (int): seed of torch, of the train env (workers get ``seed + i``) and eval env.
         asynchronous (bool): collect in a collector process beside the updates (see the module
             docstring). Defaults to False.
@@ -97,6 +104,7 @@ class TrainerConfig:
     eval_episodes: int = 5
     eval_max_steps: int = 1000
     checkpoint_every: int = 10_000
+    keep_policies: bool = False
     seed: int = 0
     asynchronous: bool = False
     sync_every: int = 50
@@ -109,8 +117,9 @@ class TrainerConfig:
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 kind = "a positive" if minimum else "a non-negative"
                 raise ValueError(f"{name} must be {kind} int, got {name}={value!r}.")
-        if not isinstance(self.asynchronous, bool):
-            raise ValueError(f"asynchronous must be True or False, got asynchronous={self.asynchronous!r}.")
+        for name in ("asynchronous", "keep_policies"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False, got {name}={getattr(self, name)!r}.")
         if isinstance(self.utd_ratio, bool) or not (isinstance(self.utd_ratio, (int, float)) and self.utd_ratio > 0):
             raise ValueError(f"utd_ratio must be > 0, got utd_ratio={self.utd_ratio!r}.")
         for name in ("total_frames", "eval_every"):
@@ -314,8 +323,10 @@ class OffPolicyTrainer:
     def save_checkpoint(self) -> None:
         """Write ``run_dir/checkpoint`` (see :func:`~lazy_torchrl.training.checkpoint.save_checkpoint`):
         the updater's state, the counters, the global RNGs, the run's config and the replay buffer's
-        stored rows."""
+        stored rows; with ``keep_policies``, first ``run_dir/policies/<frames>.pt``."""
         p = self.progress
+        if self.cfg.keep_policies:  # before the checkpoint: one killed in between is redone by the resume
+            self.save_policy(self.run_dir / POLICIES / f"{self.counts.frames:09d}.pt")
         state = {"updater": self.updater.state_dict(), "progress": p.state(), "counts": self.counts.state(),
                  "rng": GlobalRNGState().state_dict(), "config": self.run_config}
         save_checkpoint(self.run_dir, state, self.buffer,
@@ -350,9 +361,9 @@ class OffPolicyTrainer:
         self._checkpoint_frames = self.counts.frames
         return True
 
-    def save_policy(self) -> None:
-        """Write ``run_dir/policy.pt``: the acting policy's weights, keys and the resolved config."""
-        save_policy(self.run_dir / POLICY, self.policy.policy, config=self.run_config,
+    def save_policy(self, path: Path | None = None) -> None:
+        """Write ``path`` (default ``run_dir/policy.pt``): the acting policy's weights, keys and the resolved config."""
+        save_policy(path or self.run_dir / POLICY, self.policy.policy, config=self.run_config,
                     frames=self.counts.frames, updates=self.progress.updates)
 
     # -- the loop -----------------------------------------------------------------------------

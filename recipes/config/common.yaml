@@ -75,6 +75,9 @@ logger:
 
 checkpoint:
   every: 10000                    # frames between checkpoints (0: none); a final one is always written at the end
+  keep_policies: false            # true: also keep the acting policy of every checkpoint as <run>/policies/<frames>.pt
+                                  # (9 digits), to re-play any point of the curve: recipes/evaluate.py run=<that file>,
+                                  # benchmarks/model_cost.py; the run is the same either way (a resume may turn it on)
 
 device: cpu                       # cpu | cuda | cuda:<index>: the networks, their updates and replay sampling
                                   # (the envs, collection and the buffer stay on the CPU)

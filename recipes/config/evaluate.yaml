@@ -2,12 +2,12 @@
 # load <run>/policy.pt, play deterministic episodes, print and save the returns.
 # `python recipes/evaluate.py run=<run folder> episodes=10`; `video=true` also records the first episode.
 run: null                         # the run folder to evaluate (required): a finished training run's folder (its hydra.run.dir,
-                                  # holding policy.pt), or a policy file
+                                  # holding policy.pt), or a policy file (<run>/policies/<frames>.pt: checkpoint.keep_policies)
 episodes: 10                      # deterministic-policy episodes to play
 seed: 0                           # torch.manual_seed(seed) and env.set_seed(seed) first: the same seed plays the same
                                   # episodes (initial states and delays)
 max_steps: null                   # step limit of an episode; null: the run's eval.max_steps
-out: null                         # the results file (JSON); null: <run>/evaluate.json
+out: null                         # the results file (JSON); null: <run>/evaluate.json (a kept policy's: <run>/evaluate_<frames>.json)
 true_state: false                 # true (delayed-SAC runs only): the SAC actor acts on the undelayed state, not the forward
                                   # model's prediction, at the same steps: what a perfect model would score (a diagnostic)
 threads: 1                        # torch threads (2 threads on this 2-core machine are slower)

@@ -391,6 +391,51 @@ def test_raising_total_frames_continues_a_finished_run(finished, run_copy):
     assert torch.load(run_copy / "policy.pt", weights_only=True)["frames"] == 600
 
 
+def _state_dict(path: Path) -> dict:
+    return torch.load(path, weights_only=True)["state_dict"]
+
+
+@pytest.mark.slow
+def test_kept_policies_are_the_acting_policy_of_every_checkpoint_and_change_nothing(finished, tmp_path):
+    run, summary, agent, _ = finished
+    kept = tmp_path / "kept"
+    other = _trainer(kept, keep_policies=True)[0].train()
+    files = sorted(p.name for p in (kept / "policies").iterdir())
+    assert files == ["000000200.pt", "000000400.pt"]  # the checkpoints at 200 and, the final one, 400 frames
+    # the run is the same run: curve, updates, buffer, final policy
+    assert (kept / "eval.csv").read_bytes() == (run / "eval.csv").read_bytes()
+    for key in ("updates", "stored_frames", "buffer_checksum", "final_eval_return"):
+        assert other[key] == summary[key], key
+    _assert_equal_state(_state_dict(kept / "policy.pt"), _state_dict(run / "policy.pt"), "policy")
+    _assert_equal_state(_state_dict(kept / "policies" / "000000400.pt"), _state_dict(run / "policy.pt"), "final")
+    # each is a policy file (policy.pt's format) of its point of the run, not the final policy
+    first = torch.load(kept / "policies" / "000000200.pt", weights_only=True)
+    final = torch.load(run / "policy.pt", weights_only=True)
+    assert first.keys() == final.keys() and first["in_keys"] == final["in_keys"] and first["config"] == RUN_CONFIG
+    assert first["frames"] == 200 and 0 < first["updates"] < summary["updates"]
+    assert any(not torch.equal(first["state_dict"][k], v) for k, v in final["state_dict"].items())
+
+
+@pytest.mark.slow
+def test_a_resumed_run_keeps_the_policies_the_uninterrupted_run_keeps(tmp_path):
+    # stopped at its 200-frame checkpoint (a finished 200-frame run), then continued to 400 frames
+    ref, _ = _trainer(tmp_path / "ref", keep_policies=True)
+    ref.train()
+    first, _ = _trainer(tmp_path / "resumed", total_frames=200, keep_policies=True)
+    first.train()
+    resumed, _ = _trainer(tmp_path / "resumed", keep_policies=True)
+    resumed.train(resume=True)
+    for name in ("000000200.pt", "000000400.pt"):
+        _assert_equal_state(_state_dict(tmp_path / "resumed" / "policies" / name),
+                            _state_dict(tmp_path / "ref" / "policies" / name), name)
+    # turned on at a resume, they start at the resume's checkpoints
+    plain, _ = _trainer(tmp_path / "late", total_frames=200)
+    plain.train()
+    late, _ = _trainer(tmp_path / "late", keep_policies=True)
+    late.train(resume=True)
+    assert sorted(p.name for p in (tmp_path / "late" / "policies").iterdir()) == ["000000400.pt"]
+
+
 @pytest.mark.slow
 def test_a_full_disk_during_training_ends_with_a_clear_error_and_keeps_the_last_checkpoint(tmp_path, monkeypatch):
     usage, calls = shutil.disk_usage(tmp_path), []

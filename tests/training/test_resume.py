@@ -42,7 +42,8 @@ def test_other_values_are_an_error_naming_resume(value):
 
 def test_config_differences_name_each_key_and_skip_how_a_run_is_computed_or_recorded():
     requested = {**CONFIG, "threads": 2, "device": "cuda", "compile": True, "delay_tag": "uniform5",
-                 "logger": {"backend": "wandb"}, "optim": {"lr": 1e-3}, "collector": {"total_frames": 1000, "num_workers": 1}}
+                 "logger": {"backend": "wandb"}, "optim": {"lr": 1e-3}, "collector": {"total_frames": 1000, "num_workers": 1},
+                 "checkpoint": {"keep_policies": True}}
     assert config_differences(CONFIG, requested) == [
         "collector.num_workers: 2 there, 1 here", "optim.lr: 0.0003 there, 0.001 here"]
     # a key the saved config lacks (an older version) is None there: equal when the new key is null

@@ -106,6 +106,8 @@ def test_warmup_policy_noops_while_invalid_and_random_in_bounds():
         ({"checkpoint_every": 1500}, "checkpoint_every"),
         ({"utd_ratio": 0}, "utd_ratio"),
         ({"update_after": -1}, "update_after"),
+        ({"keep_policies": "yes"}, "keep_policies='yes'"),
+        ({"asynchronous": 1}, "asynchronous=1"),
     ],
 )
 def test_trainer_config_validates(kwargs, match):

@@ -1,0 +1,80 @@
+"""``benchmarks/model_cost.py`` on a tiny delayed-SAC run that kept its policies: one row per kept
+policy, the same returns as ``recipes/evaluate.py`` with and without ``true_state``, and clear
+errors for a run without kept policies or of another recipe."""
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+spec = importlib.util.spec_from_file_location("model_cost_benchmark", ROOT / "benchmarks" / "model_cost.py")
+bench = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(bench)
+
+pytestmark = pytest.mark.slow  # trains a recipe (a subprocess)
+
+TINY = ["collector.total_frames=600", "collector.frames_per_batch=100", "collector.num_workers=1",
+        "collector.init_random_frames=200", "optim.batch_size=32", "optim.update_after=100", "network.hidden=[16]",
+        "eval.every=300", "eval.episodes=1", "eval.max_steps=40", "delay.o_max=3",
+        "progress=false"]
+
+
+def _run(script: str, run_dir: Path, *overrides: str) -> Path:
+    command = [sys.executable, str(ROOT / "recipes" / script), *TINY, *overrides, f"hydra.run.dir={run_dir}"]
+    out = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return run_dir
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> Path:
+    """A tiny delayed-SAC run keeping its policies at its checkpoints, 300 and 600 frames."""
+    return _run("delayed_sac.py", tmp_path_factory.mktemp("dsac") / "run", "model.hidden=[16]", "checkpoint.every=300",
+                "checkpoint.keep_policies=true")
+
+
+def _evaluate(policy: Path, out: Path | None, *args: str) -> dict:
+    command = [sys.executable, str(ROOT / "recipes" / "evaluate.py"), f"run={policy}", "episodes=2", "seed=1",
+               *([f"out={out}"] if out else []), *args]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(out.read_text()) if out else {}
+
+
+def test_one_row_per_kept_policy_with_evaluate_py_returns(run, tmp_path):
+    assert sorted(p.name for p in (run / "policies").iterdir()) == ["000000300.pt", "000000600.pt"]
+    rows = bench.main(["--run", str(run), "--episodes", "2", "--out", str(tmp_path)])
+    assert [r["frames"] for r in rows] == [300, 600]
+    written = list(csv.DictReader(open(tmp_path / "model_cost.csv")))
+    assert [int(r["frames"]) for r in written] == [300, 600] and list(written[0]) == bench.FIELDS
+    assert (tmp_path / "model_cost.png").stat().st_size > 0
+    for row in rows:  # the returns evaluate.py gives the same kept policy, with the model and on the true state
+        policy = run / "policies" / f"{row['frames']:09d}.pt"
+        model = _evaluate(policy, tmp_path / "model.json")
+        true = _evaluate(policy, tmp_path / "true.json", "true_state=true")
+        assert model["frames"] == true["frames"] == row["frames"]
+        assert row["model_return_mean"] == model["return_mean"] and row["true_state_return_mean"] == true["return_mean"]
+        assert row["gap"] == pytest.approx(true["return_mean"] - model["return_mean"])
+        expected = row["gap"] / true["return_mean"] if true["return_mean"] > 0 else None
+        assert row["cost"] == (pytest.approx(expected) if expected is not None else None)
+    # evaluate.py's own file for a kept policy: <run>/evaluate_<frames>.json, naming the run folder
+    _evaluate(run / "policies" / "000000300.pt", None)
+    saved = json.loads((run / "evaluate_000000300.json").read_text())
+    assert saved["run"] == str(run) and saved["frames"] == 300 and not (run / "policies" / "evaluate.json").exists()
+
+
+def test_a_run_without_kept_policies_or_of_another_recipe_is_a_clear_error(tmp_path, capsys):
+    with pytest.raises(ValueError, match="holds no policies/<frames>.pt: train it with checkpoint.keep_policies=true"):
+        bench.measure(tmp_path)
+    other = _run("sac.py", tmp_path / "sac", "variant=normal", "checkpoint.every=600", "checkpoint.keep_policies=true")
+    with pytest.raises(ValueError, match="is a 'sac_normal' run: the model's cost needs a delayed-SAC run"):
+        bench.measure(other, episodes=1)
+    with pytest.raises(SystemExit):
+        bench.main(["--run", str(tmp_path), "--episodes", "1"])
+    assert "model_cost.py: run=" in capsys.readouterr().err
