@@ -62,7 +62,7 @@ def trainer_config(cfg) -> TrainerConfig:
         eval_episodes=int(cfg.eval.episodes),
         eval_max_steps=int(cfg.eval.max_steps),
         checkpoint_every=int(cfg.checkpoint.every),
-        keep_policies=cfg.checkpoint.get("keep_policies", False),
+        keep_policies=_flag(cfg, "checkpoint", "keep_policies"),
         seed=int(cfg.seed),
         asynchronous=_asynchronous(cfg),
         sync_every=int(cfg.collector.get("sync_every", 50)),
@@ -70,11 +70,16 @@ def trainer_config(cfg) -> TrainerConfig:
     )
 
 
-def _asynchronous(cfg) -> bool:
-    value = cfg.collector.get("async", False)
+def _flag(cfg, section: str, key: str) -> bool:
+    """``cfg.<section>.<key>`` (False if absent), a ``ValueError`` naming the dotted key unless a bool."""
+    value = cfg[section].get(key, False)
     if not isinstance(value, bool):
-        raise ValueError(f"collector.async must be true or false, got collector.async={value!r}")
+        raise ValueError(f"{section}.{key} must be true or false, got {section}.{key}={value!r}")
     return value
+
+
+def _asynchronous(cfg) -> bool:
+    return _flag(cfg, "collector", "async")
 
 
 def buffer_kwargs(cfg) -> dict:

@@ -2,6 +2,8 @@
 agent factory, checkpoint round trip and what the replay buffer stores."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -113,6 +115,20 @@ def test_warmup_policy_noops_while_invalid_and_random_in_bounds():
 def test_trainer_config_validates(kwargs, match):
     with pytest.raises(ValueError, match=match):
         TrainerConfig(**kwargs)
+
+
+@pytest.mark.parametrize("key", ["collector.async", "checkpoint.keep_policies"])
+def test_recipe_flags_must_be_bools_and_the_error_names_the_key(key):
+    from omegaconf import OmegaConf
+
+    from lazy_torchrl.training import trainer_config
+
+    cfg = OmegaConf.load(Path(__file__).resolve().parents[2] / "recipes" / "config" / "common.yaml")
+    section, name = key.split(".")
+    assert getattr(trainer_config(OmegaConf.merge(cfg, {section: {name: True}})),
+                   {"async": "asynchronous"}.get(name, name)) is True
+    with pytest.raises(ValueError, match=f"{key} must be true or false, got {key}='yes'"):
+        trainer_config(OmegaConf.merge(cfg, {section: {name: "yes"}}))
 
 
 def test_sac_agent_keys_and_inputs():
