@@ -61,30 +61,16 @@ def measure(run: Path, episodes: int = 10, seed: int = 1, max_steps: int | None 
 
 def write(rows: list[dict], out: Path, title: str) -> None:
     """``model_cost.csv`` and ``model_cost.png`` (both returns, mean ± std, against frames) in ``out``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from lazy_torchrl.training import write_learning_curve
 
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "model_cost.csv", "w", newline="") as f:
         w = csv.DictWriter(f, FIELDS)
         w.writeheader()
         w.writerows({k: ("" if v is None else v) for k, v in r.items()} for r in rows)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    frames = [r["frames"] for r in rows]
-    for key, label in (("true_state", "SAC actor on the true state"), ("model", "with the forward model")):
-        mean = [r[f"{key}_return_mean"] for r in rows]
-        std = [r[f"{key}_return_std"] for r in rows]
-        ax.plot(frames, mean, marker="o", label=label)
-        ax.fill_between(frames, [m - s for m, s in zip(mean, std)], [m + s for m, s in zip(mean, std)], alpha=0.2)
-    ax.set_xlabel("frames")
-    ax.set_ylabel("return")
-    ax.set_title(title)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "model_cost.png", dpi=100)
-    plt.close(fig)
+    curves = {label: [(r["frames"], r[f"{key}_return_mean"], r[f"{key}_return_std"]) for r in rows]
+              for key, label in (("true_state", "SAC actor on the true state"), ("model", "with the forward model"))}
+    write_learning_curve(curves, out / "model_cost.png", title)
 
 
 def main(argv=None) -> list[dict]:

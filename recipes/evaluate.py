@@ -55,7 +55,6 @@ def main(cfg: DictConfig) -> dict:
     import torch
 
     from lazy_torchrl.training import action_delay_of
-    from lazy_torchrl.training.checkpoint import POLICIES
     from lazy_torchrl.training.playback import load_policy, recording_env, run_episodes
 
     torch.set_num_threads(int(cfg.threads))
@@ -65,10 +64,9 @@ def main(cfg: DictConfig) -> dict:
         trained = load_policy(Path(str(cfg.run)).expanduser())
     except (FileNotFoundError, ValueError) as e:
         raise SystemExit(f"evaluate.py: {e}")
-    run_dir, default_out = trained.path.parent, "evaluate.json"
-    if run_dir.name == POLICIES:  # a kept policy, <run>/policies/<frames>.pt (checkpoint.keep_policies)
-        run_dir, default_out = run_dir.parent, f"evaluate_{trained.path.stem}.json"
-    out = Path(str(cfg.out)) if cfg.out is not None else run_dir / default_out
+    run_dir = trained.run_dir
+    kept = trained.path.parent != run_dir  # a policy kept at a checkpoint: its own results file
+    out = Path(str(cfg.out)) if cfg.out is not None else run_dir / (f"evaluate_{trained.path.stem}.json" if kept else "evaluate.json")
     max_steps = int(cfg.max_steps if cfg.max_steps is not None else trained.config["eval"]["max_steps"])
     true_state = cfg.true_state
     if not isinstance(true_state, bool):  # bool("no") would be True

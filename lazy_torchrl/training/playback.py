@@ -29,7 +29,7 @@ from torchrl.envs import Compose, EnvBase, TransformedEnv
 
 from .agents import make_sac_agent
 from .calibrate import with_calibrated_bound
-from .checkpoint import POLICY
+from .checkpoint import POLICIES, POLICY
 from .dcac import make_dcac_agent
 from .delayed_sac import make_delayed_sac_agent
 from .envs import action_delay_of, make_env
@@ -204,6 +204,9 @@ class TrainedPolicy:
         'lazy_bpql on InvertedPendulum-v5, uniform delays, o_max=5 (1000 frames)'
         >>> trained.make_env().observation_spec["lazy", "augmented"].shape  # |S| + o_max |A| = 4 + 5
         torch.Size([9])
+        >>> kept = TrainedPolicy(torch.nn.Identity(), config, "lazy_bpql", ("lazy", "valid"), Path("run/policies/000001000.pt"))
+        >>> str(trained.run_dir), str(kept.run_dir)  # a policy the run kept at a checkpoint: the same run folder
+        ('run', 'run')
     """
 
     policy: torch.nn.Module
@@ -212,6 +215,13 @@ class TrainedPolicy:
     valid_key: Any
     path: Path
     info: dict = field(default_factory=dict)
+
+    @property
+    def run_dir(self) -> Path:
+        """The run folder: the policy file's folder, or its parent for a policy the run kept at a
+        checkpoint (``<run>/policies/<frames>.pt``, ``checkpoint.keep_policies``)."""
+        folder = self.path.parent
+        return folder.parent if folder.name == POLICIES else folder
 
     def make_env(self, **gym_kwargs) -> TransformedEnv:
         """The run's env (:func:`make_eval_env` of :attr:`config`)."""

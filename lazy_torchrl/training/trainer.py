@@ -42,7 +42,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping
 
 import torch
 from tensordict import TensorDict
@@ -179,8 +179,11 @@ def evaluate(env: EnvBase, policy, episodes: int, max_steps: int) -> tuple[float
     return float(t.mean()), float(t.std(unbiased=False))
 
 
-def write_learning_curve(evals: Sequence[Sequence[float]], path: Path, title: str) -> None:
+def write_learning_curve(evals, path: Path, title: str) -> None:
     """The evaluation returns (mean ± std) against frames, as a PNG.
+
+    ``evals``: ``(frames, mean, std)`` rows, one curve; or a mapping of labels to such rows, one
+    labelled curve each (e.g. ``benchmarks/model_cost.py``'s two ways of playing one policy).
 
     Examples:
         >>> import tempfile
@@ -190,6 +193,7 @@ def write_learning_curve(evals: Sequence[Sequence[float]], path: Path, title: st
         >>> write_learning_curve([(1000, 10.0, 2.0), (2000, 30.0, 5.0)], path, "a run")
         >>> path.read_bytes()[:4]
         b'\\x89PNG'
+        >>> write_learning_curve({"a": [(1000, 10.0, 2.0)], "b": [(1000, 12.0, 1.0)]}, path, "two ways")
     """
     import matplotlib
 
@@ -197,10 +201,14 @@ def write_learning_curve(evals: Sequence[Sequence[float]], path: Path, title: st
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    if evals:
-        f, m, s = (torch.tensor([e[i] for e in evals], dtype=torch.float64) for i in range(3))
-        ax.plot(f.numpy(), m.numpy(), marker="o")
-        ax.fill_between(f.numpy(), (m - s).numpy(), (m + s).numpy(), alpha=0.25)
+    curves = evals if isinstance(evals, Mapping) else {None: evals}
+    for label, rows in curves.items():
+        if rows:
+            f, m, s = (torch.tensor([e[i] for e in rows], dtype=torch.float64) for i in range(3))
+            ax.plot(f.numpy(), m.numpy(), marker="o", label=label)
+            ax.fill_between(f.numpy(), (m - s).numpy(), (m + s).numpy(), alpha=0.25)
+    if isinstance(evals, Mapping):
+        ax.legend()
     ax.set_xlabel("frames")
     ax.set_ylabel("evaluation return")
     ax.set_title(title)
