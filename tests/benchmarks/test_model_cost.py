@@ -6,11 +6,11 @@ from __future__ import annotations
 import csv
 import importlib.util
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+
+from tests.recipes.test_evaluate import evaluate, train  # its tiny recipe runs and evaluate.py calls
 
 ROOT = Path(__file__).resolve().parents[2]
 spec = importlib.util.spec_from_file_location("model_cost_benchmark", ROOT / "benchmarks" / "model_cost.py")
@@ -19,31 +19,16 @@ spec.loader.exec_module(bench)
 
 pytestmark = pytest.mark.slow  # trains a recipe (a subprocess)
 
-TINY = ["collector.total_frames=600", "collector.frames_per_batch=100", "collector.num_workers=1",
-        "collector.init_random_frames=200", "optim.batch_size=32", "optim.update_after=100", "network.hidden=[16]",
-        "eval.every=300", "eval.episodes=1", "eval.max_steps=40", "delay.o_max=3",
-        "progress=false"]
-
-
-def _run(script: str, run_dir: Path, *overrides: str) -> Path:
-    command = [sys.executable, str(ROOT / "recipes" / script), *TINY, *overrides, f"hydra.run.dir={run_dir}"]
-    out = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert out.returncode == 0, out.stderr[-3000:]
-    return run_dir
-
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> Path:
     """A tiny delayed-SAC run keeping its policies at its checkpoints, 300 and 600 frames."""
-    return _run("delayed_sac.py", tmp_path_factory.mktemp("dsac") / "run", "model.hidden=[16]", "checkpoint.every=300",
-                "checkpoint.keep_policies=true")
+    return train("delayed_sac", tmp_path_factory.mktemp("dsac") / "run", "eval.every=300", "checkpoint.every=300",
+                 "checkpoint.keep_policies=true")
 
 
 def _evaluate(policy: Path, out: Path | None, *args: str) -> dict:
-    command = [sys.executable, str(ROOT / "recipes" / "evaluate.py"), f"run={policy}", "episodes=2", "seed=1",
-               *([f"out={out}"] if out else []), *args]
-    done = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert done.returncode == 0, done.stderr[-3000:]
+    evaluate(f"run={policy}", "episodes=2", "seed=1", *([f"out={out}"] if out else []), *args)
     return json.loads(out.read_text()) if out else {}
 
 
@@ -72,7 +57,7 @@ def test_one_row_per_kept_policy_with_evaluate_py_returns(run, tmp_path):
 def test_a_run_without_kept_policies_or_of_another_recipe_is_a_clear_error(tmp_path, capsys):
     with pytest.raises(ValueError, match="holds no policies/<frames>.pt: train it with checkpoint.keep_policies=true"):
         bench.measure(tmp_path)
-    other = _run("sac.py", tmp_path / "sac", "variant=normal", "checkpoint.every=600", "checkpoint.keep_policies=true")
+    other = train("sac_normal", tmp_path / "sac", "checkpoint.keep_policies=true")
     with pytest.raises(ValueError, match="is a 'sac_normal' run: the model's cost needs a delayed-SAC run"):
         bench.measure(other, episodes=1)
     with pytest.raises(SystemExit):

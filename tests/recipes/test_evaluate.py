@@ -46,9 +46,10 @@ RUNS = {
 }
 
 
-def train(name: str, run_dir: Path) -> Path:
+def train(name: str, run_dir: Path, *extra: str) -> Path:
+    """Train the tiny run ``name`` of :data:`RUNS` into ``run_dir``; ``extra``: more overrides (the last of a key wins)."""
     script, overrides = RUNS[name]
-    command = [sys.executable, str(ROOT / "recipes" / script), *TINY, *overrides, f"hydra.run.dir={run_dir}"]
+    command = [sys.executable, str(ROOT / "recipes" / script), *TINY, *overrides, *extra, f"hydra.run.dir={run_dir}"]
     out = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]
     return run_dir
