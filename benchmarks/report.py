@@ -117,6 +117,16 @@ class Run:
         """What makes two runs the same run."""
         return self.algorithm, self.env_key, self.delay_kind, self.o_max, self.agent_o_max, self.seed, self.budget
 
+    @property
+    def provenance(self) -> str:
+        """What the run was computed on (``summary.json``'s ``"provenance"``: CPU, device, package
+        versions; one part a segment of the run), or ``""`` where the summary does not record it."""
+        from lazy_torchrl.training.provenance import provenance_text
+
+        segments = (self.summary or {}).get("provenance") or []
+        return " | ".join((f"from {s['from_frames']} frames: " if s.get("from_frames") else "") + provenance_text(s)
+                          for s in segments)
+
     def row(self) -> dict:
         return dict(algorithm=self.algorithm, task=self.task, env_version=self.env_version, delay_kind=self.delay_kind or "none",
                     o_max=self.o_max, agent_o_max=self.agent_o_max, seed=self.seed, budget=self.budget)
@@ -332,6 +342,18 @@ def _versions() -> str:
     return ", ".join(found)
 
 
+def provenance_lines(runs: list) -> list[str]:
+    """One markdown bullet per provenance of the finished ``runs`` (``Run.provenance``), with its run
+    count: a seeded run is bit-identical only on the same machine and software
+    (``lazy_torchrl.training.provenance``)."""
+    counts: dict[str, int] = {}
+    for r in runs:
+        if r.finished:
+            counts[r.provenance] = counts.get(r.provenance, 0) + 1
+    return [f"- {record or 'not recorded (summaries written before the runs kept it)'}: "
+            f"{n} run{'s' * (n != 1)}" for record, n in sorted(counts.items())]
+
+
 @dataclass
 class Results:
     """The finished runs with their scores, grouped for the tables."""
@@ -472,11 +494,12 @@ def report(runs: list, r_random: dict, out: Path, *, reps: int = 10_000, seed: i
             for frames, m, s in r.evals:
                 w.writerow({**r.row(), "frames": frames, "return_mean": m, "return_std": s, "finished": r.finished, "run": r.name})
     with open(out / "runs.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=[*CSV_FIELDS, "finished", "frames", "final_return", "score", "run"])
+        w = csv.DictWriter(f, fieldnames=[*CSV_FIELDS, "finished", "frames", "final_return", "score", "run", "provenance"])
         w.writeheader()
         for r in runs:
             w.writerow({**r.row(), "finished": r.finished, "frames": r.evals[-1][0] if r.evals else 0,
-                        "final_return": r.final if r.finished else "", "score": results.scores.get(r.folder, ""), "run": r.name})
+                        "final_return": r.final if r.finished else "", "score": results.scores.get(r.folder, ""), "run": r.name,
+                        "provenance": r.provenance})
 
     finished = results.finished()
     lines = ["# Learning report", "",
@@ -486,6 +509,10 @@ def report(runs: list, r_random: dict, out: Path, *, reps: int = 10_000, seed: i
              "mean ± std over 5 seeds. Ours: mean ± std over seeds (ddof=0) at the budget named. Scores: "
              "(R − R_random) / (R_delay_free − R_random), with our R_random (uniform random actions, delay-free: delays do "
              f"not change a random policy's return; {random_episodes} episodes) and our delay-free SAC at the same budget.", ""]
+    computed_on = provenance_lines(runs)
+    if computed_on:
+        lines += ["What the finished runs were computed on (their `summary.json`; `runs.csv` names each run's):", "",
+                  *computed_on, ""]
     unfinished = [r for r in runs if not r.finished]
     if unfinished:
         lines += ["Unfinished (left out of the tables): " + ", ".join(

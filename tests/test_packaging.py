@@ -80,3 +80,19 @@ def test_the_test_extra_installs_what_the_sweep_and_report_tests_import():
     assert {"ray", "rliable", "hydra-joblib-launcher", "hydra-core"} <= names
     assert [r for r in extras["sweep"] if "joblib" in r] and [r for r in extras["ray"] if r.startswith("ray")]
     assert [r for r in extras["slurm"] if "submitit" in r] and [r for r in extras["report"] if "rliable" in r]
+
+
+def test_the_results_constraints_pin_versions_the_requirements_allow():
+    """``benchmarks/constraints.txt`` (the committed results' software) installs with ``-c``: every pin
+    is exact and inside the range ``pyproject.toml`` asks for, and torch is the CPU build's version."""
+    from packaging.requirements import Requirement
+
+    lines = (ROOT / "benchmarks" / "constraints.txt").read_text().splitlines()
+    pins = {r.name: r for r in (Requirement(line) for line in lines if line and not line.startswith("#"))}
+    assert set(pins) == {"torch", "torchrl", "tensordict", "gymnasium", "mujoco"}
+    wanted = {r.name: r for r in map(Requirement, PYPROJECT["project"]["dependencies"])}
+    for name, pin in pins.items():
+        (spec,) = pin.specifier
+        assert spec.operator == "==", pin
+        assert wanted[name].specifier.contains(spec.version), (pin, wanted[name])
+    assert str(pins["torch"].specifier) == "==2.13.0"  # the CPU build on this machine's disk (.ci/run)

@@ -11,6 +11,7 @@
 * playback (``recipes/evaluate.py``): :func:`load_policy`, :func:`make_eval_env`, :func:`run_episodes`;
 * loggers: :func:`make_logger`, :func:`run_name`, :func:`log_hparams`;
 * resume modes (``resume=false|true|auto``): :func:`finished_run`, :func:`resumes`;
+* provenance (:mod:`lazy_torchrl.training.provenance`): what a run records of its CPU, device and package versions, per segment;
 * from a recipe config: :func:`setup`, :func:`finished`, :func:`make_envs`, :func:`lazy_kwargs`, :func:`buffer_kwargs`,
   :func:`collector_kwargs`, :func:`sac_kwargs`, :func:`trainer_config`, :func:`make_run_logger`, :func:`run`.
 """

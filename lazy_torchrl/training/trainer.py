@@ -40,6 +40,7 @@ from __future__ import annotations
 import csv
 import json
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping
@@ -52,6 +53,7 @@ from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 from .checkpoint import POLICIES, POLICY, CheckpointError, find_checkpoint, save_checkpoint, save_policy
 from ..objectives._modules import NONFINITE_SKIPPED, NonFiniteError
 from .policy import WarmupPolicy
+from .provenance import provenance, provenance_changes
 from .replay import EPISODE_KEY, StoreCounts
 from .resume import SAME_RUN_IGNORES, config_differences, finished_note
 
@@ -321,6 +323,9 @@ class OffPolicyTrainer:
         self._on_cpu = torch.device(config.device).type == "cpu"
         #: (frames, updates, seconds) of every collection batch of this process: steady-state speed
         self.batch_times: list[tuple[int, int, float]] = []
+        #: the run's segments with what each was computed on (CPU, device, package versions:
+        #: ``provenance``): a new one when a resume finds another than its checkpoint's
+        self.provenance: list[dict] = [{"from_frames": 0, **provenance(config.device)}]
 
     @property
     def counts(self) -> StoreCounts:
@@ -330,13 +335,14 @@ class OffPolicyTrainer:
     # -- checkpoints (written and verified by lazy_torchrl.training.checkpoint) ----------------
     def save_checkpoint(self) -> None:
         """Write ``run_dir/checkpoint`` (see :func:`~lazy_torchrl.training.checkpoint.save_checkpoint`):
-        the updater's state, the counters, the global RNGs, the run's config and the replay buffer's
-        stored rows; with ``keep_policies``, first ``run_dir/policies/<frames>.pt``."""
+        the updater's state, the counters, the global RNGs, the run's config and provenance and the
+        replay buffer's stored rows; with ``keep_policies``, first ``run_dir/policies/<frames>.pt``."""
         p = self.progress
         if self.cfg.keep_policies:  # before the checkpoint: one killed in between is redone by the resume
             self.save_policy(self.run_dir / POLICIES / f"{self.counts.frames:09d}.pt")
         state = {"updater": self.updater.state_dict(), "progress": p.state(), "counts": self.counts.state(),
-                 "rng": GlobalRNGState().state_dict(), "config": self.run_config}
+                 "rng": GlobalRNGState().state_dict(), "config": self.run_config,
+                 "provenance": self.provenance}
         save_checkpoint(self.run_dir, state, self.buffer,
                         progress={"frames": self.counts.frames, "updates": p.updates, "checkpoints": p.checkpoints})
         self._checkpoint_frames = self.counts.frames
@@ -348,7 +354,9 @@ class OffPolicyTrainer:
         damaged (see :func:`~lazy_torchrl.training.checkpoint.find_checkpoint`), and ``ValueError``
         if the checkpoint's run had another config than ``run_config`` (beyond
         ``collector.total_frames`` and the keys of
-        :data:`~lazy_torchrl.training.resume.SAME_RUN_IGNORES`).
+        :data:`~lazy_torchrl.training.resume.SAME_RUN_IGNORES`). Another CPU, device or package
+        versions than the checkpoint's are a warning that names them (the run goes on, no longer
+        bit-identical to an uninterrupted one) and start a new segment of :attr:`provenance`.
         """
         checkpoint = find_checkpoint(self.run_dir)
         if checkpoint is None:
@@ -367,7 +375,22 @@ class OffPolicyTrainer:
         self.buffer.counts = StoreCounts(**state["counts"])
         self._pending_rng = state["rng"]  # applied once the envs are reset (see train)
         self._checkpoint_frames = self.counts.frames
+        self._resume_provenance(state.get("provenance"), self.counts.frames)
         return True
+
+    def _resume_provenance(self, saved: list | None, frames: int) -> None:
+        here = provenance(self.cfg.device)
+        if not saved:  # a checkpoint written before the provenance was kept: its segments are unknown
+            self.provenance = [{"from_frames": frames, **here}]
+            return
+        self.provenance = [dict(segment) for segment in saved]
+        changes = provenance_changes(saved[-1], here)
+        if changes:
+            warnings.warn(
+                f"run folder {self.run_dir} resumes at {frames} frames on another machine or software than its checkpoint's "
+                f"({'; '.join(changes)}): the run goes on, but not bit for bit as it would have uninterrupted "
+                "(summary.json's \"provenance\" keeps both segments)", RuntimeWarning, stacklevel=3)
+            self.provenance.append({"from_frames": frames, **here})
 
     def save_policy(self, path: Path | None = None) -> None:
         """Write ``path`` (default ``run_dir/policy.pt``): the acting policy's weights, keys and the resolved config."""
@@ -578,6 +601,7 @@ class OffPolicyTrainer:
             "buffer_frames": len(self.buffer),
             "buffer_checksum": self.buffer_checksum(),
             "wall_time_s": round(p.wall_time_s, 2),
+            "provenance": self.provenance,  # what each segment of the run was computed on (CPU, versions)
             "config": self.run_config,
         }
         (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2))

@@ -204,3 +204,25 @@ def test_the_performance_profile_is_the_fraction_of_runs_above_each_threshold():
     scores = np.arange(1, 9).reshape(8, 1) / 10  # 0.1 ... 0.8
     assert report.profile(scores, np.array([0.0, 0.45, 0.8])).tolist() == [1.0, 0.5, 0.0]
     assert report.iqm(np.arange(1.0, 9.0)) == 4.5  # the mean of 3, 4, 5, 6
+
+
+def test_what_each_run_was_computed_on_is_listed_per_run_and_counted_in_the_report(results):
+    runs, out = results
+    one = {"from_frames": 0, "python": "3.11.7", "cpu": "AMD EPYC (AVX2)", "mujoco": "4.0.1"}
+    for folder, record in ((runs / "sac_delay_free/InvertedPendulum-v5/nodelay/s0", [one]),
+                           (runs / "sac_delay_free/InvertedPendulum-v5/nodelay/s1", [one, {**one, "from_frames": 1000, "mujoco": "4.2.0"}])):
+        summary = json.loads((folder / "summary.json").read_text())
+        (folder / "summary.json").write_text(json.dumps({**summary, "provenance": record}))
+    lines = report.main(["--runs", str(runs), "--out", str(out), "--reps", "200"])
+    by_run = {r["run"]: r["provenance"] for r in _rows(out / "runs.csv")}
+    assert by_run["runs/sac_delay_free/InvertedPendulum-v5/nodelay/s0"] == "python 3.11.7, cpu AMD EPYC (AVX2), mujoco 4.0.1"
+    assert by_run["runs/sac_delay_free/InvertedPendulum-v5/nodelay/s1"] == (
+        "python 3.11.7, cpu AMD EPYC (AVX2), mujoco 4.0.1 | from 1000 frames: python 3.11.7, cpu AMD EPYC (AVX2), mujoco 4.2.0")
+    assert by_run["runs/lazy_bpql/InvertedPendulum-v5/uniform10/s8"] == ""  # unfinished, and not recorded
+    start = lines.index("What the finished runs were computed on (their `summary.json`; `runs.csv` names each run's):")
+    assert lines[start + 2:start + 6] == [
+        "- not recorded (summaries written before the runs kept it): 13 runs",
+        "- python 3.11.7, cpu AMD EPYC (AVX2), mujoco 4.0.1: 1 run",
+        "- python 3.11.7, cpu AMD EPYC (AVX2), mujoco 4.0.1 | from 1000 frames: python 3.11.7, cpu AMD EPYC (AVX2), mujoco 4.2.0: 1 run",
+        "",
+    ]

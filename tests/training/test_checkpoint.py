@@ -9,6 +9,7 @@ import hashlib
 import json
 import re
 import shutil
+import warnings
 from pathlib import Path
 
 import pytest
@@ -19,7 +20,9 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from lazy_torchrl.training import make_env, make_sac_agent
 from lazy_torchrl.training import checkpoint as ckpt
 from lazy_torchrl.training.checkpoint import CheckpointError, find_checkpoint, save_checkpoint, verify_checkpoint
+from lazy_torchrl.training import trainer as trainer_module
 from lazy_torchrl.training.dcac import WindowSampler
+from lazy_torchrl.training.provenance import provenance
 from tests._trainer import build_trainer
 
 DELAY = {"kind": "uniform", "o_max": 2}
@@ -389,6 +392,41 @@ def test_raising_total_frames_continues_a_finished_run(finished, run_copy):
     assert [int(r.split(",")[0]) for r in rows] == [200, 400, 600]
     assert find_checkpoint(run_copy).progress["frames"] == 600
     assert torch.load(run_copy / "policy.pt", weights_only=True)["frames"] == 600
+    assert summary["provenance"] == first["provenance"]  # the same machine and versions: still one segment
+
+
+@pytest.mark.slow
+def test_the_run_records_what_it_was_computed_on_in_its_checkpoints_and_summary(finished):
+    run, summary, _, _ = finished
+    assert summary["provenance"] == [{"from_frames": 0, **provenance()}]
+    assert json.loads((run / "summary.json").read_text())["provenance"] == summary["provenance"]
+    assert find_checkpoint(run).load()["provenance"] == summary["provenance"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("entry, value", [("mujoco", "99.0.0"), ("cpu", "Another CPU (AVX512)")])
+def test_a_resume_elsewhere_warns_naming_what_changed_and_records_a_new_segment(finished, run_copy, monkeypatch, entry, value):
+    moved = {**provenance(), entry: value}
+    monkeypatch.setattr(trainer_module, "provenance", lambda device="cpu": dict(moved))
+    trainer, _ = _trainer(run_copy, total_frames=600)
+    changed = rf"\({entry} .+ there, {re.escape(value)} here\)"
+    with pytest.warns(RuntimeWarning, match=rf"resumes at 400 frames on another machine or software .*{changed}"):
+        summary = trainer.train(resume=True)
+    assert summary["frames"] == 600
+    assert summary["provenance"] == [*finished[1]["provenance"], {"from_frames": 400, **moved}]
+    assert find_checkpoint(run_copy).load()["provenance"] == summary["provenance"]
+
+
+@pytest.mark.slow
+def test_a_checkpoint_without_provenance_starts_the_record_at_its_frames(finished, run_copy, monkeypatch):
+    load = ckpt.RunCheckpoint.load  # as a checkpoint written before the provenance was kept
+    monkeypatch.setattr(ckpt.RunCheckpoint, "load", lambda self, buffer=None: {
+        k: v for k, v in load(self, buffer).items() if k != "provenance"})
+    trainer, _ = _trainer(run_copy, total_frames=600)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        summary = trainer.train(resume=True)
+    assert summary["provenance"] == [{"from_frames": 400, **provenance()}]
 
 
 def _state_dict(path: Path) -> dict:
