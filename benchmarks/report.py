@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import importlib.metadata
 import json
 import math
 import statistics
@@ -333,13 +332,9 @@ def _pm(values, digits: int = 1) -> str:
 
 
 def _versions() -> str:
-    found = []
-    for name in ("gymnasium", "mujoco", "torch", "torchrl"):
-        try:
-            found.append(f"{name} {importlib.metadata.version(name)}")
-        except importlib.metadata.PackageNotFoundError:
-            pass
-    return ", ".join(found)
+    from lazy_torchrl.training.provenance import provenance, provenance_text
+
+    return provenance_text(provenance())
 
 
 def provenance_lines(runs: list) -> list[str]:
