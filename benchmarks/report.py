@@ -42,6 +42,7 @@ import csv
 import json
 import math
 import statistics
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -341,10 +342,7 @@ def provenance_lines(runs: list) -> list[str]:
     """One markdown bullet per provenance of the finished ``runs`` (``Run.provenance``), with its run
     count: a seeded run is bit-identical only on the same machine and software
     (``lazy_torchrl.training.provenance``)."""
-    counts: dict[str, int] = {}
-    for r in runs:
-        if r.finished:
-            counts[r.provenance] = counts.get(r.provenance, 0) + 1
+    counts = Counter(r.provenance for r in runs if r.finished)
     return [f"- {record or 'not recorded (summaries written before the runs kept it)'}: "
             f"{n} run{'s' * (n != 1)}" for record, n in sorted(counts.items())]
 

@@ -323,9 +323,10 @@ class OffPolicyTrainer:
         self._on_cpu = torch.device(config.device).type == "cpu"
         #: (frames, updates, seconds) of every collection batch of this process: steady-state speed
         self.batch_times: list[tuple[int, int, float]] = []
+        self._here = provenance(config.device)  # what this process computes on (read once: resumes compare it)
         #: the run's segments with what each was computed on (CPU, device, package versions:
         #: ``provenance``): a new one when a resume finds another than its checkpoint's
-        self.provenance: list[dict] = [{"from_frames": 0, **provenance(config.device)}]
+        self.provenance: list[dict] = [{"from_frames": 0, **self._here}]
 
     @property
     def counts(self) -> StoreCounts:
@@ -379,18 +380,17 @@ class OffPolicyTrainer:
         return True
 
     def _resume_provenance(self, saved: list | None, frames: int) -> None:
-        here = provenance(self.cfg.device)
         if not saved:  # a checkpoint written before the provenance was kept: its segments are unknown
-            self.provenance = [{"from_frames": frames, **here}]
+            self.provenance = [{"from_frames": frames, **self._here}]
             return
         self.provenance = [dict(segment) for segment in saved]
-        changes = provenance_changes(saved[-1], here)
+        changes = provenance_changes(saved[-1], self._here)
         if changes:
             warnings.warn(
                 f"run folder {self.run_dir} resumes at {frames} frames on another machine or software than its checkpoint's "
                 f"({'; '.join(changes)}): the run goes on, but not bit for bit as it would have uninterrupted "
                 "(summary.json's \"provenance\" keeps both segments)", RuntimeWarning, stacklevel=3)
-            self.provenance.append({"from_frames": frames, **here})
+            self.provenance.append({"from_frames": frames, **self._here})
 
     def save_policy(self, path: Path | None = None) -> None:
         """Write ``path`` (default ``run_dir/policy.pt``): the acting policy's weights, keys and the resolved config."""
