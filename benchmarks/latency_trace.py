@@ -19,6 +19,7 @@ how latencies follow each other, so the trace has no bursts beyond those of chan
     python benchmarks/latency_trace.py            # rewrite the file
     python benchmarks/latency_trace.py --check    # exit 1 if the shipped file differs
 """
+
 from __future__ import annotations
 
 import argparse

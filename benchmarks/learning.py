@@ -23,6 +23,7 @@ cluster: ``RAY_ADDRESS``); ``slurm`` submits them with submitit.
 Extra arguments are Hydra overrides given to every run (``collector.num_workers=1``, ``device=cuda``)
 or to the launcher (``hydra.launcher.*``).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,8 +38,17 @@ ROOT = Path(__file__).resolve().parents[1]
 TRAIN = ROOT / "recipes" / "train.py"
 
 #: every delayed algorithm of recipes/config/algo (each stream of the baselines included)
-DELAYED = ("lazy_bpql", "bpql_constant", "sac_normal", "sac_lazy_augmented", "delayed_sac_ordered",
-           "delayed_sac_unordered", "dcac_newest", "dcac_ordered", "dcac_unordered")
+DELAYED = (
+    "lazy_bpql",
+    "bpql_constant",
+    "sac_normal",
+    "sac_lazy_augmented",
+    "delayed_sac_ordered",
+    "delayed_sac_unordered",
+    "dcac_newest",
+    "dcac_ordered",
+    "dcac_unordered",
+)
 #: the paper's Table 1 algorithms with lazy-augmented SAC (Table 5)
 PAPER = ("lazy_bpql", "bpql_constant", "sac_normal", "sac_lazy_augmented", "delayed_sac_ordered", "dcac_newest")
 TASKS = ("inverted_pendulum", "halfcheetah", "hopper", "walker2d", "ant", "humanoid")
@@ -48,8 +58,12 @@ SEEDS5 = (0, 1, 2, 3, 4)
 TOLD = "delay_tag=${delay.kind}${delay.o_max}_agent${delay.agent_o_max}"
 
 #: the launchers (--launcher) as Hydra overrides; joblib's n_jobs comes from --jobs
-LAUNCHERS = {"local": [], "joblib": ["hydra/launcher=joblib"], "ray": ["hydra/launcher=ray_tasks"],
-             "slurm": ["hydra/launcher=submitit_slurm"]}
+LAUNCHERS = {
+    "local": [],
+    "joblib": ["hydra/launcher=joblib"],
+    "ray": ["hydra/launcher=ray_tasks"],
+    "slurm": ["hydra/launcher=submitit_slurm"],
+}
 
 
 @dataclass(frozen=True)
@@ -78,19 +92,34 @@ class Block:
     @property
     def runs(self) -> int:
         """The number of runs of the block."""
-        return len(self.algos) * len(self.tasks) * max(1, len(self.o_max)) * len(self.seeds) * max(1, len(self.agent_o_max))
+        return (
+            len(self.algos)
+            * len(self.tasks)
+            * max(1, len(self.o_max))
+            * len(self.seeds)
+            * max(1, len(self.agent_o_max))
+        )
 
     def overrides_for(self, out: Path) -> list[str]:
         """The block's multirun overrides, its sweep folder ``<out>/frames_<frames>`` included."""
+
         def values(v):
             return ",".join(str(x) for x in v)
 
         delay = [f"delay.o_max={values(self.o_max)}"] if self.o_max else []
         if self.agent_o_max:
             delay += [f"delay.agent_o_max={values(self.agent_o_max)}", TOLD]
-        return [f"algo={values(self.algos)}", f"env={values(self.tasks)}", *delay, f"seed={values(self.seeds)}",
-                f"collector.total_frames={self.frames}", *self.overrides, f"hydra.sweep.dir={out / f'frames_{self.frames}'}",
-                "resume=auto", "progress=false"]
+        return [
+            f"algo={values(self.algos)}",
+            f"env={values(self.tasks)}",
+            *delay,
+            f"seed={values(self.seeds)}",
+            f"collector.total_frames={self.frames}",
+            *self.overrides,
+            f"hydra.sweep.dir={out / f'frames_{self.frames}'}",
+            "resume=auto",
+            "progress=false",
+        ]
 
 
 def _with_delay_free(block: Block) -> list[Block]:
@@ -103,12 +132,19 @@ GRIDS: dict[str, list[Block]] = {
     # InvertedPendulum-v5, uniform delays o_max 10, every algorithm and stream, 3 seeds, 30k frames
     "sanity": _with_delay_free(Block(DELAYED, ("inverted_pendulum",), (10,), SEEDS3, 30_000)),
     # HalfCheetah-v5, o_max 5: lazy-BPQL, BPQL (constant), normal, lazy-augmented and delayed SAC; 3 seeds; 100k frames
-    "halfcheetah_o5": _with_delay_free(Block(
-        ("lazy_bpql", "bpql_constant", "sac_normal", "sac_lazy_augmented", "delayed_sac_ordered"),
-        ("halfcheetah",), (5,), SEEDS3, 100_000)),
+    "halfcheetah_o5": _with_delay_free(
+        Block(
+            ("lazy_bpql", "bpql_constant", "sac_normal", "sac_lazy_augmented", "delayed_sac_ordered"),
+            ("halfcheetah",),
+            (5,),
+            SEEDS3,
+            100_000,
+        )
+    ),
     # InvertedPendulum-v5, o_max 5 and 20: lazy-BPQL, BPQL (constant), delayed-SAC; 3 seeds; 30k frames
-    "pendulum_o5_o20": _with_delay_free(Block(
-        ("lazy_bpql", "bpql_constant", "delayed_sac_ordered"), ("inverted_pendulum",), (5, 20), SEEDS3, 30_000)),
+    "pendulum_o5_o20": _with_delay_free(
+        Block(("lazy_bpql", "bpql_constant", "delayed_sac_ordered"), ("inverted_pendulum",), (5, 20), SEEDS3, 30_000)
+    ),
     # lazy-BPQL at o_max 10 told 1x (the sanity grid's runs), 1.5x and 2x the true bound; 3 seeds; 30k frames
     "sensitivity": [
         *_with_delay_free(Block(("lazy_bpql",), ("inverted_pendulum",), (10,), SEEDS3, 30_000)),
@@ -144,7 +180,9 @@ def parse_args(argv=None):
     p.add_argument("--list", action="store_true", help="list the grids, their blocks and run counts, and exit")
     p.add_argument("--launcher", default="local", choices=list(LAUNCHERS), help="Hydra launcher (docs/sweeps.md)")
     p.add_argument("--jobs", type=int, default=2, help="runs at a time with --launcher joblib")
-    p.add_argument("--out", type=Path, default=ROOT / "runs" / "sweeps", help="the grids' runs: <out>/frames_<budget>/...")
+    p.add_argument(
+        "--out", type=Path, default=ROOT / "runs" / "sweeps", help="the grids' runs: <out>/frames_<budget>/..."
+    )
     p.add_argument("--seeds", nargs="+", type=int, help="replace the grid's seeds")
     p.add_argument("--frames", type=int, help="replace the grid's frame budgets (collector.total_frames)")
     p.add_argument("--dry-run", action="store_true", help="print the sweep commands, run nothing")
@@ -163,8 +201,10 @@ def describe() -> str:
         for b in blocks:
             o = f"o_max {'/'.join(map(str, b.o_max))}" if b.o_max else "no delay"
             told = f" (told o_max {'/'.join(map(str, b.agent_o_max))})" if b.agent_o_max else ""
-            lines.append(f"  {b.runs:4d} = {', '.join(b.algos)} x {', '.join(b.tasks)} x {o}{told} x seeds "
-                         f"{'/'.join(map(str, b.seeds))}, {b.frames} frames {' '.join(b.overrides)}".rstrip())
+            lines.append(
+                f"  {b.runs:4d} = {', '.join(b.algos)} x {', '.join(b.tasks)} x {o}{told} x seeds "
+                f"{'/'.join(map(str, b.seeds))}, {b.frames} frames {' '.join(b.overrides)}".rstrip()
+            )
     return "\n".join(lines)
 
 
@@ -185,12 +225,22 @@ def main(argv=None) -> int:
         if rc:
             failed.append(cmd)
     if not args.dry_run and not args.no_report:
-        report = [sys.executable, str(ROOT / "benchmarks" / "report.py"), "--runs", str(args.out), "--out", str(args.out / "report")]
+        report = [
+            sys.executable,
+            str(ROOT / "benchmarks" / "report.py"),
+            "--runs",
+            str(args.out),
+            "--out",
+            str(args.out / "report"),
+        ]
         print(shlex.join(report), flush=True)
         subprocess.run(report, cwd=ROOT, check=True)
     if failed:
-        print(f"{len(failed)} of {len(cmds)} sweeps had failed runs (their logs: <run folder>/train.log); "
-              "relaunch the same command to retry them (finished runs are skipped)", file=sys.stderr)
+        print(
+            f"{len(failed)} of {len(cmds)} sweeps had failed runs (their logs: <run folder>/train.log); "
+            "relaunch the same command to retry them (finished runs are skipped)",
+            file=sys.stderr,
+        )
     return 1 if failed else 0
 
 

@@ -13,14 +13,22 @@ accumulated prediction error the paper gives for delayed-SAC's results.
     python benchmarks/model_cost.py --run <that run folder>                  # 10 episodes, seed 1
     python benchmarks/model_cost.py --run <run> --episodes 20 --out <folder>  # model_cost.csv, model_cost.png
 """
+
 from __future__ import annotations
 
 import argparse
 import csv
 from pathlib import Path
 
-FIELDS = ["frames", "model_return_mean", "model_return_std", "true_state_return_mean", "true_state_return_std",
-          "gap", "cost"]
+FIELDS = [
+    "frames",
+    "model_return_mean",
+    "model_return_std",
+    "true_state_return_mean",
+    "true_state_return_std",
+    "gap",
+    "cost",
+]
 
 
 def kept_policies(run: Path) -> list[Path]:
@@ -29,7 +37,9 @@ def kept_policies(run: Path) -> list[Path]:
 
     files = sorted((run / POLICIES).glob("*.pt"))
     if not files:
-        raise ValueError(f"run={str(run)!r} holds no {POLICIES}/<frames>.pt: train it with checkpoint.keep_policies=true")
+        raise ValueError(
+            f"run={str(run)!r} holds no {POLICIES}/<frames>.pt: train it with checkpoint.keep_policies=true"
+        )
     return files
 
 
@@ -42,20 +52,34 @@ def measure(run: Path, episodes: int = 10, seed: int = 1, max_steps: int | None 
     for path in kept_policies(run):
         trained = load_policy(path)
         if trained.recipe != "delayed_sac":
-            raise ValueError(f"run={str(run)!r} is a {trained.config.get('algorithm')!r} run: the model's cost needs a "
-                             "delayed-SAC run")
+            raise ValueError(
+                f"run={str(run)!r} is a {trained.config.get('algorithm')!r} run: the model's cost needs a "
+                "delayed-SAC run"
+            )
         steps = int(max_steps if max_steps is not None else trained.config["eval"]["max_steps"])
         env = trained.make_env()
-        model, true = (run_episodes(env, trained.acting_policy(env, true_state=t), episodes, steps, seed=seed)
-                       for t in (False, True))
+        model, true = (
+            run_episodes(env, trained.acting_policy(env, true_state=t), episodes, steps, seed=seed)
+            for t in (False, True)
+        )
         env.close()
         gap = true.mean - model.mean
-        rows.append({"frames": trained.info["frames"], "model_return_mean": model.mean, "model_return_std": model.std,
-                     "true_state_return_mean": true.mean, "true_state_return_std": true.std, "gap": gap,
-                     "cost": gap / true.mean if true.mean > 0 else None})
-        print(f"{rows[-1]['frames']:>9} frames: with the model {model.mean:9.1f} ± {model.std:7.1f}, "
-              f"on the true state {true.mean:9.1f} ± {true.std:7.1f}"
-              + (f", cost {100 * rows[-1]['cost']:.1f}%" if rows[-1]["cost"] is not None else ""))
+        rows.append(
+            {
+                "frames": trained.info["frames"],
+                "model_return_mean": model.mean,
+                "model_return_std": model.std,
+                "true_state_return_mean": true.mean,
+                "true_state_return_std": true.std,
+                "gap": gap,
+                "cost": gap / true.mean if true.mean > 0 else None,
+            }
+        )
+        print(
+            f"{rows[-1]['frames']:>9} frames: with the model {model.mean:9.1f} ± {model.std:7.1f}, "
+            f"on the true state {true.mean:9.1f} ± {true.std:7.1f}"
+            + (f", cost {100 * rows[-1]['cost']:.1f}%" if rows[-1]["cost"] is not None else "")
+        )
     return rows
 
 
@@ -68,8 +92,10 @@ def write(rows: list[dict], out: Path, title: str) -> None:
         w = csv.DictWriter(f, FIELDS)
         w.writeheader()
         w.writerows({k: ("" if v is None else v) for k, v in r.items()} for r in rows)
-    curves = {label: [(r["frames"], r[f"{key}_return_mean"], r[f"{key}_return_std"]) for r in rows]
-              for key, label in (("true_state", "SAC actor on the true state"), ("model", "with the forward model"))}
+    curves = {
+        label: [(r["frames"], r[f"{key}_return_mean"], r[f"{key}_return_std"]) for r in rows]
+        for key, label in (("true_state", "SAC actor on the true state"), ("model", "with the forward model"))
+    }
     write_learning_curve(curves, out / "model_cost.png", title)
 
 
@@ -88,7 +114,11 @@ def main(argv=None) -> list[dict]:
     except (FileNotFoundError, ValueError) as e:
         parser.exit(2, f"model_cost.py: {e}\n")
     out = args.out or args.run
-    write(rows, out, f"delayed-SAC, model cost: {'/'.join(args.run.parts[-4:])} ({args.episodes} episodes, seed {args.seed})")
+    write(
+        rows,
+        out,
+        f"delayed-SAC, model cost: {'/'.join(args.run.parts[-4:])} ({args.episodes} episodes, seed {args.seed})",
+    )
     print(f"-> {out / 'model_cost.csv'}, {out / 'model_cost.png'}")
     return rows
 

@@ -20,6 +20,7 @@ read, is left out of both).
     python benchmarks/pixel_memory.py                   # o_max 20
     python benchmarks/pixel_memory.py --o-max 5 --frames 500
 """
+
 from __future__ import annotations
 
 import argparse
@@ -40,12 +41,17 @@ def stored_bytes(o_max: int, frames: int, **lazy_kwargs) -> tuple[float, int]:
     """(bytes per stored frame, stored frames) of the agent's keys with ``LazyRetiming(**lazy_kwargs)``."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "observation" stays undelayed on purpose (the critic's true state)
-        env = TransformedEnv(StepCountingEnv(max_steps=1000, action_dim=ACTION_DIM, pixels=PIXELS),
-                             Compose(RandomDelay(UniformDelay(o_max), in_keys=["pixels"], inbox=False),
-                                     LazyRetiming(**lazy_kwargs)))
+        env = TransformedEnv(
+            StepCountingEnv(max_steps=1000, action_dim=ACTION_DIM, pixels=PIXELS),
+            Compose(RandomDelay(UniformDelay(o_max), in_keys=["pixels"], inbox=False), LazyRetiming(**lazy_kwargs)),
+        )
         torch.manual_seed(0)
         td = env.rollout(frames, break_when_any_done=False)
-    inputs = [("lazy", "augmented")] if lazy_kwargs.get("augmented", True) else [("lazy", "observation"), ("lazy", "actions")]
+    inputs = (
+        [("lazy", "augmented")]
+        if lazy_kwargs.get("augmented", True)
+        else [("lazy", "observation"), ("lazy", "actions")]
+    )
     keys = inputs + [("next", *k) for k in inputs] + ["action", ("next", "reward"), ("next", "terminated")]
     kept = td[td["lazy", "valid"].squeeze(-1)].select(*keys)
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(len(kept)))

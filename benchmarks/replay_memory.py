@@ -24,6 +24,7 @@ as a trained agent's, which is what the memory of a 1M-frame run is made of.
     python benchmarks/replay_memory.py                  # the three configurations, ~2 minutes
     python benchmarks/replay_memory.py --frames 2000 --reps 5 --configs HalfCheetah-v5:5
 """
+
 from __future__ import annotations
 
 import argparse
@@ -73,7 +74,7 @@ def update_rates(env, buffers: dict, rounds: int, updates: int) -> dict:
         for rb in buffers.values():
             agent.step(rb.sample())
     for r in range(rounds):
-        for name in (names if r % 2 == 0 else names[::-1]):
+        for name in names if r % 2 == 0 else names[::-1]:
             rb = buffers[name]
             t0 = time.perf_counter()
             for _ in range(updates):
@@ -83,8 +84,17 @@ def update_rates(env, buffers: dict, rounds: int, updates: int) -> dict:
     return {"rates": {k: statistics.median(v) if v else float("nan") for k, v in rates.items()}, "ratio": ratio}
 
 
-def measure(name: str, o: int, env_kwargs: dict, frames: int, reps: int, batch_size: int, seed: int,
-            rounds: int = 0, updates: int = 0) -> dict:
+def measure(
+    name: str,
+    o: int,
+    env_kwargs: dict,
+    frames: int,
+    reps: int,
+    batch_size: int,
+    seed: int,
+    rounds: int = 0,
+    updates: int = 0,
+) -> dict:
     torch.manual_seed(seed)
     env = make_env(name, env_kwargs, delay={"kind": "uniform", "o_max": o})
     env.set_seed(seed)
@@ -102,8 +112,12 @@ def measure(name: str, o: int, env_kwargs: dict, frames: int, reps: int, batch_s
     a = plain.sample()
     torch.manual_seed(0)
     b = ours.sample()
-    same = all(torch.equal(a.get(k).contiguous().view(torch.uint8), b.get(k).contiguous().view(torch.uint8))
-               if a.get(k).is_floating_point() else torch.equal(a.get(k), b.get(k)) for k in a.keys(True, True))
+    same = all(
+        torch.equal(a.get(k).contiguous().view(torch.uint8), b.get(k).contiguous().view(torch.uint8))
+        if a.get(k).is_floating_point()
+        else torch.equal(a.get(k), b.get(k))
+        for k in a.keys(True, True)
+    )
     times = {"plain": [], "history": []}
     for _ in range(3):  # warm-up
         plain.sample(), ours.sample()
@@ -115,8 +129,13 @@ def measure(name: str, o: int, env_kwargs: dict, frames: int, reps: int, batch_s
     episodes = sum(int(b["next", "done"].sum()) for b in batches)
     speed = update_rates(env, {"plain": plain, "history": ours}, rounds, updates)
     return {
-        "env": name, "o_max": o, "env_kwargs": env_kwargs, "frames": sum(b.numel() for b in batches), "stored": stored,
-        "episodes_ended": episodes, "same_sample": bool(same),
+        "env": name,
+        "o_max": o,
+        "env_kwargs": env_kwargs,
+        "frames": sum(b.numel() for b in batches),
+        "stored": stored,
+        "episodes_ended": episodes,
+        "same_sample": bool(same),
         "plain_bytes_per_frame": plain_bytes(plain.storage) / stored,
         "history_bytes_per_frame": ours.storage.nbytes / stored,
         "plain_sample_ms": 1e3 * statistics.median(times["plain"]),
@@ -133,11 +152,17 @@ def main(argv=None) -> list:
     parser.add_argument("--frames", type=int, default=20_000, help="frames collected per configuration")
     parser.add_argument("--reps", type=int, default=200, help="timed samples per storage (alternating)")
     parser.add_argument("--batch-size", type=int, default=256)
-    parser.add_argument("--rounds", type=int, default=10, help="rounds of BPQL updates per storage (0: no update timing)")
+    parser.add_argument(
+        "--rounds", type=int, default=10, help="rounds of BPQL updates per storage (0: no update timing)"
+    )
     parser.add_argument("--updates", type=int, default=100, help="BPQL updates per storage and round")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--humanoid-full", action=argparse.BooleanOptionalAction, default=True,
-                        help="also Humanoid with terminate_when_unhealthy=False (1000-step episodes)")
+    parser.add_argument(
+        "--humanoid-full",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also Humanoid with terminate_when_unhealthy=False (1000-step episodes)",
+    )
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -150,23 +175,31 @@ def main(argv=None) -> list:
     print(f"load average before: {loadavg()} (torch threads: 1; random actions; {args.frames} frames per row)")
     results = []
     for name, o, kwargs in configs:
-        results.append(measure(name, o, kwargs, args.frames, args.reps, args.batch_size, args.seed, args.rounds, args.updates))
+        results.append(
+            measure(name, o, kwargs, args.frames, args.reps, args.batch_size, args.seed, args.rounds, args.updates)
+        )
     print(f"load average after:  {loadavg()}")
     print()
-    print("| env | o_max | episodes ended | stored frames | plain B/frame | history B/frame | ratio | goal | "
-          "plain sample ms | history sample ms | same sample | plain updates/s | history updates/s | history / plain |")
+    print(
+        "| env | o_max | episodes ended | stored frames | plain B/frame | history B/frame | ratio | goal | "
+        "plain sample ms | history sample ms | same sample | plain updates/s | history updates/s | history / plain |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         label = r["env"] + ("" if not r["env_kwargs"] else " (no early termination)")
         goal = GOALS.get((r["env"], r["o_max"]), "")
-        print(f"| {label} | {r['o_max']} | {r['episodes_ended']} | {r['stored']} | {r['plain_bytes_per_frame']:.0f} | "
-              f"{r['history_bytes_per_frame']:.0f} | {r['history_bytes_per_frame'] / r['plain_bytes_per_frame']:.2f} | "
-              f"{'<= ' + str(goal) if goal else ''} | {r['plain_sample_ms']:.3f} | {r['history_sample_ms']:.3f} | "
-              f"{r['same_sample']} | {r['plain_updates_per_s']:.1f} | {r['history_updates_per_s']:.1f} | "
-              f"{r['update_speed_ratio']:.3f} |")
-    print(f"\n(sample times: median of {args.reps} calls of rb.sample() with batch {args.batch_size}, plain and "
-          f"history alternating; updates: BPQL 256-256 agent.step(rb.sample()), {args.rounds} rounds of {args.updates} "
-          "per storage, order swapped each round, the ratio is the median over rounds; one torch thread)")
+        print(
+            f"| {label} | {r['o_max']} | {r['episodes_ended']} | {r['stored']} | {r['plain_bytes_per_frame']:.0f} | "
+            f"{r['history_bytes_per_frame']:.0f} | {r['history_bytes_per_frame'] / r['plain_bytes_per_frame']:.2f} | "
+            f"{'<= ' + str(goal) if goal else ''} | {r['plain_sample_ms']:.3f} | {r['history_sample_ms']:.3f} | "
+            f"{r['same_sample']} | {r['plain_updates_per_s']:.1f} | {r['history_updates_per_s']:.1f} | "
+            f"{r['update_speed_ratio']:.3f} |"
+        )
+    print(
+        f"\n(sample times: median of {args.reps} calls of rb.sample() with batch {args.batch_size}, plain and "
+        f"history alternating; updates: BPQL 256-256 agent.step(rb.sample()), {args.rounds} rounds of {args.updates} "
+        "per storage, order swapped each round, the ratio is the median over rounds; one torch thread)"
+    )
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2))
     return results

@@ -35,6 +35,7 @@ import with pandas ≥ 3; the interval and the profiles are computed here the wa
     python benchmarks/report.py --runs runs/sweeps --out runs/sweeps/report
     python benchmarks/report.py --runs runs/sweeps /work/runs/g1 --out report --reps 50000
 """
+
 from __future__ import annotations
 
 import argparse
@@ -124,12 +125,21 @@ class Run:
         from lazy_torchrl.training.provenance import provenance_text
 
         segments = (self.summary or {}).get("provenance") or []
-        return " | ".join((f"from {s['from_frames']} frames: " if s.get("from_frames") else "") + provenance_text(s)
-                          for s in segments)
+        return " | ".join(
+            (f"from {s['from_frames']} frames: " if s.get("from_frames") else "") + provenance_text(s) for s in segments
+        )
 
     def row(self) -> dict:
-        return dict(algorithm=self.algorithm, task=self.task, env_version=self.env_version, delay_kind=self.delay_kind or "none",
-                    o_max=self.o_max, agent_o_max=self.agent_o_max, seed=self.seed, budget=self.budget)
+        return dict(
+            algorithm=self.algorithm,
+            task=self.task,
+            env_version=self.env_version,
+            delay_kind=self.delay_kind or "none",
+            o_max=self.o_max,
+            agent_o_max=self.agent_o_max,
+            seed=self.seed,
+            budget=self.budget,
+        )
 
 
 def _config(folder: Path) -> dict:
@@ -157,16 +167,27 @@ def read_run(folder) -> Run:
         raise ValueError(f"run folder {folder}: its config has no {e.args[0]!r}: not a lazy_torchrl run") from None
     delay = None if algorithm == DELAY_FREE else c["delay"]
     if delay is not None and delay.get("agent_o_max") == "auto":
-        raise ValueError(f"run folder {folder}: an estimated bound (delay.agent_o_max=auto); benchmarks/unknown_bound.py reports such runs")
+        raise ValueError(
+            f"run folder {folder}: an estimated bound (delay.agent_o_max=auto); benchmarks/unknown_bound.py reports such runs"
+        )
     if delay is not None and algorithm == "lazy_bpql" and delay["kind"] == "constant":
         algorithm = "bpql_constant"  # BPQL under a constant delay: the lazy agent waits exactly the delay
-    run = Run(folder=folder, algorithm=algorithm, env_id=env["name"], env_kwargs=dict(env.get("kwargs") or {}),
-              delay_kind=None if delay is None else delay["kind"], o_max=None if delay is None else int(delay["o_max"]),
-              agent_o_max=None if delay is None else int(delay.get("agent_o_max") or delay["o_max"]),
-              seed=seed, budget=budget)
+    run = Run(
+        folder=folder,
+        algorithm=algorithm,
+        env_id=env["name"],
+        env_kwargs=dict(env.get("kwargs") or {}),
+        delay_kind=None if delay is None else delay["kind"],
+        o_max=None if delay is None else int(delay["o_max"]),
+        agent_o_max=None if delay is None else int(delay.get("agent_o_max") or delay["o_max"]),
+        seed=seed,
+        budget=budget,
+    )
     if (folder / "eval.csv").exists():
         with open(folder / "eval.csv") as f:
-            run.evals = [(int(r["frames"]), float(r["eval_return_mean"]), float(r["eval_return_std"])) for r in csv.DictReader(f)]
+            run.evals = [
+                (int(r["frames"]), float(r["eval_return_mean"]), float(r["eval_return_std"])) for r in csv.DictReader(f)
+            ]
     if (folder / "summary.json").exists():
         run.summary = json.loads((folder / "summary.json").read_text())
     return run
@@ -186,8 +207,10 @@ def find_runs(roots) -> list[Run]:
             # a path that still means something in a committed report: <root's name>/<folder below the root>
             run.name = str(Path(root.resolve().name) / run.folder.relative_to(root))
             if run.key() in seen:
-                raise ValueError(f"the same run is in two folders, {seen[run.key()]} and {run.folder}: pass only one of "
-                                 "them in --runs")
+                raise ValueError(
+                    f"the same run is in two folders, {seen[run.key()]} and {run.folder}: pass only one of "
+                    "them in --runs"
+                )
             seen[run.key()] = run.folder
             runs.append(run)
     return runs
@@ -343,8 +366,10 @@ def provenance_lines(runs: list) -> list[str]:
     count: a seeded run is bit-identical only on the same machine and software
     (``lazy_torchrl.training.provenance``)."""
     counts = Counter(r.provenance for r in runs if r.finished)
-    return [f"- {record or 'not recorded (summaries written before the runs kept it)'}: "
-            f"{n} run{'s' * (n != 1)}" for record, n in sorted(counts.items())]
+    return [
+        f"- {record or 'not recorded (summaries written before the runs kept it)'}: {n} run{'s' * (n != 1)}"
+        for record, n in sorted(counts.items())
+    ]
 
 
 @dataclass
@@ -363,7 +388,9 @@ class Results:
                 free.setdefault((run.budget, run.env_key), []).append(run.final)
         self.r_free = {k: statistics.fmean(v) for k, v in free.items()}
         for run in self.finished():
-            self.scores[run.folder] = normalised(run.final, self.r_random[run.env_key][0], self.r_free.get((run.budget, run.env_key)))
+            self.scores[run.folder] = normalised(
+                run.final, self.r_random[run.env_key][0], self.r_free.get((run.budget, run.env_key))
+            )
 
     def finished(self) -> list:
         return [r for r in self.runs if r.finished]
@@ -400,9 +427,20 @@ def aggregate(results: Results, budget: int, o_max: int, algorithm: str, *, reps
     lo, hi = stratified_bootstrap(scores, lambda x: np.array([iqm(x)]), reps=reps, seed=seed)
     per_seed = scores.mean(axis=1)  # each seed's mean over the tasks
     mean, std = mean_std(per_seed)
-    return dict(budget=budget, o_max=o_max, algorithm=algorithm, tasks=len(by_task), seeds=scores.shape[0],
-                iqm=iqm(scores), iqm_low=float(lo[0]), iqm_high=float(hi[0]), mean=mean, std=std, note=note,
-                scores=scores)
+    return dict(
+        budget=budget,
+        o_max=o_max,
+        algorithm=algorithm,
+        tasks=len(by_task),
+        seeds=scores.shape[0],
+        iqm=iqm(scores),
+        iqm_low=float(lo[0]),
+        iqm_high=float(hi[0]),
+        mean=mean,
+        std=std,
+        note=note,
+        scores=scores,
+    )
 
 
 def _curves(results: Results, budget: int, env_key: tuple, o_max: int, path: Path) -> bool:
@@ -415,7 +453,11 @@ def _curves(results: Results, budget: int, env_key: tuple, o_max: int, path: Pat
 
     by_alg = {}
     for r in results.runs:
-        if r.budget == budget and r.env_key == env_key and (r.algorithm == DELAY_FREE or (r.o_max == o_max and not r.told)):
+        if (
+            r.budget == budget
+            and r.env_key == env_key
+            and (r.algorithm == DELAY_FREE or (r.o_max == o_max and not r.told))
+        ):
             if r.evals:
                 by_alg.setdefault(r.algorithm, []).append(r.evals)
     if not by_alg:
@@ -471,10 +513,17 @@ def _label(env_key: tuple) -> str:
 
 
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
-    return ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header), *("| " + " | ".join(r) + " |" for r in rows), ""]
+    return [
+        "| " + " | ".join(header) + " |",
+        "|" + " --- |" * len(header),
+        *("| " + " | ".join(r) + " |" for r in rows),
+        "",
+    ]
 
 
-def report(runs: list, r_random: dict, out: Path, *, reps: int = 10_000, seed: int = 0, random_episodes: int = 0) -> list[str]:
+def report(
+    runs: list, r_random: dict, out: Path, *, reps: int = 10_000, seed: int = 0, random_episodes: int = 0
+) -> list[str]:
     """Write the CSVs, plots and ``report.md`` of ``runs`` into ``out``; return the markdown lines."""
     out.mkdir(parents=True, exist_ok=True)
     results = Results(runs, r_random)
@@ -485,31 +534,61 @@ def report(runs: list, r_random: dict, out: Path, *, reps: int = 10_000, seed: i
         w.writeheader()
         for r in runs:
             for frames, m, s in r.evals:
-                w.writerow({**r.row(), "frames": frames, "return_mean": m, "return_std": s, "finished": r.finished, "run": r.name})
+                w.writerow(
+                    {
+                        **r.row(),
+                        "frames": frames,
+                        "return_mean": m,
+                        "return_std": s,
+                        "finished": r.finished,
+                        "run": r.name,
+                    }
+                )
     with open(out / "runs.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=[*CSV_FIELDS, "finished", "frames", "final_return", "score", "run", "provenance"])
+        w = csv.DictWriter(
+            f, fieldnames=[*CSV_FIELDS, "finished", "frames", "final_return", "score", "run", "provenance"]
+        )
         w.writeheader()
         for r in runs:
-            w.writerow({**r.row(), "finished": r.finished, "frames": r.evals[-1][0] if r.evals else 0,
-                        "final_return": r.final if r.finished else "", "score": results.scores.get(r.folder, ""), "run": r.name,
-                        "provenance": r.provenance})
+            w.writerow(
+                {
+                    **r.row(),
+                    "finished": r.finished,
+                    "frames": r.evals[-1][0] if r.evals else 0,
+                    "final_return": r.final if r.finished else "",
+                    "score": results.scores.get(r.folder, ""),
+                    "run": r.name,
+                    "provenance": r.provenance,
+                }
+            )
 
     finished = results.finished()
-    lines = ["# Learning report", "",
-             f"{len(runs)} runs read, {len(finished)} finished (their final evaluation is their result); "
-             f"this report's environment: {_versions()}. Our tasks are Gymnasium's MuJoCo `-v5` tasks "
-             "(`recipes/config/env`); the paper's numbers are its `-v2`/`-v3` tasks under mujoco-py, at 1M frames, "
-             "mean ± std over 5 seeds. Ours: mean ± std over seeds (ddof=0) at the budget named. Scores: "
-             "(R − R_random) / (R_delay_free − R_random), with our R_random (uniform random actions, delay-free: delays do "
-             f"not change a random policy's return; {random_episodes} episodes) and our delay-free SAC at the same budget.", ""]
+    lines = [
+        "# Learning report",
+        "",
+        f"{len(runs)} runs read, {len(finished)} finished (their final evaluation is their result); "
+        f"this report's environment: {_versions()}. Our tasks are Gymnasium's MuJoCo `-v5` tasks "
+        "(`recipes/config/env`); the paper's numbers are its `-v2`/`-v3` tasks under mujoco-py, at 1M frames, "
+        "mean ± std over 5 seeds. Ours: mean ± std over seeds (ddof=0) at the budget named. Scores: "
+        "(R − R_random) / (R_delay_free − R_random), with our R_random (uniform random actions, delay-free: delays do "
+        f"not change a random policy's return; {random_episodes} episodes) and our delay-free SAC at the same budget.",
+        "",
+    ]
     computed_on = provenance_lines(runs)
     if computed_on:
-        lines += ["What the finished runs were computed on (their `summary.json`; `runs.csv` names each run's):", "",
-                  *computed_on, ""]
+        lines += [
+            "What the finished runs were computed on (their `summary.json`; `runs.csv` names each run's):",
+            "",
+            *computed_on,
+            "",
+        ]
     unfinished = [r for r in runs if not r.finished]
     if unfinished:
-        lines += ["Unfinished (left out of the tables): " + ", ".join(
-            f"`{r.name}` ({r.evals[-1][0] if r.evals else 0} of {r.budget} frames)" for r in unfinished), ""]
+        lines += [
+            "Unfinished (left out of the tables): "
+            + ", ".join(f"`{r.name}` ({r.evals[-1][0] if r.evals else 0} of {r.budget} frames)" for r in unfinished),
+            "",
+        ]
     aggregate_rows = []
     for budget in sorted({r.budget for r in finished}):
         lines += [f"## {budget:,} frames per run", ""]
@@ -522,36 +601,81 @@ def report(runs: list, r_random: dict, out: Path, *, reps: int = 10_000, seed: i
                 group = results.group(budget, env_key, o_max)
                 if not [r for r in group if r.algorithm != DELAY_FREE]:
                     continue
-                lines += [f"### {_label(env_key)}, o_max = {o_max}", "",
-                          f"R_random: ours {rr:.1f}, paper's {paper_env(task)} {_fmt(p_random[0] if p_random else None)}; "
-                          f"R_delay_free: ours {_fmt(free)} ({budget:,} frames), paper's "
-                          f"{_fmt((paper.get((task, 'x', 'Delay-free SAC')) or (None,))[0])} (1M frames).", ""]
+                lines += [
+                    f"### {_label(env_key)}, o_max = {o_max}",
+                    "",
+                    f"R_random: ours {rr:.1f}, paper's {paper_env(task)} {_fmt(p_random[0] if p_random else None)}; "
+                    f"R_delay_free: ours {_fmt(free)} ({budget:,} frames), paper's "
+                    f"{_fmt((paper.get((task, 'x', 'Delay-free SAC')) or (None,))[0])} (1M frames).",
+                    "",
+                ]
                 rows = []
                 for alg in sorted({r.algorithm for r in group}, key=lambda a: (a == DELAY_FREE, a)):
                     mine = [r for r in group if r.algorithm == alg]
                     p = paper_result(paper, task, o_max, alg)
                     delay = "none" if alg == DELAY_FREE else "/".join(sorted({r.delay_kind for r in mine}))
-                    rows.append([alg, PAPER_ROWS.get(alg, "–"), delay, str(len(mine)), _pm([r.final for r in mine]),
-                                 f"{p[0]:.1f} ± {p[1]:.0f}" if p else "–",
-                                 _pm([results.scores[r.folder] for r in mine], 2), _fmt(paper_score(paper, task, o_max, alg), 2)])
-                lines += _table(["algorithm", "paper's row", "delay", "seeds", f"ours: return ({budget:,} frames)",
-                                 "paper: return (1M, 5 seeds)", "ours: score", "paper: score"], rows)
+                    rows.append(
+                        [
+                            alg,
+                            PAPER_ROWS.get(alg, "–"),
+                            delay,
+                            str(len(mine)),
+                            _pm([r.final for r in mine]),
+                            f"{p[0]:.1f} ± {p[1]:.0f}" if p else "–",
+                            _pm([results.scores[r.folder] for r in mine], 2),
+                            _fmt(paper_score(paper, task, o_max, alg), 2),
+                        ]
+                    )
+                lines += _table(
+                    [
+                        "algorithm",
+                        "paper's row",
+                        "delay",
+                        "seeds",
+                        f"ours: return ({budget:,} frames)",
+                        "paper: return (1M, 5 seeds)",
+                        "ours: score",
+                        "paper: score",
+                    ],
+                    rows,
+                )
                 name = f"curves_{budget}_{task}_o{o_max}.png"
                 if _curves(results, budget, env_key, o_max, out / name):
                     lines += [f"![{env_key[0]}, o_max {o_max}]({name})", ""]
         # aggregates over the tasks, per o_max
         for o_max in o_values:
-            aggs = [a for a in (aggregate(results, budget, o_max, alg, reps=reps, seed=seed)
-                                for alg in sorted({r.algorithm for r in results.group(budget, o_max=o_max)})) if a is not None]
+            aggs = [
+                a
+                for a in (
+                    aggregate(results, budget, o_max, alg, reps=reps, seed=seed)
+                    for alg in sorted({r.algorithm for r in results.group(budget, o_max=o_max)})
+                )
+                if a is not None
+            ]
             if not aggs:
                 continue
             aggregate_rows += aggs
-            lines += [f"### Over the tasks, o_max = {o_max}: scores", "",
-                      f"IQM: rliable's interquartile mean of every run's score, with its 95% stratified bootstrap interval "
-                      f"({reps} resamples of the runs within each task); mean ± std: over seeds of each seed's mean over the tasks.", ""]
-            lines += _table(["algorithm", "tasks", "seeds", "IQM [95% CI]", "mean ± std", "note"], [
-                [a["algorithm"], str(a["tasks"]), str(a["seeds"]), f"{a['iqm']:.2f} [{a['iqm_low']:.2f}, {a['iqm_high']:.2f}]",
-                 f"{a['mean']:.2f} ± {a['std']:.2f}", a["note"] or ""] for a in aggs])
+            lines += [
+                f"### Over the tasks, o_max = {o_max}: scores",
+                "",
+                f"IQM: rliable's interquartile mean of every run's score, with its 95% stratified bootstrap interval "
+                f"({reps} resamples of the runs within each task); mean ± std: over seeds of each seed's mean over the tasks.",
+                "",
+            ]
+            lines += _table(
+                ["algorithm", "tasks", "seeds", "IQM [95% CI]", "mean ± std", "note"],
+                [
+                    [
+                        a["algorithm"],
+                        str(a["tasks"]),
+                        str(a["seeds"]),
+                        f"{a['iqm']:.2f} [{a['iqm_low']:.2f}, {a['iqm_high']:.2f}]",
+                        f"{a['mean']:.2f} ± {a['std']:.2f}",
+                        a["note"] or "",
+                    ]
+                    for a in aggs
+                ],
+            )
             name = f"profile_{budget}_o{o_max}.png"
             _profiles(aggs, out / name, f"performance profiles, o_max={o_max}, {budget} frames", reps=reps, seed=seed)
             lines += [f"![performance profiles, o_max {o_max}]({name})", ""]
@@ -576,18 +700,46 @@ def _pair_table(results: Results, paper: dict, budget: int, title: str, a: str, 
                 continue
             pa, pb = paper_result(paper, task, o_max, a), paper_result(paper, task, o_max, b)
             diff = statistics.fmean(r.final for r in ra) - statistics.fmean(r.final for r in rb)
-            rows.append([_label(env_key), str(o_max), f"{_pm([r.final for r in ra])} ({len(ra)})", f"{_pm([r.final for r in rb])} ({len(rb)})",
-                         f"{diff:+.1f}", _pm([results.scores[r.folder] for r in ra], 2), _pm([results.scores[r.folder] for r in rb], 2),
-                         f"{pa[0]:.1f} / {pb[0]:.1f}" if pa and pb else "–"])
+            rows.append(
+                [
+                    _label(env_key),
+                    str(o_max),
+                    f"{_pm([r.final for r in ra])} ({len(ra)})",
+                    f"{_pm([r.final for r in rb])} ({len(rb)})",
+                    f"{diff:+.1f}",
+                    _pm([results.scores[r.folder] for r in ra], 2),
+                    _pm([results.scores[r.folder] for r in rb], 2),
+                    f"{pa[0]:.1f} / {pb[0]:.1f}" if pa and pb else "–",
+                ]
+            )
     if not rows:
         return []
-    return [f"### {title}", "", *_table(["task", "o_max", f"{a}: return (seeds)", f"{b}: return (seeds)", "difference",
-                                         f"{a}: score", f"{b}: score", "paper (1M): returns"], rows)]
+    return [
+        f"### {title}",
+        "",
+        *_table(
+            [
+                "task",
+                "o_max",
+                f"{a}: return (seeds)",
+                f"{b}: return (seeds)",
+                "difference",
+                f"{a}: score",
+                f"{b}: score",
+                "paper (1M): returns",
+            ],
+            rows,
+        ),
+    ]
 
 
 def _comparisons(results: Results, paper: dict, budget: int) -> list[str]:
-    lines = _pair_table(results, paper, budget, "Random vs constant delay (Prop. 5.1, Table 3)", "lazy_bpql", "bpql_constant")
-    lines += _pair_table(results, paper, budget, "Ordered vs unordered agent (Table 8)", "delayed_sac_ordered", "delayed_sac_unordered")
+    lines = _pair_table(
+        results, paper, budget, "Random vs constant delay (Prop. 5.1, Table 3)", "lazy_bpql", "bpql_constant"
+    )
+    lines += _pair_table(
+        results, paper, budget, "Ordered vs unordered agent (Table 8)", "delayed_sac_ordered", "delayed_sac_unordered"
+    )
     # o_max 5/10/20 (Table 2): an algorithm's score on a task at each o_max it ran
     rows = []
     for env_key in sorted({r.env_key for r in results.group(budget)}):
@@ -595,9 +747,17 @@ def _comparisons(results: Results, paper: dict, budget: int) -> list[str]:
         for alg in sorted({r.algorithm for r in results.group(budget, env_key)} - {DELAY_FREE}):
             o_values = sorted({r.o_max for r in results.group(budget, env_key, algorithm=alg)})
             if len(o_values) > 1:
-                rows.append([_label(env_key), alg, ", ".join(
-                    f"{o}: {_pm([results.scores[r.folder] for r in results.group(budget, env_key, o, alg)], 2)} "
-                    f"(paper {_fmt(paper_score(paper, task, o, alg), 2)})" for o in o_values)])
+                rows.append(
+                    [
+                        _label(env_key),
+                        alg,
+                        ", ".join(
+                            f"{o}: {_pm([results.scores[r.folder] for r in results.group(budget, env_key, o, alg)], 2)} "
+                            f"(paper {_fmt(paper_score(paper, task, o, alg), 2)})"
+                            for o in o_values
+                        ),
+                    ]
+                )
     if rows:
         lines += ["### Scores by o_max (Table 2)", "", *_table(["task", "algorithm", "o_max: score (paper's)"], rows)]
     # the agent told a larger o_max than the true bound, beside the same agent told the true bound
@@ -605,24 +765,42 @@ def _comparisons(results: Results, paper: dict, budget: int) -> list[str]:
     for env_key in sorted({r.env_key for r in results.group(budget, told=True)}):
         for o_max in sorted({r.o_max for r in results.group(budget, env_key, told=True)}):
             for alg in sorted({r.algorithm for r in results.group(budget, env_key, o_max, told=True)}):
-                runs = results.group(budget, env_key, o_max, alg) + results.group(budget, env_key, o_max, alg, told=True)
+                runs = results.group(budget, env_key, o_max, alg) + results.group(
+                    budget, env_key, o_max, alg, told=True
+                )
                 for told in sorted({r.agent_o_max for r in runs}):
                     mine = [r for r in runs if r.agent_o_max == told]
-                    rows.append([_label(env_key), alg, str(o_max), f"{told} ({told / o_max:g}x)", str(len(mine)),
-                                 _pm([r.final for r in mine]), _pm([results.scores[r.folder] for r in mine], 2)])
+                    rows.append(
+                        [
+                            _label(env_key),
+                            alg,
+                            str(o_max),
+                            f"{told} ({told / o_max:g}x)",
+                            str(len(mine)),
+                            _pm([r.final for r in mine]),
+                            _pm([results.scores[r.folder] for r in mine], 2),
+                        ]
+                    )
     if rows:
-        lines += ["### The agent told a larger o_max than the true bound", "",
-                  *_table(["task", "algorithm", "true o_max", "told o_max", "seeds", "return", "score"], rows)]
+        lines += [
+            "### The agent told a larger o_max than the true bound",
+            "",
+            *_table(["task", "algorithm", "true o_max", "told o_max", "seeds", "return", "score"], rows),
+        ]
     return lines
 
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--runs", nargs="+", type=Path, required=True, help="folders holding run folders (searched recursively)")
+    p.add_argument(
+        "--runs", nargs="+", type=Path, required=True, help="folders holding run folders (searched recursively)"
+    )
     p.add_argument("--out", type=Path, required=True, help="where the report goes (and random_returns.json, the cache)")
     p.add_argument("--random-episodes", type=int, default=20, help="episodes of the random policy for R_random")
     p.add_argument("--random-max-steps", type=int, default=1000, help="step limit of a random-policy episode")
-    p.add_argument("--reps", type=int, default=10_000, help="bootstrap resamples of the IQM intervals (profiles: at most 2000)")
+    p.add_argument(
+        "--reps", type=int, default=10_000, help="bootstrap resamples of the IQM intervals (profiles: at most 2000)"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the random policy and of the bootstrap")
     return p.parse_args(argv)
 
@@ -632,7 +810,9 @@ def main(argv=None) -> list[str]:
     runs = find_runs(args.runs)
     if not runs:
         raise SystemExit(f"report.py: no run folder (.hydra/config.yaml) below {[str(r) for r in args.runs]}")
-    r_random = random_returns(runs, args.out, episodes=args.random_episodes, seed=args.seed, max_steps=args.random_max_steps)
+    r_random = random_returns(
+        runs, args.out, episodes=args.random_episodes, seed=args.seed, max_steps=args.random_max_steps
+    )
     lines = report(runs, r_random, args.out, reps=args.reps, seed=args.seed, random_episodes=args.random_episodes)
     print("\n".join(lines))
     print(f"-> {args.out / 'report.md'}")

@@ -11,6 +11,7 @@ and going back in time, the newest one is fresh but skips states.
     python benchmarks/stream_ages.py                                   # HalfCheetah-v5, o_max 10, 5000 steps
     python benchmarks/stream_ages.py --env InvertedPendulum-v5 --o-max 5 --steps 2000
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,7 +33,10 @@ def measure(env_name: str = "HalfCheetah-v5", o_max: int = 10, steps: int = 5000
     }
     prefixes = {"ordered": "ordered", "unordered": "unordered", "unordered (latest)": "latest", "newest": "newest"}
     torch.manual_seed(seed)
-    env = TransformedEnv(GymEnv(env_name), Compose(DoubleToFloat(), RandomDelay(UniformDelay(o_max), generator="fork"), *streams.values()))
+    env = TransformedEnv(
+        GymEnv(env_name),
+        Compose(DoubleToFloat(), RandomDelay(UniformDelay(o_max), generator="fork"), *streams.values()),
+    )
     env.set_seed(seed)
     td = env.rollout(steps, break_when_any_done=False)
     same_episode = ~td["next", "done"].squeeze(-1)[:-1]  # step k -> k + 1 within one episode
@@ -43,7 +47,10 @@ def measure(env_name: str = "HalfCheetah-v5", o_max: int = 10, steps: int = 5000
         a = age[valid].double()
         both = same_episode & valid[:-1] & valid[1:]
         out[name] = dict(
-            mean=float(a.mean()), std=float(a.std()), max=int(a.max()), at_o_max=float((a == o_max).double().mean()),
+            mean=float(a.mean()),
+            std=float(a.std()),
+            max=int(a.max()),
+            at_o_max=float((a == o_max).double().mean()),
             fresh=float(td[p, "fresh"].squeeze(-1)[valid].double().mean()),
             decreases=bool(((age[1:] < age[:-1]) & both).any()),
         )
@@ -60,9 +67,13 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
     stats = measure(args.env, args.o_max, args.steps, args.seed)
     print(f"{args.env}, uniform delays 0..{args.o_max}, {args.steps} random-action steps, seed {args.seed}")
-    print("| stream | mean age | std | max | at o_max | fresh | age decreases |\n| --- | --- | --- | --- | --- | --- | --- |")
+    print(
+        "| stream | mean age | std | max | at o_max | fresh | age decreases |\n| --- | --- | --- | --- | --- | --- | --- |"
+    )
     for name, s in stats.items():
-        print(f"| {name} | {s['mean']:.2f} | {s['std']:.2f} | {s['max']} | {s['at_o_max']:.3f} | {s['fresh']:.3f} | {'yes' if s['decreases'] else 'no'} |")
+        print(
+            f"| {name} | {s['mean']:.2f} | {s['std']:.2f} | {s['max']} | {s['at_o_max']:.3f} | {s['fresh']:.3f} | {'yes' if s['decreases'] else 'no'} |"
+        )
     return stats
 
 

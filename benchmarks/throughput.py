@@ -24,6 +24,7 @@ Usage::
 The run records the machine's load average before and after: other work running at the same
 time (another benchmark, a build) makes every number slower and the ratios noisier.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -49,11 +50,17 @@ def make_base():
 
 def delayed(base, o: int, retimer: str = "LazyRetiming", *, inbox: bool = False, **kwargs):
     """``base`` wrapped in RandomDelay(UniformDelay(o), inbox=inbox) + the named re-timer (sharing ``base``)."""
-    import lazy_torchrl
     from torchrl.envs import Compose, TransformedEnv
 
-    return TransformedEnv(base, Compose(lazy_torchrl.RandomDelay(lazy_torchrl.UniformDelay(o), inbox=inbox),
-                                        getattr(lazy_torchrl, retimer)(**kwargs)))
+    import lazy_torchrl
+
+    return TransformedEnv(
+        base,
+        Compose(
+            lazy_torchrl.RandomDelay(lazy_torchrl.UniformDelay(o), inbox=inbox),
+            getattr(lazy_torchrl, retimer)(**kwargs),
+        ),
+    )
 
 
 def actuated(base, o: int, a: int):
@@ -63,10 +70,15 @@ def actuated(base, o: int, a: int):
     from lazy_torchrl import LazyActuation, LazyRetiming, RandomDelay, UniformDelay
     from lazy_torchrl.training import PENDING_KEY, TOTAL_PREFIX
 
-    return TransformedEnv(base, Compose(
-        LazyActuation(UniformDelay(a)), RandomDelay(UniformDelay(o), inbox=False),
-        LazyRetiming(o, del_keys=False, pending_key=PENDING_KEY), LazyRetiming(o + a, out_prefix=TOTAL_PREFIX),
-    ))
+    return TransformedEnv(
+        base,
+        Compose(
+            LazyActuation(UniformDelay(a)),
+            RandomDelay(UniformDelay(o), inbox=False),
+            LazyRetiming(o, del_keys=False, pending_key=PENDING_KEY),
+            LazyRetiming(o + a, out_prefix=TOTAL_PREFIX),
+        ),
+    )
 
 
 def variants(base):
@@ -118,7 +130,14 @@ def env_section(kind: str, reps: int) -> dict:
         if kind != "single":
             base.close()
     bare = fps["bare"]
-    return {name: {"fps": round(v, 1), "ratio": round(v / bare, 3), "us_per_frame_added": round((1 / v - 1 / bare) * 1e6, 1)} for name, v in fps.items()}
+    return {
+        name: {
+            "fps": round(v, 1),
+            "ratio": round(v / bare, 3),
+            "us_per_frame_added": round((1 / v - 1 / bare) * 1e6, 1),
+        }
+        for name, v in fps.items()
+    }
 
 
 def training_section(frames: int = 12_000, warmup: int = 2000) -> dict:
@@ -132,27 +151,53 @@ def training_section(frames: int = 12_000, warmup: int = 2000) -> dict:
     import tempfile
 
     from lazy_torchrl.training import (
-        OffPolicyTrainer, TrainerConfig, make_collector, make_env, make_parallel_env, make_replay_buffer, make_sac_agent,
+        OffPolicyTrainer,
+        TrainerConfig,
+        make_collector,
+        make_env,
+        make_parallel_env,
+        make_replay_buffer,
+        make_sac_agent,
     )
 
     delay = {"kind": "uniform", "o_max": 5}
     train_env = make_parallel_env(2, "InvertedPendulum-v5", {}, delay, "lazy", num_threads=torch.get_num_threads())
     eval_env = make_env("InvertedPendulum-v5", {}, delay, "lazy")
     agent = make_sac_agent(eval_env)
-    cfg = TrainerConfig(total_frames=frames, frames_per_batch=1000, update_after=1000,
-                        eval_every=frames, eval_episodes=1, eval_max_steps=10, checkpoint_every=0)
+    cfg = TrainerConfig(
+        total_frames=frames,
+        frames_per_batch=1000,
+        update_after=1000,
+        eval_every=frames,
+        eval_episodes=1,
+        eval_max_steps=10,
+        checkpoint_every=0,
+    )
     rb = make_replay_buffer(agent.buffer_keys, 1_000_000, 256, env=eval_env)
-    collector = make_collector(train_env, agent.policy, rb, frames_per_batch=1000, total_frames=frames,
-                               init_random_frames=warmup)
+    collector = make_collector(
+        train_env, agent.policy, rb, frames_per_batch=1000, total_frames=frames, init_random_frames=warmup
+    )
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = OffPolicyTrainer(cfg, collector=collector, replay_buffer=rb, updater=agent, policy=agent.policy,
-                                   eval_env=eval_env, run_dir=tmp, progress=False)
+        trainer = OffPolicyTrainer(
+            cfg,
+            collector=collector,
+            replay_buffer=rb,
+            updater=agent,
+            policy=agent.policy,
+            eval_env=eval_env,
+            run_dir=tmp,
+            progress=False,
+        )
         trainer.train()
     steady = [(n, u, s) for n, u, s in trainer.batch_times[warmup // 1000 :] if u > 0]
     fps = statistics.median(n / s for n, u, s in steady)
     ups = statistics.median(u / s for n, u, s in steady)
-    return {"frames_per_s": round(fps, 1), "updates_per_s": round(ups, 1), "batches": len(steady),
-            "updates_per_frame": round(sum(u for _, u, _ in steady) / sum(n for n, _, _ in steady), 3)}
+    return {
+        "frames_per_s": round(fps, 1),
+        "updates_per_s": round(ups, 1),
+        "batches": len(steady),
+        "updates_per_frame": round(sum(u for _, u, _ in steady) / sum(n for n, _, _ in steady), 3),
+    }
 
 
 def update_section(reps: int) -> dict:
@@ -186,8 +231,10 @@ def main(argv=None):
     if args.json:
         print(json.dumps(results))
         return results
-    print(f"# throughput, {args.reps} alternating reps per variant, median; load average before "
-          f"{results['machine']['loadavg_before']}, after {results['machine']['loadavg_after']}")
+    print(
+        f"# throughput, {args.reps} alternating reps per variant, median; load average before "
+        f"{results['machine']['loadavg_before']}, after {results['machine']['loadavg_after']}"
+    )
     for s in sections:
         if s == "update":
             r = results[s]
@@ -197,8 +244,10 @@ def main(argv=None):
             continue
         if s == "training":
             r = results[s]
-            print(f"\n## lazy-BPQL training loop (InvertedPendulum-v5, 2 workers, UTD 1): {r['frames_per_s']:.1f} frames/s, "
-                  f"{r['updates_per_s']:.1f} updates/s, {r['updates_per_frame']} updates per frame ({r['batches']} batches)")
+            print(
+                f"\n## lazy-BPQL training loop (InvertedPendulum-v5, 2 workers, UTD 1): {r['frames_per_s']:.1f} frames/s, "
+                f"{r['updates_per_s']:.1f} updates/s, {r['updates_per_frame']} updates per frame ({r['batches']} batches)"
+            )
             continue
         print(f"\n## {s} env ({'1 env' if s == 'single' else 'ParallelEnv(2), transforms outside'})")
         print(f"{'variant':<28}{'frames/s':>10}{'ratio':>8}{'us/frame added':>16}")

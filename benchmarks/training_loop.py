@@ -29,6 +29,7 @@ Usage::
     python benchmarks/training_loop.py                     # table
     python benchmarks/training_loop.py --frames 3000 --reps 2 --json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -77,30 +78,69 @@ def _inner_rate(stamps) -> float:
     return len(stamps) / sum(s[2] for s in stamps)
 
 
-def ours(asynchronous: bool, frames: int, warmup: int, frames_per_batch: int, sync_every: int, workers: int,
-         compile: bool = False):
+def ours(
+    asynchronous: bool,
+    frames: int,
+    warmup: int,
+    frames_per_batch: int,
+    sync_every: int,
+    workers: int,
+    compile: bool = False,
+):
     """Our loop on the recipe's factories; returns (frames/s, updater-alone updates/s on its buffer)."""
     from lazy_torchrl.training import (
-        OffPolicyTrainer, TrainerConfig, make_collector, make_env, make_parallel_env, make_replay_buffer, make_sac_agent,
+        OffPolicyTrainer,
+        TrainerConfig,
+        make_collector,
+        make_env,
+        make_parallel_env,
+        make_replay_buffer,
+        make_sac_agent,
         make_serial_env,
     )
 
     delay = {"kind": "constant", "o_max": DELAY}
-    train_env = (functools.partial(make_serial_env, workers, TASK, {}, delay, "lazy") if asynchronous
-                 else make_parallel_env(workers, TASK, {}, delay, "lazy", num_threads=1))
+    train_env = (
+        functools.partial(make_serial_env, workers, TASK, {}, delay, "lazy")
+        if asynchronous
+        else make_parallel_env(workers, TASK, {}, delay, "lazy", num_threads=1)
+    )
     eval_env = make_env(TASK, {}, delay, "lazy")
     agent = make_sac_agent(eval_env, compile=compile)
     rb = make_replay_buffer(agent.buffer_keys, 1_000_000, 256, env=eval_env)
-    collector = make_collector(train_env, agent.policy, rb, frames_per_batch=frames_per_batch, total_frames=frames,
-                               init_random_frames=warmup, asynchronous=asynchronous)
-    cfg = TrainerConfig(total_frames=frames, frames_per_batch=frames_per_batch, update_after=warmup // 2,
-                        eval_every=frames, eval_episodes=1, eval_max_steps=10, checkpoint_every=0,
-                        asynchronous=asynchronous, sync_every=sync_every)
+    collector = make_collector(
+        train_env,
+        agent.policy,
+        rb,
+        frames_per_batch=frames_per_batch,
+        total_frames=frames,
+        init_random_frames=warmup,
+        asynchronous=asynchronous,
+    )
+    cfg = TrainerConfig(
+        total_frames=frames,
+        frames_per_batch=frames_per_batch,
+        update_after=warmup // 2,
+        eval_every=frames,
+        eval_episodes=1,
+        eval_max_steps=10,
+        checkpoint_every=0,
+        asynchronous=asynchronous,
+        sync_every=sync_every,
+    )
     stamps = []
     _stamp(agent, stamps, lambda: rb.counts)
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = OffPolicyTrainer(cfg, collector=collector, replay_buffer=rb, updater=agent, policy=agent.policy,
-                                   eval_env=eval_env, run_dir=tmp, progress=False)
+        trainer = OffPolicyTrainer(
+            cfg,
+            collector=collector,
+            replay_buffer=rb,
+            updater=agent,
+            policy=agent.policy,
+            eval_env=eval_env,
+            run_dir=tmp,
+            progress=False,
+        )
         trainer.train()
     steady = [s for s in stamps if s[1] > warmup]
     fps, inner = _rate(steady), _inner_rate(steady)
@@ -138,8 +178,18 @@ def plain(frames: int, warmup: int):
     aug_dim = obs_dim + DELAY * act_dim
     agent = PlainBPQL(obs_dim, aug_dim, act_dim)
     cap = frames
-    buf = {k: torch.zeros(cap, n) for k, n in (("x", aug_dim), ("s", obs_dim), ("a", act_dim), ("r", 1), ("t", 1),
-                                               ("x2", aug_dim), ("s2", obs_dim))}
+    buf = {
+        k: torch.zeros(cap, n)
+        for k, n in (
+            ("x", aug_dim),
+            ("s", obs_dim),
+            ("a", act_dim),
+            ("r", 1),
+            ("t", 1),
+            ("x2", aug_dim),
+            ("s2", obs_dim),
+        )
+    }
     size, stamps = 0, []
     torch.manual_seed(0)
     s, _ = env.reset(seed=0)
@@ -147,7 +197,9 @@ def plain(frames: int, warmup: int):
     act_q = collections.deque(maxlen=DELAY)  # the actions taken since it
 
     def augmented():
-        return torch.as_tensor(list(obs_q)[0], dtype=torch.float32), [torch.as_tensor(a, dtype=torch.float32) for a in act_q]
+        return torch.as_tensor(list(obs_q)[0], dtype=torch.float32), [
+            torch.as_tensor(a, dtype=torch.float32) for a in act_q
+        ]
 
     for frame in range(frames):
         ready = len(obs_q) == DELAY + 1
@@ -180,11 +232,19 @@ def plain(frames: int, warmup: int):
     return _rate([st for st in stamps if st[1] > warmup])
 
 
-def run(frames: int = 4000, warmup: int = 1000, reps: int = 2, frames_per_batch: int = 1000, async_batch: int = 100,
-        sync_every: int = 50, workers: int = 2) -> dict:
+def run(
+    frames: int = 4000,
+    warmup: int = 1000,
+    reps: int = 2,
+    frames_per_batch: int = 1000,
+    async_batch: int = 100,
+    sync_every: int = 50,
+    workers: int = 2,
+) -> dict:
     torch.set_num_threads(1)
-    samples = {name: [] for name in (*PHASES, "updater", "updater_tensor", "inner_sync", "inner_async",
-                                     "inner_async_compiled")}
+    samples = {
+        name: [] for name in (*PHASES, "updater", "updater_tensor", "inner_sync", "inner_async", "inner_async_compiled")
+    }
     load = [os.getloadavg()[0]]
     for _ in range(reps):
         fps, ups, inner = ours(False, frames, warmup, frames_per_batch, sync_every, workers)
@@ -209,9 +269,17 @@ def run(frames: int = 4000, warmup: int = 1000, reps: int = 2, frames_per_batch:
         "vs_updater": {k: round(med[k] / med["updater"], 3) for k in ("sync", "async", "async_compiled")},
         "vs_plain": {k: round(med[k] / med["plain"], 3) for k in ("sync", "async", "async_compiled")},
         "samples": {k: [round(x, 1) for x in v] for k, v in samples.items()},
-        "settings": {"task": TASK, "delay": DELAY, "frames": frames, "warmup": warmup, "reps": reps,
-                     "frames_per_batch": {"sync": frames_per_batch, "async": async_batch}, "sync_every": sync_every,
-                     "workers": workers, "learner_threads": 1},
+        "settings": {
+            "task": TASK,
+            "delay": DELAY,
+            "frames": frames,
+            "warmup": warmup,
+            "reps": reps,
+            "frames_per_batch": {"sync": frames_per_batch, "async": async_batch},
+            "sync_every": sync_every,
+            "workers": workers,
+            "learner_threads": 1,
+        },
         "loadavg_1min": load,
     }
 
@@ -229,10 +297,14 @@ def main(argv=None):
     if args.json:
         print(json.dumps(r))
         return r
-    print(f"# training loop, {TASK}, constant delay {DELAY}, UTD 1, 256-256, batch 256, 1 learner thread; "
-          f"{args.reps} rounds, medians; 1-min load average {r['loadavg_1min']}")
-    print(f"updater alone (sample + step): {r['updater_updates_per_s']:.1f} updates/s from the history storage, "
-          f"{r['updater_updates_per_s_tensor_storage']:.1f} from a plain LazyTensorStorage of the same rows")
+    print(
+        f"# training loop, {TASK}, constant delay {DELAY}, UTD 1, 256-256, batch 256, 1 learner thread; "
+        f"{args.reps} rounds, medians; 1-min load average {r['loadavg_1min']}"
+    )
+    print(
+        f"updater alone (sample + step): {r['updater_updates_per_s']:.1f} updates/s from the history storage, "
+        f"{r['updater_updates_per_s_tensor_storage']:.1f} from a plain LazyTensorStorage of the same rows"
+    )
     inside = r["update_steps_per_s_inside"]
     print("update steps alone while the loop runs: " + ", ".join(f"{v:.1f}/s ({k})" for k, v in inside.items()))
     for k in PHASES:

@@ -23,6 +23,7 @@ rather than on the training envs (whose states do not reveal their step). Skips 
     python benchmarks/unknown_bound.py --frames 100000 --seeds 0 1 2 --out runs/unknown_bound_100k
     python benchmarks/unknown_bound.py --frames 1200 collector.init_random_frames=200 optim.update_after=100   # a smoke run
 """
+
 from __future__ import annotations
 
 import argparse
@@ -87,9 +88,19 @@ def run_one(args, agent: str, seed: int, p: float) -> dict:
         return json.loads(summary_path.read_text())
     resume = ["resume=true"] if (folder / "checkpoint").exists() else []
     cmd = [
-        sys.executable, str(ROOT / "recipes" / "lazy_bpql.py"), *delay_overrides(p), *AGENTS[agent], f"seed={seed}",
-        f"collector.total_frames={args.frames}", f"eval.every={args.eval_every}", f"eval.episodes={args.eval_episodes}",
-        "progress=false", f"logger.exp_name=unknown_bound_{agent}_s{seed}", f"hydra.run.dir={folder}", *resume, *args.overrides,
+        sys.executable,
+        str(ROOT / "recipes" / "lazy_bpql.py"),
+        *delay_overrides(p),
+        *AGENTS[agent],
+        f"seed={seed}",
+        f"collector.total_frames={args.frames}",
+        f"eval.every={args.eval_every}",
+        f"eval.episodes={args.eval_episodes}",
+        "progress=false",
+        f"logger.exp_name=unknown_bound_{agent}_s{seed}",
+        f"hydra.run.dir={folder}",
+        *resume,
+        *args.overrides,
     ]
     print(f"[{time.strftime('%H:%M:%S')}] {agent} seed={seed} (load {os.getloadavg()[0]:.1f})", flush=True)
     log = folder.parent / f"{folder.name}.log"
@@ -99,8 +110,11 @@ def run_one(args, agent: str, seed: int, p: float) -> dict:
     if rc != 0:
         raise RuntimeError(f"{agent} seed={seed} failed (exit {rc}); see {log}")
     summary = json.loads(summary_path.read_text())
-    print(f"    final eval return {summary['final_eval_return']:.1f} ± {summary['final_eval_return_std']:.1f}, "
-          f"{summary['wall_time_s']:.0f} s", flush=True)
+    print(
+        f"    final eval return {summary['final_eval_return']:.1f} ± {summary['final_eval_return_std']:.1f}, "
+        f"{summary['wall_time_s']:.0f} s",
+        flush=True,
+    )
     return summary
 
 
@@ -123,7 +137,9 @@ def effective_delay(agent: str, seed: int, p: float, steps: int, warmup: int = 1
         delay = {"kind": "geometric", "o_max": O_MAX, "p": p}
         kwargs["estimate"] = calibrate_bound(delay, kwargs, seed=seed)
     lazy = LazyRetiming(cfg.delay.agent_o_max, **kwargs)
-    env = TransformedEnv(StepCountingEnv(max_steps=1000), Compose(RandomDelay(TruncatedGeometricDelay(O_MAX, p), generator="fork"), lazy))
+    env = TransformedEnv(
+        StepCountingEnv(max_steps=1000), Compose(RandomDelay(TruncatedGeometricDelay(O_MAX, p), generator="fork"), lazy)
+    )
     torch.manual_seed(seed)
 
     def zero(td):
@@ -132,8 +148,16 @@ def effective_delay(agent: str, seed: int, p: float, steps: int, warmup: int = 1
     td = env.rollout(steps, zero, break_when_any_done=False)
     valid = td["next", "lazy", "valid"].squeeze(-1)
     age = (td["next", "observation"] - td["next", "lazy", "observation"]).squeeze(-1)[valid]
-    missing = td["next", "lazy", "missing"].squeeze(-1)[valid].double().mean() if ("next", "lazy", "missing") in td.keys(True) else 0.0
-    return {"mean_effective_delay": float(age.mean()), "missing_fraction": float(missing), "bound": int(lazy.bounds.item())}
+    missing = (
+        td["next", "lazy", "missing"].squeeze(-1)[valid].double().mean()
+        if ("next", "lazy", "missing") in td.keys(True)
+        else 0.0
+    )
+    return {
+        "mean_effective_delay": float(age.mean()),
+        "missing_fraction": float(missing),
+        "bound": int(lazy.bounds.item()),
+    }
 
 
 def mean_std(values):
@@ -148,10 +172,16 @@ def main(argv=None):
     for agent in args.agents:
         for seed in args.seeds:
             summary = run_one(args, agent, seed, p)
-            rows.append({
-                "agent": agent, "seed": seed, "final_eval_return": summary["final_eval_return"], "frames": summary["frames"],
-                "wall_time_s": summary["wall_time_s"], **effective_delay(agent, seed, p, args.delay_steps),
-            })
+            rows.append(
+                {
+                    "agent": agent,
+                    "seed": seed,
+                    "final_eval_return": summary["final_eval_return"],
+                    "frames": summary["frames"],
+                    "wall_time_s": summary["wall_time_s"],
+                    **effective_delay(agent, seed, p, args.delay_steps),
+                }
+            )
     with open(args.out / "results.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
@@ -169,7 +199,9 @@ def main(argv=None):
         delay, _ = mean_std([r["mean_effective_delay"] for r in mine])
         missing, _ = mean_std([r["missing_fraction"] for r in mine])
         bounds = sorted({r["bound"] for r in mine})
-        lines.append(f"| {agent} | {', '.join(map(str, bounds))} | {ret:.1f} ± {std:.1f} | {delay:.2f} | {100 * missing:.2f}% |")
+        lines.append(
+            f"| {agent} | {', '.join(map(str, bounds))} | {ret:.1f} ± {std:.1f} | {delay:.2f} | {100 * missing:.2f}% |"
+        )
     (args.out / "results.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return rows

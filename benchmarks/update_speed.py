@@ -35,6 +35,7 @@ Usage::
     python benchmarks/update_speed.py --json     # one JSON object
     python benchmarks/update_speed.py --reps 9 --updates 100
 """
+
 from __future__ import annotations
 
 import argparse
@@ -137,7 +138,7 @@ class PlainBPQL:
 
 def _variants(batch_td, obs_dim, aug_dim, action_dim, hidden):
     """{name: zero-argument update function}."""
-    from torchrl.objectives import group_optimizers, SACLoss, SoftUpdate
+    from torchrl.objectives import SACLoss, SoftUpdate, group_optimizers
 
     from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, make_bpql_modules
 
@@ -145,14 +146,24 @@ def _variants(batch_td, obs_dim, aug_dim, action_dim, hidden):
     plain = PlainBPQL(obs_dim, aug_dim, action_dim, hidden)
     tensors = [
         batch_td.get(k)
-        for k in (("lazy", "augmented"), "observation", "action", ("next", "reward"), ("next", "terminated"),
-                  ("next", "lazy", "augmented"), ("next", "observation"))
+        for k in (
+            ("lazy", "augmented"),
+            "observation",
+            "action",
+            ("next", "reward"),
+            ("next", "terminated"),
+            ("next", "lazy", "augmented"),
+            ("next", "observation"),
+        )
     ]
     out["plain"] = lambda: plain.train(*tensors)
 
     for name, fused, compile, check in (
-        ("bpql", True, False, "error"), ("bpql_autograd", False, False, "error"), ("bpql_compiled", True, True, "error"),
-        ("bpql_unchecked", True, False, "ignore"), ("bpql_autograd_unchecked", False, False, "ignore"),
+        ("bpql", True, False, "error"),
+        ("bpql_autograd", False, False, "error"),
+        ("bpql_compiled", True, True, "error"),
+        ("bpql_unchecked", True, False, "ignore"),
+        ("bpql_autograd_unchecked", False, False, "ignore"),
     ):
         loss = BPQLLoss(*make_bpql_modules(obs_dim, aug_dim, action_dim, hidden=hidden))
         loss.make_value_estimator(gamma=0.99)
@@ -229,8 +240,11 @@ def run(
         torch.set_rng_state(rng_state)
     speed = {name: statistics.median(v) for name, v in samples.items()}
     # the non-finite check's cost: 1 - rate(checked) / rate(unchecked), median over the rounds
-    check_cost = {name: statistics.median(1 - a / b for a, b in zip(samples[name], samples[other]))
-                  for name, other in UNCHECKED.items() if name in samples and other in samples}
+    check_cost = {
+        name: statistics.median(1 - a / b for a, b in zip(samples[name], samples[other]))
+        for name, other in UNCHECKED.items()
+        if name in samples and other in samples
+    }
     return {
         "updates_per_s": speed,
         "ratio_vs_plain": {name: v / speed["plain"] for name, v in speed.items()},
@@ -239,8 +253,16 @@ def run(
         "loadavg_before": load_before,
         "loadavg_after": load_after,
         "threads": threads,
-        "config": {"obs_dim": obs_dim, "action_dim": action_dim, "o_max": o_max, "batch": batch,
-                   "hidden": list(hidden), "updates": updates, "reps": reps, "cpu_count": os.cpu_count()},
+        "config": {
+            "obs_dim": obs_dim,
+            "action_dim": action_dim,
+            "o_max": o_max,
+            "batch": batch,
+            "hidden": list(hidden),
+            "updates": updates,
+            "reps": reps,
+            "cpu_count": os.cpu_count(),
+        },
     }
 
 
@@ -260,7 +282,9 @@ def check_time(reps: int = 3, calls: int = 2000, threads: int = 1) -> dict:
     try:
         torch.manual_seed(0)
         batch = make_batch()
-        actor, qvalue = make_bpql_modules(OBS_DIM, OBS_DIM + O_MAX * ACTION_DIM, Bounded(-1.0, 1.0, shape=(ACTION_DIM,)))
+        actor, qvalue = make_bpql_modules(
+            OBS_DIM, OBS_DIM + O_MAX * ACTION_DIM, Bounded(-1.0, 1.0, shape=(ACTION_DIM,))
+        )
         loss = BPQLLoss(actor, qvalue)
         loss.make_value_estimator(gamma=0.99)
         updater = BPQLUpdater(loss)
@@ -281,8 +305,13 @@ def check_time(reps: int = 3, calls: int = 2000, threads: int = 1) -> dict:
         torch.set_num_threads(previous_threads)
         torch.set_rng_state(rng_state)
     c, u = statistics.median(check), statistics.median(update)
-    return {"check_us": c * 1e6, "update_ms": u * 1e3, "fraction": c / u, "tensors": len(checked),
-            "entries": sum(t.numel() for t in checked)}
+    return {
+        "check_us": c * 1e6,
+        "update_ms": u * 1e3,
+        "fraction": c / u,
+        "tensors": len(checked),
+        "entries": sum(t.numel() for t in checked),
+    }
 
 
 def main(argv=None):
@@ -297,18 +326,25 @@ def main(argv=None):
     if args.json:
         print(json.dumps(result))
         return
-    print(f"BPQL update steps/s, batch {args.batch}, |S|={OBS_DIM} |A|={ACTION_DIM} o_max={O_MAX}, "
-          f"{args.threads} thread(s), median of {args.reps} x {args.updates} updates")
+    print(
+        f"BPQL update steps/s, batch {args.batch}, |S|={OBS_DIM} |A|={ACTION_DIM} o_max={O_MAX}, "
+        f"{args.threads} thread(s), median of {args.reps} x {args.updates} updates"
+    )
     print(f"{'variant':<24}{'updates/s':>10}{'ms/update':>11}{'vs plain':>10}")
     for name, ups in result["updates_per_s"].items():
         print(f"{name:<24}{ups:>10.1f}{1e3 / ups:>11.2f}{result['ratio_vs_plain'][name]:>9.2f}x")
     for name, cost in result["nonfinite_check_cost"].items():
         print(f"non-finite check, {name}: {100 * cost:+.2f}% of an update (median over rounds vs {UNCHECKED[name]})")
     c = check_time(threads=args.threads)
-    print(f"non-finite check alone (all_finite over {c['tensors']} tensors, {c['entries']} entries): {c['check_us']:.1f} us "
-          f"per update of {c['update_ms']:.2f} ms: {100 * c['fraction']:.2f}%")
-    print("load average (1, 5, 15 min) before: {:.2f} {:.2f} {:.2f}".format(*result["loadavg_before"]),
-          " after: {:.2f} {:.2f} {:.2f}".format(*result["loadavg_after"]), f" on {os.cpu_count()} CPUs")
+    print(
+        f"non-finite check alone (all_finite over {c['tensors']} tensors, {c['entries']} entries): {c['check_us']:.1f} us "
+        f"per update of {c['update_ms']:.2f} ms: {100 * c['fraction']:.2f}%"
+    )
+    print(
+        "load average (1, 5, 15 min) before: {:.2f} {:.2f} {:.2f}".format(*result["loadavg_before"]),
+        " after: {:.2f} {:.2f} {:.2f}".format(*result["loadavg_after"]),
+        f" on {os.cpu_count()} CPUs",
+    )
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ Losses (:mod:`lazy_torchrl.objectives`): :class:`BPQLLoss` and :class:`DCACLoss`
 :class:`ForwardModel` (:mod:`lazy_torchrl.modules`); the recipes' factories and training loop are
 in :mod:`lazy_torchrl.training`.
 """
+
 from .delays import (
     LOST,
     CategoricalDelay,
@@ -35,27 +36,27 @@ from .transforms import (
 __version__ = "0.1.0"  # the one version source: pyproject.toml reads it ([tool.setuptools.dynamic])
 
 __all__ = [
-    "DelayDistribution",
-    "ConstantDelay",
-    "UniformDelay",
-    "CategoricalDelay",
-    "TruncatedGeometricDelay",
-    "TraceDelay",
-    "MarkovModulatedDelay",
-    "LossyDelay",
     "LOST",
-    "RandomDelay",
-    "Retiming",
-    "LazyRetiming",
-    "OrderedRetiming",
-    "UnorderedRetiming",
-    "NewestRetiming",
-    "RandomActionDelay",
-    "LazyActuation",
     "BPQLLoss",
     "BPQLUpdater",
+    "CategoricalDelay",
+    "ConstantDelay",
     "DCACLoss",
     "DCACUpdater",
+    "DelayDistribution",
     "ForwardModel",
+    "LazyActuation",
+    "LazyRetiming",
+    "LossyDelay",
+    "MarkovModulatedDelay",
     "ModelRolloutPolicy",
+    "NewestRetiming",
+    "OrderedRetiming",
+    "RandomActionDelay",
+    "RandomDelay",
+    "Retiming",
+    "TraceDelay",
+    "TruncatedGeometricDelay",
+    "UniformDelay",
+    "UnorderedRetiming",
 ]

@@ -6,12 +6,13 @@ order, the paper's, and in ``order="latest"``), then runs ``HalfCheetah-v5`` und
 ``UniformDelay(5)`` with the lazy agent and checks Proposition 5.1 on it: the lazy stream equals
 the true states shifted by ``o_max`` steps.
 """
+
 from __future__ import annotations
+
+from functools import partial
 
 import torch
 from torchrl.envs import Compose, GymEnv, TransformedEnv
-
-from functools import partial
 
 from . import LazyRetiming, NewestRetiming, OrderedRetiming, RandomDelay, TraceDelay, UniformDelay, UnorderedRetiming
 from .envs import StepCountingEnv
@@ -38,9 +39,11 @@ def timeline(steps: int = 10) -> str:
         mask = td["delay", "inbox_mask"]
     arrived = [" ".join(f"s{t - k}" for k in range(mask.shape[-1]) if mask[t, k]) or "." for t in range(steps)]
     width = 8
-    lines = ["step       " + "".join(f"{t:<{width}}" for t in range(steps)),
-             "delay o_t  " + "".join(f"{(APPENDIX_E[t % len(APPENDIX_E)]):<{width}}" for t in range(steps)),
-             "arrives    " + "".join(f"{a:<{width}}" for a in arrived)]
+    lines = [
+        "step       " + "".join(f"{t:<{width}}" for t in range(steps)),
+        "delay o_t  " + "".join(f"{(APPENDIX_E[t % len(APPENDIX_E)]):<{width}}" for t in range(steps)),
+        "arrives    " + "".join(f"{a:<{width}}" for a in arrived),
+    ]
     for name, r in rows.items():
         lines.append(f"{name:<11}" + "".join(f"{x:<{width}}" for x in r))
     return "\n".join(lines)
@@ -57,8 +60,10 @@ def main() -> None:
     same = torch.equal(td["lazy", "observation"][o:], td["observation"][:-o])
     print(f"\nHalfCheetah-v5 under UniformDelay({o}), 1000 steps, lazy agent:")
     print(f"  ('lazy', 'augmented') {tuple(td['lazy', 'augmented'].shape)} = |S| 17 + {o} x |A| 6")
-    print(f"  valid from step {int(td['lazy', 'valid'].squeeze(-1).long().argmax())}; "
-          f"lazy state at t == true state at t - {o} for every t: {same}")
+    print(
+        f"  valid from step {int(td['lazy', 'valid'].squeeze(-1).long().argmax())}; "
+        f"lazy state at t == true state at t - {o} for every t: {same}"
+    )
 
 
 if __name__ == "__main__":

@@ -25,25 +25,26 @@ random transforms do.
 a model depend on the step index within the episode (traces) or on a hidden per-row state
 (Markov-modulated delays). Stateless models ignore both.
 """
+
 from __future__ import annotations
 
 import math
 import numbers
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
 
 __all__ = [
     "LOST",
-    "DelayDistribution",
-    "ConstantDelay",
-    "UniformDelay",
     "CategoricalDelay",
-    "TruncatedGeometricDelay",
-    "TraceDelay",
-    "MarkovModulatedDelay",
+    "ConstantDelay",
+    "DelayDistribution",
     "LossyDelay",
+    "MarkovModulatedDelay",
+    "TraceDelay",
+    "TruncatedGeometricDelay",
+    "UniformDelay",
 ]
 
 #: the delay of a lost packet: it never arrives (no step ``n + LOST`` is ever reached after ``n``)
@@ -52,8 +53,9 @@ LOST = -1
 
 def _check_int(name: str, value, minimum: int = 0) -> int:
     # any integral number (Python, NumPy or SymInt integers, integral floats), never a bool
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral, torch.SymInt)) and not (
-        isinstance(value, numbers.Real) and float(value).is_integer()
+    if isinstance(value, (bool, np.bool_)) or (
+        not isinstance(value, (numbers.Integral, torch.SymInt))
+        and not (isinstance(value, numbers.Real) and float(value).is_integer())
     ):
         raise TypeError(f"{name} must be an integer, got {value!r}.")
     value = int(value)
@@ -292,7 +294,9 @@ class TraceDelay(DelayDistribution):
                 raise TypeError(f"lost must hold bools (True: the packet never arrived), got dtype {lost.dtype}.")
             lost = lost.unsqueeze(0) if lost.ndim == 1 else lost
             if lost.shape != seq.shape:
-                raise ValueError(f"lost must have the shape of sequence {tuple(seq.shape)}, got shape {tuple(lost.shape)}.")
+                raise ValueError(
+                    f"lost must have the shape of sequence {tuple(seq.shape)}, got shape {tuple(lost.shape)}."
+                )
             seq = seq.masked_fill(lost, 0)
         if (seq < 0).any():
             raise ValueError(f"sequence values must be >= 0, got min {int(seq.min())} in sequence.")
@@ -300,9 +304,7 @@ class TraceDelay(DelayDistribution):
             o_max = int(seq.max())
         super().__init__(o_max)
         if int(seq.max()) > self.o_max:
-            raise ValueError(
-                f"sequence values must lie in 0..o_max={self.o_max}, got {int(seq.max())} in sequence."
-            )
+            raise ValueError(f"sequence values must lie in 0..o_max={self.o_max}, got {int(seq.max())} in sequence.")
         self.sequence = seq.masked_fill(lost, LOST)
 
     @classmethod
@@ -340,9 +342,13 @@ class TraceDelay(DelayDistribution):
             raise ValueError(f"dt must be a finite number of seconds > 0, got dt={dt!r}.")
         lat = torch.as_tensor(latencies_s, dtype=torch.float64)
         if lat.ndim not in (1, 2) or lat.numel() == 0:
-            raise ValueError(f"latencies_s must be 1-D [T] or 2-D [rows, T] and non-empty, got shape {tuple(lat.shape)}.")
+            raise ValueError(
+                f"latencies_s must be 1-D [T] or 2-D [rows, T] and non-empty, got shape {tuple(lat.shape)}."
+            )
         if torch.isnan(lat).any():
-            raise ValueError(f"latencies_s must not hold NaN (mark a lost packet with inf), got NaN at {_first(torch.isnan(lat))}.")
+            raise ValueError(
+                f"latencies_s must not hold NaN (mark a lost packet with inf), got NaN at {_first(torch.isnan(lat))}."
+            )
         if (lat < 0).any():
             bad = _first(lat < 0)
             raise ValueError(f"latencies_s must be >= 0, got {lat[bad].item()} at index {bad}.")
@@ -442,9 +448,7 @@ class MarkovModulatedDelay(DelayDistribution):
         p = torch.stack([_check_pmf(f"probs[{k}]", row) for k, row in enumerate(p)])
         t = torch.as_tensor(transition, dtype=torch.float64)
         if t.shape != (p.shape[0], p.shape[0]):
-            raise ValueError(
-                f"transition must be [K, K] with K={p.shape[0]} regimes, got shape {tuple(t.shape)}."
-            )
+            raise ValueError(f"transition must be [K, K] with K={p.shape[0]} regimes, got shape {tuple(t.shape)}.")
         t = torch.stack([_check_pmf(f"transition[{k}]", row) for k, row in enumerate(t)])
         super().__init__(p.shape[1] - 1)
         self.probs = p
@@ -529,7 +533,9 @@ class MarkovModulatedDelay(DelayDistribution):
 
         x = torch.as_tensor(delays)
         if x.is_floating_point() and not torch.equal(x, x.round()):
-            raise ValueError(f"delays must be integers, got non-integral values in delays (first: {x[x != x.round()][0].item()}).")
+            raise ValueError(
+                f"delays must be integers, got non-integral values in delays (first: {x[x != x.round()][0].item()})."
+            )
         x = x.to(torch.int64)
         if (x == LOST).any():
             raise ValueError(
@@ -537,7 +543,9 @@ class MarkovModulatedDelay(DelayDistribution):
                 "fitted model in LossyDelay(model, p_loss) for the loss rate."
             )
         if x.numel() == 0 or (x < 0).any():
-            raise ValueError(f"delays must be non-empty integers >= 0, got shape {tuple(x.shape)} and min {int(x.min()) if x.numel() else None}.")
+            raise ValueError(
+                f"delays must be non-empty integers >= 0, got shape {tuple(x.shape)} and min {int(x.min()) if x.numel() else None}."
+            )
         if o_max is None:
             o_max = int(x.max())
         o_max = _check_int("o_max", o_max)

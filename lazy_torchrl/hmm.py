@@ -14,6 +14,7 @@ likelihood) instead of a Python loop over ``T`` steps. Written by hand (about 10
 so that the package needs no HMM library; ``hmmlearn``'s ``CategoricalHMM`` fits the same model.
 The derivation and the initialisation are in ``docs/latency_traces.md``.
 """
+
 from __future__ import annotations
 
 import math

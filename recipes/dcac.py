@@ -16,6 +16,7 @@ target on sub-trajectories of o_max frames whose actions are resampled from the 
 Every shared config key is described in ``recipes/config/common.yaml``; DC/AC's own under ``dcac``
 in ``recipes/config/dcac.yaml``.
 """
+
 from __future__ import annotations
 
 import hydra
@@ -25,8 +26,19 @@ from omegaconf import DictConfig
 @hydra.main(config_path="config", config_name="dcac", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
     from lazy_torchrl.training import (
-        OffPolicyTrainer, buffer_kwargs, collector_kwargs, finished, make_collector, make_dcac_agent, make_envs,
-        make_replay_buffer, make_run_logger, run, sac_kwargs, setup, trainer_config,
+        OffPolicyTrainer,
+        buffer_kwargs,
+        collector_kwargs,
+        finished,
+        make_collector,
+        make_dcac_agent,
+        make_envs,
+        make_replay_buffer,
+        make_run_logger,
+        run,
+        sac_kwargs,
+        setup,
+        trainer_config,
     )
 
     run_config = setup(cfg)
@@ -53,7 +65,11 @@ def main(cfg: DictConfig) -> dict:
     # 3. Replay buffer: valid frames with their episode id, sampled as windows of o_max
     #    consecutive frames of one episode (agent.sampler, a WindowSampler).
     replay_buffer = make_replay_buffer(
-        agent.buffer_keys, valid_key=valid, sampler=agent.sampler, slice_len=agent.slice_len, env=eval_env,
+        agent.buffer_keys,
+        valid_key=valid,
+        sampler=agent.sampler,
+        slice_len=agent.slice_len,
+        env=eval_env,
         **buffer_kwargs(cfg),
     )
 
@@ -62,8 +78,15 @@ def main(cfg: DictConfig) -> dict:
 
     # 5. Trainer: utd_ratio window updates per stored frame, evaluation, logs, checkpoints, policy.pt.
     trainer = OffPolicyTrainer(
-        trainer_config(cfg), collector=collector, replay_buffer=replay_buffer, updater=agent, policy=agent.policy,
-        eval_env=eval_env, run_dir=cfg.logger.dir, logger=make_run_logger(cfg, run_config), run_config=run_config,
+        trainer_config(cfg),
+        collector=collector,
+        replay_buffer=replay_buffer,
+        updater=agent,
+        policy=agent.policy,
+        eval_env=eval_env,
+        run_dir=cfg.logger.dir,
+        logger=make_run_logger(cfg, run_config),
+        run_config=run_config,
         title=f"DC/AC ({cfg.dcac.retiming}), {cfg.env.name}, {cfg.delay.kind} delays, o_max={cfg.delay.o_max}",
         progress=cfg.progress,
     )

@@ -13,6 +13,7 @@ state and feeds the predicted current state to a SAC actor trained on true state
 
 Every shared config key is described in ``recipes/config/common.yaml``.
 """
+
 from __future__ import annotations
 
 import hydra
@@ -22,8 +23,19 @@ from omegaconf import DictConfig
 @hydra.main(config_path="config", config_name="delayed_sac", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
     from lazy_torchrl.training import (
-        OffPolicyTrainer, buffer_kwargs, collector_kwargs, finished, make_collector, make_delayed_sac_agent, make_envs,
-        make_replay_buffer, make_run_logger, run, sac_kwargs, setup, trainer_config,
+        OffPolicyTrainer,
+        buffer_kwargs,
+        collector_kwargs,
+        finished,
+        make_collector,
+        make_delayed_sac_agent,
+        make_envs,
+        make_replay_buffer,
+        make_run_logger,
+        run,
+        sac_kwargs,
+        setup,
+        trainer_config,
     )
 
     run_config = setup(cfg)
@@ -56,8 +68,15 @@ def main(cfg: DictConfig) -> dict:
     # 5. Trainer: each update is one SAC step and one forward-model step (agent.step), evaluation,
     #    logs, checkpoints, policy.pt.
     trainer = OffPolicyTrainer(
-        trainer_config(cfg), collector=collector, replay_buffer=replay_buffer, updater=agent, policy=agent.policy,
-        eval_env=eval_env, run_dir=cfg.logger.dir, logger=make_run_logger(cfg, run_config), run_config=run_config,
+        trainer_config(cfg),
+        collector=collector,
+        replay_buffer=replay_buffer,
+        updater=agent,
+        policy=agent.policy,
+        eval_env=eval_env,
+        run_dir=cfg.logger.dir,
+        logger=make_run_logger(cfg, run_config),
+        run_config=run_config,
         title=f"delayed-SAC ({cfg.retiming}), {cfg.env.name}, {cfg.delay.kind} delays, o_max={cfg.delay.o_max}",
         progress=cfg.progress,
     )

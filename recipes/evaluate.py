@@ -20,6 +20,7 @@ played all the same. ``true_state=true`` (delayed-SAC runs only) plays the same 
 the SAC actor on the undelayed state instead of the forward model's prediction: what a perfect
 model would score. Every config key is described in ``recipes/config/evaluate.yaml``.
 """
+
 from __future__ import annotations
 
 import json
@@ -44,14 +45,19 @@ def _video_setup(cfg: DictConfig) -> tuple[str | None, str | None]:
     if video_format == "mp4":
         missing = mp4_encoder_missing()
         if missing is not None:
-            return "pt", f"video: no mp4 encoder: {missing}; saving the frames as a .pt tensor instead (video_format=pt)"
+            return (
+                "pt",
+                f"video: no mp4 encoder: {missing}; saving the frames as a .pt tensor instead (video_format=pt)",
+            )
     return video_format, None
 
 
 @hydra.main(config_path="config", config_name="evaluate", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
     if cfg.run is None:
-        raise SystemExit("evaluate.py: run=<run folder> is required: the folder of a finished training run, holding policy.pt")
+        raise SystemExit(
+            "evaluate.py: run=<run folder> is required: the folder of a finished training run, holding policy.pt"
+        )
     import torch
 
     from lazy_torchrl.training import action_delay_of
@@ -66,15 +72,23 @@ def main(cfg: DictConfig) -> dict:
         raise SystemExit(f"evaluate.py: {e}")
     run_dir = trained.run_dir
     kept = trained.path.parent != run_dir  # a policy kept at a checkpoint: its own results file
-    out = Path(str(cfg.out)) if cfg.out is not None else run_dir / (f"evaluate_{trained.path.stem}.json" if kept else "evaluate.json")
+    out = (
+        Path(str(cfg.out))
+        if cfg.out is not None
+        else run_dir / (f"evaluate_{trained.path.stem}.json" if kept else "evaluate.json")
+    )
     max_steps = int(cfg.max_steps if cfg.max_steps is not None else trained.config["eval"]["max_steps"])
     true_state = cfg.true_state
     if not isinstance(true_state, bool):  # bool("no") would be True
         raise SystemExit(f"evaluate.py: true_state must be true or false, got true_state={true_state!r}")
     if true_state and trained.recipe != "delayed_sac":
-        raise SystemExit(f"evaluate.py: true_state=true needs a delayed-SAC run, got {trained.config.get('algorithm')!r}")
-    print(f"evaluating {trained.describe()}: {trained.path}"
-          + (" (its SAC actor on the true state, no forward model)" if true_state else ""))
+        raise SystemExit(
+            f"evaluate.py: true_state=true needs a delayed-SAC run, got {trained.config.get('algorithm')!r}"
+        )
+    print(
+        f"evaluating {trained.describe()}: {trained.path}"
+        + (" (its SAC actor on the true state, no forward model)" if true_state else "")
+    )
 
     # 2. The run's env (rendering frames too when a video is recorded: the same episodes either way).
     video_format, note, video_path = (None, None, None)
@@ -106,7 +120,9 @@ def main(cfg: DictConfig) -> dict:
     # 4. Report: per-episode returns, mean ± std, written to evaluate.json.
     for i, (ret, steps) in enumerate(zip(episodes.returns, episodes.lengths)):
         print(f"episode {i}: return {ret:.1f} ({steps} steps)")
-    print(f"return {episodes.mean:.1f} ± {episodes.std:.1f} over {len(episodes.returns)} episodes (seed {cfg.seed}, max_steps {max_steps})")
+    print(
+        f"return {episodes.mean:.1f} ± {episodes.std:.1f} over {len(episodes.returns)} episodes (seed {cfg.seed}, max_steps {max_steps})"
+    )
     result = {
         "run": str(run_dir),
         "policy": str(trained.path),

@@ -19,6 +19,7 @@ state it is applied at (``docs/action_delays.md``).
 
 Every config key is described in ``recipes/config/common.yaml`` (shared by all recipes).
 """
+
 from __future__ import annotations
 
 import hydra
@@ -28,8 +29,21 @@ from omegaconf import DictConfig
 @hydra.main(config_path="config", config_name="lazy_bpql", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
     from lazy_torchrl.training import (
-        OffPolicyTrainer, action_delay_of, buffer_kwargs, collector_kwargs, finished, lazy_kwargs, learning_keys,
-        make_collector, make_envs, make_replay_buffer, make_run_logger, make_sac_agent, run, sac_kwargs, setup,
+        OffPolicyTrainer,
+        action_delay_of,
+        buffer_kwargs,
+        collector_kwargs,
+        finished,
+        lazy_kwargs,
+        learning_keys,
+        make_collector,
+        make_envs,
+        make_replay_buffer,
+        make_run_logger,
+        make_sac_agent,
+        run,
+        sac_kwargs,
+        setup,
         trainer_config,
     )
 
@@ -48,8 +62,12 @@ def main(cfg: DictConfig) -> dict:
     #    BPQLLoss and BPQLUpdater (losses, gradients, Adam, target update in one step).
     #    (network sizes, temperature, discount, learning rate, target decay: sac_kwargs(cfg))
     agent = make_sac_agent(
-        eval_env, actor_key=("lazy", "augmented"), critic_key="observation", loss_actor_key=learn["augmented"],
-        stored_action_key=learn["action"], **sac_kwargs(cfg),
+        eval_env,
+        actor_key=("lazy", "augmented"),
+        critic_key="observation",
+        loss_actor_key=learn["augmented"],
+        stored_action_key=learn["action"],
+        **sac_kwargs(cfg),
     )
 
     # 3. Replay buffer: only frames whose learned-from state is valid, only the loss's keys (with the
@@ -59,15 +77,25 @@ def main(cfg: DictConfig) -> dict:
     )
 
     # 4. Collector: acts with the actor (no-ops while not valid, random warm-up), writes the buffer.
-    collector = make_collector(train_env, agent.policy, replay_buffer, valid_key=("lazy", "valid"), **collector_kwargs(cfg))
+    collector = make_collector(
+        train_env, agent.policy, replay_buffer, valid_key=("lazy", "valid"), **collector_kwargs(cfg)
+    )
 
     # 5. Trainer: utd_ratio updates per stored frame, evaluation, logs, checkpoints, policy.pt.
     action_delay = action_delay_of(run_config)
     actions = "" if action_delay is None else f", {action_delay['kind']} action delays, a_max={action_delay['a_max']}"
     trainer = OffPolicyTrainer(
-        trainer_config(cfg), collector=collector, replay_buffer=replay_buffer, updater=agent, policy=agent.policy,
-        eval_env=eval_env, run_dir=cfg.logger.dir, logger=make_run_logger(cfg, run_config), run_config=run_config,
-        title=f"lazy-BPQL, {cfg.env.name}, {cfg.delay.kind} delays, o_max={cfg.delay.o_max}{actions}", progress=cfg.progress,
+        trainer_config(cfg),
+        collector=collector,
+        replay_buffer=replay_buffer,
+        updater=agent,
+        policy=agent.policy,
+        eval_env=eval_env,
+        run_dir=cfg.logger.dir,
+        logger=make_run_logger(cfg, run_config),
+        run_config=run_config,
+        title=f"lazy-BPQL, {cfg.env.name}, {cfg.delay.kind} delays, o_max={cfg.delay.o_max}{actions}",
+        progress=cfg.progress,
         valid_key=("lazy", "valid"),
     )
     return run(trainer, cfg)

@@ -14,6 +14,7 @@ agent sees (``lazy_torchrl.training.SAC_VARIANTS``):
 
 Every shared config key is described in ``recipes/config/common.yaml``.
 """
+
 from __future__ import annotations
 
 import hydra
@@ -23,8 +24,20 @@ from omegaconf import DictConfig
 @hydra.main(config_path="config", config_name="sac", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
     from lazy_torchrl.training import (
-        OffPolicyTrainer, buffer_kwargs, collector_kwargs, finished, make_collector, make_envs, make_replay_buffer,
-        make_run_logger, make_sac_variant_agent, run, sac_kwargs, sac_variant, setup, trainer_config,
+        OffPolicyTrainer,
+        buffer_kwargs,
+        collector_kwargs,
+        finished,
+        make_collector,
+        make_envs,
+        make_replay_buffer,
+        make_run_logger,
+        make_sac_variant_agent,
+        run,
+        sac_kwargs,
+        sac_variant,
+        setup,
+        trainer_config,
     )
 
     run_config = setup(cfg)
@@ -47,15 +60,24 @@ def main(cfg: DictConfig) -> dict:
     )
 
     # 4. Collector: acts with the actor where valid (no-ops otherwise), random warm-up.
-    collector = make_collector(train_env, agent.policy, replay_buffer, valid_key=variant.valid_key, **collector_kwargs(cfg))
+    collector = make_collector(
+        train_env, agent.policy, replay_buffer, valid_key=variant.valid_key, **collector_kwargs(cfg)
+    )
 
     # 5. Trainer: utd_ratio updates per stored frame, evaluation, logs, checkpoints, policy.pt.
     delays = "no delays" if variant.retiming is None else f"{cfg.delay.kind} delays, o_max={cfg.delay.o_max}"
     trainer = OffPolicyTrainer(
-        trainer_config(cfg), collector=collector, replay_buffer=replay_buffer, updater=agent, policy=agent.policy,
-        eval_env=eval_env, run_dir=cfg.logger.dir,
-        logger=make_run_logger(cfg, run_config, delayed=variant.retiming is not None), run_config=run_config,
-        title=f"SAC ({cfg.variant}), {cfg.env.name}, {delays}", progress=cfg.progress,
+        trainer_config(cfg),
+        collector=collector,
+        replay_buffer=replay_buffer,
+        updater=agent,
+        policy=agent.policy,
+        eval_env=eval_env,
+        run_dir=cfg.logger.dir,
+        logger=make_run_logger(cfg, run_config, delayed=variant.retiming is not None),
+        run_config=run_config,
+        title=f"SAC ({cfg.variant}), {cfg.env.name}, {delays}",
+        progress=cfg.progress,
     )
     return run(trainer, cfg)
 

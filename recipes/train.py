@@ -16,6 +16,7 @@ continues its killed ones (``recipes/config/common.yaml``).
 
 ``docs/sweeps.md`` describes the launchers; ``benchmarks/learning.py`` runs the named grids with it.
 """
+
 from __future__ import annotations
 
 import importlib.util

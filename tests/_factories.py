@@ -6,6 +6,7 @@ them), and every transform must be built inside the factory, since one transform
 serve two envs. Delay models are described by plain arguments (a trace list or an ``o_max``) so
 that the factories pickle cheaply.
 """
+
 from __future__ import annotations
 
 import torch
@@ -25,13 +26,13 @@ from lazy_torchrl.training import RETIMERS  # the re-timers by name, shared with
 
 __all__ = [
     "RETIMERS",
-    "make_delay",
-    "make_transforms",
+    "actuated_counting_env",
     "counting_env",
     "delayed_counting_env",
-    "pendulum_env",
     "delayed_pendulum_env",
-    "actuated_counting_env",
+    "make_delay",
+    "make_transforms",
+    "pendulum_env",
 ]
 
 #: re-timer classes by name (their names are also their default output prefixes)
@@ -49,7 +50,12 @@ def make_delay(trace=None, o_max: int = 3):
 
 
 def make_transforms(
-    retimers=("lazy",), trace=None, o_max: int = 3, retimer_o_max=None, generator_seed=None, keep_inbox: bool = False,
+    retimers=("lazy",),
+    trace=None,
+    o_max: int = 3,
+    retimer_o_max=None,
+    generator_seed=None,
+    keep_inbox: bool = False,
     inbox: bool = True,
 ):
     """``Compose(RandomDelay(delay), *re-timers)`` built fresh.
@@ -71,10 +77,7 @@ def make_transforms(
     last = len(retimers) - 1
     return Compose(
         RandomDelay(delay, generator=gen, inbox=inbox),
-        *[
-            RETIMERS[r](o_max=retimer_o_max, del_keys=not (keep_inbox or i < last))
-            for i, r in enumerate(retimers)
-        ],
+        *[RETIMERS[r](o_max=retimer_o_max, del_keys=not (keep_inbox or i < last)) for i, r in enumerate(retimers)],
     )
 
 
@@ -96,7 +99,9 @@ def delayed_counting_env(
 ):
     """``StepCountingEnv`` with ``RandomDelay`` and re-timers (optionally a ``StepCounter`` first)."""
     env = StepCountingEnv(max_steps=max_steps, batch_size=batch_size)
-    t = make_transforms(retimers, trace=trace, o_max=o_max, retimer_o_max=retimer_o_max, keep_inbox=keep_inbox, inbox=inbox)
+    t = make_transforms(
+        retimers, trace=trace, o_max=o_max, retimer_o_max=retimer_o_max, keep_inbox=keep_inbox, inbox=inbox
+    )
     if step_counter:
         t = Compose(StepCounter(), *t.transforms)
     return TransformedEnv(env, t)

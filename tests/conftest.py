@@ -1,4 +1,5 @@
 """Fixtures shared across the test folders."""
+
 from __future__ import annotations
 
 import pytest

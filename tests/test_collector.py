@@ -13,6 +13,7 @@ episode; the used state is the true observation of ``o_max`` steps earlier in th
 the augmented vector holds it with the ``o_max`` actions taken since, oldest first. Both collectors
 give batches of the same structure.
 """
+
 from __future__ import annotations
 
 import functools
@@ -68,7 +69,9 @@ def multisync_batches():
 
 @pytest.fixture(params=["Collector", "MultiSyncCollector"])
 def batches(request):
-    return request.getfixturevalue({"Collector": "collector_batches", "MultiSyncCollector": "multisync_batches"}[request.param])
+    return request.getfixturevalue(
+        {"Collector": "collector_batches", "MultiSyncCollector": "multisync_batches"}[request.param]
+    )
 
 
 def _rows(batch):

@@ -6,6 +6,7 @@ under ``torch.manual_seed``, the trace semantics (1-D / 2-D, cycling, ``o_max`` 
 Markov-modulated model (stationary law, long-run pmf, bursty regimes), and the errors raised for
 bad arguments (each message names the argument).
 """
+
 from __future__ import annotations
 
 import pytest
@@ -98,7 +99,12 @@ def test_uniform_delay_pmf_and_o_min():
 
 @pytest.mark.parametrize(
     "model",
-    [UniformDelay(4), UniformDelay(6, o_min=3), CategoricalDelay([0.1, 0.0, 0.6, 0.3]), TruncatedGeometricDelay(4, p=0.5)],
+    [
+        UniformDelay(4),
+        UniformDelay(6, o_min=3),
+        CategoricalDelay([0.1, 0.0, 0.6, 0.3]),
+        TruncatedGeometricDelay(4, p=0.5),
+    ],
     ids=repr,
 )
 def test_empirical_frequencies_match_pmf(model):
@@ -133,7 +139,12 @@ def test_truncated_geometric_pmf():
 
 
 # -- reproducibility ------------------------------------------------------------------------------
-RANDOM_MODELS = [UniformDelay(5), CategoricalDelay([0.3, 0.3, 0.4]), TruncatedGeometricDelay(6, p=0.3), MarkovModulatedDelay(**GOOD_BAD)]
+RANDOM_MODELS = [
+    UniformDelay(5),
+    CategoricalDelay([0.3, 0.3, 0.4]),
+    TruncatedGeometricDelay(6, p=0.3),
+    MarkovModulatedDelay(**GOOD_BAD),
+]
 
 
 @pytest.mark.parametrize("model", RANDOM_MODELS, ids=repr)

@@ -9,6 +9,7 @@
   pmfs to 0.02, regimes ordered by mean delay whatever the true model's order;
 * the fit is deterministic; lost packets, non-integers and a bound below the data are refused.
 """
+
 from __future__ import annotations
 
 import pytest

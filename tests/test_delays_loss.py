@@ -7,6 +7,7 @@
   the float tolerance, ``inf`` as lost, a given bound (``beyond="error"`` / ``"lost"``), 2-D
   latencies, and the errors, each naming its argument.
 """
+
 from __future__ import annotations
 
 import math

@@ -6,6 +6,7 @@
   synthetic sequence (several rows too), and handles one regime, length-1 sequences and unseen symbols;
 * no convergence within ``max_iter`` warns; bad arguments are ``ValueError``s naming them.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -44,13 +45,19 @@ def brute_force(x, initial, transition, emission):
     return gamma, xi, loglik
 
 
-@pytest.mark.parametrize("seed, k, v, rows, length", [(0, 2, 3, 1, 7), (1, 3, 4, 2, 5), (2, 2, 2, 3, 1), (3, 1, 3, 1, 6)])
+@pytest.mark.parametrize(
+    "seed, k, v, rows, length", [(0, 2, 3, 1, 7), (1, 3, 4, 2, 5), (2, 2, 2, 3, 1), (3, 1, 3, 1, 6)]
+)
 def test_e_step_equals_enumeration(seed, k, v, rows, length):
     g = torch.Generator().manual_seed(seed)
     initial = torch.rand(k, generator=g, dtype=F64) + 0.1
     transition = torch.rand(k, k, generator=g, dtype=F64) + 0.1
     emission = torch.rand(k, v, generator=g, dtype=F64) + 0.1
-    initial, transition, emission = initial / initial.sum(), transition / transition.sum(-1, keepdim=True), emission / emission.sum(-1, keepdim=True)
+    initial, transition, emission = (
+        initial / initial.sum(),
+        transition / transition.sum(-1, keepdim=True),
+        emission / emission.sum(-1, keepdim=True),
+    )
     x = torch.randint(0, v, (rows, length), generator=g)
     gamma, xi, loglik = _posteriors(x, initial, transition, emission)
     bg, bxi, bll = brute_force(x, initial, transition, emission)
@@ -62,10 +69,16 @@ def test_e_step_equals_enumeration(seed, k, v, rows, length):
 def test_long_sequences_do_not_underflow():
     x = torch.randint(0, 5, (1, 20_000), generator=torch.Generator().manual_seed(0))
     k = 2
-    gamma, xi, loglik = _posteriors(x, torch.full((k,), 0.5, dtype=F64), torch.tensor([[0.9, 0.1], [0.2, 0.8]], dtype=F64),
-                                    torch.tensor([[0.4, 0.3, 0.1, 0.1, 0.1], [0.1, 0.1, 0.2, 0.3, 0.3]], dtype=F64))
+    gamma, xi, loglik = _posteriors(
+        x,
+        torch.full((k,), 0.5, dtype=F64),
+        torch.tensor([[0.9, 0.1], [0.2, 0.8]], dtype=F64),
+        torch.tensor([[0.4, 0.3, 0.1, 0.1, 0.1], [0.1, 0.1, 0.2, 0.3, 0.3]], dtype=F64),
+    )
     assert torch.isfinite(gamma).all() and torch.isfinite(xi).all()
-    assert xi.sum() == pytest.approx(19_999) and -20_000 * 1.7 < loglik < -20_000 * 1.3  # between log(1/5) and log(0.3) per step
+    assert (
+        xi.sum() == pytest.approx(19_999) and -20_000 * 1.7 < loglik < -20_000 * 1.3
+    )  # between log(1/5) and log(0.3) per step
 
 
 def _em_logliks(x, k, iterations):

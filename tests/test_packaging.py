@@ -1,15 +1,16 @@
 """Packaging: one version source, the MIT LICENSE, ``py.typed`` shipped, the optional extras."""
+
 from __future__ import annotations
 
 import importlib.metadata
 import shutil
 import subprocess
 import sys
-import tomllib
 import zipfile
 from pathlib import Path
 
 import pytest
+import tomllib
 
 import lazy_torchrl
 

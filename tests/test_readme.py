@@ -1,5 +1,6 @@
 """The README stays true: its composition example runs, and its Appendix E timeline is what
 ``python -m lazy_torchrl`` prints."""
+
 from __future__ import annotations
 
 import re
@@ -31,7 +32,9 @@ def test_composition_example_runs_and_shows_a_constant_delay():
 
 def test_readme_timeline_is_the_printed_one(capsys):
     printed = _block("## Timeline", "")
-    assert [line.rstrip() for line in printed.strip().splitlines()] == [line.rstrip() for line in timeline().splitlines()]
+    assert [line.rstrip() for line in printed.strip().splitlines()] == [
+        line.rstrip() for line in timeline().splitlines()
+    ]
     main()
     out = capsys.readouterr().out
     assert "for every t: True" in out
@@ -61,5 +64,5 @@ def test_action_delay_example_runs_and_the_agent_state_covers_the_total_delay():
     td = namespace["td"]
     assert tuple(td["lazy", "augmented"].shape) == (50, 4 + 5 + 3) == tuple(td["total", "augmented"].shape)
     done = td["next", "done"].squeeze(-1)
-    same = [k for k in range(47) if td["lazy", "valid"][k] and not done[k:k + 3].any()]  # k + 3 in k's episode
+    same = [k for k in range(47) if td["lazy", "valid"][k] and not done[k : k + 3].any()]  # k + 3 in k's episode
     assert same and all(torch.equal(td["lazy", "augmented"][k], td["total", "augmented"][k + 3]) for k in same)

@@ -1,11 +1,12 @@
 """``lazy_torchrl.traces``: the shipped Wi-Fi trace is the one ``benchmarks/latency_trace.py``
 generates (seed 0), it is shipped as package data, and its percentiles are near the published ones."""
+
 from __future__ import annotations
 
 import importlib.util
-import tomllib
 from pathlib import Path
 
+import tomllib
 import torch
 
 from lazy_torchrl.traces import WIFI_PERCENTILES_MS, wifi_latencies

@@ -13,12 +13,14 @@ it. A run whose worker dies (a lost node) is retried ``max_retries`` times; with
 retry continues from the run's last checkpoint. Jobs that fail with an exception are reported by
 Hydra once every job has ended, as its basic launcher does.
 """
+
 from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 from hydra.core.singleton import Singleton
 from hydra.core.utils import JobReturn, configure_log, filter_overrides, run_job, setup_globals
@@ -31,8 +33,15 @@ __all__ = ["RayTasksLauncher"]
 log = logging.getLogger(__name__)
 
 
-def _run_job(idx: int, overrides: Sequence[str], hydra_context: HydraContext, config: DictConfig,
-             task_function: TaskFunction, singleton_state: dict, cwd: str) -> JobReturn:
+def _run_job(
+    idx: int,
+    overrides: Sequence[str],
+    hydra_context: HydraContext,
+    config: DictConfig,
+    task_function: TaskFunction,
+    singleton_state: dict,
+    cwd: str,
+) -> JobReturn:
     """One job, in a Ray worker: its config from the sweep's and its overrides, then Hydra's ``run_job``,
     in the launching process's working folder (relative paths, ``hydra.sweep.dir`` first, mean the
     same on every machine of the cluster)."""
@@ -43,8 +52,13 @@ def _run_job(idx: int, overrides: Sequence[str], hydra_context: HydraContext, co
     with open_dict(sweep_config):
         sweep_config.hydra.job.id = f"{sweep_config.hydra.job.name}_{idx}"
         sweep_config.hydra.job.num = idx
-    return run_job(hydra_context=hydra_context, config=sweep_config, task_function=task_function,
-                   job_dir_key="hydra.sweep.dir", job_subdir_key="hydra.sweep.subdir")
+    return run_job(
+        hydra_context=hydra_context,
+        config=sweep_config,
+        task_function=task_function,
+        job_dir_key="hydra.sweep.dir",
+        job_subdir_key="hydra.sweep.subdir",
+    )
 
 
 class RayTasksLauncher(Launcher):
@@ -71,8 +85,14 @@ class RayTasksLauncher(Launcher):
         ValueError: num_cpus must be a number > 0, got num_cpus=0
     """
 
-    def __init__(self, address: str | None = None, num_cpus: float = 2, num_gpus: float = 0, max_retries: int = 3,
-                 init: Mapping[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        address: str | None = None,
+        num_cpus: float = 2,
+        num_gpus: float = 0,
+        max_retries: int = 3,
+        init: Mapping[str, Any] | None = None,
+    ) -> None:
         if isinstance(num_cpus, bool) or not isinstance(num_cpus, (int, float)) or num_cpus <= 0:
             raise ValueError(f"num_cpus must be a number > 0, got num_cpus={num_cpus!r}")
         if isinstance(num_gpus, bool) or not isinstance(num_gpus, (int, float)) or num_gpus < 0:
@@ -82,8 +102,12 @@ class RayTasksLauncher(Launcher):
         self.address = address
         self.init = dict(OmegaConf.to_container(init) if isinstance(init, DictConfig) else (init or {}))
         # max_calls=1: each run in a fresh worker process, which exits after it
-        self.task_options = {"num_cpus": float(num_cpus), "num_gpus": float(num_gpus), "max_retries": max_retries,
-                             "max_calls": 1}
+        self.task_options = {
+            "num_cpus": float(num_cpus),
+            "num_gpus": float(num_gpus),
+            "max_retries": max_retries,
+            "max_calls": 1,
+        }
         self.config: DictConfig | None = None
         self.task_function: TaskFunction | None = None
         self.hydra_context: HydraContext | None = None
@@ -105,15 +129,26 @@ class RayTasksLauncher(Launcher):
         if started:
             ray.init(address=self.address, **self.init)
         try:
-            log.info(f"Ray ({ray.cluster_resources().get('CPU', 0):g} CPUs) is launching {len(job_overrides)} jobs, "
-                     f"{self.task_options['num_cpus']:g} CPUs each; sweep output dir: {sweep_dir}")
+            log.info(
+                f"Ray ({ray.cluster_resources().get('CPU', 0):g} CPUs) is launching {len(job_overrides)} jobs, "
+                f"{self.task_options['num_cpus']:g} CPUs each; sweep output dir: {sweep_dir}"
+            )
             task = ray.remote(**self.task_options)(_run_job)
             state = Singleton.get_state()
             refs = []
             for i, overrides in enumerate(job_overrides):
                 log.info(f"\t#{initial_job_idx + i} : {' '.join(filter_overrides(overrides))}")
-                refs.append(task.remote(initial_job_idx + i, list(overrides), self.hydra_context, self.config,
-                                        self.task_function, state, os.getcwd()))
+                refs.append(
+                    task.remote(
+                        initial_job_idx + i,
+                        list(overrides),
+                        self.hydra_context,
+                        self.config,
+                        self.task_function,
+                        state,
+                        os.getcwd(),
+                    )
+                )
             ray.wait(refs, num_returns=len(refs))  # every run ends (or fails) before a lost one is raised
             return ray.get(refs)
         finally:

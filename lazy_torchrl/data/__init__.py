@@ -7,6 +7,7 @@
 * :class:`Stream`: the layout of one re-timed stream (prefix, ``o_max``, action slots, age).
 * :class:`FrameHistory` (:mod:`lazy_torchrl.data.history`): the per-worker rings behind it.
 """
+
 from .history import FrameHistory
 from .storage import HistoryStorage
 from .streams import Stream

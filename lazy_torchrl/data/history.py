@@ -23,6 +23,7 @@ workers together, keeping every entry) before entries still needed would be over
 followed by a copy of its first ``back + 1`` slots, so that the ``back + 1`` entries from any
 position are adjacent in memory and :meth:`FrameHistory.windows` gathers them as one row each.
 """
+
 from __future__ import annotations
 
 import torch
@@ -145,14 +146,16 @@ class FrameHistory:
         ring[slot] = values
         low = pos.remainder(self.size) < self.margin
         if bool(low.any()):
-            ring[slot[low] + self.size] = values if not isinstance(values, torch.Tensor) or values.ndim == 0 else values[low]
+            ring[slot[low] + self.size] = (
+                values if not isinstance(values, torch.Tensor) or values.ndim == 0 else values[low]
+            )
 
     def _repeat(self) -> None:
         """Refresh the repeated slots after every ring from its first slots."""
         for ring in (self.obs, self.act):
             view = ring.view(-1, self.size + self.margin, ring.shape[1])
             m = min(self.margin, self.size)
-            view[:, self.size:self.size + m] = view[:, :m]
+            view[:, self.size : self.size + m] = view[:, :m]
 
     # -- writing a batch ----------------------------------------------------------------------
     def plan(self, obs: torch.Tensor, nxt: torch.Tensor, done: torch.Tensor | None, keep: torch.Tensor) -> dict:
@@ -197,8 +200,16 @@ class FrameHistory:
         inc = alive.long() * (1 + brk.long())  # entries a frame writes: itself and its break entry
         start = self.end - cont.long()
         pos = start[:, None] + inc.cumsum(1) - inc
-        return dict(pos=pos, n=n, alive=alive, brk=brk & alive, start=start, end=start + inc.sum(1),
-                    tail_n=n[:, -1] + 1, has_tail=~closed_last & alive[:, -1])
+        return dict(
+            pos=pos,
+            n=n,
+            alive=alive,
+            brk=brk & alive,
+            start=start,
+            end=start + inc.sum(1),
+            tail_n=n[:, -1] + 1,
+            has_tail=~closed_last & alive[:, -1],
+        )
 
     def reserve(self, need_from: torch.Tensor, end: torch.Tensor) -> bool:
         """Grow the rings so that positions ``need_from[w] .. end[w] - 1`` all fit; True if grown.
@@ -266,9 +277,14 @@ class FrameHistory:
         pos = torch.cat([torch.arange(int(a), int(b)) for a, b in zip(lo, self.end)]) if self.workers else lo
         slot = self.slot(worker, pos)
         return {
-            "size": self.size, "back": self.back, "from": lo.clone(), "end": self.end.clone(),
-            "has_tail": self.has_tail.clone(), "tail_n": self.tail_n.clone(),
-            "obs": self.obs[slot].clone(), "act": self.act[slot].clone(),
+            "size": self.size,
+            "back": self.back,
+            "from": lo.clone(),
+            "end": self.end.clone(),
+            "has_tail": self.has_tail.clone(),
+            "tail_n": self.tail_n.clone(),
+            "obs": self.obs[slot].clone(),
+            "act": self.act[slot].clone(),
         }
 
     def load_state_dict(self, state: dict) -> None:

@@ -9,6 +9,7 @@ episode ids, ...) plus the frame's position in a :class:`~lazy_torchrl.data.hist
 as frame-stacking replay buffers do. A sample is bit for bit the one a ``LazyTensorStorage``
 holding the same kept frames returns.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -163,7 +164,7 @@ class HistoryStorage(LazyTensorStorage):
         self.history = None
 
     @classmethod
-    def from_env(cls, env: EnvBase, buffer_keys: Sequence, max_size: int, **kwargs) -> "HistoryStorage":
+    def from_env(cls, env: EnvBase, buffer_keys: Sequence, max_size: int, **kwargs) -> HistoryStorage:
         """A storage for ``env``'s frames: the state, action and streams its transforms define.
 
         Finds the ``RandomDelay`` and the re-timers among the transforms of ``env`` (a
@@ -197,9 +198,12 @@ class HistoryStorage(LazyTensorStorage):
             state_key = unravel_key(state_key)
             action_key = unravel_key(kwargs.pop("action_key", retimers[0].action_key if retimers else "action"))
             streams = [  # a re-timer appending pending actions (pending_key) holds what the history does not
-                Stream.from_retiming(t) for t in retimers
-                if t.rebuildable and getattr(t, "pending_key", None) is None
-                and unravel_key(delays[t.in_prefix].in_keys[0]) == state_key and unravel_key(t.action_key) == action_key
+                Stream.from_retiming(t)
+                for t in retimers
+                if t.rebuildable
+                and getattr(t, "pending_key", None) is None
+                and unravel_key(delays[t.in_prefix].in_keys[0]) == state_key
+                and unravel_key(t.action_key) == action_key
             ]
         finally:
             for one in built:
@@ -251,7 +255,9 @@ class HistoryStorage(LazyTensorStorage):
         if batch.ndim not in (1, 2):
             raise ValueError(f"batch must be [workers, steps] or [steps], got batch.shape={tuple(batch.shape)}.")
         if not isinstance(keep, torch.Tensor) or keep.dtype != torch.bool or keep.shape != batch.shape:
-            what = f"a {keep.dtype} tensor of shape {tuple(keep.shape)}" if isinstance(keep, torch.Tensor) else repr(keep)
+            what = (
+                f"a {keep.dtype} tensor of shape {tuple(keep.shape)}" if isinstance(keep, torch.Tensor) else repr(keep)
+            )
             raise ValueError(f"keep must be a bool tensor of batch's shape {tuple(batch.shape)}, got keep={what}.")
         frames = batch if batch.ndim == 2 else batch.unsqueeze(0)
         keep = keep.reshape(frames.shape).cpu()
@@ -264,7 +270,11 @@ class HistoryStorage(LazyTensorStorage):
             done = frames.get(self.done_key).reshape(w, t, -1).any(-1).cpu()
         if self.history is None:
             self._start(frames, w, obs, act)
-        elif w != self.history.workers or obs.shape[-1] != self.history.obs.shape[1] or act.shape[-1] != self.history.act.shape[1]:
+        elif (
+            w != self.history.workers
+            or obs.shape[-1] != self.history.obs.shape[1]
+            or act.shape[-1] != self.history.act.shape[1]
+        ):
             raise ValueError(
                 f"batch: shape {tuple(batch.shape)} with states of {obs.shape[-1]} and actions of {act.shape[-1]} "
                 f"values; this storage holds {self.history.workers} workers, states of {self.history.obs.shape[1]} "
@@ -355,7 +365,11 @@ class HistoryStorage(LazyTensorStorage):
         rebuilt = self._rebuild(rows.clone(False))  # fresh containers: rows is stored as it is
         for key in self.rebuilt_keys:
             a, b = rebuilt.get(key), kept.get(key).cpu()
-            same = a.dtype == b.dtype and a.shape == b.shape and bit_equal(a.reshape(a.shape[0], -1), b.reshape(b.shape[0], -1))
+            same = (
+                a.dtype == b.dtype
+                and a.shape == b.shape
+                and bit_equal(a.reshape(a.shape[0], -1), b.reshape(b.shape[0], -1))
+            )
             if not (same if isinstance(same, bool) else bool(same.all())):
                 bad = 0 if isinstance(same, bool) else int((~same).nonzero()[0])
                 place = int(flat_keep.nonzero()[bad])
@@ -369,11 +383,16 @@ class HistoryStorage(LazyTensorStorage):
 
     # -- reading ------------------------------------------------------------------------------
     def get(self, index):
-        if isinstance(index, torch.Tensor) and index.ndim == 1 and index.numel() and index.dtype in (torch.int64, torch.int32):
+        if (
+            isinstance(index, torch.Tensor)
+            and index.ndim == 1
+            and index.numel()
+            and index.dtype in (torch.int64, torch.int32)
+        ):
             # a sampler's indices: index the rows directly (LazyTensorStorage.get slices the stored
             # part first, a quarter of a sample's time); out of range: TorchRL's path and error
             lo, hi = torch.aminmax(index)
-            if 0 <= int(lo) and int(hi) < len(self):
+            if int(lo) >= 0 and int(hi) < len(self):
                 return self._rebuild(self._storage[index])
         rows = super().get(index)
         if rows.ndim == 0:
@@ -405,7 +424,9 @@ class HistoryStorage(LazyTensorStorage):
         window = h.rows(h.act, start, self.back + 1)
         if self._ages:  # each stream's two used states, at offsets given by its ages
             base, size = worker * (h.size + h.margin), h.size
-            slots = torch.cat([base + (pos + o).remainder(size) for s in self._ages for o in s.state_offsets(*ages[s.prefix])])
+            slots = torch.cat(
+                [base + (pos + o).remainder(size) for s in self._ages for o in s.state_offsets(*ages[s.prefix])]
+            )
             single = h.obs.index_select(0, slots).view(len(self._ages), 2, b, -1)
         values = dict(zip((self.state_key, self._next_state_key), states.unbind(1)))
         values[self.action_key] = window[:, -1]
@@ -413,14 +434,18 @@ class HistoryStorage(LazyTensorStorage):
             p, pair = s.prefix, pairs[1 + i]
             values[(p, "observation")], values[("next", p, "observation")] = pair.unbind(1)
             if (p, "augmented") in self._wanted or ("next", p, "augmented") in self._wanted:
-                values[(p, "augmented")], values[("next", p, "augmented")] = s.lazy_augmented(pair, window, self.back).unbind(1)
+                values[(p, "augmented")], values[("next", p, "augmented")] = s.lazy_augmented(
+                    pair, window, self.back
+                ).unbind(1)
         for i, s in enumerate(self._ages):
             p = s.prefix
             age, next_age = ages[p]
             used_now, used_next = single[i, 0], single[i, 1]
             values[(p, "observation")], values[("next", p, "observation")] = used_now, used_next
             values[(p, "augmented")] = lambda s=s, u=used_now, a=age: s.augmented(u, window, self.back, a, n)
-            values[("next", p, "augmented")] = lambda s=s, u=used_next, a=next_age: s.augmented(u, window, self.back, a, n, nxt=True)
+            values[("next", p, "augmented")] = lambda s=s, u=used_next, a=next_age: s.augmented(
+                u, window, self.back, a, n, nxt=True
+            )
             values[(p, "age")], values[("next", p, "age")] = age, next_age
         for s in self.streams:
             values[(s.prefix, "valid")] = values[("next", s.prefix, "valid")] = lambda: torch.ones(b, dtype=torch.bool)
@@ -482,7 +507,10 @@ class HistoryStorage(LazyTensorStorage):
         if state["history"] is None:
             self.history = None
             return
-        self._specs = {unravel_key(k if isinstance(k, str) else tuple(k)): (getattr(torch, d), tuple(s)) for k, d, s in state["specs"]}
+        self._specs = {
+            unravel_key(k if isinstance(k, str) else tuple(k)): (getattr(torch, d), tuple(s))
+            for k, d, s in state["specs"]
+        }
         self.history = FrameHistory(1, self.back)
         self.history.load_state_dict(state["history"])
 
@@ -507,5 +535,7 @@ class HistoryStorage(LazyTensorStorage):
     loads = dumps
 
     def __repr__(self) -> str:
-        return (f"{type(self).__name__}(max_size={self.max_size}, len={len(self)}, state_key={self.state_key!r}, "
-                f"action_key={self.action_key!r}, streams={list(self.streams)}, stored_keys={self.stored_keys})")
+        return (
+            f"{type(self).__name__}(max_size={self.max_size}, len={len(self)}, state_key={self.state_key!r}, "
+            f"action_key={self.action_key!r}, streams={list(self.streams)}, stored_keys={self.stored_keys})"
+        )

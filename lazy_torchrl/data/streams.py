@@ -15,13 +15,14 @@ Their ``("next", p, ...)`` copies are the same at ``n + 1`` with the next frame'
 frame's history position, its age and its step ``n`` in the episode (stored per row), every
 one of these is rebuilt exactly, bit for bit.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import torch
 
-__all__ = ["Stream", "STREAM_LEAVES"]
+__all__ = ["STREAM_LEAVES", "Stream"]
 
 #: the leaves a stream's vectors can be rebuilt for (``"age"`` only for streams with an age)
 STREAM_LEAVES = ("augmented", "observation", "valid", "age")
@@ -62,7 +63,7 @@ class Stream:
             raise ValueError(f"a stream without an age (lazy) has slots == o, got slots={self.slots}, o={self.o}.")
 
     @classmethod
-    def from_retiming(cls, retiming) -> "Stream":
+    def from_retiming(cls, retiming) -> Stream:
         """The layout of a :class:`~lazy_torchrl.Retiming` placed in an env (its ``o_max`` resolved)."""
         o = retiming.layout["o"]
         return cls(retiming.out_prefix, o, retiming.slots(o), retiming.has_age)
@@ -89,7 +90,7 @@ class Stream:
             raise ValueError(f"augmented: the stream {self.prefix!r} has no age; use lazy_augmented.")
         s = self.slots
         first = back - s + int(nxt)
-        acts = window[:, first:first + s].to(torch.float32)
+        acts = window[:, first : first + s].to(torch.float32)
         j = torch.arange(s)
         seen = (j >= s - (n + int(nxt))[:, None])[..., None]  # in the episode (else +0.0, as after a reset)
         kept = (j >= s - age[:, None]).to(torch.float32)[..., None]

@@ -7,6 +7,7 @@ episode ends after ``max_steps`` steps (terminated, or truncated if asked). With
 produced it (``"last_action"``), which makes every action delay visible too. Used by the tests
 and the docstring examples; it is cheap enough to time the transforms' own overhead.
 """
+
 from __future__ import annotations
 
 import torch
@@ -51,8 +52,15 @@ class StepCountingEnv(EnvBase):
     """
 
     def __init__(
-        self, max_steps: int = 1000, obs_dim: int = 1, action_dim: int = 1, *, truncate: bool = False, batch_size=(),
-        echo_action: bool = False, pixels: tuple | None = None,
+        self,
+        max_steps: int = 1000,
+        obs_dim: int = 1,
+        action_dim: int = 1,
+        *,
+        truncate: bool = False,
+        batch_size=(),
+        echo_action: bool = False,
+        pixels: tuple | None = None,
     ):
         for name, v in (("max_steps", max_steps), ("obs_dim", obs_dim), ("action_dim", action_dim)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -102,7 +110,11 @@ class StepCountingEnv(EnvBase):
             self.count = torch.where(reset.reshape(self.count.shape), 0, self.count)
         false = torch.zeros_like(self.count, dtype=torch.bool)
         out = TensorDict(
-            **self._observations(), done=false, terminated=false.clone(), truncated=false.clone(), batch_size=self.batch_size
+            **self._observations(),
+            done=false,
+            terminated=false.clone(),
+            truncated=false.clone(),
+            batch_size=self.batch_size,
         )
         if self.echo_action:
             keep = torch.zeros_like(self.count, dtype=torch.bool) if reset is None else ~reset.reshape(self.count.shape)

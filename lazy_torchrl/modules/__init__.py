@@ -5,6 +5,7 @@
 * :class:`ModelRolloutPolicy`: parses a re-timed augmented vector, predicts the current state and
   runs an actor trained on true states.
 """
+
 from .forward_model import STREAM_LAYOUTS, ForwardModel, ModelRolloutPolicy
 
-__all__ = ["ForwardModel", "ModelRolloutPolicy", "STREAM_LAYOUTS"]
+__all__ = ["STREAM_LAYOUTS", "ForwardModel", "ModelRolloutPolicy"]

@@ -12,9 +12,10 @@ trained on true states.
 * :class:`ModelRolloutPolicy`: parses a re-timer's augmented vector (``[s, action slots(, age)]``),
   rolls the model forward and runs the actor on the prediction. It reads only that vector.
 """
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -22,7 +23,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.modules import MLP
 
-__all__ = ["ForwardModel", "ModelRolloutPolicy", "STREAM_LAYOUTS"]
+__all__ = ["STREAM_LAYOUTS", "ForwardModel", "ModelRolloutPolicy"]
 
 #: per re-timer: (whether the augmented vector ends with the age, action slots per unit of o_max)
 STREAM_LAYOUTS = {"lazy": (False, 1), "ordered": (True, 1), "unordered": (True, 2), "newest": (True, 1)}
@@ -79,8 +80,10 @@ class ForwardModel(nn.Module):
         self.state_dim = _positive_int("state_dim", state_dim)
         self.action_dim = _positive_int("action_dim", action_dim)
         hidden = list(hidden) if isinstance(hidden, Sequence) and not isinstance(hidden, str) else hidden
-        if not isinstance(hidden, list) or not hidden or not all(
-            isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in hidden
+        if (
+            not isinstance(hidden, list)
+            or not hidden
+            or not all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in hidden)
         ):
             raise ValueError(f"hidden must be a non-empty sequence of positive ints, got hidden={hidden!r}.")
         self.normalize = bool(normalize)
@@ -135,7 +138,9 @@ class ForwardModel(nn.Module):
         """One model step; what :meth:`rollout` applies (same as calling the module)."""
         return self(state, action)
 
-    def loss(self, state: torch.Tensor, action: torch.Tensor, next_state: torch.Tensor, *, update_statistics: bool = True) -> torch.Tensor:
+    def loss(
+        self, state: torch.Tensor, action: torch.Tensor, next_state: torch.Tensor, *, update_statistics: bool = True
+    ) -> torch.Tensor:
         """Mean squared error of the predicted change (standardized with ``normalize``).
 
         Args:
@@ -271,7 +276,9 @@ class ModelRolloutPolicy(TensorDictModuleBase):
         self.out_keys = [action_key]
 
     @classmethod
-    def from_stream(cls, model: ForwardModel, actor, retiming: str, augmented_dim: int, *, action_key="action") -> ModelRolloutPolicy:
+    def from_stream(
+        cls, model: ForwardModel, actor, retiming: str, augmented_dim: int, *, action_key="action"
+    ) -> ModelRolloutPolicy:
         """The policy for re-timer ``retiming``'s ``(retiming, "augmented")`` vector of size ``augmented_dim``.
 
         Args:
@@ -294,7 +301,9 @@ class ModelRolloutPolicy(TensorDictModuleBase):
                 f"augmented_dim={augmented_dim!r} is not |S| + n·|A|{' + 1' if has_age else ''} "
                 f"for |S|={model.state_dim}, |A|={model.action_dim}."
             )
-        return cls(model, actor, in_key=(retiming, "augmented"), num_slots=slots, has_age=has_age, action_key=action_key)
+        return cls(
+            model, actor, in_key=(retiming, "augmented"), num_slots=slots, has_age=has_age, action_key=action_key
+        )
 
     @property
     def augmented_dim(self) -> int:
@@ -305,7 +314,9 @@ class ModelRolloutPolicy(TensorDictModuleBase):
         """``(state [*B, |S|], actions [*B, n, |A|], age [*B])`` of augmented vectors ``x``."""
         if not torch.is_tensor(x) or x.ndim < 1 or x.shape[-1] != self.augmented_dim:
             shape = tuple(x.shape) if torch.is_tensor(x) else type(x).__name__
-            raise ValueError(f"{self.in_keys[0]!r} must have {self.augmented_dim} entries in its last dim, got shape {shape}.")
+            raise ValueError(
+                f"{self.in_keys[0]!r} must have {self.augmented_dim} entries in its last dim, got shape {shape}."
+            )
         s_dim, a_dim, n = self.model.state_dim, self.model.action_dim, self.num_slots
         state = x[..., :s_dim]
         actions = x[..., s_dim : s_dim + n * a_dim].reshape(*x.shape[:-1], n, a_dim)

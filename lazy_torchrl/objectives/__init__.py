@@ -6,13 +6,22 @@ multi-step targets on resampled sub-trajectories), :class:`DCACUpdater`, :func:`
 and its pieces; :class:`NonFiniteError`, what the updaters raise for a NaN or inf loss or gradient
 (``on_nonfinite="error"``).
 """
+
+from ._modules import NonFiniteError
 from .bpql import BPQLLoss, make_bpql_modules
 from .bpql_updater import BPQLUpdater, make_bpql_optimizer
 from .dcac import AgeOneHot, DCACLoss, DCACUpdater, make_dcac_modules, multistep_length, resample_trajectory
-from ._modules import NonFiniteError
 
 __all__ = [
-    "BPQLLoss", "BPQLUpdater", "make_bpql_modules", "make_bpql_optimizer",
+    "AgeOneHot",
+    "BPQLLoss",
+    "BPQLUpdater",
+    "DCACLoss",
+    "DCACUpdater",
     "NonFiniteError",
-    "AgeOneHot", "DCACLoss", "DCACUpdater", "make_dcac_modules", "multistep_length", "resample_trajectory",
+    "make_bpql_modules",
+    "make_bpql_optimizer",
+    "make_dcac_modules",
+    "multistep_length",
+    "resample_trajectory",
 ]

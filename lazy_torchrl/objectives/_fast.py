@@ -17,6 +17,7 @@ Every tensor they create is made like (``new_empty``, ``empty_like``) the batch 
 parameters, or placed on the parameters' device when the plan is built: nothing lands on torch's
 default device.
 """
+
 from __future__ import annotations
 
 import math
@@ -31,8 +32,16 @@ from torchrl.modules import MLP, TanhNormal
 from ._modules import trainable
 
 __all__ = [
-    "FastPlan", "Workspace", "build_fast_plan", "fast_tensors", "stacked_mlp", "relu_mlp_backward",
-    "tanh_normal_draw", "critic_input", "bootstrap_target", "draw_noise",
+    "FastPlan",
+    "Workspace",
+    "bootstrap_target",
+    "build_fast_plan",
+    "critic_input",
+    "draw_noise",
+    "fast_tensors",
+    "relu_mlp_backward",
+    "stacked_mlp",
+    "tanh_normal_draw",
 ]
 
 _LOG2 = math.log(2.0)
@@ -96,8 +105,10 @@ def _layer_names(module: nn.Module, layers: list) -> list:
 
 def _actor_parts(actor_network) -> tuple[dict | None, str]:
     mods = list(actor_network.module)
-    if len(mods) != 2 or not isinstance(mods[0], TensorDictModule) or not isinstance(
-        mods[1], ProbabilisticTensorDictModule
+    if (
+        len(mods) != 2
+        or not isinstance(mods[0], TensorDictModule)
+        or not isinstance(mods[1], ProbabilisticTensorDictModule)
     ):
         return None, "the actor is not one TensorDictModule followed by its distribution module"
     head, prob = mods
@@ -112,7 +123,7 @@ def _actor_parts(actor_network) -> tuple[dict | None, str]:
         return None, f"TanhNormal keywords {sorted(unknown)} are not reproduced by the fused gradients"
     if kwargs.get("tanh_loc", False):
         return None, "TanhNormal(tanh_loc=True) is not reproduced by the fused gradients"
-    if kwargs.get("event_dims", None) not in (None, 1):
+    if kwargs.get("event_dims") not in (None, 1):
         return None, "TanhNormal(event_dims != 1) is not reproduced by the fused gradients"
     td_keys = dict(zip(prob.dist_keys, prob.in_keys))
     if set(td_keys) != {"loc", "scale"} or list(head.out_keys) != [td_keys["loc"], td_keys["scale"]]:
@@ -139,9 +150,11 @@ def fast_tensors(loss, plan: FastPlan) -> tuple[list, list, list]:
     def leaves(params, names):
         return [params.get(name + (leaf,)) for name in names for leaf in ("weight", "bias")]
 
-    return (leaves(loss.qvalue_network_params, plan.critic_names),
-            leaves(loss.target_qvalue_network_params, plan.critic_names),
-            leaves(loss.actor_network_params, plan.actor_names))
+    return (
+        leaves(loss.qvalue_network_params, plan.critic_names),
+        leaves(loss.target_qvalue_network_params, plan.critic_names),
+        leaves(loss.actor_network_params, plan.actor_names),
+    )
 
 
 def build_fast_plan(loss) -> tuple[FastPlan | None, str]:
@@ -159,8 +172,10 @@ def build_fast_plan(loss) -> tuple[FastPlan | None, str]:
         return None, reason
     weight = loss.actor_network_params.get(actor["names"][0] + ("weight",))
     kwargs = actor["kwargs"]
-    low, high = (torch.as_tensor(kwargs.get(name, default), dtype=weight.dtype, device=weight.device)
-                 for name, default in (("low", -1.0), ("high", 1.0)))
+    low, high = (
+        torch.as_tensor(kwargs.get(name, default), dtype=weight.dtype, device=weight.device)
+        for name, default in (("low", -1.0), ("high", 1.0))
+    )
     trivial = bool((low == -1.0).all() and (high == 1.0).all())
     half = (high - low) / 2
     plan = FastPlan(
@@ -173,8 +188,10 @@ def build_fast_plan(loss) -> tuple[FastPlan | None, str]:
         critic_names=names,
     )
     online, _, actor_params = fast_tensors(loss, plan)
-    for name, params, used in (("actor", loss.actor_network_params, actor_params),
-                               ("critic", loss.qvalue_network_params, online)):
+    for name, params, used in (
+        ("actor", loss.actor_network_params, actor_params),
+        ("critic", loss.qvalue_network_params, online),
+    ):
         if {id(p) for p in trainable(params)} != {id(p) for p in used}:
             return None, f"the {name}'s trainable parameters are not exactly its MLP's weights and biases"
     return plan, ""
@@ -264,8 +281,10 @@ def relu_mlp_backward(grad, inputs, weights, weight_rows: slice, buffer, grads: 
     """
     for i in reversed(range(len(inputs))):
         g = grad[..., weight_rows, :]
-        for k, fn, args in ((2 * i, torch.matmul, (g.transpose(-1, -2), inputs[i][..., weight_rows, :])),
-                            (2 * i + 1, torch.sum, (g, -2))):
+        for k, fn, args in (
+            (2 * i, torch.matmul, (g.transpose(-1, -2), inputs[i][..., weight_rows, :])),
+            (2 * i + 1, torch.sum, (g, -2)),
+        ):
             if grads[k] is None:
                 grads[k] = fn(*args)
             else:
@@ -280,8 +299,9 @@ def critic_input(parts: list, action_pos: int, action: torch.Tensor) -> torch.Te
     return torch.cat([action if i == action_pos else part for i, part in enumerate(parts)], -1)
 
 
-def bootstrap_target(next_in, reward, terminated, next_log_prob, alpha, gamma: float, target: list,
-                     workspace: Workspace | None = None) -> torch.Tensor:
+def bootstrap_target(
+    next_in, reward, terminated, next_log_prob, alpha, gamma: float, target: list, workspace: Workspace | None = None
+) -> torch.Tensor:
     """``y = r + γ (1 − terminated) (min_i Q̄_i(s', a') − α log π(a'|x'))`` (eq. 9), shape ``[B]``,
     with ``next_in`` the target critics' input ``[s', a']``; no gradient."""
     next_q = stacked_mlp(next_in, target, workspace).min(0)[0]

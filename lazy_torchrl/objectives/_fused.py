@@ -26,6 +26,7 @@ With ``B`` rows, ``N`` critics, ``y`` the target and ``a~ = c + h·tanh(u)``,
   bound is not active; then back through the actor on the rows of ``x`` only;
 - temperature: ``∂/∂log α = −mean(log π(a~|x) + H̄)`` (none with ``fixed_alpha``).
 """
+
 from __future__ import annotations
 
 import torch
@@ -33,8 +34,19 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import unravel_key
 from torch import nn
 
-from ._fast import (bootstrap_target, build_fast_plan, critic_input, draw_noise, fast_tensors, relu_mlp_backward,
-                    tanh_normal_draw, Workspace, _buffers, _forward, _hidden_grad)
+from ._fast import (
+    Workspace,
+    _buffers,
+    _forward,
+    _hidden_grad,
+    bootstrap_target,
+    build_fast_plan,
+    critic_input,
+    draw_noise,
+    fast_tensors,
+    relu_mlp_backward,
+    tanh_normal_draw,
+)
 
 __all__ = ["FusedGradients", "fused_core", "fused_unsupported"]
 
@@ -74,8 +86,26 @@ def _min_critic_action_grad(argmin, inputs, weights, action_cols: slice, grad_va
     return grad
 
 
-def fused_core(plan, x_next, x, parts, next_parts, action_pos: int, reward, terminated, eps, alpha, log_alpha,
-               target_entropy, gamma: float, actor: list, online: list, target: list, workspace, grads):
+def fused_core(
+    plan,
+    x_next,
+    x,
+    parts,
+    next_parts,
+    action_pos: int,
+    reward,
+    terminated,
+    eps,
+    alpha,
+    log_alpha,
+    target_entropy,
+    gamma: float,
+    actor: list,
+    online: list,
+    target: list,
+    workspace,
+    grads,
+):
     """The losses and every gradient of one batch, from plain tensors (the formulas: module docstring).
 
     ``parts``/``next_parts``: the critic's in-key tensors now and next; ``eps``: the noise of the
@@ -103,8 +133,16 @@ def fused_core(plan, x_next, x, parts, next_parts, action_pos: int, reward, term
     actions = squashed if plan.center is None else torch.addcmul(plan.center, plan.half_range, squashed)
 
     # critic: the target, then Q(s, a) (rows :n) and Q(s, a~) (rows n:) in one stacked pass
-    target_value = bootstrap_target(critic_input(next_parts, action_pos, actions[:n]), reward, terminated,
-                                    log_probs[:n], alpha, gamma, target, workspace)
+    target_value = bootstrap_target(
+        critic_input(next_parts, action_pos, actions[:n]),
+        reward,
+        terminated,
+        log_probs[:n],
+        alpha,
+        gamma,
+        target,
+        workspace,
+    )
     critic_in = torch.cat([torch.cat(parts, -1), critic_input(parts, action_pos, actions[n:])])
     critic_in = critic_in.expand(online[0].shape[0], -1, -1)
     q, critic_inputs = _forward(critic_in, online, _buffers(workspace, "critic", critic_in))
@@ -114,18 +152,29 @@ def fused_core(plan, x_next, x, parts, next_parts, action_pos: int, reward, term
     mean_log_prob = log_probs[n:].mean()
     # loss_alpha = mean(−log α (log π + H̄)), whose gradient in log α is alpha_grad
     alpha_grad = None if target_entropy is None else -(mean_log_prob + target_entropy)
-    losses = (alpha * mean_log_prob - min_q.mean(), error.square().sum() / n,
-              torch.zeros_like(mean_log_prob) if alpha_grad is None else log_alpha * alpha_grad, -mean_log_prob)
+    losses = (
+        alpha * mean_log_prob - min_q.mean(),
+        error.square().sum() / n,
+        torch.zeros_like(mean_log_prob) if alpha_grad is None else log_alpha * alpha_grad,
+        -mean_log_prob,
+    )
 
     # critic backward: the data rows give the critics' weights their gradient; a row of
     # Q(s, a~) reaches a~ through its minimum critic only
     weights = online[0::2]
-    critic_grads = [None] * len(online) if grads is None else grads[:len(online)]
-    relu_mlp_backward(torch.mul(error, 2.0 / n).unsqueeze(-1), [h[:, :n] for h in critic_inputs], weights,
-                      slice(None), _buffers(workspace, "critic_grad", critic_in), critic_grads)
+    critic_grads = [None] * len(online) if grads is None else grads[: len(online)]
+    relu_mlp_backward(
+        torch.mul(error, 2.0 / n).unsqueeze(-1),
+        [h[:, :n] for h in critic_inputs],
+        weights,
+        slice(None),
+        _buffers(workspace, "critic_grad", critic_in),
+        critic_grads,
+    )
     start = sum(part.shape[-1] for part in parts[:action_pos])
-    grad_action = _min_critic_action_grad(argmin, [h[:, n:] for h in critic_inputs], weights,
-                                          slice(start, start + n_act), -1.0 / n)
+    grad_action = _min_critic_action_grad(
+        argmin, [h[:, n:] for h in critic_inputs], weights, slice(start, start + n_act), -1.0 / n
+    )
 
     # actor backward: through the squashing, the draw and the scale mapping, then the MLP
     k = alpha / n
@@ -136,9 +185,15 @@ def fused_core(plan, x_next, x, parts, next_parts, action_pos: int, reward, term
     grad_raw = torch.addcmul(-k / scale[n:], grad_u, eps[n:]).mul_(torch.sigmoid(shifted[n:]))
     if unclamped is not None:
         grad_raw.masked_fill_(unclamped[n:] < scale_lb, 0.0)
-    actor_grads = [None] * len(actor) if grads is None else grads[len(online):]
-    relu_mlp_backward(torch.cat([grad_u, grad_raw], -1), [h[n:] for h in actor_inputs], actor[0::2], slice(None),
-                      _buffers(workspace, "actor_grad", u), actor_grads)
+    actor_grads = [None] * len(actor) if grads is None else grads[len(online) :]
+    relu_mlp_backward(
+        torch.cat([grad_u, grad_raw], -1),
+        [h[n:] for h in actor_inputs],
+        actor[0::2],
+        slice(None),
+        _buffers(workspace, "actor_grad", u),
+        actor_grads,
+    )
     return losses, error, critic_grads, actor_grads, alpha_grad
 
 
@@ -171,10 +226,14 @@ class FusedGradients:
     def _grad_buffers(self, name: str, params: list) -> list:
         """One gradient tensor per parameter, reused while the parameters are the same tensors."""
         cached = self._grads.get(name)
-        if cached is None or len(cached) != len(params) or any(
-                q is not p or g.shape != p.shape or g.device != p.device for (q, g), p in zip(cached, params)):
-            cached = self._grads[name] = [(p, torch.empty_like(p, memory_format=torch.contiguous_format))
-                                          for p in params]
+        if (
+            cached is None
+            or len(cached) != len(params)
+            or any(q is not p or g.shape != p.shape or g.device != p.device for (q, g), p in zip(cached, params))
+        ):
+            cached = self._grads[name] = [
+                (p, torch.empty_like(p, memory_format=torch.contiguous_format)) for p in params
+            ]
         return [g for _, g in cached]
 
     @torch.no_grad()
@@ -186,8 +245,10 @@ class FusedGradients:
         data = tensordict if tensordict.ndim == 1 else tensordict.reshape(-1)
         x = data.get(loss._actor_keys[0])
         if x.device != actor[0].device:
-            raise ValueError(f"the batch is on {x.device}, the loss's parameters on {actor[0].device}: "
-                             f"move it there first (tensordict.to({str(actor[0].device)!r}))")
+            raise ValueError(
+                f"the batch is on {x.device}, the loss's parameters on {actor[0].device}: "
+                f"move it there first (tensordict.to({str(actor[0].device)!r}))"
+            )
         parts = [data.get(k) for k in loss._critic_keys]
         next_parts = [data.get(("next", *k)) for k in loss._critic_keys]
         reward = data.get(unravel_key(("next", loss.tensor_keys.reward)))
@@ -196,9 +257,25 @@ class FusedGradients:
         fixed, alpha = loss.fixed_alpha or loss.target_entropy is None, loss._alpha
         buffers = None if self.compiled else self._grad_buffers("critic", online) + self._grad_buffers("actor", actor)
         losses, error, critic_grads, actor_grads, alpha_grad = self._core(
-            plan, data.get(("next", *loss._actor_keys[0])), x, parts, next_parts, loss._action_pos, reward,
-            loss._terminated(data), eps, alpha, loss.log_alpha.detach(), None if fixed else loss.target_entropy,
-            loss.value_estimator.gamma, actor, online, target, None if self.compiled else self._workspace, buffers)
+            plan,
+            data.get(("next", *loss._actor_keys[0])),
+            x,
+            parts,
+            next_parts,
+            loss._action_pos,
+            reward,
+            loss._terminated(data),
+            eps,
+            alpha,
+            loss.log_alpha.detach(),
+            None if fixed else loss.target_entropy,
+            loss.value_estimator.gamma,
+            actor,
+            online,
+            target,
+            None if self.compiled else self._workspace,
+            buffers,
+        )
         tensordict.set(loss.tensor_keys.priority, error.abs().amax(0).reshape(tensordict.batch_size))
         for p, g in zip((*online, *actor), (*critic_grads, *actor_grads)):
             p.grad = g

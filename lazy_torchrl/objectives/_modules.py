@@ -1,11 +1,12 @@
 """Pieces shared by the losses, their factories and updaters (``bpql``, ``dcac``): argument checks
 (real numbers, counts, the action spec, hidden sizes), the TanhNormal actor TorchRL's SAC recipe
 builds, a network's trainable parameters, and the updaters' checkpoint state."""
+
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from numbers import Real
-from typing import Sequence
 
 import torch
 from tensordict.nn import InteractionType, TensorDictModule
@@ -14,9 +15,23 @@ from torchrl.data import Bounded, TensorSpec
 from torchrl.modules import ProbabilisticActor, TanhNormal
 
 __all__ = [
-    "FIXED_ALPHA", "NONFINITE_MODES", "NONFINITE_SKIPPED", "NonFiniteError", "TUNED_ALPHA_INIT", "UpdaterState",
-    "action_bounds", "all_finite", "alpha_init_or_default", "check_on_nonfinite", "hidden_sizes", "is_count", "is_real",
-    "nonfinite_report", "optimizer_grads", "tanh_normal_actor", "trainable",
+    "FIXED_ALPHA",
+    "NONFINITE_MODES",
+    "NONFINITE_SKIPPED",
+    "TUNED_ALPHA_INIT",
+    "NonFiniteError",
+    "UpdaterState",
+    "action_bounds",
+    "all_finite",
+    "alpha_init_or_default",
+    "check_on_nonfinite",
+    "hidden_sizes",
+    "is_count",
+    "is_real",
+    "nonfinite_report",
+    "optimizer_grads",
+    "tanh_normal_actor",
+    "trainable",
 ]
 
 #: the paper's fixed temperature (Table 10): what ``fixed_alpha=True`` keeps unless ``alpha_init`` is given

@@ -12,6 +12,7 @@ undelayed state ``s`` (``"observation"``), the actor ``π(a | x)`` on the augmen
 The update step the recipes run, with its fast path (stacked critics, gradients written by hand),
 is :class:`~lazy_torchrl.objectives.BPQLUpdater` in :mod:`lazy_torchrl.objectives.bpql_updater`.
 """
+
 from __future__ import annotations
 
 import math
@@ -21,10 +22,10 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import (
-    dispatch,
     NormalParamExtractor,
     ProbabilisticTensorDictSequential,
     TensorDictModule,
+    dispatch,
 )
 from tensordict.utils import NestedKey, unravel_key
 from torch import nn
@@ -229,9 +230,7 @@ class BPQLLoss(SACLoss):
         actor_keys = [_as_tuple(k) for k in self.actor_network.in_keys]
         critic_keys = [_as_tuple(k) for k in self.qvalue_network.in_keys]
         if action not in critic_keys:
-            raise ValueError(
-                f"qvalue_network must read the action key {action!r}; its in_keys are {critic_keys}"
-            )
+            raise ValueError(f"qvalue_network must read the action key {action!r}; its in_keys are {critic_keys}")
         critic_state = [k for k in critic_keys if k != action]
         remap = {}
         for name, module_keys in (("augmented", actor_keys), ("observation", critic_state)):
@@ -287,7 +286,7 @@ class BPQLLoss(SACLoss):
         unknown = set(hyperparams) - {"gamma", "device"}
         if unknown:
             raise ValueError(f"make_value_estimator accepts gamma (and device) only, got {sorted(unknown)}")
-        gamma = hyperparams.get("gamma", None)
+        gamma = hyperparams.get("gamma")
         if gamma is not None and not (_is_real(gamma) and 0.0 <= gamma <= 1.0):
             raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
         return super().make_value_estimator(value_type, **hyperparams)
@@ -315,8 +314,9 @@ class BPQLLoss(SACLoss):
 
     def _draw_action(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """``a ~ π(·|x)`` by reparametrisation and ``log π(a|x)``, with the actor's current parameters."""
-        with set_exploration_type(ExplorationType.RANDOM), self.actor_network_params.to_module(
-            self.actor_network, preserve_module_state=False
+        with (
+            set_exploration_type(ExplorationType.RANDOM),
+            self.actor_network_params.to_module(self.actor_network, preserve_module_state=False),
         ):
             return rsample_and_log_prob(self.actor_network.get_dist(tensordict))
 
@@ -434,9 +434,15 @@ def make_bpql_modules(
     action_spec = action_bounds(action_spec, device)
     hidden = hidden_sizes(hidden)
     action_dim = action_spec.shape[-1]
+
     def mlp(in_features, out_features):
-        return MLP(in_features=in_features, out_features=out_features, num_cells=hidden,
-                   activation_class=activation, device=device)
+        return MLP(
+            in_features=in_features,
+            out_features=out_features,
+            num_cells=hidden,
+            activation_class=activation,
+            device=device,
+        )
 
     actor_net = nn.Sequential(mlp(aug_dim, 2 * action_dim), NormalParamExtractor())
     actor = tanh_normal_actor(actor_net, augmented_key, action_key, action_spec)

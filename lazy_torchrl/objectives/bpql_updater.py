@@ -13,6 +13,7 @@ paths give the same numbers from the same noise draws (``tests/objectives/test_b
   shared by the recipes and ``benchmarks/update_speed.py``.
 - :func:`make_bpql_optimizer`: Adam (fused where available) with one group per network.
 """
+
 from __future__ import annotations
 
 import math
@@ -23,7 +24,7 @@ from torch import nn
 from torchrl.objectives import SoftUpdate
 
 from ._fused import FusedGradients, fused_unsupported
-from ._modules import NONFINITE_SKIPPED, trainable, UpdaterState
+from ._modules import NONFINITE_SKIPPED, UpdaterState, trainable
 from ._modules import is_real as _is_real
 from .bpql import BPQLLoss
 
@@ -185,7 +186,9 @@ class BPQLUpdater(UpdaterState):
         if fused is True and self.fused_reason:
             raise ValueError(f"fused=True but {self.fused_reason}")
         if compile and self.fused_reason:
-            raise ValueError(f"compile=True compiles the fused gradients, which this loss cannot use: {self.fused_reason}")
+            raise ValueError(
+                f"compile=True compiles the fused gradients, which this loss cannot use: {self.fused_reason}"
+            )
         self._fused = None if self.fused_reason else FusedGradients(loss_module, compile=compile)
 
     @property

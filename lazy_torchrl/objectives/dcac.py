@@ -98,6 +98,7 @@ Where this differs from rlrd's code, on purpose:
 * rlrd one-hot encodes its two delays; here the age column is one-hot encoded
   (:class:`AgeOneHot`, ``num_slots + 1`` classes), the rest of ``x`` is fed as it is.
 """
+
 from __future__ import annotations
 
 import math
@@ -116,9 +117,9 @@ from torchrl.modules.distributions.utils import rsample_and_log_prob
 from torchrl.objectives import LossModule, SoftUpdate
 from torchrl.objectives.utils import _vmap_func
 
-from ._modules import action_bounds, hidden_sizes, tanh_normal_actor, trainable, UpdaterState
-from ._modules import NONFINITE_SKIPPED
-from ._modules import is_count as _is_count, is_real as _is_real
+from ._modules import NONFINITE_SKIPPED, UpdaterState, action_bounds, hidden_sizes, tanh_normal_actor, trainable
+from ._modules import is_count as _is_count
+from ._modules import is_real as _is_real
 
 __all__ = [
     "AgeOneHot",
@@ -245,7 +246,12 @@ def resample_trajectory(
         raise ValueError(f"num_slots must be an integer >= 1, got {num_slots!r}")
     if not _is_count(action_dim, 1):
         raise ValueError(f"action_dim must be an integer >= 1, got {action_dim!r}")
-    if x0.ndim != 2 or next_augmented.ndim != 3 or next_augmented.shape[0] != x0.shape[0] or next_augmented.shape[-1] != x0.shape[-1]:
+    if (
+        x0.ndim != 2
+        or next_augmented.ndim != 3
+        or next_augmented.shape[0] != x0.shape[0]
+        or next_augmented.shape[-1] != x0.shape[-1]
+    ):
         raise ValueError(
             f"x0 must be [B, D] and next_augmented [B, K, D], got {tuple(x0.shape)} and {tuple(next_augmented.shape)}"
         )
@@ -365,8 +371,15 @@ def make_dcac_modules(
 
     def net(out_features, *tail):
         layers = [AgeOneHot(num_slots)] if age_one_hot else []
-        layers.append(MLP(in_features=in_dim, out_features=out_features, num_cells=hidden,
-                          activation_class=activation, device=device))
+        layers.append(
+            MLP(
+                in_features=in_dim,
+                out_features=out_features,
+                num_cells=hidden,
+                activation_class=activation,
+                device=device,
+            )
+        )
         return nn.Sequential(*layers, *tail)
 
     actor = tanh_normal_actor(net(2 * action_dim, NormalParamExtractor()), augmented_key, action_key, action_spec)
@@ -534,7 +547,10 @@ class DCACLoss(LossModule):
         self.fixed_alpha = fixed_alpha
         self.convert_to_functional(actor_network, "actor_network")
         self.convert_to_functional(
-            value_network, "value_network", num_value_nets, create_target_params=True,
+            value_network,
+            "value_network",
+            num_value_nets,
+            create_target_params=True,
             compare_against=list(actor_network.parameters()),
         )
         self.register_buffer("gamma", torch.tensor(float(gamma)))
@@ -582,7 +598,7 @@ class DCACLoss(LossModule):
         unknown = set(hyperparams) - {"gamma", "device"}
         if unknown:
             raise ValueError(f"make_value_estimator accepts gamma only, got {sorted(unknown)}")
-        gamma = hyperparams.get("gamma", None)
+        gamma = hyperparams.get("gamma")
         if gamma is not None:
             if not (_is_real(gamma) and 0.0 <= gamma <= 1.0):
                 raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
@@ -619,6 +635,7 @@ class DCACLoss(LossModule):
         B, K = td.shape
         tk = self.tensor_keys
         x = self._get(td, tk.augmented, "the augmented state")
+
         def flat(key):
             return unravel_key(("next", key))
 
@@ -646,8 +663,13 @@ class DCACLoss(LossModule):
 
         with set_exploration_type(ExplorationType.RANDOM), self.actor_network_params.to_module(actor):
             states, _, log_prob = resample_trajectory(
-                policy, x[:, 0], x_next[:, :horizon], age[:, :horizon],
-                num_slots=self.num_slots, action_dim=self.action_dim, horizon=horizon,
+                policy,
+                x[:, 0],
+                x_next[:, :horizon],
+                age[:, :horizon],
+                num_slots=self.num_slots,
+                action_dim=self.action_dim,
+                horizon=horizon,
             )
         steps = torch.arange(horizon, device=x.device)
         kept = (steps < length.unsqueeze(-1)).to(x.dtype)  # [B, H]

@@ -6,13 +6,14 @@
   (doi:10.1145/2906388.2906393). The log-normal form is our choice; ``benchmarks/latency_trace.py``
   regenerates the file (seed 0) and ``docs/latency_traces.md`` gives the provenance in full.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
 
 import torch
 
-__all__ = ["wifi_latencies", "WIFI_PERCENTILES_MS"]
+__all__ = ["WIFI_PERCENTILES_MS", "wifi_latencies"]
 
 #: the published percentiles the Wi-Fi trace is drawn through (Sui et al. 2016, abstract), in ms
 WIFI_PERCENTILES_MS = {0.90: 20.0, 0.99: 250.0}

@@ -15,8 +15,10 @@
 * from a recipe config: :func:`setup`, :func:`finished`, :func:`make_envs`, :func:`lazy_kwargs`, :func:`buffer_kwargs`,
   :func:`collector_kwargs`, :func:`sac_kwargs`, :func:`trainer_config`, :func:`make_run_logger`, :func:`run`.
 """
+
 from .agents import Agent, make_sac_agent, resolve_device, store_action
 from .calibrate import calibrate_bound
+from .collect import make_collector
 from .dcac import make_dcac_agent
 from .delayed_sac import DelayedSACAgent, make_delayed_sac_agent
 from .envs import (
@@ -33,7 +35,6 @@ from .envs import (
     make_serial_env,
 )
 from .logging import LOGGER_BACKENDS, close_logger, hparams, log_hparams, make_logger, run_name
-from .collect import make_collector
 from .playback import Episodes, TrainedPolicy, load_policy, make_eval_env, run_episodes
 from .policy import WarmupPolicy
 from .recipe import (
@@ -49,40 +50,40 @@ from .recipe import (
     setup,
     trainer_config,
 )
-from .resume import finished_run, resumes
 from .replay import DelayReplayBuffer, StoreCounts, make_replay_buffer
+from .resume import finished_run, resumes
 from .sac_variants import SAC_VARIANTS, SACVariant, make_sac_variant_agent, sac_variant
 from .trainer import EPISODE_KEY, OffPolicyTrainer, TrainerConfig, evaluate, write_learning_curve
 
 __all__ = [
     "APPLIED_ACTION_KEY",
-    "Agent",
-    "calibrate_bound",
     "DELAY_KINDS",
-    "DelayReplayBuffer",
-    "DelayedSACAgent",
     "EPISODE_KEY",
-    "Episodes",
     "LOGGER_BACKENDS",
-    "OffPolicyTrainer",
     "PENDING_KEY",
     "RETIMERS",
-    "SACVariant",
     "SAC_VARIANTS",
-    "StoreCounts",
     "TOTAL_PREFIX",
+    "Agent",
+    "DelayReplayBuffer",
+    "DelayedSACAgent",
+    "Episodes",
+    "OffPolicyTrainer",
+    "SACVariant",
+    "StoreCounts",
     "TrainedPolicy",
     "TrainerConfig",
     "WarmupPolicy",
     "action_delay_of",
     "buffer_kwargs",
-    "lazy_kwargs",
+    "calibrate_bound",
     "close_logger",
     "collector_kwargs",
     "evaluate",
     "finished",
     "finished_run",
     "hparams",
+    "lazy_kwargs",
     "learning_keys",
     "load_policy",
     "log_hparams",
@@ -113,4 +114,3 @@ __all__ = [
     "trainer_config",
     "write_learning_curve",
 ]
-

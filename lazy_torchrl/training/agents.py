@@ -9,11 +9,12 @@ reduce to SAC's when the critic and the actor read the same input. Under action 
 learns from another stream than the policy acts on (``loss_actor_key``) and the critic from the
 applied action (``stored_action_key``; ``docs/action_delays.md``).
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
-from typing import Callable, Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -44,7 +45,9 @@ def resolve_device(device) -> torch.device:
         raise ValueError(f"device must be cpu, cuda or cuda:<index>, got device={device!r}")
     if dev.type == "cuda":
         if not torch.cuda.is_available():
-            raise ValueError(f"device={device!r}, but CUDA is not available on this machine (torch {torch.__version__})")
+            raise ValueError(
+                f"device={device!r}, but CUDA is not available on this machine (torch {torch.__version__})"
+            )
         if dev.index is not None and dev.index >= torch.cuda.device_count():
             raise ValueError(f"device={device!r}, but this machine has {torch.cuda.device_count()} CUDA device(s)")
     return dev

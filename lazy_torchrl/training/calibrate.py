@@ -14,9 +14,11 @@ collection workers and the evaluation env use the bound the agent is trained wit
 seeded from the run's seed in a forked RNG: it leaves the run's random streams alone and a resumed
 run recomputes the same estimate. It steps no task env, so no frame of the run's budget is spent.
 """
+
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import torch
 from torchrl.envs import Compose, TransformedEnv
@@ -52,7 +54,9 @@ def calibrate_bound(delay: Mapping[str, Any], retiming_kwargs: Mapping[str, Any]
     keep = ("o_cap", "warmup", "quantile", "margin")
     lazy = LazyRetiming("auto", on_missing="hold", **{k: v for k, v in dict(retiming_kwargs).items() if k in keep})
     model = make_delay(**{k: v for k, v in dict(delay).items() if k != "agent_o_max"})
-    env = TransformedEnv(StepCountingEnv(max_steps=lazy.warmup + 1), Compose(RandomDelay(model, generator="fork"), lazy))
+    env = TransformedEnv(
+        StepCountingEnv(max_steps=lazy.warmup + 1), Compose(RandomDelay(model, generator="fork"), lazy)
+    )
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(int(seed) + CALIBRATION_SEED_OFFSET)
         env.rollout(lazy.warmup, lambda td: td.set("action", env.action_spec.zero()), break_when_any_done=False)
@@ -77,6 +81,8 @@ def with_calibrated_bound(delay: Mapping[str, Any] | None, retiming_kwargs: Mapp
     if delay is None or delay.get("agent_o_max") != "auto":
         return out
     out["estimate"] = calibrate_bound(delay, out, seed=seed() if callable(seed) else seed)
-    print(f"delay bound estimated from {out.get('warmup', 1000)} calibration steps: {out['estimate']} "
-          f"(o_cap {out.get('o_cap')}); every env of the run uses it")
+    print(
+        f"delay bound estimated from {out.get('warmup', 1000)} calibration steps: {out['estimate']} "
+        f"(o_cap {out.get('o_cap')}); every env of the run uses it"
+    )
     return out

@@ -40,6 +40,7 @@ What ``torchrl.checkpoint`` (TorchRL 0.14.1) gives and what is used of it:
 :func:`save_policy` writes ``policy.pt``: the acting policy's ``state_dict`` with its keys and the
 run's resolved config, loadable with ``torch.load(weights_only=True)``.
 """
+
 from __future__ import annotations
 
 import errno
@@ -309,7 +310,8 @@ def save_checkpoint(run_dir, state: Mapping[str, Any], buffer=None, *, progress:
         raise CheckpointError(
             f"not enough free space to write a checkpoint in run folder {run_dir}: {tmp} needs about "
             f"{need / 2**20:.1f} MiB, {free / 2**20:.1f} MiB are free; {kept}",
-            path=tmp, run_dir=run_dir,
+            path=tmp,
+            run_dir=run_dir,
         )
     files, target = {}, tmp
     try:
@@ -320,7 +322,12 @@ def save_checkpoint(run_dir, state: Mapping[str, Any], buffer=None, *, progress:
             target = tmp / BUFFER
             files[BUFFER] = _write(buffer_state, target)
             del buffer_state
-        manifest = {"format": _FORMAT, "version": 1, "progress": {k: int(v) for k, v in progress.items()}, "files": files}
+        manifest = {
+            "format": _FORMAT,
+            "version": 1,
+            "progress": {k: int(v) for k, v in progress.items()},
+            "files": files,
+        }
         target = tmp / MANIFEST
         part = tmp / (MANIFEST + ".part")
         with open(part, "w") as f:
@@ -392,7 +399,9 @@ class RunCheckpoint:
         try:
             return torch.load(path, weights_only=True)
         except Exception as e:  # verified bytes that do not unpickle: written by something else
-            raise CheckpointError(f"{path} in run folder {self.run_dir} does not load: {e}", path=path, run_dir=self.run_dir) from e
+            raise CheckpointError(
+                f"{path} in run folder {self.run_dir} does not load: {e}", path=path, run_dir=self.run_dir
+            ) from e
 
     def load(self, buffer=None) -> dict:
         """Read ``state.pt``; with ``buffer``, restore the stored rows into it (see :func:`load_buffer_state_dict`).
@@ -409,13 +418,16 @@ class RunCheckpoint:
                 path = self.path / BUFFER
                 raise CheckpointError(
                     f"{path} is not part of the checkpoint in run folder {self.run_dir} (saved without a replay buffer)",
-                    path=path, run_dir=self.run_dir,
+                    path=path,
+                    run_dir=self.run_dir,
                 )
             try:
                 load_buffer_state_dict(buffer, self._load(BUFFER))
             except ValueError as e:
                 path = self.path / BUFFER
-                raise CheckpointError(f"{path} in run folder {self.run_dir}: {e}", path=path, run_dir=self.run_dir) from e
+                raise CheckpointError(
+                    f"{path} in run folder {self.run_dir}: {e}", path=path, run_dir=self.run_dir
+                ) from e
         return state
 
     def __repr__(self) -> str:
@@ -453,8 +465,12 @@ def verify_checkpoint(path) -> RunCheckpoint:
     run_dir = path.parent
 
     def fail(file: Path, what: str):
-        raise CheckpointError(f"{file} {what}; run folder {run_dir} (nothing was changed: move the damaged folder "
-                              "away to resume from an older checkpoint, if any)", path=file, run_dir=run_dir)
+        raise CheckpointError(
+            f"{file} {what}; run folder {run_dir} (nothing was changed: move the damaged folder "
+            "away to resume from an older checkpoint, if any)",
+            path=file,
+            run_dir=run_dir,
+        )
 
     manifest_path = path / MANIFEST
     if not manifest_path.is_file():
@@ -566,5 +582,7 @@ def save_policy(path, policy: torch.nn.Module, *, config: Mapping | None = None,
         os.replace(part, path)
     except OSError as e:
         part.unlink(missing_ok=True)
-        raise CheckpointError(f"writing {path} in run folder {path.parent} failed: {e}", path=path, run_dir=path.parent) from e
+        raise CheckpointError(
+            f"writing {path} in run folder {path.parent} failed: {e}", path=path, run_dir=path.parent
+        ) from e
     return path

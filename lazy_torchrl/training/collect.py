@@ -19,6 +19,7 @@ Two modes, chosen by ``asynchronous`` (the recipe key ``collector.async``):
   updates (on another core, outside the learner's GIL); the trainer copies the learner's weights
   to it every ``sync_every`` updates (``collector.update_policy_weights_``).
 """
+
 from __future__ import annotations
 
 import copy
@@ -81,7 +82,9 @@ def make_collector(
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{name} must be a positive int, got {name}={value!r}")
     if isinstance(init_random_frames, bool) or not isinstance(init_random_frames, int) or init_random_frames < 0:
-        raise ValueError(f"init_random_frames must be a non-negative int, got init_random_frames={init_random_frames!r}")
+        raise ValueError(
+            f"init_random_frames must be a non-negative int, got init_random_frames={init_random_frames!r}"
+        )
     for name, value in (("total_frames", total_frames), ("init_random_frames", init_random_frames)):
         if value % frames_per_batch:
             raise ValueError(
@@ -97,8 +100,11 @@ def make_collector(
         actor = copy.deepcopy(policy).to("cpu")  # the collector process's own copy
         # no action spec: the mask needs none, and the random warm-up is the collector's own
         return MultiAsyncCollector(
-            [env], WarmupPolicy(actor, None, valid_key=valid_key), frames_per_batch=frames_per_batch,
-            total_frames=total_frames, init_random_frames=init_random_frames,
+            [env],
+            WarmupPolicy(actor, None, valid_key=valid_key),
+            frames_per_batch=frames_per_batch,
+            total_frames=total_frames,
+            init_random_frames=init_random_frames,
         )
     return Collector(
         env,
@@ -108,5 +114,9 @@ def make_collector(
         init_random_frames=init_random_frames,
         replay_buffer=replay_buffer,
         auto_register_policy_transforms=False,  # the policy needs no extra env transforms
-        **({} if torch.device(device).type == "cpu" else {"policy_device": device, "env_device": "cpu", "storing_device": "cpu"}),
+        **(
+            {}
+            if torch.device(device).type == "cpu"
+            else {"policy_device": device, "env_device": "cpu", "storing_device": "cpu"}
+        ),
     )

@@ -19,6 +19,7 @@ slice crosses them), but it first draws a run uniformly and then a start in it, 
 boundaries of the whole storage at every sample unless ``cache_values=True`` (meant for static
 data); :class:`WindowSampler` recomputes them once per ``extend``.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -289,17 +290,33 @@ def make_dcac_agent(
             f"so a state-value critic learns nothing from resampled actions); the env's largest age is {num_slots}"
         )
     actor, value = make_dcac_modules(
-        specs[keys["augmented"]].shape[-1], env.action_spec, num_slots,
-        hidden=tuple(hidden), augmented_key=keys["augmented"], age_one_hot=age_one_hot,
+        specs[keys["augmented"]].shape[-1],
+        env.action_spec,
+        num_slots,
+        hidden=tuple(hidden),
+        augmented_key=keys["augmented"],
+        age_one_hot=age_one_hot,
     )
     loss = DCACLoss(
-        actor, value, num_slots=num_slots, gamma=gamma, alpha_init=alpha_init, fixed_alpha=fixed_alpha,
-        target_entropy=target_entropy, actor_weight=actor_weight, reward_scale=reward_scale,
+        actor,
+        value,
+        num_slots=num_slots,
+        gamma=gamma,
+        alpha_init=alpha_init,
+        fixed_alpha=fixed_alpha,
+        target_entropy=target_entropy,
+        actor_weight=actor_weight,
+        reward_scale=reward_scale,
     )
     loss.set_keys(**keys)
     loss.to(resolve_device(device))  # before the updater builds its optimizer
     updater = DCACUpdater(loss, eps=target_eps, lr=lr, on_nonfinite=on_nonfinite)
     if compile:
         updater.loss_module = torch.compile(loss)
-    return DCACAgent(policy=actor, loss=loss, updater=updater, stored_keys=list(loss.in_keys) + [EPISODE_KEY],
-                     sampler=WindowSampler(num_slots, traj_key=EPISODE_KEY))
+    return DCACAgent(
+        policy=actor,
+        loss=loss,
+        updater=updater,
+        stored_keys=list(loss.in_keys) + [EPISODE_KEY],
+        sampler=WindowSampler(num_slots, traj_key=EPISODE_KEY),
+    )

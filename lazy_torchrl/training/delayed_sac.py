@@ -15,10 +15,11 @@ to continuous control (Kim et al., 2023). Its parts:
 Each gradient step (:meth:`DelayedSACAgent.step`) is one SAC update and one model update on the
 same batch; a non-finite loss or gradient in either stops both (``on_nonfinite``).
 """
+
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import torch
 from tensordict import TensorDict
@@ -110,7 +111,11 @@ class DelayedSACAgent(Agent):
             buffer.copy_(saved)
 
     def state_dict(self) -> dict:
-        return {**super().state_dict(), "model": self.model.state_dict(), "model_optimizer": self.model_optimizer.state_dict()}
+        return {
+            **super().state_dict(),
+            "model": self.model.state_dict(),
+            "model_optimizer": self.model_optimizer.state_dict(),
+        }
 
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)

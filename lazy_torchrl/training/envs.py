@@ -20,19 +20,40 @@ one worker, the training env). The global stream therefore sees one draw per epi
 the delay model, and a lazy-BPQL run under any delay bounded by ``o_max`` is bit-identical to the
 run under the constant delay ``o_max`` (Prop. 5.1; ``tests/recipes/test_prop51_end_to_end.py``).
 """
+
 from __future__ import annotations
 
+from collections.abc import Mapping
 from functools import partial
-from typing import Any, Mapping
+from typing import Any
 
-from torchrl.envs import Compose, DoubleToFloat, EnvCreator, GymEnv, ParallelEnv, RewardSum, SerialEnv, StepCounter, TransformedEnv
+from torchrl.envs import (
+    Compose,
+    DoubleToFloat,
+    EnvCreator,
+    GymEnv,
+    ParallelEnv,
+    RewardSum,
+    SerialEnv,
+    StepCounter,
+    TransformedEnv,
+)
 
 from .. import delays as D
 from ..transforms import LazyActuation, LazyRetiming, NewestRetiming, OrderedRetiming, RandomDelay, UnorderedRetiming
 
 __all__ = [
-    "APPLIED_ACTION_KEY", "DELAY_KINDS", "PENDING_KEY", "RETIMERS", "TOTAL_PREFIX", "action_delay_of", "make_action_delay",
-    "make_delay", "make_env", "make_parallel_env", "make_serial_env",
+    "APPLIED_ACTION_KEY",
+    "DELAY_KINDS",
+    "PENDING_KEY",
+    "RETIMERS",
+    "TOTAL_PREFIX",
+    "action_delay_of",
+    "make_action_delay",
+    "make_delay",
+    "make_env",
+    "make_parallel_env",
+    "make_serial_env",
 ]
 
 #: the re-timers by config name (``None``: no delay at all, the delay-free MDP)
@@ -50,7 +71,9 @@ APPLIED_ACTION_KEY = ("actuator", "action")
 PENDING_KEY = ("actuator", "pending")
 
 
-def make_delay(kind: str, o_max: int, *, o_min: int = 0, probs=None, p: float = 0.5, sequence=None, transition=None) -> D.DelayDistribution:
+def make_delay(
+    kind: str, o_max: int, *, o_min: int = 0, probs=None, p: float = 0.5, sequence=None, transition=None
+) -> D.DelayDistribution:
     """A delay model from config values.
 
     Args:
@@ -229,7 +252,9 @@ def _agent_o_max(value, o_max: int, retiming: str, retiming_kwargs: dict) -> dic
         return {}
     if value == "auto":
         if retiming != "lazy":
-            raise ValueError(f"agent_o_max='auto' (an estimated bound) is for the lazy re-timer only, got retiming={retiming!r}")
+            raise ValueError(
+                f"agent_o_max='auto' (an estimated bound) is for the lazy re-timer only, got retiming={retiming!r}"
+            )
         return {"o_max": "auto"}
     handles_missing = retiming_kwargs.get("on_missing", "error") != "error"
     if isinstance(value, bool) or not isinstance(value, int) or value < (0 if handles_missing else o_max):
@@ -241,7 +266,9 @@ def _agent_o_max(value, o_max: int, retiming: str, retiming_kwargs: dict) -> dic
     return {"o_max": value}
 
 
-def make_parallel_env(num_workers: int, env_name: str, env_kwargs=None, delay=None, retiming="lazy", *, num_threads: int = 1, **kwargs):
+def make_parallel_env(
+    num_workers: int, env_name: str, env_kwargs=None, delay=None, retiming="lazy", *, num_threads: int = 1, **kwargs
+):
     """``num_workers`` :func:`make_env` envs in a ``ParallelEnv`` (transforms inside the workers).
 
     With ``num_workers=1`` the env runs in this process (no worker to talk to). ``num_threads`` is
@@ -252,7 +279,9 @@ def make_parallel_env(num_workers: int, env_name: str, env_kwargs=None, delay=No
     """
     if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"num_workers must be a positive int, got num_workers={num_workers!r}.")
-    factory = partial(make_env, env_name, dict(env_kwargs or {}), None if delay is None else dict(delay), retiming, **kwargs)
+    factory = partial(
+        make_env, env_name, dict(env_kwargs or {}), None if delay is None else dict(delay), retiming, **kwargs
+    )
     if num_workers == 1:
         return factory()
     return ParallelEnv(num_workers, EnvCreator(factory), mp_start_method="spawn", num_threads=num_threads)
@@ -270,5 +299,7 @@ def make_serial_env(num_workers: int, env_name: str, env_kwargs=None, delay=None
     """
     if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"num_workers must be a positive int, got num_workers={num_workers!r}.")
-    factory = partial(make_env, env_name, dict(env_kwargs or {}), None if delay is None else dict(delay), retiming, **kwargs)
+    factory = partial(
+        make_env, env_name, dict(env_kwargs or {}), None if delay is None else dict(delay), retiming, **kwargs
+    )
     return factory() if num_workers == 1 else SerialEnv(num_workers, factory)

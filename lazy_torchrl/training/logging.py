@@ -16,6 +16,7 @@
 ``<name>`` is ``logger.exp_name``, by default :func:`run_name`'s
 ``<algorithm>_<task>_<delay kind><o_max>_s<seed>``, e.g. ``lazy_bpql_InvertedPendulum-v5_uniform5_s0``.
 """
+
 from __future__ import annotations
 
 import importlib.util
@@ -33,7 +34,9 @@ LOGGER_BACKENDS = ("csv", "tensorboard", "wandb", "mlflow", "none")
 _OPTIONAL = {"tensorboard": ("tensorboard", "tensorboard"), "wandb": ("wandb", "wandb"), "mlflow": ("mlflow", "mlflow")}
 
 
-def run_name(algorithm: str, task: str, delay: Mapping | None, seed: int, *, action_delay: Mapping | None = None) -> str:
+def run_name(
+    algorithm: str, task: str, delay: Mapping | None, seed: int, *, action_delay: Mapping | None = None
+) -> str:
     """The name of a run: ``<algorithm>_<task>_<delay kind><o_max>_s<seed>``
     (``..._<delay kind><o_max>_act<kind><a_max>_s<seed>`` with an action delay).
 
@@ -81,7 +84,7 @@ def _require(backend: str) -> None:
     if importlib.util.find_spec(module) is None:
         raise ImportError(
             f"logger.backend={backend} needs the {module!r} package, which is not installed: "
-            f"pip install \"lazy_torchrl[{extra}]\" (from a clone: pip install -e \".[{extra}]\")"
+            f'pip install "lazy_torchrl[{extra}]" (from a clone: pip install -e ".[{extra}]")'
         )
 
 

@@ -14,14 +14,16 @@ The recipe is read from the config's ``algorithm`` (see :data:`RECIPES`): ``lazy
 ``sac_<variant>``, ``delayed_sac_<retiming>``, ``dcac_<retiming>``, with the recipe's own keys
 (``variant``; ``retiming`` and ``model``; ``dcac``).
 """
+
 from __future__ import annotations
 
 import os
 import subprocess
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 import torch
@@ -33,8 +35,8 @@ from .checkpoint import POLICIES, POLICY
 from .dcac import make_dcac_agent
 from .delayed_sac import make_delayed_sac_agent
 from .envs import action_delay_of, make_env
-from .recipe import lazy_kwargs
 from .policy import WarmupPolicy
+from .recipe import lazy_kwargs
 from .sac_variants import make_sac_variant_agent, sac_variant
 from .trainer import play_episodes
 
@@ -149,8 +151,15 @@ def make_eval_env(config: Mapping, **gym_kwargs) -> TransformedEnv:
     # an estimated bound: the one the run trained with (the same calibration, from the run's seed)
     retiming_kwargs = with_calibrated_bound(delay, retiming_kwargs, seed=lambda: int(_get(config, "seed", "config")))
     action_delay = action_delay_of(config) if recipe == "lazy_bpql" else None  # the other recipes have none
-    return make_env(_get(config, "env.name", "config"), env_kwargs, delay, retiming, with_reward=with_reward,
-                    retiming_kwargs=retiming_kwargs, action_delay=action_delay)
+    return make_env(
+        _get(config, "env.name", "config"),
+        env_kwargs,
+        delay,
+        retiming,
+        with_reward=with_reward,
+        retiming_kwargs=retiming_kwargs,
+        action_delay=action_delay,
+    )
 
 
 def _build_policy(recipe: str, config: Mapping, env: EnvBase, where: str) -> torch.nn.Module:
@@ -241,8 +250,10 @@ class TrainedPolicy:
         policy = self.policy
         if true_state:
             if self.recipe != "delayed_sac":
-                raise ValueError(f"true_state=True: only a delayed-SAC policy has an actor on true states, "
-                                 f"this one is {self.config.get('algorithm')!r} (recipe {self.recipe!r}).")
+                raise ValueError(
+                    f"true_state=True: only a delayed-SAC policy has an actor on true states, "
+                    f"this one is {self.config.get('algorithm')!r} (recipe {self.recipe!r})."
+                )
             policy = self.policy.actor  # ModelRolloutPolicy's SAC actor, on "observation"
         return WarmupPolicy(policy, env.action_spec, valid_key=self.valid_key)
 
@@ -255,7 +266,9 @@ class TrainedPolicy:
         if action_delay is not None:
             delays += f", {action_delay['kind']} action delays, a_max={action_delay['a_max']}"
         trained = ", ".join(f"{self.info[k]} {k}" for k in ("frames", "updates") if k in self.info)
-        return f"{c.get('algorithm')} on {c.get('env', {}).get('name')}, {delays}" + (f" ({trained})" if trained else "")
+        return f"{c.get('algorithm')} on {c.get('env', {}).get('name')}, {delays}" + (
+            f" ({trained})" if trained else ""
+        )
 
 
 def load_policy(path) -> TrainedPolicy:
@@ -319,9 +332,13 @@ def load_policy(path) -> TrainedPolicy:
     try:
         saved = torch.load(path, weights_only=True, map_location="cpu")
     except Exception as e:  # a truncated or altered zip, a pickle with foreign objects, ...
-        raise ValueError(f"{path} does not load with torch.load(weights_only=True) (damaged or not a policy file): {e}") from e
+        raise ValueError(
+            f"{path} does not load with torch.load(weights_only=True) (damaged or not a policy file): {e}"
+        ) from e
     if not isinstance(saved, dict) or saved.get("format") != _POLICY_FORMAT:
-        raise ValueError(f"{path} is not a lazy_torchrl policy file (no format {_POLICY_FORMAT!r}; written by save_policy)")
+        raise ValueError(
+            f"{path} is not a lazy_torchrl policy file (no format {_POLICY_FORMAT!r}; written by save_policy)"
+        )
     config = saved.get("config") or {}
     recipe = recipe_of(config, where=str(path))
     _, _, valid_key = _stream(recipe, config, str(path))
@@ -334,7 +351,9 @@ def load_policy(path) -> TrainedPolicy:
     try:
         policy.load_state_dict(saved["state_dict"])
     except (RuntimeError, KeyError, TypeError) as e:
-        raise ValueError(f"{path}: the saved weights do not fit the {recipe} policy rebuilt from its config: {e}") from e
+        raise ValueError(
+            f"{path}: the saved weights do not fit the {recipe} policy rebuilt from its config: {e}"
+        ) from e
     policy.eval()
     info = {k: v for k, v in saved.items() if k not in ("state_dict", "config", "format")}
     return TrainedPolicy(policy=policy, config=dict(config), recipe=recipe, valid_key=valid_key, path=path, info=info)
@@ -369,7 +388,9 @@ class Episodes:
         return float(torch.tensor(self.returns, dtype=torch.float64).std(unbiased=False))
 
 
-def run_episodes(env: EnvBase, policy, episodes: int, max_steps: int, *, seed: int | None = None, first_env: EnvBase | None = None) -> Episodes:
+def run_episodes(
+    env: EnvBase, policy, episodes: int, max_steps: int, *, seed: int | None = None, first_env: EnvBase | None = None
+) -> Episodes:
     """Play ``episodes`` deterministic episodes, as the trainer's :func:`~lazy_torchrl.training.evaluate`.
 
     Each episode is ``env.rollout(max_steps, policy, break_when_any_done=True)`` under
@@ -463,8 +484,9 @@ def find_render_backend(*, timeout: float = 60.0) -> tuple[str | None, str]:
             return backend, ""
         tried.append(f"MUJOCO_GL={backend}: {why}")
     hint = (
-        "unset MUJOCO_GL or set it to egl or osmesa" if user else
-        "install EGL (a GPU driver's libEGL, or Mesa's: apt-get install libegl1 libgl1-mesa-dri) or "
+        "unset MUJOCO_GL or set it to egl or osmesa"
+        if user
+        else "install EGL (a GPU driver's libEGL, or Mesa's: apt-get install libegl1 libgl1-mesa-dri) or "
         "OSMesa (apt-get install libosmesa6)"
     )
     return None, f"MuJoCo cannot render headless here ({'; '.join(tried)}): {hint}"
@@ -481,8 +503,10 @@ def mp4_encoder_missing() -> str | None:
     try:
         from torchcodec.encoders import VideoEncoder  # noqa: F401  (TorchRL's mp4 writer)
     except ImportError as e:
-        return (f"TorchRL writes mp4 with torchcodec, which does not import here ({e}): pip install 'torchcodec>=0.10.0' "
-                "(it needs FFmpeg's shared libraries, e.g. apt-get install ffmpeg)")
+        return (
+            f"TorchRL writes mp4 with torchcodec, which does not import here ({e}): pip install 'torchcodec>=0.10.0' "
+            "(it needs FFmpeg's shared libraries, e.g. apt-get install ffmpeg)"
+        )
     return None
 
 
@@ -535,10 +559,10 @@ def recording_env(env: TransformedEnv, logger, *, tag: str = "episode", fps: int
         metadata = getattr(getattr(env.base_env, "_env", None), "metadata", None) or {}
         fps = int(round(metadata.get("render_fps", 30)))
     recorder = VideoRecorder(logger, tag=tag, in_keys=["pixels"], skip=1, fps=fps)
-    wrapper = TransformedEnv(env, Compose(PixelRenderTransform(out_keys=["pixels"], preproc=_contiguous), recorder),
-                             auto_unwrap=False)
+    wrapper = TransformedEnv(
+        env, Compose(PixelRenderTransform(out_keys=["pixels"], preproc=_contiguous), recorder), auto_unwrap=False
+    )
     wrapper.observation_spec  # PixelRenderTransform resets and renders once for its spec: now, not mid-evaluation
     recorder.obs.clear()
     recorder.count = 0
     return wrapper, recorder
-

@@ -7,6 +7,7 @@ Algorithm 1 applies "random or no-op" actions while no delayed state is usable y
 collector's own ``init_random_frames``, which replaces the policy's action (no mask) in those
 frames: Algorithm 1's "random" choice while not valid.
 """
+
 from __future__ import annotations
 
 import torch

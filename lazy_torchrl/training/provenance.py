@@ -10,6 +10,7 @@ a run (``[{"from_frames": 0, "cpu": ..., "mujoco": "4.0.1", ...}, ...]``, a new 
 resume finds another one, with a warning that names what changed) in its checkpoints and in
 ``summary.json``; ``benchmarks/report.py`` lists each run's beside its results.
 """
+
 from __future__ import annotations
 
 import importlib.metadata

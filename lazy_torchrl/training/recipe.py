@@ -12,6 +12,7 @@ factory (networks, loss, updater); the replay buffer
 ``collector``, ``optim``, ``network``, ``loss`` keys into the factories' keywords, so that a
 recipe's factory calls are one line each and what differs between recipes stands out.
 """
+
 from __future__ import annotations
 
 import multiprocessing
@@ -32,8 +33,17 @@ if TYPE_CHECKING:  # hydra/omegaconf come with the ``recipes`` extra
     from omegaconf import DictConfig
 
 __all__ = [
-    "buffer_kwargs", "collector_kwargs", "finished", "lazy_kwargs", "learning_keys", "make_envs", "make_run_logger",
-    "run", "sac_kwargs", "setup", "trainer_config",
+    "buffer_kwargs",
+    "collector_kwargs",
+    "finished",
+    "lazy_kwargs",
+    "learning_keys",
+    "make_envs",
+    "make_run_logger",
+    "run",
+    "sac_kwargs",
+    "setup",
+    "trainer_config",
 ]
 
 
@@ -243,12 +253,23 @@ def lazy_kwargs(cfg) -> dict:
     out = {} if on_missing == "error" else {"on_missing": on_missing}
     delay = cfg.get("delay") or {}
     if delay.get("agent_o_max", None) == "auto":
-        out.update(o_cap=group.get("o_cap"), warmup=group.get("warmup"), quantile=group.get("quantile"), margin=group.get("margin"))
+        out.update(
+            o_cap=group.get("o_cap"),
+            warmup=group.get("warmup"),
+            quantile=group.get("quantile"),
+            margin=group.get("margin"),
+        )
     return out
 
 
-def make_envs(cfg: DictConfig, retiming: str | None = "lazy", *, with_reward: bool = False, retiming_kwargs=None,
-              action_delays: bool = False):
+def make_envs(
+    cfg: DictConfig,
+    retiming: str | None = "lazy",
+    *,
+    with_reward: bool = False,
+    retiming_kwargs=None,
+    action_delays: bool = False,
+):
     """The collection env (``cfg.collector.num_workers`` workers) and an evaluation env.
 
     The collection env is a ``ParallelEnv`` of the workers (one worker: the env itself); with
@@ -287,7 +308,9 @@ def make_envs(cfg: DictConfig, retiming: str | None = "lazy", *, with_reward: bo
     if _asynchronous(cfg):  # built in the collector's own process: its factory, the envs stepped in turn there
         train_env = partial(make_serial_env, workers, cfg.env.name, env_kwargs, delay, retiming, **extra)
     else:
-        train_env = make_parallel_env(workers, cfg.env.name, env_kwargs, delay, retiming, num_threads=int(cfg.threads), **extra)
+        train_env = make_parallel_env(
+            workers, cfg.env.name, env_kwargs, delay, retiming, num_threads=int(cfg.threads), **extra
+        )
     eval_env = make_env(cfg.env.name, env_kwargs, delay, retiming, **extra)
     return train_env, eval_env
 
@@ -328,8 +351,13 @@ def make_run_logger(cfg: DictConfig, run_config: dict, *, delayed: bool = True):
     if exp_name is None:
         if cfg.get("algorithm") is None:
             raise ValueError("the recipe config needs an `algorithm` key to name the run (or set logger.exp_name)")
-        exp_name = run_name(cfg.algorithm, cfg.env.name, run_config["delay"] if delayed else None, cfg.seed,
-                            action_delay=action_delay_of(run_config))
+        exp_name = run_name(
+            cfg.algorithm,
+            cfg.env.name,
+            run_config["delay"] if delayed else None,
+            cfg.seed,
+            action_delay=action_delay_of(run_config),
+        )
     run_config.setdefault("logger", {})["exp_name"] = exp_name
     trainer_config(cfg)  # checked before a logger (a W&B or MLflow run) is opened
     logger = make_logger(cfg.logger.backend, cfg.logger.dir, exp_name, project=cfg.logger.project)

@@ -22,10 +22,11 @@ Why a subclass and not a replay-buffer transform: the filtering changes the numb
 transform's ``inv`` must keep the batch shape), and the episode ids and counters are state that
 a checkpoint must save and restore with the rows.
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import torch
 from tensordict import TensorDictBase, unravel_key
@@ -65,8 +66,12 @@ class StoreCounts:
     episodes: list = field(default_factory=list)
 
     def state(self) -> dict:
-        return {"frames": self.frames, "stored": self.stored, "nonfinite_frames": self.nonfinite_frames,
-                "episodes": list(self.episodes)}
+        return {
+            "frames": self.frames,
+            "stored": self.stored,
+            "nonfinite_frames": self.nonfinite_frames,
+            "episodes": list(self.episodes),
+        }
 
 
 class DelayReplayBuffer(TensorDictReplayBuffer):
@@ -182,7 +187,9 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
         """Every worker starts a new episode (the envs are reset, e.g. after a checkpoint)."""
         self.counts.episodes = [e + 1 for e in self.counts.episodes]
 
-    def _nonfinite(self, batch: TensorDictBase, index: torch.Tensor, shape: torch.Size, start: int) -> torch.Tensor | None:
+    def _nonfinite(
+        self, batch: TensorDictBase, index: torch.Tensor, shape: torch.Size, start: int
+    ) -> torch.Tensor | None:
         """The rows of ``batch`` (the frames to store) holding a NaN or inf in a floating entry, or
         None; with ``on_nonfinite="error"`` a :class:`NonFiniteError` naming the first of them
         instead. ``index``: each row's place in the collected batch of ``shape``, whose first frame
@@ -281,6 +288,11 @@ def make_replay_buffer(
     else:
         raise ValueError(f"storage must be 'history' or 'tensor', got storage={storage!r}")
     return DelayReplayBuffer(
-        keys, store, valid_key=valid_key, prepare=prepare, on_nonfinite=on_nonfinite,
-        sampler=sampler, batch_size=batch_size * slice_len,
+        keys,
+        store,
+        valid_key=valid_key,
+        prepare=prepare,
+        on_nonfinite=on_nonfinite,
+        sampler=sampler,
+        batch_size=batch_size * slice_len,
     )

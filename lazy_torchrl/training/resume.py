@@ -13,6 +13,7 @@ reads that file alone, before any env, network or buffer is built, and checks th
 there is the one asked for (:func:`config_differences`): a sweep that sends two different runs
 into one folder stops with the keys that differ instead of reporting one run as the other.
 """
+
 from __future__ import annotations
 
 import json
@@ -25,7 +26,16 @@ __all__ = ["SAME_RUN_IGNORES", "config_differences", "finished_note", "finished_
 
 #: config keys that change how a run is computed or recorded, not what it computes: two configs that
 #: differ only there describe the same run (a sweep relaunched with other threads or another logger)
-SAME_RUN_IGNORES = ("resume", "progress", "threads", "device", "compile", "logger", "delay_tag", "checkpoint.keep_policies")
+SAME_RUN_IGNORES = (
+    "resume",
+    "progress",
+    "threads",
+    "device",
+    "compile",
+    "logger",
+    "delay_tag",
+    "checkpoint.keep_policies",
+)
 
 
 def resume_mode(resume) -> bool | str:

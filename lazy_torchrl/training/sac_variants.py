@@ -16,6 +16,7 @@ critics on the same input); the variants differ only in the stream they read:
 * ``lazy_augmented``: actor and critics on ``("lazy", "augmented")`` (App. C.1's
   "lazy-augmented-SAC", which shows the state-space explosion that BPQL avoids).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -25,7 +26,7 @@ from torchrl.envs import EnvBase
 
 from .agents import Agent, make_sac_agent
 
-__all__ = ["SACVariant", "SAC_VARIANTS", "sac_variant", "make_sac_variant_agent", "fresh_reward"]
+__all__ = ["SAC_VARIANTS", "SACVariant", "fresh_reward", "make_sac_variant_agent", "sac_variant"]
 
 #: the normal agent's reward key (under ``"next"``), derived by :func:`fresh_reward`
 FRESH_REWARD_KEY = ("ordered", "fresh_reward")

@@ -35,29 +35,30 @@ evaluation (networks, targets, temperature, optimisers, counters, replay buffer)
 ``policy.pt`` (:func:`~lazy_torchrl.training.checkpoint.save_policy`), then ``summary.json``. A
 resume of a finished run changes nothing; with a larger ``total_frames`` it continues the run.
 """
+
 from __future__ import annotations
 
 import csv
 import json
 import time
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
 
 import torch
 from tensordict import TensorDict
 from torchrl.checkpoint import GlobalRNGState
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
-from .checkpoint import POLICIES, POLICY, CheckpointError, find_checkpoint, save_checkpoint, save_policy
 from ..objectives._modules import NONFINITE_SKIPPED, NonFiniteError
+from .checkpoint import POLICIES, POLICY, CheckpointError, find_checkpoint, save_checkpoint, save_policy
 from .policy import WarmupPolicy
 from .provenance import provenance, provenance_changes
 from .replay import EPISODE_KEY, StoreCounts
 from .resume import SAME_RUN_IGNORES, config_differences, finished_note
 
-__all__ = ["EPISODE_KEY", "TrainerConfig", "OffPolicyTrainer", "evaluate", "write_learning_curve"]
+__all__ = ["EPISODE_KEY", "OffPolicyTrainer", "TrainerConfig", "evaluate", "write_learning_curve"]
 
 
 @dataclass
@@ -304,7 +305,9 @@ class OffPolicyTrainer:
                 "they must be equal (evaluations and checkpoints fall between batches)"
             )
         if getattr(collector, "replay_buffer", None) not in (None, replay_buffer):
-            raise ValueError("the collector writes into another replay buffer (make_collector(env, policy, replay_buffer, ...))")
+            raise ValueError(
+                "the collector writes into another replay buffer (make_collector(env, policy, replay_buffer, ...))"
+            )
         self.cfg = config
         self.collector = collector
         self.buffer = replay_buffer
@@ -341,11 +344,20 @@ class OffPolicyTrainer:
         p = self.progress
         if self.cfg.keep_policies:  # before the checkpoint: one killed in between is redone by the resume
             self.save_policy(self.run_dir / POLICIES / f"{self.counts.frames:09d}.pt")
-        state = {"updater": self.updater.state_dict(), "progress": p.state(), "counts": self.counts.state(),
-                 "rng": GlobalRNGState().state_dict(), "config": self.run_config,
-                 "provenance": self.provenance}
-        save_checkpoint(self.run_dir, state, self.buffer,
-                        progress={"frames": self.counts.frames, "updates": p.updates, "checkpoints": p.checkpoints})
+        state = {
+            "updater": self.updater.state_dict(),
+            "progress": p.state(),
+            "counts": self.counts.state(),
+            "rng": GlobalRNGState().state_dict(),
+            "config": self.run_config,
+            "provenance": self.provenance,
+        }
+        save_checkpoint(
+            self.run_dir,
+            state,
+            self.buffer,
+            progress={"frames": self.counts.frames, "updates": p.updates, "checkpoints": p.checkpoints},
+        )
         self._checkpoint_frames = self.counts.frames
 
     def load_checkpoint(self) -> bool:
@@ -370,7 +382,9 @@ class OffPolicyTrainer:
                 f"run folder {self.run_dir} holds a checkpoint of another config ({'; '.join(diffs)}): resume it with "
                 "its own config, or give this run a folder of its own (hydra.sweep.subdir, hydra.run.dir)"
             )
-        print(f"resuming run folder {self.run_dir} from {checkpoint.path.name} at {checkpoint.progress['frames']} frames")
+        print(
+            f"resuming run folder {self.run_dir} from {checkpoint.path.name} at {checkpoint.progress['frames']} frames"
+        )
         self.updater.load_state_dict(state["updater"])
         self.progress = _Progress(**state["progress"])
         self.buffer.counts = StoreCounts(**state["counts"])
@@ -389,13 +403,21 @@ class OffPolicyTrainer:
             warnings.warn(
                 f"run folder {self.run_dir} resumes at {frames} frames on another machine or software than its checkpoint's "
                 f"({'; '.join(changes)}): the run goes on, but not bit for bit as it would have uninterrupted "
-                "(summary.json's \"provenance\" keeps both segments)", RuntimeWarning, stacklevel=3)
+                '(summary.json\'s "provenance" keeps both segments)',
+                RuntimeWarning,
+                stacklevel=3,
+            )
             self.provenance.append({"from_frames": frames, **self._here})
 
     def save_policy(self, path: Path | None = None) -> None:
         """Write ``path`` (default ``run_dir/policy.pt``): the acting policy's weights, keys and the resolved config."""
-        save_policy(path or self.run_dir / POLICY, self.policy.policy, config=self.run_config,
-                    frames=self.counts.frames, updates=self.progress.updates)
+        save_policy(
+            path or self.run_dir / POLICY,
+            self.policy.policy,
+            config=self.run_config,
+            frames=self.counts.frames,
+            updates=self.progress.updates,
+        )
 
     # -- the loop -----------------------------------------------------------------------------
     def _reseed(self) -> None:
@@ -450,7 +472,10 @@ class OffPolicyTrainer:
         return out
 
     def _train_logs(self, out) -> dict:
-        counts = {"nonfinite_frames": self.counts.nonfinite_frames, "nonfinite_updates": self.progress.nonfinite_updates}
+        counts = {
+            "nonfinite_frames": self.counts.nonfinite_frames,
+            "nonfinite_updates": self.progress.nonfinite_updates,
+        }
         if out is None:
             return counts if any(counts.values()) else {}
         return {**{k: float(v) for k, v in out.items() if v.numel() == 1}, **counts}
@@ -477,7 +502,8 @@ class OffPolicyTrainer:
                 raise CheckpointError(
                     f"resume=true, but run folder {self.run_dir} holds no checkpoint (no checkpoint, checkpoint.old "
                     "or complete checkpoint.tmp): check the folder (hydra.run.dir), or start a new run without resume",
-                    path=self.run_dir / "checkpoint", run_dir=self.run_dir,
+                    path=self.run_dir / "checkpoint",
+                    run_dir=self.run_dir,
                 )
             finished = self._finished()
             if finished is not None:
@@ -489,7 +515,9 @@ class OffPolicyTrainer:
         if self.show_progress:
             from tqdm import tqdm
 
-            self._bar = tqdm(total=cfg.total_frames, initial=self.counts.frames, unit="frame", dynamic_ncols=True, disable=None)
+            self._bar = tqdm(
+                total=cfg.total_frames, initial=self.counts.frames, unit="frame", dynamic_ncols=True, disable=None
+            )
         self._last_eval = p.evals[-1][1] if p.evals else float("nan")
         if self.counts.frames < cfg.total_frames:
             if self._pending_rng is not None:
@@ -571,8 +599,11 @@ class OffPolicyTrainer:
         if frames // cfg.eval_every > (frames - new) // cfg.eval_every or frames >= cfg.total_frames:
             self._last_eval, _ = self._evaluate()
         p.wall_time_s = time.perf_counter() - self._start
-        if (cfg.checkpoint_every and frames // cfg.checkpoint_every > (frames - new) // cfg.checkpoint_every
-                and frames < cfg.total_frames):
+        if (
+            cfg.checkpoint_every
+            and frames // cfg.checkpoint_every > (frames - new) // cfg.checkpoint_every
+            and frames < cfg.total_frames
+        ):
             p.checkpoints += 1
             if reset:
                 self.buffer.new_episodes()  # the envs are reset below: new episodes

@@ -11,26 +11,27 @@
 * :class:`RandomActionDelay` -- actions reach the actuator after random delays; it applies the newest.
 * :class:`LazyActuation` -- applies every action exactly ``a_max`` steps after it was sent.
 """
+
 from ._retiming import Retiming
 from .action_delay import RandomActionDelay
-from .lazy_actuation import ACTUATOR_KEYS, LazyActuation
 from .lazy import ON_MISSING, LazyRetiming
+from .lazy_actuation import ACTUATOR_KEYS, LazyActuation
 from .newest import NewestRetiming
 from .ordered import OrderedRetiming
 from .random_delay import INBOX_KEYS, RandomDelay
 from .unordered import UNORDERED_ORDERS, UnorderedRetiming
 
 __all__ = [
-    "RandomDelay",
-    "INBOX_KEYS",
-    "Retiming",
-    "LazyRetiming",
-    "ON_MISSING",
-    "OrderedRetiming",
-    "UnorderedRetiming",
-    "UNORDERED_ORDERS",
-    "NewestRetiming",
-    "RandomActionDelay",
-    "LazyActuation",
     "ACTUATOR_KEYS",
+    "INBOX_KEYS",
+    "ON_MISSING",
+    "UNORDERED_ORDERS",
+    "LazyActuation",
+    "LazyRetiming",
+    "NewestRetiming",
+    "OrderedRetiming",
+    "RandomActionDelay",
+    "RandomDelay",
+    "Retiming",
+    "UnorderedRetiming",
 ]

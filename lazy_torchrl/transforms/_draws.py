@@ -15,6 +15,7 @@ resets continue it): the global stream sees one draw per full reset whatever the
 ``torch.manual_seed(s)`` before a full reset reproduces the delays. The private generator's state
 is the ``gen_state`` buffer, so ``clone()``, ``state_dict()`` and pickling carry it exactly.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -68,7 +69,9 @@ class DelayDraws(StatefulTransform):
     #: steps of i.i.d. delays drawn at once (one torch call per block instead of one per step)
     block_steps = 256
 
-    def __init__(self, delay: DelayDistribution, width: int, *, generator: torch.Generator | str | None = None, **kwargs):
+    def __init__(
+        self, delay: DelayDistribution, width: int, *, generator: torch.Generator | str | None = None, **kwargs
+    ):
         check_delay(delay)
         if isinstance(generator, str):
             if generator != "fork":
@@ -76,7 +79,9 @@ class DelayDraws(StatefulTransform):
         elif generator is not None and not isinstance(generator, torch.Generator):
             raise TypeError(f'generator must be a torch.Generator, "fork" or None, got generator={generator!r}.')
         elif generator is not None and generator.device.type != "cpu":
-            raise ValueError(f"generator must be a CPU generator (delays are drawn on the CPU), got generator on {generator.device}.")
+            raise ValueError(
+                f"generator must be a CPU generator (delays are drawn on the CPU), got generator on {generator.device}."
+            )
         self.delay = delay
         self.generator = generator
         self.width = int(width)

@@ -8,6 +8,7 @@ moves packets whole (by age, held, zeroed), which bytes allow exactly; :class:`P
 them back into the keys, with their shapes and dtypes, for the outputs, and into ``float32``
 values for the augmented vector.
 """
+
 from __future__ import annotations
 
 import numpy as np

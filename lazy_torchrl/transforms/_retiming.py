@@ -37,6 +37,7 @@ A state generated ``W - 1`` steps ago (``W`` the inbox width) that has not arriv
 packet: a ``RuntimeError``, never a silent zero (``LazyRetiming`` can instead hold or predict it,
 through the hooks ``_restart``, ``_extra_outputs`` / ``_extra_specs`` and its own ``_check``).
 """
+
 from __future__ import annotations
 
 import numbers
@@ -46,8 +47,18 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 
-from ._state import StatefulTransform, check_key, in_order, fast_get, fast_set, reset_rows, sub_tensordict, to_numpy, to_torch
 from ._packets import Packing
+from ._state import (
+    StatefulTransform,
+    check_key,
+    fast_get,
+    fast_set,
+    in_order,
+    reset_rows,
+    sub_tensordict,
+    to_numpy,
+    to_torch,
+)
 from .random_delay import INBOX_KEYS, RandomDelay, _path
 
 #: the re-timers' own output names, which a delayed key of a packet may not take ("observation" is the delayed "observation")
@@ -68,6 +79,7 @@ def _nest(out: dict, values: dict, batch, device) -> None:
         return {k: sub_tensordict(build(v), batch, device) if isinstance(v, dict) else v for k, v in node.items()}
 
     out.update(build(nested))
+
 
 __all__ = ["Retiming"]
 
@@ -150,7 +162,9 @@ class Retiming(StatefulTransform):
             if not isinstance(value, bool):
                 raise TypeError(f"{name} must be a bool, got {name}={value!r}.")
         if pending_key is not None and not augmented:
-            raise ValueError("pending_key appends the pending actions to the augmented vector: it needs augmented=True.")
+            raise ValueError(
+                "pending_key appends the pending actions to the augmented vector: it needs augmented=True."
+            )
         self.augmented, self.action_history = augmented, action_history
         if o_max is not None:
             if isinstance(o_max, (bool, np.bool_)) or not isinstance(o_max, numbers.Integral):
@@ -168,7 +182,9 @@ class Retiming(StatefulTransform):
         self.with_reward = bool(with_reward)
         self.del_keys = bool(del_keys)
         self.pending_key = None if pending_key is None else check_key("pending_key", pending_key)
-        names = ["observation"] + (["augmented"] if augmented else []) + (["actions"] if action_history else []) + ["valid"]
+        names = (
+            ["observation"] + (["augmented"] if augmented else []) + (["actions"] if action_history else []) + ["valid"]
+        )
         names += ["age", "fresh"] if self.has_age else []
         names += ["reward", "terminated"] if with_reward else []
         super().__init__(in_keys=[(in_prefix, k) for k in INBOX_KEYS], out_keys=[(self.out_prefix, n) for n in names])
@@ -237,11 +253,14 @@ class Retiming(StatefulTransform):
         width = obs_specs[(self.in_prefix, "inbox_mask")].shape[nb]
         packing = None
         if isinstance(inbox, Composite):  # several keys: one packet of their bytes (_packets.py)
-            packing = Packing(sorted(((k, v.shape[nb + 1 :], v.dtype) for k, v in inbox.items(True, True)),
-                                     key=lambda e: _path(e[0])))
+            packing = Packing(
+                sorted(((k, v.shape[nb + 1 :], v.dtype) for k, v in inbox.items(True, True)), key=lambda e: _path(e[0]))
+            )
             clash = [k for k in packing.keys if _path(k)[0] in _OUTPUT_NAMES]
             if clash:
-                raise ValueError(f"in_keys {clash} of RandomDelay would overwrite the re-timer's outputs {_OUTPUT_NAMES}: rename them.")
+                raise ValueError(
+                    f"in_keys {clash} of RandomDelay would overwrite the re-timer's outputs {_OUTPUT_NAMES}: rename them."
+                )
         o = self._agent_o(width)
         if o < width - 1 and not self._bound_below_delay_ok():
             raise ValueError(
@@ -255,7 +274,9 @@ class Retiming(StatefulTransform):
         pending = 0
         if self.pending_key is not None:
             if self.pending_key not in keys:
-                raise ValueError(f"pending_key: {self.pending_key!r} is not an observation of the env (observations: {keys}).")
+                raise ValueError(
+                    f"pending_key: {self.pending_key!r} is not an observation of the env (observations: {keys})."
+                )
             shape = obs_specs[self.pending_key].shape[nb:]
             if len(shape) < 1 or shape[1:].numel() != act_dim:
                 raise ValueError(
@@ -265,12 +286,24 @@ class Retiming(StatefulTransform):
             pending = shape.numel()
         max_age = self.max_age(o)
         self._layout = dict(
-            o=o, width=width, slots=self.slots(o), max_age=max_age,
+            o=o,
+            width=width,
+            slots=self.slots(o),
+            max_age=max_age,
             ages=max(max_age + 2, width),  # the used state can be one step older than max_age before it is replaced
-            batch=batch, n=batch.numel(), obs_shape=obs_shape, obs_dtype=obs_dtype, packing=packing,
-            d=obs_shape.numel(), features=obs_shape.numel() if packing is None else packing.numel,
-            rew_shape=rew_shape, rew_dtype=rew.dtype, r=max(rew_shape.numel(), 1),
-            act_dim=act_dim, pending=pending, device=inbox.device,
+            batch=batch,
+            n=batch.numel(),
+            obs_shape=obs_shape,
+            obs_dtype=obs_dtype,
+            packing=packing,
+            d=obs_shape.numel(),
+            features=obs_shape.numel() if packing is None else packing.numel,
+            rew_shape=rew_shape,
+            rew_dtype=rew.dtype,
+            r=max(rew_shape.numel(), 1),
+            act_dim=act_dim,
+            pending=pending,
+            device=inbox.device,
         )
         if self.del_keys:
             for k in INBOX_KEYS:
@@ -290,7 +323,9 @@ class Retiming(StatefulTransform):
         if self.augmented:
             obs_specs[(p, "augmented")] = Unbounded(shape=batch + (aug,), dtype=torch.float32, device=device)
         if self.action_history:
-            obs_specs[(p, "actions")] = Unbounded(shape=batch + (L["slots"], act_dim), dtype=torch.float32, device=device)
+            obs_specs[(p, "actions")] = Unbounded(
+                shape=batch + (L["slots"], act_dim), dtype=torch.float32, device=device
+            )
         obs_specs[(p, "valid")] = Categorical(2, shape=batch + (1,), dtype=torch.bool, device=device)
         if self.has_age:
             obs_specs[(p, "age")] = Bounded(low=0, high=max_age, shape=batch + (1,), dtype=torch.int64, device=device)
@@ -506,7 +541,9 @@ class Retiming(StatefulTransform):
         """The pending actions of ``td`` (``[N, P * |A|]``), appended to the augmented vector."""
         pending = fast_get(td, self.pending_key)
         if pending is None:
-            raise KeyError(f"{type(self).__name__}: no {self.pending_key!r} (pending_key) in the tensordict; is the actuator before it?")
+            raise KeyError(
+                f"{type(self).__name__}: no {self.pending_key!r} (pending_key) in the tensordict; is the actuator before it?"
+            )
         return to_numpy(pending, (self.layout["n"], -1))
 
     def _check_recorded(self, action: np.ndarray, tensordict: TensorDictBase) -> None:
@@ -538,4 +575,6 @@ class Retiming(StatefulTransform):
         return rows
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(o_max={self.o_max}, in_prefix={self.in_prefix!r}, out_prefix={self.out_prefix!r})"
+        return (
+            f"{type(self).__name__}(o_max={self.o_max}, in_prefix={self.in_prefix!r}, out_prefix={self.out_prefix!r})"
+        )

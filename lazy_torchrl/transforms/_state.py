@@ -12,6 +12,7 @@ The buffers are deep-copied by :meth:`clone`, saved by ``state_dict`` and adopte
 ``load_state_dict`` even in a fresh instance, and carried by pickling (which ``ParallelEnv``
 uses to ship transforms to its spawned workers).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -20,7 +21,15 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.envs.transforms import Compose, Transform
 
 __all__ = [
-    "StatefulTransform", "reset_rows", "check_key", "to_numpy", "to_torch", "sub_tensordict", "fast_get", "fast_set", "in_order",
+    "StatefulTransform",
+    "check_key",
+    "fast_get",
+    "fast_set",
+    "in_order",
+    "reset_rows",
+    "sub_tensordict",
+    "to_numpy",
+    "to_torch",
 ]
 
 
@@ -188,13 +197,19 @@ class StatefulTransform(Transform):
         copy._buffers = {k: (None if v is None else v.clone()) for k, v in self._buffers.items()}
         return copy
 
-    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
+    def _load_from_state_dict(
+        self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+    ):
         # buffers created at the first reset do not exist yet in a fresh instance: adopt them
         for name in self._state_names:
             key = prefix + name
-            if key in state_dict and (self._buffers.get(name) is None or self._buffers[name].shape != state_dict[key].shape):
+            if key in state_dict and (
+                self._buffers.get(name) is None or self._buffers[name].shape != state_dict[key].shape
+            ):
                 self._buffers[name] = state_dict[key].detach().clone().cpu()
-        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs)
+        super()._load_from_state_dict(
+            state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+        )
 
     def forward(self, tensordict):
         raise RuntimeError(

@@ -21,6 +21,7 @@ outer ``TransformedEnv(inner, Compose(RandomDelay(...), ...), auto_unwrap=False)
 ``inner = TransformedEnv(base, RandomActionDelay(...))``. :class:`~lazy_torchrl.LazyActuation`
 applies every action exactly ``a_max`` steps after it was sent instead, which the agent knows.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -71,7 +72,9 @@ class RandomActionDelay(DelayDraws):
 
     _state_names = ("actions", "posted", "held", "held_age") + DelayDraws.draw_names
 
-    def __init__(self, delay: DelayDistribution, *, action_key="action", generator: torch.Generator | str | None = None):
+    def __init__(
+        self, delay: DelayDistribution, *, action_key="action", generator: torch.Generator | str | None = None
+    ):
         check_delay(delay)  # before its o_max is read
         self.action_key = check_key("action_key", action_key)
         self.a_max = self._bound(delay)
@@ -115,9 +118,14 @@ class RandomActionDelay(DelayDraws):
         obs_specs = output_spec["full_observation_spec"]
         batch = obs_specs.shape
         spec = action_specs[self.action_key]
-        shape = spec.shape[len(batch):]
+        shape = spec.shape[len(batch) :]
         self._layout = dict(
-            batch=batch, n=batch.numel(), act_shape=shape, act_dim=shape.numel(), act_dtype=spec.dtype, device=spec.device,
+            batch=batch,
+            n=batch.numel(),
+            act_shape=shape,
+            act_dim=shape.numel(),
+            act_dtype=spec.dtype,
+            device=spec.device,
         )
         self._add_specs(obs_specs)
         return super().transform_output_spec(output_spec)

@@ -24,13 +24,14 @@ Two estimates of the CDF:
 
 :func:`check_bound_args` validates the arguments of the estimate.
 """
+
 from __future__ import annotations
 
 import numbers
 
 import torch
 
-__all__ = ["estimate_bound", "check_bound_args"]
+__all__ = ["check_bound_args", "estimate_bound"]
 
 
 def _int_arg(name: str, value, minimum: int) -> int:
@@ -101,7 +102,9 @@ def estimate_bound(counts, quantile: float, margin: int, o_cap: int, at_risk=Non
         if r.shape != (o_cap + 2,):
             raise ValueError(f"at_risk must have o_cap + 2 = {o_cap + 2} entries, got shape {tuple(r.shape)}.")
         if bool((c[: o_cap + 1] > r[: o_cap + 1]).any()):
-            raise ValueError(f"counts cannot exceed at_risk (a packet arrives at an age it has reached), got {c.tolist()}, {r.tolist()}")
+            raise ValueError(
+                f"counts cannot exceed at_risk (a packet arrives at an age it has reached), got {c.tolist()}, {r.tolist()}"
+            )
         hazard = torch.where(r > 0, c / r.clamp(min=1), torch.zeros_like(r)).clamp(max=1)
         survive = torch.cumprod(1 - hazard[: o_cap + 1], 0)  # Kaplan-Meier: P(not arrived by age k)
         cdf = torch.cat([1 - survive, 1 - survive[-1:] * (1 - hazard[-1:])])  # and the bin beyond o_cap

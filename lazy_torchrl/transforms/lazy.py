@@ -17,6 +17,7 @@ Beyond the paper (its stated limitation is that the agent needs ``o_max``):
 * ``on_missing`` says what a state that has not arrived by its use (lost, or later than the
   bound) becomes: an error (the default), the last used state, or a forward model's prediction.
 """
+
 from __future__ import annotations
 
 import numbers
@@ -29,7 +30,7 @@ from ._retiming import Retiming
 from ._state import to_torch
 from .bound import check_bound_args, estimate_bound
 
-__all__ = ["LazyRetiming", "ON_MISSING"]
+__all__ = ["ON_MISSING", "LazyRetiming"]
 
 #: the policies for a state that is due and has not arrived
 ON_MISSING = ("error", "hold", "predict")
@@ -183,13 +184,18 @@ class LazyRetiming(Retiming):
                 f"on_missing={on_missing!r}, forward_model={forward_model!r}."
             )
         if forward_model is not None and not callable(forward_model):
-            raise TypeError(f"forward_model must be callable f(state, action) -> state, got forward_model={forward_model!r}.")
+            raise TypeError(
+                f"forward_model must be callable f(state, action) -> state, got forward_model={forward_model!r}."
+            )
         if auto:
             o_cap, warmup, quantile, margin = check_bound_args(o_cap, warmup, quantile, margin)
         elif o_cap is not None or estimate is not None:
-            raise ValueError(f'o_cap and estimate are for o_max="auto" only, got o_cap={o_cap!r}, estimate={estimate!r} with o_max={o_max!r}.')
-        if estimate is not None and (isinstance(estimate, bool) or not isinstance(estimate, numbers.Integral)
-                                     or not 0 <= int(estimate) <= o_cap):
+            raise ValueError(
+                f'o_cap and estimate are for o_max="auto" only, got o_cap={o_cap!r}, estimate={estimate!r} with o_max={o_max!r}.'
+            )
+        if estimate is not None and (
+            isinstance(estimate, bool) or not isinstance(estimate, numbers.Integral) or not 0 <= int(estimate) <= o_cap
+        ):
             raise ValueError(f"estimate must be an int in [0, o_cap={o_cap}], got estimate={estimate!r}.")
         if pending_key is not None and (auto or on_missing != "error"):
             raise ValueError(
@@ -197,8 +203,14 @@ class LazyRetiming(Retiming):
                 f"o_max + a_max must be constant, got o_max={o_max!r}, on_missing={on_missing!r}."
             )
         super().__init__(
-            None if auto else o_max, in_prefix=in_prefix, out_prefix=out_prefix, action_key=action_key,
-            with_reward=with_reward, del_keys=del_keys, pending_key=pending_key, augmented=augmented,
+            None if auto else o_max,
+            in_prefix=in_prefix,
+            out_prefix=out_prefix,
+            action_key=action_key,
+            with_reward=with_reward,
+            del_keys=del_keys,
+            pending_key=pending_key,
+            augmented=augmented,
             action_history=action_history,
         )
         self.auto = auto
@@ -213,7 +225,9 @@ class LazyRetiming(Retiming):
             self.register_buffer("delay_counts", torch.zeros(o_cap + 2, dtype=torch.int64))
             self.register_buffer("risk_counts", torch.zeros(o_cap + 2, dtype=torch.int64))  # Kaplan-Meier's at-risk
             self.register_buffer("warmup_steps", torch.zeros((), dtype=torch.int64))
-            self.register_buffer("frozen_bound", torch.full((), -1 if estimate is None else int(estimate), dtype=torch.int64))
+            self.register_buffer(
+                "frozen_bound", torch.full((), -1 if estimate is None else int(estimate), dtype=torch.int64)
+            )
 
     # per-row: the bound of the row's episode, the last used state, whether the due state is
     # missing, and the action that left the window at the last step (predict's input)
@@ -257,7 +271,9 @@ class LazyRetiming(Retiming):
         L = self._layout
         dims = (getattr(self.forward_model, "state_dim", None), getattr(self.forward_model, "action_dim", None))
         if self.forward_model is not None and L["packing"] is not None:
-            raise ValueError('on_missing="predict" needs one delayed state key (a forward model of a packet of several keys is not built).')
+            raise ValueError(
+                'on_missing="predict" needs one delayed state key (a forward model of a packet of several keys is not built).'
+            )
         if self.forward_model is not None and dims != (None, None) and dims != (L["d"], L["act_dim"]):
             raise ValueError(
                 f"forward_model maps |S|={dims[0]}, |A|={dims[1]}, but the env has |S|={L['d']}, |A|={L['act_dim']}."
@@ -371,8 +387,9 @@ class LazyRetiming(Retiming):
         if self.auto and self.estimate is None:
             self.warmup_steps += 1
             if int(self.warmup_steps) >= self.warmup:
-                self.frozen_bound.fill_(estimate_bound(self.delay_counts, self.quantile, self.margin, self.o_cap,
-                                                       at_risk=self.risk_counts))
+                self.frozen_bound.fill_(
+                    estimate_bound(self.delay_counts, self.quantile, self.margin, self.o_cap, at_risk=self.risk_counts)
+                )
         return out
 
     def __repr__(self) -> str:

@@ -25,6 +25,7 @@ then gives the agent ``x_t = [s_{t-o_max}, a_{t-o_max-a_max}, ..., a_{t-1}]``, a
 ``LazyRetiming(o_max + a_max)`` the stream of a constant observation delay ``o_max + a_max``
 with the applied actions, which lazy-BPQL learns from (``docs/action_delays.md``).
 """
+
 from __future__ import annotations
 
 import numbers
@@ -37,7 +38,7 @@ from ..delays import DelayDistribution
 from ._state import fast_set, sub_tensordict, to_torch
 from .action_delay import RandomActionDelay
 
-__all__ = ["LazyActuation", "ACTUATOR_KEYS"]
+__all__ = ["ACTUATOR_KEYS", "LazyActuation"]
 
 #: the leaf names LazyActuation writes under its prefix
 ACTUATOR_KEYS = ("action", "pending")
@@ -135,7 +136,9 @@ class LazyActuation(RandomActionDelay):
         L, p = self._layout, self.out_prefix
         batch, device = L["batch"], L["device"]
         obs_specs[(p, "action")] = Unbounded(shape=batch + L["act_shape"], dtype=L["act_dtype"], device=device)
-        obs_specs[(p, "pending")] = Unbounded(shape=batch + (self.a_max,) + L["act_shape"], dtype=L["act_dtype"], device=device)
+        obs_specs[(p, "pending")] = Unbounded(
+            shape=batch + (self.a_max,) + L["act_shape"], dtype=L["act_dtype"], device=device
+        )
 
     def _write(self, td: TensorDictBase) -> TensorDictBase:
         L = self.layout
@@ -151,5 +154,7 @@ class LazyActuation(RandomActionDelay):
 
     def __repr__(self) -> str:
         gen = f", generator={self.generator!r}" if self.forks else ""
-        return (f"LazyActuation(delay={self.delay!r}, a_max={self.a_max}, action_key={self.action_key!r}, "
-                f"out_prefix={self.out_prefix!r}{gen})")
+        return (
+            f"LazyActuation(delay={self.delay!r}, a_max={self.a_max}, action_key={self.action_key!r}, "
+            f"out_prefix={self.out_prefix!r}{gen})"
+        )

@@ -7,6 +7,7 @@ the rewards of the states it newly covers, 0 when it keeps its state, so that th
 add up to the episode's return. Outputs are those of :class:`~lazy_torchrl.OrderedRetiming`
 (``o_max`` action slots) under ``"newest"``.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -11,6 +11,7 @@ decreases within an episode. Outputs:
 * ``("ordered", "age")`` int64 ``[*B, 1]``, ``("ordered", "fresh")`` (a new state this step),
   ``("ordered", "valid")`` (some state has arrived), both bool ``[*B, 1]``.
 """
+
 from __future__ import annotations
 
 import numpy as np

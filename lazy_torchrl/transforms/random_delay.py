@@ -25,6 +25,7 @@ that the policy's actions come from sees exactly one draw per full reset, whatev
 (a ``ConstantDelay`` included). That is what makes a lazy agent's whole training run the same under
 any delay bounded by ``o_max`` as under the constant delay ``o_max`` (Prop. 5.1).
 """
+
 from __future__ import annotations
 
 import warnings
@@ -37,9 +38,9 @@ from torchrl.data import Categorical, Unbounded
 from ..delays import DelayDistribution
 from ._draws import DelayDraws, check_delay
 from ._packets import Packing
-from ._state import in_order, check_key, fast_get, fast_set, sub_tensordict, to_numpy, to_torch
+from ._state import check_key, fast_get, fast_set, in_order, sub_tensordict, to_numpy, to_torch
 
-__all__ = ["RandomDelay", "INBOX_KEYS"]
+__all__ = ["INBOX_KEYS", "RandomDelay"]
 
 #: the leaf names RandomDelay writes under its prefix
 INBOX_KEYS = ("inbox", "inbox_mask", "inbox_reward", "inbox_terminated")
@@ -190,12 +191,21 @@ class RandomDelay(DelayDraws):
         obs_dtype, packing = obs_spec.dtype, None
         if len(self.in_keys) > 1:  # one packet of bytes (_packets.py)
             # sorted by key, as the re-timers, which see only the inbox's keys, sort them
-            packing = Packing(sorted(((k, obs_specs[k].shape[nb:], obs_specs[k].dtype) for k in self.in_keys),
-                                     key=lambda e: _path(e[0])))
+            packing = Packing(
+                sorted(
+                    ((k, obs_specs[k].shape[nb:], obs_specs[k].dtype) for k in self.in_keys), key=lambda e: _path(e[0])
+                )
+            )
             obs_shape, obs_dtype = torch.Size([packing.nbytes]), torch.uint8
         self._layout = dict(
-            batch=batch, n=batch.numel(), obs_shape=obs_shape, obs_dtype=obs_dtype, packing=packing,
-            rew_shape=rew_shape, rew_dtype=rew_spec.dtype, device=obs_spec.device,
+            batch=batch,
+            n=batch.numel(),
+            obs_shape=obs_shape,
+            obs_dtype=obs_dtype,
+            packing=packing,
+            rew_shape=rew_shape,
+            rew_dtype=rew_spec.dtype,
+            device=obs_spec.device,
         )
         device, w = obs_spec.device, (self.width,)
         p = self.out_prefix
@@ -204,7 +214,9 @@ class RandomDelay(DelayDraws):
         else:
             for k in self.in_keys:
                 spec = obs_specs[k]
-                obs_specs[(p, "inbox", *_path(k))] = Unbounded(shape=batch + w + spec.shape[nb:], dtype=spec.dtype, device=device)
+                obs_specs[(p, "inbox", *_path(k))] = Unbounded(
+                    shape=batch + w + spec.shape[nb:], dtype=spec.dtype, device=device
+                )
         obs_specs[(p, "inbox_mask")] = Categorical(2, shape=batch + w, dtype=torch.bool, device=device)
         obs_specs[(p, "inbox_reward")] = Unbounded(shape=batch + w + rew_shape, dtype=rew_spec.dtype, device=device)
         obs_specs[(p, "inbox_terminated")] = Categorical(2, shape=batch + w + (1,), dtype=torch.bool, device=device)
@@ -295,8 +307,14 @@ class RandomDelay(DelayDraws):
         if L["packing"] is None:
             box = to_torch(packets, batch + w + L["obs_shape"], device)
         else:  # one inbox entry per key, in its shape and dtype
-            box = TensorDict({k: torch.from_numpy(v).reshape(batch + w + v.shape[2:]).to(device)
-                              for k, v in L["packing"].unpack(packets).items()}, batch_size=batch, device=device)
+            box = TensorDict(
+                {
+                    k: torch.from_numpy(v).reshape(batch + w + v.shape[2:]).to(device)
+                    for k, v in L["packing"].unpack(packets).items()
+                },
+                batch_size=batch,
+                device=device,
+            )
         inbox = {
             "inbox": box,
             "inbox_mask": to_torch(mask, batch + w, device),
@@ -311,7 +329,9 @@ class RandomDelay(DelayDraws):
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         if not self.inbox:
             self._check_consumed()
-        rows = self._reset_rows(tensordict)  # a full reset draws new delays: torch.manual_seed before it reproduces them
+        rows = self._reset_rows(
+            tensordict
+        )  # a full reset draws new delays: torch.manual_seed before it reproduces them
         for name in ("obs_hist", "rew_hist", "term_hist"):
             self._np(name)[rows] = 0
         self._store(tensordict_reset, rows, first=True)

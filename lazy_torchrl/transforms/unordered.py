@@ -8,6 +8,7 @@ generation), skipping the others. With either order the age is at most ``2 * o_m
 state is replaced by ``s_{m+o_max}`` at the latest when that one arrives). Outputs are those of :class:`~lazy_torchrl.OrderedRetiming` under ``"unordered"``,
 with ``2 * o_max`` action slots.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -15,7 +16,7 @@ import torch
 
 from ._retiming import Retiming
 
-__all__ = ["UnorderedRetiming", "UNORDERED_ORDERS"]
+__all__ = ["UNORDERED_ORDERS", "UnorderedRetiming"]
 
 #: the values of ``UnorderedRetiming(order=...)``
 UNORDERED_ORDERS = ("arrival", "latest")

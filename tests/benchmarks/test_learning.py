@@ -1,6 +1,7 @@
 """``benchmarks/learning.py``: the named grids are sweeps of ``recipes/train.py`` whose runs are the
 ones issue 11 names, each in a folder of its own; the launchers are Hydra overrides; a grid runs end to
 end (tiny) and its report reads the runs."""
+
 from __future__ import annotations
 
 import csv
@@ -21,13 +22,21 @@ learning = importlib.util.module_from_spec(spec)
 sys.modules[spec.name] = learning  # its dataclass looks its module up there
 spec.loader.exec_module(learning)
 
-GYM_IDS = {"inverted_pendulum": "InvertedPendulum-v5", "halfcheetah": "HalfCheetah-v5", "hopper": "Hopper-v5",
-           "walker2d": "Walker2d-v5", "ant": "Ant-v5", "humanoid": "Humanoid-v5"}
+GYM_IDS = {
+    "inverted_pendulum": "InvertedPendulum-v5",
+    "halfcheetah": "HalfCheetah-v5",
+    "hopper": "Hopper-v5",
+    "walker2d": "Walker2d-v5",
+    "ant": "Ant-v5",
+    "humanoid": "Humanoid-v5",
+}
 
 
 def _runs(block) -> list[tuple]:
     """(algo, task, o_max, agent_o_max, seed) of every run of a block."""
-    return list(itertools.product(block.algos, block.tasks, block.o_max or (None,), block.agent_o_max or (None,), block.seeds))
+    return list(
+        itertools.product(block.algos, block.tasks, block.o_max or (None,), block.agent_o_max or (None,), block.seeds)
+    )
 
 
 def _job_overrides(block, out: Path, run: tuple) -> list[str]:
@@ -51,7 +60,9 @@ def test_the_sanity_grid_is_every_algorithm_on_inverted_pendulum_at_o_max_10_thr
     runs = [r for b in learning.GRIDS["sanity"] for r in _runs(b)]
     assert {r[0] for r in runs} == algos and len(runs) == 3 * len(algos) == 30
     assert {(r[1], r[4]) for r in runs} == {("inverted_pendulum", s) for s in (0, 1, 2)}
-    assert {r[2] for r in runs if r[0] != "sac_delay_free"} == {10} and {b.frames for b in learning.GRIDS["sanity"]} == {30_000}
+    assert {r[2] for r in runs if r[0] != "sac_delay_free"} == {10} and {
+        b.frames for b in learning.GRIDS["sanity"]
+    } == {30_000}
 
 
 @pytest.mark.parametrize("grid", sorted(learning.GRIDS))
@@ -89,13 +100,23 @@ def test_the_sensitivity_grid_tells_lazy_bpql_1x_1_5x_and_2x_the_true_bound():
 def test_the_launchers_are_hydra_overrides(tmp_path):
     def tail(launcher, **kw):
         (cmd,) = learning.commands("halfcheetah_1m", tmp_path, launcher, extra=["device=cuda"], **kw)
-        return cmd[cmd.index(f"hydra.sweep.dir={tmp_path / 'frames_1000000'}") + 1:]
+        return cmd[cmd.index(f"hydra.sweep.dir={tmp_path / 'frames_1000000'}") + 1 :]
 
     assert tail("local") == ["resume=auto", "progress=false", "device=cuda"]
-    assert tail("joblib", jobs=3) == ["resume=auto", "progress=false", "hydra/launcher=joblib", "hydra.launcher.n_jobs=3", "device=cuda"]
+    assert tail("joblib", jobs=3) == [
+        "resume=auto",
+        "progress=false",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=3",
+        "device=cuda",
+    ]
     assert tail("ray")[2] == "hydra/launcher=ray_tasks" and tail("slurm")[2] == "hydra/launcher=submitit_slurm"
     (cmd,) = learning.commands("halfcheetah_1m", tmp_path, seeds=[4, 5], frames=5000)
-    assert cmd[1:3] == [str(ROOT / "recipes" / "train.py"), "-m"] and "seed=4,5" in cmd and "collector.total_frames=5000" in cmd
+    assert (
+        cmd[1:3] == [str(ROOT / "recipes" / "train.py"), "-m"]
+        and "seed=4,5" in cmd
+        and "collector.total_frames=5000" in cmd
+    )
     with pytest.raises(ValueError, match="grid must be one of"):
         learning.commands("tiny", tmp_path)
     with pytest.raises(ValueError, match="launcher must be one of"):
@@ -118,6 +139,8 @@ def test_a_tiny_grid_runs_its_sweeps_and_reports_them(tmp_path):
         runs = {(r["algorithm"], r["agent_o_max"]): r for r in csv.DictReader(f)}
     assert set(runs) == {("lazy_bpql", "10"), ("lazy_bpql", "15"), ("lazy_bpql", "20"), ("sac_delay_free", "")}
     assert all(r["finished"] == "True" and r["budget"] == "300" for r in runs.values())
-    assert (tmp_path / "frames_300" / "lazy_bpql" / "InvertedPendulum-v5" / "uniform10_agent15" / "s0" / "summary.json").exists()
+    assert (
+        tmp_path / "frames_300" / "lazy_bpql" / "InvertedPendulum-v5" / "uniform10_agent15" / "s0" / "summary.json"
+    ).exists()
     report = (tmp_path / "report" / "report.md").read_text()
     assert "| InvertedPendulum-v5 | lazy_bpql | 10 | 20 (2x) | 1 |" in report

@@ -1,6 +1,7 @@
 """``benchmarks/model_cost.py`` on a tiny delayed-SAC run that kept its policies: one row per kept
 policy, the same returns as ``recipes/evaluate.py`` with and without ``true_state``, and clear
 errors for a run without kept policies or of another recipe."""
+
 from __future__ import annotations
 
 import csv
@@ -23,8 +24,13 @@ pytestmark = pytest.mark.slow  # trains a recipe (a subprocess)
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> Path:
     """A tiny delayed-SAC run keeping its policies at its checkpoints, 300 and 600 frames."""
-    return train("delayed_sac", tmp_path_factory.mktemp("dsac") / "run", "eval.every=300", "checkpoint.every=300",
-                 "checkpoint.keep_policies=true")
+    return train(
+        "delayed_sac",
+        tmp_path_factory.mktemp("dsac") / "run",
+        "eval.every=300",
+        "checkpoint.every=300",
+        "checkpoint.keep_policies=true",
+    )
 
 
 def _evaluate(policy: Path, out: Path | None, *args: str) -> dict:

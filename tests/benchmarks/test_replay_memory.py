@@ -1,4 +1,5 @@
 """``benchmarks/replay_memory.py`` runs with tiny sizes and reports identical samples, fewer bytes."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -11,8 +12,22 @@ spec.loader.exec_module(replay_memory)
 
 
 def test_replay_memory_tiny(capsys, one_thread):
-    results = replay_memory.main(["--configs", "InvertedPendulum-v5:3", "--frames", "300", "--reps", "3", "--batch-size", "16",
-                                   "--rounds", "2", "--updates", "2"])
+    results = replay_memory.main(
+        [
+            "--configs",
+            "InvertedPendulum-v5:3",
+            "--frames",
+            "300",
+            "--reps",
+            "3",
+            "--batch-size",
+            "16",
+            "--rounds",
+            "2",
+            "--updates",
+            "2",
+        ]
+    )
     out = capsys.readouterr().out
     assert "load average before" in out and "| InvertedPendulum-v5 | 3 |" in out
     (r,) = results

@@ -2,6 +2,7 @@
 identities read from the saved configs (not the folder names), delay-free normalised scores from a
 cached R_random and the delay-free runs of the same budget, rliable's IQM with a stratified bootstrap
 interval, the tables beside the paper's numbers, the comparisons, unfinished runs left out."""
+
 from __future__ import annotations
 
 import csv
@@ -28,8 +29,18 @@ FREE = {0: 110.0, 1: 90.0}
 LAZY = {seed: R_RANDOM + 9.0 * (seed + 1) for seed in range(8)}
 
 
-def _write_run(folder: Path, algorithm: str, seed: int, final: float | None, *, kind="uniform", o_max=10,
-               agent_o_max=None, budget=BUDGET, env="InvertedPendulum-v5"):
+def _write_run(
+    folder: Path,
+    algorithm: str,
+    seed: int,
+    final: float | None,
+    *,
+    kind="uniform",
+    o_max=10,
+    agent_o_max=None,
+    budget=BUDGET,
+    env="InvertedPendulum-v5",
+):
     """A run folder as a recipe leaves it: ``.hydra/config.yaml`` (unresolved, as Hydra saves it),
     ``eval.csv`` and, when finished (``final`` given), ``summary.json``."""
     recipe_keys = {
@@ -45,13 +56,17 @@ def _write_run(folder: Path, algorithm: str, seed: int, final: float | None, *, 
         f"collector:\n  total_frames: {budget}\neval:\n  max_steps: 1000\n"
         "logger:\n  dir: ${hydra:runtime.output_dir}\n"
         f"seed: {seed}\nenv:\n  name: {env}\n  kwargs: {{}}\n{recipe_keys}"
-        "delay_tag: ${delay.kind}${delay.o_max}\n")
+        "delay_tag: ${delay.kind}${delay.o_max}\n"
+    )
     last = final if final is not None else 1.0
-    (folder / "eval.csv").write_text(f"frames,eval_return_mean,eval_return_std\n1000,{last / 2},1.0\n"
-                                     + (f"{budget},{final},0.5\n" if final is not None else ""))
+    (folder / "eval.csv").write_text(
+        f"frames,eval_return_mean,eval_return_std\n1000,{last / 2},1.0\n"
+        + (f"{budget},{final},0.5\n" if final is not None else "")
+    )
     if final is not None:
-        (folder / "summary.json").write_text(json.dumps(
-            {"frames": budget, "final_eval_return": final, "final_eval_return_std": 0.5}))
+        (folder / "summary.json").write_text(
+            json.dumps({"frames": budget, "final_eval_return": final, "final_eval_return_std": 0.5})
+        )
 
 
 @pytest.fixture
@@ -66,14 +81,29 @@ def results(tmp_path):
         _write_run(runs / f"old/lazy_bpql_inverted_pendulum_o99_s{seed + 50}", "lazy_bpql", seed, final)
     _write_run(runs / "lazy_bpql/InvertedPendulum-v5/uniform10/s8", "lazy_bpql", 8, None)  # killed: unfinished
     for seed, final in {0: 46.0, 1: 64.0}.items():  # BPQL under a constant delay: scores 0.4, 0.6
-        _write_run(runs / f"lazy_bpql/InvertedPendulum-v5/constant10/s{seed}", "lazy_bpql", seed, final, kind="constant")
+        _write_run(
+            runs / f"lazy_bpql/InvertedPendulum-v5/constant10/s{seed}", "lazy_bpql", seed, final, kind="constant"
+        )
     _write_run(runs / "lazy_bpql/InvertedPendulum-v5/uniform10_agent20/s0", "lazy_bpql", 0, 55.0, agent_o_max=20)
     for alg, final in (("delayed_sac_ordered", 91.0), ("delayed_sac_unordered", 19.0)):
         _write_run(runs / f"{alg}/InvertedPendulum-v5/uniform10/s0", alg, 0, final)
     out = tmp_path / "report"
     out.mkdir()
-    (out / "random_returns.json").write_text(json.dumps({"InvertedPendulum-v5 {}": {
-        "env": "InvertedPendulum-v5", "kwargs": {}, "episodes": 20, "seed": 0, "max_steps": 1000, "mean": R_RANDOM, "std": 1.0}}))
+    (out / "random_returns.json").write_text(
+        json.dumps(
+            {
+                "InvertedPendulum-v5 {}": {
+                    "env": "InvertedPendulum-v5",
+                    "kwargs": {},
+                    "episodes": 20,
+                    "seed": 0,
+                    "max_steps": 1000,
+                    "mean": R_RANDOM,
+                    "std": 1.0,
+                }
+            }
+        )
+    )
     return runs, out
 
 
@@ -99,7 +129,10 @@ def test_scores_iqm_and_tables_of_a_known_results_set(results, monkeypatch):
         row = by_run[("lazy_bpql", "uniform", "10", seed)]
         assert row["o_max"] == "10" and row["task"] == "InvertedPendulum" and row["env_version"] == "v5"
         assert float(row["score"]) == pytest.approx((seed + 1) / 10)
-    assert by_run[("lazy_bpql", "uniform", "10", 8)]["finished"] == "False" and by_run[("lazy_bpql", "uniform", "10", 8)]["score"] == ""
+    assert (
+        by_run[("lazy_bpql", "uniform", "10", 8)]["finished"] == "False"
+        and by_run[("lazy_bpql", "uniform", "10", 8)]["score"] == ""
+    )
     assert float(by_run[("bpql_constant", "constant", "10", 1)]["score"]) == pytest.approx(0.6)  # (64 - 10) / 90
     assert float(by_run[("sac_delay_free", "none", "", 0)]["score"]) == pytest.approx(100 / 90)  # (110 - 10) / 90
     # each run named below its --runs root, led by the root's name: no machine's paths in a committed report
@@ -128,14 +161,20 @@ def test_scores_iqm_and_tables_of_a_known_results_set(results, monkeypatch):
     assert cells[5] == "936.9 ± 38" and cells[6] == "0.45 ± 0.23"
     assert cells[7] == f"{(936.9 - 5.6) / (964.3 - 5.6):.2f}"  # the paper's score, from its own Table 1 numbers
     assert "R_random: ours 10.0, paper's InvertedPendulum-v2 5.6; R_delay_free: ours 100.0" in "\n".join(lines)
-    assert "Unfinished (left out of the tables): `runs/lazy_bpql/InvertedPendulum-v5/uniform10/s8` (1000 of 2000 frames)" in lines
+    assert (
+        "Unfinished (left out of the tables): `runs/lazy_bpql/InvertedPendulum-v5/uniform10/s8` (1000 of 2000 frames)"
+        in lines
+    )
     agg = _md_row(lines, "### Over the tasks, o_max = 10: scores", "lazy_bpql")
     assert agg[1:3] == ["1", "8"] and agg[3].startswith("0.45 [") and agg[4] == "0.45 ± 0.23"
 
     # the comparisons: random vs constant delay, ordered vs unordered, the agent told 2x o_max
     prop = _md_row(lines, "### Random vs constant delay (Prop. 5.1, Table 3)", "InvertedPendulum-v5")
-    assert prop[2:5] == [f"{np.mean(list(LAZY.values())):.1f} ± {np.std(list(LAZY.values())):.1f} (8)", "55.0 ± 9.0 (2)",
-                         f"{np.mean(list(LAZY.values())) - 55.0:+.1f}"]
+    assert prop[2:5] == [
+        f"{np.mean(list(LAZY.values())):.1f} ± {np.std(list(LAZY.values())):.1f} (8)",
+        "55.0 ± 9.0 (2)",
+        f"{np.mean(list(LAZY.values())) - 55.0:+.1f}",
+    ]
     assert prop[7] == "936.9 / 934.7"
     order = _md_row(lines, "### Ordered vs unordered agent (Table 8)", "InvertedPendulum-v5")
     assert order[2:5] == ["91.0 ± 0.0 (1)", "19.0 ± 0.0 (1)", "+72.0"] and order[7] == "947.6 / 739.5"
@@ -166,7 +205,9 @@ def test_a_run_without_a_delay_free_run_at_its_budget_has_no_score(results, tmp_
     found = report.find_runs([runs])
     r_random = report.random_returns(found, out, episodes=20, seed=0, max_steps=1000)
     scores = report.Results(found, r_random).scores
-    assert math.isnan(scores[runs / "longer"]) and scores[runs / "lazy_bpql/InvertedPendulum-v5/constant10/s0"] == pytest.approx(0.4)
+    assert math.isnan(scores[runs / "longer"]) and scores[
+        runs / "lazy_bpql/InvertedPendulum-v5/constant10/s0"
+    ] == pytest.approx(0.4)
 
 
 def test_r_random_is_computed_once_per_task_and_setting_and_cached(tmp_path):
@@ -209,18 +250,27 @@ def test_the_performance_profile_is_the_fraction_of_runs_above_each_threshold():
 def test_what_each_run_was_computed_on_is_listed_per_run_and_counted_in_the_report(results):
     runs, out = results
     one = {"from_frames": 0, "python": "3.11.7", "cpu": "AMD EPYC (AVX2)", "mujoco": "4.0.1"}
-    for folder, record in ((runs / "sac_delay_free/InvertedPendulum-v5/nodelay/s0", [one]),
-                           (runs / "sac_delay_free/InvertedPendulum-v5/nodelay/s1", [one, {**one, "from_frames": 1000, "mujoco": "4.2.0"}])):
+    for folder, record in (
+        (runs / "sac_delay_free/InvertedPendulum-v5/nodelay/s0", [one]),
+        (
+            runs / "sac_delay_free/InvertedPendulum-v5/nodelay/s1",
+            [one, {**one, "from_frames": 1000, "mujoco": "4.2.0"}],
+        ),
+    ):
         summary = json.loads((folder / "summary.json").read_text())
         (folder / "summary.json").write_text(json.dumps({**summary, "provenance": record}))
     lines = report.main(["--runs", str(runs), "--out", str(out), "--reps", "200"])
     by_run = {r["run"]: r["provenance"] for r in _rows(out / "runs.csv")}
-    assert by_run["runs/sac_delay_free/InvertedPendulum-v5/nodelay/s0"] == "python 3.11.7, cpu AMD EPYC (AVX2), mujoco 4.0.1"
+    assert (
+        by_run["runs/sac_delay_free/InvertedPendulum-v5/nodelay/s0"]
+        == "python 3.11.7, cpu AMD EPYC (AVX2), mujoco 4.0.1"
+    )
     assert by_run["runs/sac_delay_free/InvertedPendulum-v5/nodelay/s1"] == (
-        "python 3.11.7, cpu AMD EPYC (AVX2), mujoco 4.0.1 | from 1000 frames: python 3.11.7, cpu AMD EPYC (AVX2), mujoco 4.2.0")
+        "python 3.11.7, cpu AMD EPYC (AVX2), mujoco 4.0.1 | from 1000 frames: python 3.11.7, cpu AMD EPYC (AVX2), mujoco 4.2.0"
+    )
     assert by_run["runs/lazy_bpql/InvertedPendulum-v5/uniform10/s8"] == ""  # unfinished, and not recorded
     start = lines.index("What the finished runs were computed on (their `summary.json`; `runs.csv` names each run's):")
-    assert lines[start + 2:start + 6] == [
+    assert lines[start + 2 : start + 6] == [
         "- not recorded (summaries written before the runs kept it): 13 runs",
         "- python 3.11.7, cpu AMD EPYC (AVX2), mujoco 4.0.1: 1 run",
         "- python 3.11.7, cpu AMD EPYC (AVX2), mujoco 4.0.1 | from 1000 frames: python 3.11.7, cpu AMD EPYC (AVX2), mujoco 4.2.0: 1 run",

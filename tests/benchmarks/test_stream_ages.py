@@ -1,4 +1,5 @@
 """``benchmarks/stream_ages.py`` measures what each stream's age does (a short rollout)."""
+
 from __future__ import annotations
 
 import importlib.util

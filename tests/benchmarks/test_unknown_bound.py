@@ -1,5 +1,6 @@
 """``benchmarks/unknown_bound.py``: the delay's ``p`` (99% of delays <= 10), the effective-delay
 measurement of each agent, and the tables (runs are faked: their summaries exist, nothing is trained)."""
+
 from __future__ import annotations
 
 import csv
@@ -36,19 +37,32 @@ def test_effective_delays_of_the_three_agents():
 
 
 def test_tables_from_finished_runs(tmp_path, monkeypatch):
-    monkeypatch.setattr(bench, "effective_delay", lambda agent, seed, p, steps: {
-        "mean_effective_delay": {"true": 30.0, "auto": 11.0, "o10_hold": 10.02}[agent], "missing_fraction": 0.01, "bound": 7})
+    monkeypatch.setattr(
+        bench,
+        "effective_delay",
+        lambda agent, seed, p, steps: {
+            "mean_effective_delay": {"true": 30.0, "auto": 11.0, "o10_hold": 10.02}[agent],
+            "missing_fraction": 0.01,
+            "bound": 7,
+        },
+    )
     for agent, returns in (("true", (100.0, 300.0)), ("auto", (900.0, 1000.0)), ("o10_hold", (1000.0, 1000.0))):
         for seed, ret in enumerate(returns):
             folder = tmp_path / "runs" / f"{agent}_s{seed}"
             folder.mkdir(parents=True)
-            (folder / "summary.json").write_text(json.dumps(
-                {"frames": 2000, "final_eval_return": ret, "final_eval_return_std": 0.0, "wall_time_s": 1.0}))
+            (folder / "summary.json").write_text(
+                json.dumps({"frames": 2000, "final_eval_return": ret, "final_eval_return_std": 0.0, "wall_time_s": 1.0})
+            )
     bench.main(["--frames", "2000", "--out", str(tmp_path)])
     rows = list(csv.DictReader(open(tmp_path / "results.csv")))
     assert [(r["agent"], r["seed"], float(r["final_eval_return"])) for r in rows] == [
-        ("true", "0", 100.0), ("true", "1", 300.0), ("auto", "0", 900.0), ("auto", "1", 1000.0),
-        ("o10_hold", "0", 1000.0), ("o10_hold", "1", 1000.0)]
+        ("true", "0", 100.0),
+        ("true", "1", 300.0),
+        ("auto", "0", 900.0),
+        ("auto", "1", 1000.0),
+        ("o10_hold", "0", 1000.0),
+        ("o10_hold", "1", 1000.0),
+    ]
     table = (tmp_path / "results.md").read_text()
     assert "| true | 7 | 200.0 ± 141.4 | 30.00 | 1.00% |" in table
     assert "| auto | 7 | 950.0 ± 70.7 | 11.00 | 1.00% |" in table

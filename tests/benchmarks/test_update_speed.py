@@ -1,5 +1,6 @@
 """``benchmarks/update_speed.py`` runs every variant on one batch and reports them against the
 plain update (tiny networks, one timed rep: what is checked is the wiring, not the speed)."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -28,14 +29,23 @@ def test_the_timed_bpql_variants_are_the_paths_they_name():
     batch = update_speed.make_batch(8)
     obs, act = update_speed.OBS_DIM, update_speed.ACTION_DIM
     fns = update_speed._variants(batch, obs, obs + update_speed.O_MAX * act, act, (8, 8))
+
     def updater(fn):  # the BPQLUpdater a variant's closure steps
         return dict(zip(fn.__code__.co_freevars, (c.cell_contents for c in fn.__closure__)))["u"]
 
     paths = {name: updater(fn).uses_fused for name, fn in fns.items() if name.startswith("bpql")}
-    compiled = {name: updater(fn)._fused is not None and updater(fn)._fused.compiled
-                for name, fn in fns.items() if name.startswith("bpql")}
-    assert paths == {"bpql": True, "bpql_autograd": False, "bpql_compiled": True, "bpql_unchecked": True,
-                     "bpql_autograd_unchecked": False}
+    compiled = {
+        name: updater(fn)._fused is not None and updater(fn)._fused.compiled
+        for name, fn in fns.items()
+        if name.startswith("bpql")
+    }
+    assert paths == {
+        "bpql": True,
+        "bpql_autograd": False,
+        "bpql_compiled": True,
+        "bpql_unchecked": True,
+        "bpql_autograd_unchecked": False,
+    }
     assert {name for name, c in compiled.items() if c} == {"bpql_compiled"}
     checks = {name: updater(fn).on_nonfinite for name, fn in fns.items() if name.startswith("bpql")}
     assert {name for name, c in checks.items() if c == "ignore"} == set(update_speed.UNCHECKED.values())

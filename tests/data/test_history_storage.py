@@ -7,6 +7,7 @@ buffer (``TensorDictReplayBuffer(storage=LazyTensorStorage(capacity))`` extended
 ``batch.reshape(-1)[keep].select(*keys)``) and one over a :class:`HistoryStorage`, and compares
 samples drawn under the same seed, bit for bit, on every key.
 """
+
 from __future__ import annotations
 
 import functools
@@ -70,9 +71,13 @@ def all_keys(batch):
 
 
 def buffers(env, keys, capacity, sampler=None, batch_size=16, **kwargs):
-    plain = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), sampler=sampler() if sampler else None, batch_size=batch_size)
+    plain = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(capacity), sampler=sampler() if sampler else None, batch_size=batch_size
+    )
     ours = TensorDictReplayBuffer(
-        storage=HistoryStorage.from_env(env, keys, capacity, **kwargs), sampler=sampler() if sampler else None, batch_size=batch_size
+        storage=HistoryStorage.from_env(env, keys, capacity, **kwargs),
+        sampler=sampler() if sampler else None,
+        batch_size=batch_size,
     )
     return plain, ours
 
@@ -113,7 +118,11 @@ def test_every_retimer_batched_env_with_resets_and_episode_ends(retimer, one_thr
     batches = collect(env, 5, 2 * 13, reset_after=(1, 3))
     keys = all_keys(batches[0])
     plain, ours = buffers(env, keys, capacity=1000)
-    assert set(ours.storage.rebuilt_keys) >= {(prefix(retimer), "augmented"), ("next", prefix(retimer), "augmented"), "observation"}
+    assert set(ours.storage.rebuilt_keys) >= {
+        (prefix(retimer), "augmented"),
+        ("next", prefix(retimer), "augmented"),
+        "observation",
+    }
     for batch in batches:
         assert batch.shape == (2, 13)
         assert batch["next", "done"].any()  # episodes end inside the batches
@@ -171,7 +180,10 @@ def test_pendulum_parallel_env_bpql_keys_window_sampler(one_thread):
             extend_both(plain, ours, batch, keep_of(batch, ("lazy", "valid")), keys)
             assert_samples_equal(plain, ours)
         assert ours.storage.stored_keys == [k for k in keys if k not in ours.storage.rebuilt_keys]
-        assert ("lazy", "augmented") in ours.storage.rebuilt_keys and ("next", "observation") in ours.storage.rebuilt_keys
+        assert ("lazy", "augmented") in ours.storage.rebuilt_keys and (
+            "next",
+            "observation",
+        ) in ours.storage.rebuilt_keys
 
 
 def test_two_streams_one_history(one_thread):
@@ -193,8 +205,9 @@ def test_two_lazy_streams_of_different_delays(one_thread):
     """Lazy streams with o_max 2 and 4 over one inbox: each reads its own states from one history."""
     torch.manual_seed(4)
     base = StepCountingEnv(max_steps=9, obs_dim=2, action_dim=2)
-    env = TransformedEnv(base, Compose(RandomDelay(UniformDelay(2)), LazyRetiming(del_keys=False),
-                                       LazyRetiming(4, out_prefix="lazy4")))
+    env = TransformedEnv(
+        base, Compose(RandomDelay(UniformDelay(2)), LazyRetiming(del_keys=False), LazyRetiming(4, out_prefix="lazy4"))
+    )
     batches = collect(env, 3, 13)
     keys = all_keys(batches[0])
     plain, ours = buffers(env, keys, capacity=100)
@@ -282,8 +295,15 @@ def test_bytes_per_frame_smaller(one_thread):
     torch.manual_seed(5)
     env = counting_env("lazy", o_max=10, max_steps=200)
     batches = collect(env, 2, 200)
-    keys = ["observation", ("next", "observation"), "action", ("lazy", "augmented"), ("next", "lazy", "augmented"),
-            ("next", "reward"), ("next", "terminated")]
+    keys = [
+        "observation",
+        ("next", "observation"),
+        "action",
+        ("lazy", "augmented"),
+        ("next", "lazy", "augmented"),
+        ("next", "reward"),
+        ("next", "terminated"),
+    ]
     stored = sum(int(keep_of(b, ("lazy", "valid")).sum()) for b in batches)
     plain, ours = buffers(env, keys, capacity=stored)
     for batch in batches:
@@ -324,7 +344,9 @@ def test_bad_arguments():
 def test_invalid_kept_frame_detected_and_missing_state_is_an_error():
     torch.manual_seed(6)
     env = counting_env("lazy", o_max=3, max_steps=5)
-    rb = TensorDictReplayBuffer(storage=HistoryStorage.from_env(env, ["observation", ("lazy", "augmented")], 10), batch_size=4)
+    rb = TensorDictReplayBuffer(
+        storage=HistoryStorage.from_env(env, ["observation", ("lazy", "augmented")], 10), batch_size=4
+    )
     first = env.rollout(5)
     rb.storage.extend_frames(first, keep_of(first, ("lazy", "valid")))
     second = env.rollout(5)  # a new episode: its frame 1 is not valid (its augmented vector is zeros)

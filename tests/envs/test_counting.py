@@ -5,6 +5,7 @@ the reward of step ``n`` is ``n + 1`` (so the state ``s_{n+1}`` comes with rewar
 episode ends after ``max_steps`` steps with ``terminated`` (or ``truncated`` if asked). Batched
 counters are independent and honour partial resets.
 """
+
 from __future__ import annotations
 
 import pytest

@@ -3,6 +3,7 @@ order, from the re-timed state (all three streams, ages 0 to full slots, on a co
 recorded delay trace); the vectorised per-row-age rollout equals a per-row loop; a model trained
 on InvertedPendulum data predicts k steps ahead far better than before; statistics and
 checkpoints; bad inputs."""
+
 from __future__ import annotations
 
 import io
@@ -16,8 +17,6 @@ from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from lazy_torchrl import LazyRetiming, NewestRetiming, OrderedRetiming, TraceDelay, UnorderedRetiming
 from lazy_torchrl.modules import ForwardModel, ModelRolloutPolicy
 from tests.transforms._reference import TRACE, StepPolicy, delayed_env
-
-
 
 RETIMER = {"lazy": LazyRetiming, "ordered": OrderedRetiming, "unordered": UnorderedRetiming, "newest": NewestRetiming}
 
@@ -41,7 +40,13 @@ def _echo_actor():
 
 @pytest.mark.parametrize(
     "kind, trace, o_max",
-    [("lazy", TRACE, None), ("ordered", TRACE, None), ("unordered", TRACE, None), ("newest", TRACE, None), ("ordered", [0], 2)],
+    [
+        ("lazy", TRACE, None),
+        ("ordered", TRACE, None),
+        ("unordered", TRACE, None),
+        ("newest", TRACE, None),
+        ("ordered", [0], 2),
+    ],
 )
 def test_rollout_applies_exactly_the_stored_actions_in_order(kind, trace, o_max):
     env = delayed_env(RETIMER[kind](), TraceDelay(list(trace), o_max=o_max))

@@ -1,4 +1,5 @@
 """Plain-PyTorch pieces the loss tests compute their references with."""
+
 from __future__ import annotations
 
 import torch

@@ -2,6 +2,7 @@
 (one backward of the summed losses, SoftUpdate, torchrl's Trainer), which keys each network reads,
 gradient isolation, bootstrapping, keys and arguments. The updater's fast path against this loss:
 ``test_bpql_updater.py``."""
+
 from __future__ import annotations
 
 import copy
@@ -37,21 +38,34 @@ def _quiet():
 
 def make_batch(seed=0, batch=(B,), terminated=None, truncated=None, keys=None):
     """A replay-buffer batch (one frame per row) with all the keys the recipe stores."""
-    keys = {"observation": "observation", "augmented": ("lazy", "augmented"), "reward": "reward",
-            "terminated": "terminated", "done": "done", **(keys or {})}
+    keys = {
+        "observation": "observation",
+        "augmented": ("lazy", "augmented"),
+        "reward": "reward",
+        "terminated": "terminated",
+        "done": "done",
+        **(keys or {}),
+    }
     g = torch.Generator().manual_seed(seed)
     shape = tuple(batch)
 
     def frame():
-        return {keys["observation"]: torch.randn(*shape, S, generator=g),
-                keys["augmented"]: torch.randn(*shape, AUG, generator=g)}
+        return {
+            keys["observation"]: torch.randn(*shape, S, generator=g),
+            keys["augmented"]: torch.randn(*shape, AUG, generator=g),
+        }
 
     if terminated is None:
         terminated = torch.rand(*shape, 1, generator=g) < 0.25
     if truncated is None:
         truncated = (torch.rand(*shape, 1, generator=g) < 0.25) & ~terminated
-    nxt = {**frame(), keys["reward"]: torch.randn(*shape, 1, generator=g), keys["terminated"]: terminated,
-           "truncated": truncated, keys["done"]: terminated | truncated}
+    nxt = {
+        **frame(),
+        keys["reward"]: torch.randn(*shape, 1, generator=g),
+        keys["terminated"]: terminated,
+        "truncated": truncated,
+        keys["done"]: terminated | truncated,
+    }
     return TensorDict({**frame(), "action": torch.rand(*shape, A, generator=g) * 2 - 1, "next": nxt}, list(shape))
 
 
@@ -105,8 +119,11 @@ def reference(loss, td, seed=1, low=-1.0, high=1.0):
     eps_next = torch.empty(td.shape[0], A).normal_().double()
     eps = torch.empty(td.shape[0], A).normal_().double()
     actor_mlp = loss.actor_network.module[0].module[0]
-    actor = [(m.weight.detach().double().requires_grad_(), m.bias.detach().double().requires_grad_())
-             for m in actor_mlp.modules() if isinstance(m, nn.Linear)]
+    actor = [
+        (m.weight.detach().double().requires_grad_(), m.bias.detach().double().requires_grad_())
+        for m in actor_mlp.modules()
+        if isinstance(m, nn.Linear)
+    ]
     critic = _critics(loss, loss.qvalue_network_params, True)
     target = _critics(loss, loss.target_qvalue_network_params, False)
     log_alpha = loss.log_alpha.detach().double().requires_grad_()
@@ -118,7 +135,9 @@ def reference(loss, td, seed=1, low=-1.0, high=1.0):
         scale = (nn.functional.softplus(raw + math.log(math.expm1(1.0 - 0.01))) + 0.01).clamp_min(1e-4)
         u = loc + scale * noise
         t = torch.tanh(u)
-        log_prob = torch.distributions.Normal(loc, scale).log_prob(u) - torch.log1p(-t**2) - torch.log((high - low) / 2)
+        log_prob = (
+            torch.distributions.Normal(loc, scale).log_prob(u) - torch.log1p(-(t**2)) - torch.log((high - low) / 2)
+        )
         return (high + low) / 2 + (high - low) / 2 * t, log_prob.sum(-1)
 
     def min_q(critics, s, a):
@@ -143,15 +162,23 @@ def reference(loss, td, seed=1, low=-1.0, high=1.0):
         "actor": torch.autograd.grad(loss_actor, [p for layer in actor for p in layer]),
         "alpha": torch.autograd.grad(loss_alpha, [log_alpha]) if loss_alpha.requires_grad else (None,),
     }
-    losses = {"loss_qvalue": loss_q.item(), "loss_actor": loss_actor.item(), "loss_alpha": loss_alpha.item(),
-              "entropy": -log_prob.mean().item()}
+    losses = {
+        "loss_qvalue": loss_q.item(),
+        "loss_actor": loss_actor.item(),
+        "loss_alpha": loss_alpha.item(),
+        "entropy": -log_prob.mean().item(),
+    }
     return losses, grads, critic
 
 
 def _loss_grads(loss, grads):
     """The loss's gradients in the reference's order: critics [i][layer] (w, b), actor, log α."""
-    q = [grads[f"qvalue_network_params.module.{n}.{leaf}"][i]
-         for i in range(loss.num_qvalue_nets) for n in _linear_names(loss) for leaf in ("weight", "bias")]
+    q = [
+        grads[f"qvalue_network_params.module.{n}.{leaf}"][i]
+        for i in range(loss.num_qvalue_nets)
+        for n in _linear_names(loss)
+        for leaf in ("weight", "bias")
+    ]
     actor = [g for k, g in grads.items() if k.startswith("actor_network_params")]
     return q, actor, grads.get("log_alpha")
 
@@ -198,7 +225,7 @@ def test_other_critic_counts_and_batch_dims(num_qvalue_nets):
     """One or three critics against the reference; a [4, 8] batch is its 32 rows flattened."""
     loss = make_loss(num_qvalue_nets=num_qvalue_nets)
     ref, _, _ = reference(loss, make_batch())
-    out, grads = run(loss, make_batch())
+    out, _grads = run(loss, make_batch())
     for key, value in ref.items():
         assert out[key].item() == pytest.approx(value, rel=1e-5, abs=1e-5), key
     td = make_batch(batch=(4, 8))
@@ -254,9 +281,16 @@ def test_trains_in_torchrl_trainer_with_target_net_updater_hook():
     optimizer = torch.optim.Adam(loss.parameters(), lr=1e-3)
     before = {k: p.detach().clone() for k, p in loss.named_parameters()}
     targets = loss.target_qvalue_network_params.clone()
-    trainer = Trainer(collector=_Batches([make_batch(i) for i in range(3)]), total_frames=3 * B, frame_skip=1,
-                      optim_steps_per_batch=2, loss_module=loss, optimizer=optimizer, progress_bar=False,
-                      clip_grad_norm=False)
+    trainer = Trainer(
+        collector=_Batches([make_batch(i) for i in range(3)]),
+        total_frames=3 * B,
+        frame_skip=1,
+        optim_steps_per_batch=2,
+        loss_module=loss,
+        optimizer=optimizer,
+        progress_bar=False,
+        clip_grad_norm=False,
+    )
     TargetNetUpdaterHook(SoftUpdate(loss, eps=0.995)).register(trainer, "target_net_updater")
     trainer.train()
     assert trainer._optim_count == 6
@@ -353,11 +387,24 @@ def test_bootstrapping_stops_on_terminated_not_on_truncated():
 def test_set_keys():
     loss = make_loss()
     base, _ = run(loss, make_batch())
-    keys = {"observation": "state", "augmented": ("ordered", "augmented"), "reward": "r", "terminated": "term",
-            "done": "d"}
+    keys = {
+        "observation": "state",
+        "augmented": ("ordered", "augmented"),
+        "reward": "r",
+        "terminated": "term",
+        "done": "d",
+    }
     loss.set_keys(**keys)
-    assert {("next", "state"), ("ordered", "augmented"), ("next", "ordered", "augmented"), ("next", "r"),
-            ("next", "term"), ("next", "d"), "state", "action"} == set(loss.in_keys)
+    assert {
+        ("next", "state"),
+        ("ordered", "augmented"),
+        ("next", "ordered", "augmented"),
+        ("next", "r"),
+        ("next", "term"),
+        ("next", "d"),
+        "state",
+        "action",
+    } == set(loss.in_keys)
     td = make_batch(keys=keys)
     out, _ = run(loss, td.select(*loss.in_keys))
     for key in base.keys():
@@ -367,7 +414,7 @@ def test_set_keys():
     with pytest.raises(ValueError, match="action"):
         loss.set_keys(action="act")  # the critic does not read it
     assert loss.tensor_keys.action == "action" and ("next", "r") in loss.in_keys  # unchanged
-    loss.set_keys(**{k: None for k in keys})  # back to the networks' keys
+    loss.set_keys(**dict.fromkeys(keys))  # back to the networks' keys
     out, _ = run(loss, make_batch())
     assert out["loss_qvalue"].item() == pytest.approx(base["loss_qvalue"].item(), rel=1e-6)
 
@@ -440,10 +487,15 @@ def test_deepcopy_trains_its_own_parameters():
 
 def test_other_networks_and_loss_functions():
     actor, _ = make_bpql_modules(S, AUG, A, hidden=HIDDEN)
-    tanh_critic = TensorDictModule(MLP(in_features=S + A, out_features=1, num_cells=HIDDEN, activation_class=nn.Tanh),
-                                   in_keys=["observation", "action"], out_keys=["state_action_value"])
-    for loss in (BPQLLoss(actor, tanh_critic), BPQLLoss(*make_bpql_modules(S, AUG, A, hidden=HIDDEN),
-                                                        loss_function="smooth_l1")):
+    tanh_critic = TensorDictModule(
+        MLP(in_features=S + A, out_features=1, num_cells=HIDDEN, activation_class=nn.Tanh),
+        in_keys=["observation", "action"],
+        out_keys=["state_action_value"],
+    )
+    for loss in (
+        BPQLLoss(actor, tanh_critic),
+        BPQLLoss(*make_bpql_modules(S, AUG, A, hidden=HIDDEN), loss_function="smooth_l1"),
+    ):
         out, grads = run(loss, make_batch())
         assert all(torch.isfinite(v) for v in out.values())
         assert all(g is not None for g in grads.values())
@@ -505,8 +557,13 @@ def test_bad_arguments_elsewhere():
         BPQLUpdater(object())
     with pytest.raises(ValueError, match="critic_lr"):
         make_bpql_optimizer(loss, critic_lr=-1.0)
-    bad_modules = [((0, AUG, A, (4,)), "obs_dim"), ((S, -2, A, (4,)), "aug_dim"), ((S, AUG, 0, (4,)), "action_spec"),
-                   ((S, AUG, A, ()), "hidden"), ((S, AUG, A, (8, 0)), "hidden")]
+    bad_modules = [
+        ((0, AUG, A, (4,)), "obs_dim"),
+        ((S, -2, A, (4,)), "aug_dim"),
+        ((S, AUG, 0, (4,)), "action_spec"),
+        ((S, AUG, A, ()), "hidden"),
+        ((S, AUG, A, (8, 0)), "hidden"),
+    ]
     for (obs_dim, aug_dim, action_spec, hidden), match in bad_modules:
         with pytest.raises(ValueError, match=match):
             make_bpql_modules(obs_dim, aug_dim, action_spec, hidden=hidden)

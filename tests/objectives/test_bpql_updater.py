@@ -1,6 +1,7 @@
 """BPQLUpdater: its hand-written (fused) gradients against BPQLLoss's autograd gradients from the
 same noise draws, its fallback to autograd and the reasons it gives, the target update, and where
 its tensors are created (the parameters' device, never torch's default one)."""
+
 from __future__ import annotations
 
 import copy
@@ -16,7 +17,7 @@ from torchrl.objectives import SoftUpdate
 
 from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, make_bpql_modules
 from lazy_torchrl.objectives._fused import FusedGradients
-from tests.objectives.test_bpql import A, AUG, B, BOUNDS, GAMMA, HIDDEN, S, assert_same, make_batch, make_loss, run
+from tests.objectives.test_bpql import AUG, BOUNDS, GAMMA, HIDDEN, A, B, S, assert_same, make_batch, make_loss, run
 
 
 @pytest.fixture(autouse=True)
@@ -79,8 +80,11 @@ def test_fused_gradients_with_the_action_first_and_a_custom_scale_mapping(critic
     actor, _ = make_bpql_modules(S, AUG, A, hidden=HIDDEN)
     actor.module[0].module[1].scale_mapping = NormalParamExtractor("biased_softplus_0.5_0.05").scale_mapping
     actor.module[0].module[1].scale_lb = 0.52  # binds on some entries: their scale gets no gradient
-    critic = TensorDictModule(MLP(in_features=S + A, out_features=1, num_cells=critic_hidden, activation_class=nn.ReLU),
-                              in_keys=["action", "observation"], out_keys=["state_action_value"])
+    critic = TensorDictModule(
+        MLP(in_features=S + A, out_features=1, num_cells=critic_hidden, activation_class=nn.ReLU),
+        in_keys=["action", "observation"],
+        out_keys=["state_action_value"],
+    )
     loss = make((actor, critic))
     assert BPQLUpdater(loss).uses_fused
     td = make_batch(3)
@@ -123,13 +127,18 @@ def test_fused_gradients_overwrite_and_updater_fused_option():
         BPQLUpdater(loss, fused="yes")
     with pytest.raises(TypeError, match="compile must be a bool, got 'yes'"):
         BPQLUpdater(loss, compile="yes")
-    with pytest.raises(ValueError, match="compile=True compiles the fused gradients, which this loss cannot use: fused=False"):
+    with pytest.raises(
+        ValueError, match="compile=True compiles the fused gradients, which this loss cannot use: fused=False"
+    ):
         BPQLUpdater(loss, fused=False, compile=True)
 
 
 def _tanh_critic():
-    return TensorDictModule(MLP(in_features=S + A, out_features=1, num_cells=HIDDEN, activation_class=nn.Tanh),
-                            in_keys=["observation", "action"], out_keys=["state_action_value"])
+    return TensorDictModule(
+        MLP(in_features=S + A, out_features=1, num_cells=HIDDEN, activation_class=nn.Tanh),
+        in_keys=["observation", "action"],
+        out_keys=["state_action_value"],
+    )
 
 
 def test_outside_the_fused_gradients_auto_falls_back_to_autograd_and_true_says_why():
@@ -137,10 +146,12 @@ def test_outside_the_fused_gradients_auto_falls_back_to_autograd_and_true_says_w
     relu_actor, relu_critic = make_bpql_modules(S, AUG, A, hidden=HIDDEN)
     frozen = make_loss()
     frozen.actor_network_params.get(("module", "0", "module", "0", "0", "weight")).requires_grad_(False)
-    cases = ((BPQLLoss(tanh_actor, relu_critic), "the actor is not a ReLU MLP followed by a NormalParamExtractor"),
-             (BPQLLoss(relu_actor, _tanh_critic()), "critic: layer 1 is Tanh"),
-             (BPQLLoss(relu_actor, relu_critic, loss_function="smooth_l1"), "loss_function='smooth_l1'"),
-             (frozen, "the actor's trainable parameters are not exactly"))
+    cases = (
+        (BPQLLoss(tanh_actor, relu_critic), "the actor is not a ReLU MLP followed by a NormalParamExtractor"),
+        (BPQLLoss(relu_actor, _tanh_critic()), "critic: layer 1 is Tanh"),
+        (BPQLLoss(relu_actor, relu_critic, loss_function="smooth_l1"), "loss_function='smooth_l1'"),
+        (frozen, "the actor's trainable parameters are not exactly"),
+    )
     for bad, reason in cases:
         bad.make_value_estimator(gamma=GAMMA)
         updater = BPQLUpdater(bad)
@@ -158,8 +169,10 @@ def test_outside_the_fused_gradients_auto_falls_back_to_autograd_and_true_says_w
 def test_updater_fused_equals_autograd_over_steps_and_soft_update():
     fused = make_loss()
     autograd = copy.deepcopy(fused)
-    updaters = [BPQLUpdater(loss, torch.optim.SGD(loss.parameters(), lr=0.05), fused=f)
-                for loss, f in ((fused, True), (autograd, False))]
+    updaters = [
+        BPQLUpdater(loss, torch.optim.SGD(loss.parameters(), lr=0.05), fused=f)
+        for loss, f in ((fused, True), (autograd, False))
+    ]
     for step in range(3):
         before = fused.target_qvalue_network_params.clone()
         for updater in updaters:
@@ -215,7 +228,9 @@ def test_a_deep_copy_reads_its_own_loss_tensors():
     loss.zero_grad(set_to_none=True)
     clone_updater.step(make_batch(1))
     assert all(p.grad is not None for p in clone.parameters())
-    assert all(p.grad is None for p in loss.parameters()) and all(torch.equal(p, q) for p, q in zip(loss.parameters(), before))
+    assert all(p.grad is None for p in loss.parameters()) and all(
+        torch.equal(p, q) for p, q in zip(loss.parameters(), before)
+    )
     assert (clone.target_qvalue_network_params != targets).any()
 
 
@@ -230,8 +245,11 @@ def test_nothing_is_created_on_the_default_device(fused):
     with torch.device("meta"):
         updater = BPQLUpdater(loss, fused=fused)
         assert updater.uses_fused is fused
-        assert all(t.device.type == "cpu" for t in (updater._fused.plan.center, updater._fused.plan.half_range)) \
-            if fused else True
+        assert (
+            all(t.device.type == "cpu" for t in (updater._fused.plan.center, updater._fused.plan.half_range))
+            if fused
+            else True
+        )
         torch.manual_seed(1)
         out = updater.step(tdm := td.clone())
     assert all(v.device.type == "cpu" for v in out.values()) and tdm["td_error"].device.type == "cpu"

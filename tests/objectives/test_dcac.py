@@ -1,6 +1,7 @@
 """DC/AC (``lazy_torchrl.objectives.dcac``): the multi-step length and the resampling on a delayed
 counting env, the losses against a plain-PyTorch reference on the same parameters and noise,
 gradient isolation, terminated vs truncated bootstrapping, keys and arguments."""
+
 from __future__ import annotations
 
 import math
@@ -43,7 +44,9 @@ def stream(trace, steps=30, kind="ordered"):
 
     The behaviour policy writes ``a_t = -(t + 1) / 100`` so that every recorded action names its step.
     """
-    retimer = {"ordered": OrderedRetiming, "unordered": UnorderedRetiming, "newest": NewestRetiming}[kind](with_reward=True)
+    retimer = {"ordered": OrderedRetiming, "unordered": UnorderedRetiming, "newest": NewestRetiming}[kind](
+        with_reward=True
+    )
     env = TransformedEnv(StepCountingEnv(max_steps=1000), Compose(RandomDelay(TraceDelay(list(trace))), retimer))
 
     def policy(td):
@@ -59,13 +62,20 @@ def windows(td, k, prefix="ordered"):
     for t0 in range(td.shape[0] - k + 1):
         if valid[t0]:
             nxt = td["next", prefix]
-            out.append((t0, td[prefix, "augmented"][t0], nxt["augmented"][t0 : t0 + k],
-                        nxt["age"][t0 : t0 + k].squeeze(-1), nxt["observation"][t0 : t0 + k, 0].long()))
+            out.append(
+                (
+                    t0,
+                    td[prefix, "augmented"][t0],
+                    nxt["augmented"][t0 : t0 + k],
+                    nxt["age"][t0 : t0 + k].squeeze(-1),
+                    nxt["observation"][t0 : t0 + k, 0].long(),
+                )
+            )
     return out
 
 
 TRACES = {
-    "appendix": ((2, 1, 2, 3, 1, 0, 3), 3),      # (trace, o_max)
+    "appendix": ((2, 1, 2, 3, 1, 0, 3), 3),  # (trace, o_max)
     "undelayed_start": ((0, 0, 0, 1, 3, 2, 0, 1, 2, 3, 3, 0), 3),
     "wide": ((4, 0, 1, 4, 2, 3, 0, 0, 4, 1, 2), 4),
 }
@@ -88,9 +98,11 @@ def test_multistep_length_counts_the_rewards_no_resampled_action_produced(name, 
         seen.add(length)
     # ordered: the age never decreases and reaches o_max, then every window keeps o_max rewards;
     # an undelayed start gives L = 0 (x_1 of age 0: the undelayed a_0 shaped the next reward)
-    expected_lengths = {"ordered": {"appendix": {3}, "undelayed_start": {0, 1, 3}, "wide": {4}},
-                        "unordered": {"appendix": {1, 2, 3}, "undelayed_start": {0, 1, 2}, "wide": {1, 2, 3}},
-                        "newest": {"appendix": {0, 1, 2, 3}, "undelayed_start": {0, 1, 2}, "wide": {0, 1, 2, 3}}}
+    expected_lengths = {
+        "ordered": {"appendix": {3}, "undelayed_start": {0, 1, 3}, "wide": {4}},
+        "unordered": {"appendix": {1, 2, 3}, "undelayed_start": {0, 1, 2}, "wide": {1, 2, 3}},
+        "newest": {"appendix": {0, 1, 2, 3}, "undelayed_start": {0, 1, 2}, "wide": {0, 1, 2, 3}},
+    }
     assert seen == expected_lengths[kind][name]
 
 
@@ -120,7 +132,9 @@ def test_resample_replaces_exactly_the_window_actions_still_in_each_buffer(name)
 
     for t0, x0, x_next, age, _ in windows(td, k):
         calls.clear()
-        states, actions, _ = resample_trajectory(actor, x0[None], x_next[None], age[None], num_slots=slots, action_dim=1)
+        states, actions, _ = resample_trajectory(
+            actor, x0[None], x_next[None], age[None], num_slots=slots, action_dim=1
+        )
         assert torch.equal(states[0, 0], x0) and actions.shape == (1, k, 1)
         for i in range(k):  # the actor saw exactly the rebuilt states x~_0 ... x~_{K-1}
             assert torch.equal(calls[i][0], states[0, i])
@@ -144,7 +158,13 @@ def test_resample_horizon_and_gradients_flow_through_the_buffers():
     age = torch.full((1, 3), 2)
     w = torch.tensor(1.5, requires_grad=True)
     states, actions, logp = resample_trajectory(
-        lambda x: (w * (x[:, 1:2] + x[:, 2:3] + 1), torch.zeros(1)), x0, x_next, age, num_slots=2, action_dim=1, horizon=2
+        lambda x: (w * (x[:, 1:2] + x[:, 2:3] + 1), torch.zeros(1)),
+        x0,
+        x_next,
+        age,
+        num_slots=2,
+        action_dim=1,
+        horizon=2,
     )
     assert states.shape == (1, 3, 4) and actions.shape == (1, 2, 1) and logp.shape == (1, 2)
     # a~_0 = w, a~_1 = w (w + 1): the second action depends on the first through x~_1's buffer
@@ -180,20 +200,23 @@ def make_data(seed=0, batch=B, k=K):
         for row, kept in ((6, 1), (7, 2), (8, 3)):
             mask[row, kept:] = False
             age[row] = SLOTS
-    return TensorDict({
-        ("collector", "mask"): mask,
-        ("ordered", "augmented"): aug(torch.randint(0, SLOTS + 1, (batch, k), generator=g)),
-        "observation": torch.randn(batch, k, S, generator=g),
-        "next": {
-            ("ordered", "augmented"): aug(age),
-            ("ordered", "age"): age.unsqueeze(-1),
-            ("ordered", "reward"): torch.randn(batch, k, 1, generator=g),
-            ("ordered", "fresh"): torch.rand(batch, k, 1, generator=g) < 0.8,
-            "terminated": terminated,
-            "truncated": torch.rand(batch, k, 1, generator=g) < 0.2,
+    return TensorDict(
+        {
+            ("collector", "mask"): mask,
+            ("ordered", "augmented"): aug(torch.randint(0, SLOTS + 1, (batch, k), generator=g)),
             "observation": torch.randn(batch, k, S, generator=g),
+            "next": {
+                ("ordered", "augmented"): aug(age),
+                ("ordered", "age"): age.unsqueeze(-1),
+                ("ordered", "reward"): torch.randn(batch, k, 1, generator=g),
+                ("ordered", "fresh"): torch.rand(batch, k, 1, generator=g) < 0.8,
+                "terminated": terminated,
+                "truncated": torch.rand(batch, k, 1, generator=g) < 0.2,
+                "observation": torch.randn(batch, k, S, generator=g),
+            },
         },
-    }, [batch, k])
+        [batch, k],
+    )
 
 
 def linears(module, params):
@@ -243,7 +266,7 @@ def reference(loss, td, seed, *, alpha, w, scale):
             loc, sd = extract(mlp(one_hot_age(x), actor))
             u = loc + sd * noise[i][b]
             a = torch.tanh(u)
-            logps.append((torch.distributions.Normal(loc, sd).log_prob(u) - torch.log1p(-a**2)).sum())
+            logps.append((torch.distributions.Normal(loc, sd).log_prob(u) - torch.log1p(-(a**2))).sum())
             acts.append(a)
             x = nxt["ordered", "augmented"][b, i].clone()
             replaced = min(i + 1, ages[b][i])
@@ -403,17 +426,33 @@ def test_updater_steps_every_network_and_the_targets():
 def test_set_keys_and_in_keys():
     loss = make_loss()
     assert set(loss.in_keys) == {
-        ("ordered", "augmented"), ("next", "ordered", "augmented"), ("next", "ordered", "age"),
-        ("next", "ordered", "reward"), ("next", "ordered", "fresh"), ("next", "terminated"),
+        ("ordered", "augmented"),
+        ("next", "ordered", "augmented"),
+        ("next", "ordered", "age"),
+        ("next", "ordered", "reward"),
+        ("next", "ordered", "fresh"),
+        ("next", "terminated"),
     }
     td = make_data()
     torch.manual_seed(0)
     out = loss(td)
-    renamed = TensorDict({("u", "aug"): td["ordered", "augmented"], "next": {
-        ("u", "aug"): td["next", "ordered", "augmented"], ("u", "a"): td["next", "ordered", "age"],
-        ("u", "r"): td["next", "ordered", "reward"], ("u", "f"): td["next", "ordered", "fresh"],
-        "term": td["next", "terminated"]}, "m": td["collector", "mask"]}, td.shape)
-    loss.set_keys(augmented=("u", "aug"), age=("u", "a"), reward=("u", "r"), fresh=("u", "f"), terminated="term", mask="m")
+    renamed = TensorDict(
+        {
+            ("u", "aug"): td["ordered", "augmented"],
+            "next": {
+                ("u", "aug"): td["next", "ordered", "augmented"],
+                ("u", "a"): td["next", "ordered", "age"],
+                ("u", "r"): td["next", "ordered", "reward"],
+                ("u", "f"): td["next", "ordered", "fresh"],
+                "term": td["next", "terminated"],
+            },
+            "m": td["collector", "mask"],
+        },
+        td.shape,
+    )
+    loss.set_keys(
+        augmented=("u", "aug"), age=("u", "a"), reward=("u", "r"), fresh=("u", "f"), terminated="term", mask="m"
+    )
     assert ("next", "u", "r") in loss.in_keys and ("next", "term") in loss.in_keys
     torch.manual_seed(0)
     again = loss(renamed)
@@ -427,7 +466,7 @@ def test_age_one_hot_and_modules():
     assert enc(torch.tensor([[1.0, 7.0]])).tolist() == [[1.0, 0.0, 0.0, 1.0]]  # clamped to max_age
     actor, value = make_dcac_modules(D, A, SLOTS, hidden=(8,), age_one_hot=False)
     assert len(value.module) == 1 and value.module[0][0].in_features == D
-    actor, value = make_dcac_modules(D, A, SLOTS, hidden=(8,))
+    _actor, value = make_dcac_modules(D, A, SLOTS, hidden=(8,))
     assert isinstance(value.module[0], AgeOneHot) and value.module[1][0].in_features == D - 1 + SLOTS + 1
 
 
@@ -438,9 +477,12 @@ def test_bad_inputs():
     with pytest.raises(TypeError, match="value_network"):
         DCACLoss(actor, nn.Linear(2, 2), num_slots=SLOTS)
     for kwargs, match in [
-        ({"num_slots": 0}, "num_slots"), ({"num_slots": SLOTS, "gamma": 1.5}, "gamma"),
-        ({"num_slots": SLOTS, "alpha_init": 0.0}, "alpha_init"), ({"num_slots": SLOTS, "actor_weight": 1.0}, "actor_weight"),
-        ({"num_slots": SLOTS, "reward_scale": -1.0}, "reward_scale"), ({"num_slots": SLOTS, "num_value_nets": 0}, "num_value_nets"),
+        ({"num_slots": 0}, "num_slots"),
+        ({"num_slots": SLOTS, "gamma": 1.5}, "gamma"),
+        ({"num_slots": SLOTS, "alpha_init": 0.0}, "alpha_init"),
+        ({"num_slots": SLOTS, "actor_weight": 1.0}, "actor_weight"),
+        ({"num_slots": SLOTS, "reward_scale": -1.0}, "reward_scale"),
+        ({"num_slots": SLOTS, "num_value_nets": 0}, "num_value_nets"),
         ({"num_slots": SLOTS, "target_entropy": "x"}, "target_entropy"),
     ]:
         with pytest.raises(ValueError, match=match):
@@ -463,8 +505,15 @@ def test_bad_inputs():
     with pytest.raises(TypeError, match="mask"):
         multistep_length(torch.zeros(2, 3, dtype=torch.long), mask=torch.ones(2, 3))
     with pytest.raises(ValueError, match="horizon"):
-        resample_trajectory(lambda x: x, torch.zeros(1, D), torch.zeros(1, 2, D), torch.zeros(1, 2, dtype=torch.long),
-                            num_slots=SLOTS, action_dim=A, horizon=3)
+        resample_trajectory(
+            lambda x: x,
+            torch.zeros(1, D),
+            torch.zeros(1, 2, D),
+            torch.zeros(1, 2, dtype=torch.long),
+            num_slots=SLOTS,
+            action_dim=A,
+            horizon=3,
+        )
     with pytest.raises(ValueError, match="aug_dim"):
         make_dcac_modules(SLOTS * A + 1, A, SLOTS)
     with pytest.raises(ValueError, match="hidden"):

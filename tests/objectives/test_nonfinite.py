@@ -3,6 +3,7 @@ raises naming the update with nothing stepped (``"error"``), or is dropped leavi
 parameters, targets and optimizer state bit-identical (``"skip"``); finite batches give
 bit-identical results with the check on and off (``"ignore"``). BPQL on both its hand-written
 (fused) and autograd paths, DC/AC."""
+
 from __future__ import annotations
 
 import copy
@@ -40,8 +41,10 @@ CASES = [
     pytest.param(_dcac_updater, None, lambda s: dcac.make_data(seed=s), ("next", "ordered", "reward"), id="dcac"),
 ]
 #: the state inputs the networks read, now and next
-STATES = {"bpql": ["observation", ("lazy", "augmented"), ("next", "observation"), ("next", "lazy", "augmented")],
-          "dcac": [("ordered", "augmented"), ("next", "ordered", "augmented")]}
+STATES = {
+    "bpql": ["observation", ("lazy", "augmented"), ("next", "observation"), ("next", "lazy", "augmented")],
+    "dcac": [("ordered", "augmented"), ("next", "ordered", "augmented")],
+}
 
 
 def _state(updater):
@@ -77,8 +80,11 @@ def test_error_raises_naming_the_update_and_steps_nothing(make, path, data, rewa
     updater.step(data(0))
     updater.step(data(1))  # two good updates: Adam's state exists
     before = _state(updater)
-    with pytest.raises(NonFiniteError, match=r"non-finite loss or gradient in update 2 .*loss_qvalue=nan|"
-                                             r"non-finite loss or gradient in update 2 .*loss_value=nan"):
+    with pytest.raises(
+        NonFiniteError,
+        match=r"non-finite loss or gradient in update 2 .*loss_qvalue=nan|"
+        r"non-finite loss or gradient in update 2 .*loss_value=nan",
+    ):
         updater.step(_poisoned(data(2), reward))
     _assert_identical(before, _state(updater))
     assert updater.updates == 2 and updater.nonfinite_updates == 0

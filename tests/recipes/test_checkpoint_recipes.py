@@ -3,6 +3,7 @@ workers): a kill during the first checkpoint's folder swap resumes from the comp
 ``checkpoint.tmp`` and ends as the uninterrupted run; ``resume=true`` on a finished run changes
 nothing, and with more frames continues it; on a mistyped folder it is an error; ``policy.pt``
 rebuilds the acting policy from the run's config."""
+
 from __future__ import annotations
 
 import json
@@ -47,7 +48,9 @@ def test_a_kill_during_the_first_swap_resumes_from_the_complete_tmp_and_matches_
         shutil.rmtree(run_dir / name, ignore_errors=True)
     (run_dir / "checkpoint").rename(run_dir / "checkpoint.tmp")
     frames = json.loads((run_dir / "checkpoint.tmp" / "manifest.json").read_text())["progress"]["frames"]
-    out = subprocess.run(_command("lazy_bpql", run_dir, "resume=true"), capture_output=True, text=True, timeout=300, cwd=ROOT)
+    out = subprocess.run(
+        _command("lazy_bpql", run_dir, "resume=true"), capture_output=True, text=True, timeout=300, cwd=ROOT
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     assert f"from checkpoint.tmp at {frames} frames" in out.stdout  # resumed, not restarted from 0
     resumed = json.loads((run_dir / "summary.json").read_text())
@@ -62,7 +65,9 @@ def test_resume_of_a_finished_run_changes_nothing_and_more_frames_continue_it(un
     run_dir = tmp_path / "run"
     shutil.copytree(source, run_dir)
     before = _outputs(run_dir)
-    out = subprocess.run(_command("lazy_bpql", run_dir, "resume=true"), capture_output=True, text=True, timeout=300, cwd=ROOT)
+    out = subprocess.run(
+        _command("lazy_bpql", run_dir, "resume=true"), capture_output=True, text=True, timeout=300, cwd=ROOT
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     assert "holds a finished run (1200 of collector.total_frames=1200 frames)" in out.stdout
     assert _outputs(run_dir) == before
@@ -74,7 +79,9 @@ def test_resume_of_a_finished_run_changes_nothing_and_more_frames_continue_it(un
 
 def test_resume_in_a_mistyped_folder_is_an_error(tmp_path):
     run_dir = tmp_path / "no_such_run"
-    out = subprocess.run(_command("lazy_bpql", run_dir, "resume=true"), capture_output=True, text=True, timeout=300, cwd=ROOT)
+    out = subprocess.run(
+        _command("lazy_bpql", run_dir, "resume=true"), capture_output=True, text=True, timeout=300, cwd=ROOT
+    )
     assert out.returncode != 0
     assert f"run folder {run_dir} holds no checkpoint" in out.stderr
     assert not (run_dir / "summary.json").exists() and not (run_dir / "checkpoint").exists()

@@ -1,6 +1,7 @@
 """``recipes/evaluate.py`` on tiny finished runs: prints and writes the returns, reproducibly; clear
 errors; ``video=true`` records the first episode where MuJoCo renders headless (the real branch,
 skipped where it cannot), and says why and still evaluates where it cannot (simulated)."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -120,8 +121,11 @@ def test_every_recipe_evaluates(name, tmp_path):
     result = json.loads((run_dir / "evaluate.json").read_text())
     assert result["episodes"] == 2 and "return " in out.stdout
     assert (result["delay"] is None) == (name == "sac_delay_free")
-    assert result["action_delay"] == ({"kind": "uniform", "a_max": 2, "a_min": 0, "probs": None, "p": 0.5, "sequence": None,
-                                       "transition": None} if name == "lazy_bpql_action_delay" else None)
+    assert result["action_delay"] == (
+        {"kind": "uniform", "a_max": 2, "a_min": 0, "probs": None, "p": 0.5, "sequence": None, "transition": None}
+        if name == "lazy_bpql_action_delay"
+        else None
+    )
 
 
 def test_true_state_of_a_delayed_sac_run(tmp_path):
@@ -133,7 +137,9 @@ def test_true_state_of_a_delayed_sac_run(tmp_path):
     oracle = evaluate(f"run={run_dir}", "episodes=2", "true_state=true", f"out={tmp_path / 'oracle.json'}")
     a, b = (json.loads((tmp_path / f).read_text()) for f in ("modelled.json", "oracle.json"))
     assert (a["true_state"], b["true_state"]) == (False, True)
-    assert "(its SAC actor on the true state, no forward model)" in oracle.stdout and "true state" not in modelled.stdout
+    assert (
+        "(its SAC actor on the true state, no forward model)" in oracle.stdout and "true state" not in modelled.stdout
+    )
     assert b["episodes"] == a["episodes"] == 2 and b["delay"] == a["delay"]
     out = evaluate(f"run={run_dir}", "true_state=no", check=False)
     assert out.returncode != 0 and "true_state must be true or false, got true_state='no'" in out.stderr

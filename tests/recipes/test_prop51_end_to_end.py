@@ -15,6 +15,7 @@ delays: ``LazyActuation`` applies every action ``a_max`` steps after it was sent
 (``tests/transforms/test_lazy_actuation.py``), so a run under uniform observation and action delays
 is bit-identical to the run under constant ones.
 """
+
 from __future__ import annotations
 
 import json
@@ -39,8 +40,14 @@ _TIMINGS = {"updates_per_s.csv", "frames_per_s.csv"}
 
 
 def _run(run_dir: Path, kind: str, o_max: int, seed: int, workers: int, action_kind: str = "none") -> dict:
-    overrides = [f"delay.kind={kind}", f"delay.o_max={o_max}", f"seed={seed}", f"collector.num_workers={workers}",
-                 f"action_delay.kind={action_kind}", "action_delay.a_max=2"]
+    overrides = [
+        f"delay.kind={kind}",
+        f"delay.o_max={o_max}",
+        f"seed={seed}",
+        f"collector.num_workers={workers}",
+        f"action_delay.kind={action_kind}",
+        "action_delay.a_max=2",
+    ]
     cmd = [sys.executable, str(ROOT / "recipes" / "lazy_bpql.py"), *BASE, *overrides, f"hydra.run.dir={run_dir}"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]
@@ -75,7 +82,9 @@ def tiny_run(tmp_path_factory):
     def get(kind: str, o_max: int = 3, seed: int = 0, workers: int = 1, action_kind: str = "none") -> dict:
         key = (kind, o_max, seed, workers, action_kind)
         if key not in cache:
-            cache[key] = _run(tmp_path_factory.mktemp(f"{kind}_o{o_max}_s{seed}_w{workers}_{action_kind}") / "run", *key)
+            cache[key] = _run(
+                tmp_path_factory.mktemp(f"{kind}_o{o_max}_s{seed}_w{workers}_{action_kind}") / "run", *key
+            )
         return cache[key]
 
     return get
@@ -108,15 +117,15 @@ def _assert_bit_identical(uniform: dict, constant: dict) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "other", [dict(o_max=2), dict(seed=1)], ids=["uniform_smaller_bound", "uniform_other_seed"]
-)
+@pytest.mark.parametrize("other", [dict(o_max=2), dict(seed=1)], ids=["uniform_smaller_bound", "uniform_other_seed"])
 def test_the_comparison_can_fail(tiny_run, other):
     """A uniform run that is not the constant run's equal (a smaller bound, another seed) differs."""
     constant = tiny_run("constant")["summary"]
     uniform = tiny_run("uniform", **other)["summary"]
     assert uniform != constant
-    differ = [k for k in ("stored_frames", "updates", "buffer_checksum", "final_eval_return") if uniform[k] != constant[k]]
+    differ = [
+        k for k in ("stored_frames", "updates", "buffer_checksum", "final_eval_return") if uniform[k] != constant[k]
+    ]
     assert "buffer_checksum" in differ, differ
 
 
@@ -129,11 +138,14 @@ def test_recipe_envs_keep_the_actions_stream_free_of_delays(factory):
     """The recipes' env factories draw delays from private generators: random actions (from the
     global RNG) are the same under uniform and constant delays while the delays differ; drawing
     delays from the global RNG (``delay_generator=None``) changes the actions."""
+
     def run(kind, **kw):
         if factory == "make_env":
             env = make_env("InvertedPendulum-v5", delay={"kind": kind, "o_max": 3}, retiming="ordered", **kw)
         else:  # one worker: the training env in this process, as with collector.num_workers=1
-            env = make_parallel_env(1, "InvertedPendulum-v5", delay={"kind": kind, "o_max": 3}, retiming="ordered", **kw)
+            env = make_parallel_env(
+                1, "InvertedPendulum-v5", delay={"kind": kind, "o_max": 3}, retiming="ordered", **kw
+            )
         (rd,) = _delay_transforms(env)
         assert rd.generator == kw.get("delay_generator", "fork")
         torch.manual_seed(0)

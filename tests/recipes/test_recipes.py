@@ -1,6 +1,7 @@
 """Smoke tests of every recipe (``recipes/*.py``, each SAC variant): a tiny run with 2 collection
 workers, and a run killed with SIGKILL after its first checkpoint that resumes and ends exactly
 as the uninterrupted run does (frames, replay buffer, updates, evaluation)."""
+
 from __future__ import annotations
 
 import json
@@ -97,7 +98,9 @@ def test_tiny_run_writes_its_outputs(uninterrupted):
 
 def kill_after_first_checkpoint(command: list[str], run_dir: Path) -> None:
     """Start ``command``, SIGKILL it (and its workers) once its first checkpoint is complete."""
-    proc = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    proc = subprocess.Popen(
+        command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
+    )
     try:
         deadline = time.time() + 240
         while not (run_dir / "checkpoint" / "manifest.json").exists():  # the manifest is written last

@@ -1,5 +1,6 @@
 """The temperature each recipe config gives: tuned from 1.0 by default, 0.2 when only fixed, an
 explicit ``loss.alpha_init`` kept (``sac_kwargs`` on the composed Hydra configs)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -48,8 +49,12 @@ def test_common_config_leaves_alpha_init_unset():
 
 @pytest.mark.parametrize(
     "loss, match",
-    [({"alpha_init": 0.0}, "loss.alpha_init"), ({"alpha_init": "big"}, "loss.alpha_init"),
-     ({"alpha_init": float("inf")}, "loss.alpha_init"), ({"fixed_alpha": "yes"}, "loss.fixed_alpha")],
+    [
+        ({"alpha_init": 0.0}, "loss.alpha_init"),
+        ({"alpha_init": "big"}, "loss.alpha_init"),
+        ({"alpha_init": float("inf")}, "loss.alpha_init"),
+        ({"fixed_alpha": "yes"}, "loss.fixed_alpha"),
+    ],
 )
 def test_sac_kwargs_rejects_bad_temperatures(loss, match):
     cfg = OmegaConf.merge(_compose("lazy_bpql", []), {"loss": loss})

@@ -1,6 +1,7 @@
 """The ``ray_tasks`` Hydra launcher (``hydra_plugins/lazy_torchrl_ray_launcher``): a sweep of two tiny
 runs on a local Ray instance of 2 CPUs, each run a Ray task of 1 CPU, both run at once and to the
 end; the Ray instance the launcher started is gone afterwards."""
+
 from __future__ import annotations
 
 import json
@@ -32,8 +33,15 @@ def _processes_naming(text: str) -> list[int]:
 def test_two_tiny_runs_run_at_once_as_ray_tasks_and_ray_is_shut_down(tmp_path):
     temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # Ray's own files: a short path (its sockets' names are limited)
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}  # a Ray instance of its own, not a cluster
-    command = _sweep(tmp_path, "algo=lazy_bpql", "seed=0,1", "hydra/launcher=ray_tasks", "hydra.launcher.num_cpus=1",
-                     "hydra.launcher.init.num_cpus=2", f"+hydra.launcher.init._temp_dir={temp}")
+    command = _sweep(
+        tmp_path,
+        "algo=lazy_bpql",
+        "seed=0,1",
+        "hydra/launcher=ray_tasks",
+        "hydra.launcher.num_cpus=1",
+        "hydra.launcher.init.num_cpus=2",
+        f"+hydra.launcher.init._temp_dir={temp}",
+    )
     try:
         out = subprocess.run(command, capture_output=True, text=True, timeout=240, cwd=ROOT, env=env)
         assert out.returncode == 0, out.stderr[-3000:]

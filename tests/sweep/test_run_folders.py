@@ -1,6 +1,7 @@
 """Sweeps of ``recipes/train.py``: every run's folder named by what the run is (algorithm, task, delay,
 seed), each ``algo=`` the recipe's own config, a finished run skipped before anything is built, a
 killed run continued exactly, a relaunched sweep changing nothing."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -25,9 +26,19 @@ spec.loader.exec_module(train)
 
 #: a tiny run: one collection worker (the env in the learner's process), 600 frames, checkpoints every 200
 TINY = [
-    "collector.total_frames=600", "collector.frames_per_batch=100", "collector.num_workers=1",
-    "collector.init_random_frames=100", "optim.batch_size=32", "optim.update_after=50", "network.hidden=[16]",
-    "eval.every=300", "eval.episodes=1", "eval.max_steps=20", "checkpoint.every=200", "delay.o_max=3", "progress=false",
+    "collector.total_frames=600",
+    "collector.frames_per_batch=100",
+    "collector.num_workers=1",
+    "collector.init_random_frames=100",
+    "optim.batch_size=32",
+    "optim.update_after=50",
+    "network.hidden=[16]",
+    "eval.every=300",
+    "eval.episodes=1",
+    "eval.max_steps=20",
+    "checkpoint.every=200",
+    "delay.o_max=3",
+    "progress=false",
 ]
 #: the o_max sensitivity's folder names (benchmarks/learning.py's TOLD)
 TOLD = "delay_tag=${delay.kind}${delay.o_max}_agent${delay.agent_o_max}"
@@ -42,37 +53,49 @@ def _subdir(name: str, *overrides: str) -> str:
     return OmegaConf.select(_compose(name, overrides), "hydra.sweep.subdir")
 
 
-@pytest.mark.parametrize("algo, overrides, folder", [
-    ("lazy_bpql", [], "lazy_bpql/HalfCheetah-v5/uniform5/s2"),
-    ("bpql_constant", [], "lazy_bpql/HalfCheetah-v5/constant5/s2"),
-    ("sac_delay_free", [], "sac_delay_free/HalfCheetah-v5/nodelay/s2"),
-    ("sac_normal", ["delay.o_max=20"], "sac_normal/HalfCheetah-v5/uniform20/s2"),
-    ("delayed_sac_unordered", [], "delayed_sac_unordered/HalfCheetah-v5/uniform5/s2"),
-    ("dcac_ordered", ["delay.kind=geometric"], "dcac_ordered/HalfCheetah-v5/geometric5/s2"),
-    ("lazy_bpql", ["delay.o_max=10", "delay.agent_o_max=20", TOLD], "lazy_bpql/HalfCheetah-v5/uniform10_agent20/s2"),
-])
+@pytest.mark.parametrize(
+    "algo, overrides, folder",
+    [
+        ("lazy_bpql", [], "lazy_bpql/HalfCheetah-v5/uniform5/s2"),
+        ("bpql_constant", [], "lazy_bpql/HalfCheetah-v5/constant5/s2"),
+        ("sac_delay_free", [], "sac_delay_free/HalfCheetah-v5/nodelay/s2"),
+        ("sac_normal", ["delay.o_max=20"], "sac_normal/HalfCheetah-v5/uniform20/s2"),
+        ("delayed_sac_unordered", [], "delayed_sac_unordered/HalfCheetah-v5/uniform5/s2"),
+        ("dcac_ordered", ["delay.kind=geometric"], "dcac_ordered/HalfCheetah-v5/geometric5/s2"),
+        (
+            "lazy_bpql",
+            ["delay.o_max=10", "delay.agent_o_max=20", TOLD],
+            "lazy_bpql/HalfCheetah-v5/uniform10_agent20/s2",
+        ),
+    ],
+)
 def test_a_run_folder_is_named_by_the_run(algo, overrides, folder):
     assert _subdir("train", f"algo={algo}", "env=halfcheetah", "delay.o_max=5", "seed=2", *overrides) == folder
 
 
 def test_a_recipe_sweep_names_its_folders_the_same_way():
     assert _subdir("sac", "variant=lazy_augmented", "seed=1") == "sac_lazy_augmented/InvertedPendulum-v5/uniform5/s1"
-    assert _subdir("lazy_bpql", "preset=constant_delay", "delay.o_max=10") == "lazy_bpql/InvertedPendulum-v5/constant10/s0"
+    assert (
+        _subdir("lazy_bpql", "preset=constant_delay", "delay.o_max=10") == "lazy_bpql/InvertedPendulum-v5/constant10/s0"
+    )
     assert OmegaConf.select(_compose("lazy_bpql", []), "hydra.sweep.dir") == "multirun"  # the same folder every launch
 
 
-@pytest.mark.parametrize("algo, recipe, keys", [
-    ("lazy_bpql", "lazy_bpql", []),
-    ("bpql_constant", "lazy_bpql", ["delay.kind=constant"]),  # preset=constant_delay, which preset=paper replaces
-    ("sac_delay_free", "sac", ["variant=delay_free", "delay_tag=nodelay"]),
-    ("sac_normal", "sac", ["variant=normal"]),
-    ("sac_lazy_augmented", "sac", ["variant=lazy_augmented"]),
-    ("delayed_sac_ordered", "delayed_sac", ["retiming=ordered"]),
-    ("delayed_sac_unordered", "delayed_sac", ["retiming=unordered"]),
-    ("dcac_newest", "dcac", ["dcac.retiming=newest"]),
-    ("dcac_ordered", "dcac", ["dcac.retiming=ordered"]),
-    ("dcac_unordered", "dcac", ["dcac.retiming=unordered"]),
-])
+@pytest.mark.parametrize(
+    "algo, recipe, keys",
+    [
+        ("lazy_bpql", "lazy_bpql", []),
+        ("bpql_constant", "lazy_bpql", ["delay.kind=constant"]),  # preset=constant_delay, which preset=paper replaces
+        ("sac_delay_free", "sac", ["variant=delay_free", "delay_tag=nodelay"]),
+        ("sac_normal", "sac", ["variant=normal"]),
+        ("sac_lazy_augmented", "sac", ["variant=lazy_augmented"]),
+        ("delayed_sac_ordered", "delayed_sac", ["retiming=ordered"]),
+        ("delayed_sac_unordered", "delayed_sac", ["retiming=unordered"]),
+        ("dcac_newest", "dcac", ["dcac.retiming=newest"]),
+        ("dcac_ordered", "dcac", ["dcac.retiming=ordered"]),
+        ("dcac_unordered", "dcac", ["dcac.retiming=unordered"]),
+    ],
+)
 def test_each_algo_is_its_recipes_config_with_the_same_keys(algo, recipe, keys):
     """``train.py algo=<name>`` runs what ``recipes/<recipe>.py <keys>`` runs: the same config (but
     ``resume``, whose default is ``auto`` for sweeps), whatever the task, delay and preset."""
@@ -105,7 +128,10 @@ def test_a_finished_run_is_skipped_before_any_env_is_built(tmp_path, monkeypatch
     for resume in ("auto", True):
         summary = main(OmegaConf.merge(cfg, {"resume": resume}))
         assert summary["final_eval_return"] == 7.0
-        assert f"run folder {run} holds a finished run (600 of collector.total_frames=600 frames)" in capsys.readouterr().out
+        assert (
+            f"run folder {run} holds a finished run (600 of collector.total_frames=600 frames)"
+            in capsys.readouterr().out
+        )
     assert sorted(run.rglob("*")) == before
     with pytest.raises(AssertionError, match="an env was built"):  # resume=false: a new run over it
         main(OmegaConf.merge(cfg, {"resume": False}))
@@ -129,7 +155,10 @@ def test_a_relaunched_sweep_continues_its_killed_run_exactly_and_skips_its_finis
 
     sweep = tmp_path / "sweep"
     command = _sweep(sweep, "algo=lazy_bpql,sac_delay_free")
-    killed, fresh = sweep / "lazy_bpql/InvertedPendulum-v5/uniform3/s0", sweep / "sac_delay_free/InvertedPendulum-v5/nodelay/s0"
+    killed, fresh = (
+        sweep / "lazy_bpql/InvertedPendulum-v5/uniform3/s0",
+        sweep / "sac_delay_free/InvertedPendulum-v5/nodelay/s0",
+    )
     kill_after_first_checkpoint(command, killed)  # the sweep's first run, after its first checkpoint
     assert not fresh.exists()
 

@@ -14,6 +14,7 @@
 * config handling: ``action_delay.kind=none``, ``learning_keys``, recipes without action delays
   refusing them, run names, the trainer's evaluation mask, the playback env.
 """
+
 from __future__ import annotations
 
 import pytest
@@ -73,7 +74,11 @@ def _shifted(sent, done, a):
     """The action applied at every frame under a constant action delay ``a``: ``a_{t-a}`` of the frame's
     episode (zeros for ``t < a``), episodes ending where ``done``."""
     out = torch.zeros_like(sent)
-    rows_sent, rows_done, rows_out = sent.reshape(-1, *sent.shape[-2:]), done.reshape(-1, done.shape[-1]), out.reshape(-1, *sent.shape[-2:])
+    rows_sent, rows_done, rows_out = (
+        sent.reshape(-1, *sent.shape[-2:]),
+        done.reshape(-1, done.shape[-1]),
+        out.reshape(-1, *sent.shape[-2:]),
+    )
     for r in range(rows_sent.shape[0]):
         start = 0
         for k in range(rows_sent.shape[1]):
@@ -114,7 +119,7 @@ def test_make_env_layout_and_the_agent_input_is_the_total_delay_stream_a_max_ste
     assert done.sum() >= 3, "the rollout should cross several episodes"
     checked = 0
     for k in range(td.shape[0] - A):
-        if not done[k:k + A].any() and td["lazy", "valid"][k]:  # frame k + A is in frame k's episode
+        if not done[k : k + A].any() and td["lazy", "valid"][k]:  # frame k + A is in frame k's episode
             assert torch.equal(td["lazy", "augmented"][k], td["total", "augmented"][k + A]), k
             assert td["total", "valid"][k + A]
             checked += 1
@@ -126,12 +131,18 @@ def test_make_env_layout_and_the_agent_input_is_the_total_delay_stream_a_max_ste
 def test_stored_tuples_equal_those_of_the_constant_total_delay(storage, workers):
     first, second, td1, td2, _, _ = _rollouts(workers)
     # the same base trajectory: the states the first env went through are those its applied actions produce
-    assert torch.equal(td1["observation"], td2["observation"]) and torch.equal(td1["next", "reward"], td2["next", "reward"])
+    assert torch.equal(td1["observation"], td2["observation"]) and torch.equal(
+        td1["next", "reward"], td2["next", "reward"]
+    )
     keys = learning_keys(OmegaConf.create({"action_delay": ACTION_DELAY}))
     # the agents are built on one (unbatched) env, as the recipes build them on their evaluation env
-    agent1 = make_sac_agent(_env(1, True), loss_actor_key=keys["augmented"], stored_action_key=keys["action"], hidden=(16,))
+    agent1 = make_sac_agent(
+        _env(1, True), loss_actor_key=keys["augmented"], stored_action_key=keys["action"], hidden=(16,)
+    )
     agent2 = make_sac_agent(_env(1, False), hidden=(16,))
-    rb1 = make_replay_buffer(agent1.buffer_keys, 10_000, 32, valid_key=keys["valid"], prepare=agent1.prepare, env=first, storage=storage)
+    rb1 = make_replay_buffer(
+        agent1.buffer_keys, 10_000, 32, valid_key=keys["valid"], prepare=agent1.prepare, env=first, storage=storage
+    )
     rb2 = make_replay_buffer(agent2.buffer_keys, 10_000, 32, env=second, storage=storage)
     if storage == "history":
         assert [s.prefix for s in rb1.storage.streams] == [TOTAL_PREFIX]  # the agent's own stream is not rebuilt
@@ -141,8 +152,14 @@ def test_stored_tuples_equal_those_of_the_constant_total_delay(storage, workers)
     n = len(rb2)
     assert n == len(rb1) and n > 100
     rows1, rows2 = rb1.storage.get(torch.arange(n)), rb2.storage.get(torch.arange(n))
-    rename = {k: ("lazy",) + k[1:] if k[0] == TOTAL_PREFIX else ("next", "lazy") + k[2:] if k[:2] == ("next", TOTAL_PREFIX) else k
-              for k in rows1.keys(True, True)}
+    rename = {
+        k: ("lazy",) + k[1:]
+        if k[0] == TOTAL_PREFIX
+        else ("next", "lazy") + k[2:]
+        if k[:2] == ("next", TOTAL_PREFIX)
+        else k
+        for k in rows1.keys(True, True)
+    }
     assert sorted(map(str, rename.values())) == sorted(map(str, rows2.keys(True, True)))
     for k1, k2 in rename.items():
         assert torch.equal(rows1[k1], rows2[k2]), (k1, k2)
@@ -170,7 +187,15 @@ def test_history_storage_without_the_applied_action_refuses_the_frames():
 # -- config -----------------------------------------------------------------------------------
 def _cfg(**action_delay):
     cfg = OmegaConf.load("recipes/config/common.yaml")
-    cfg = OmegaConf.merge(cfg, {"env": {"name": TASK, "kwargs": {}}, "collector": {"num_workers": 1}, "logger": {"dir": "."}, "algorithm": "lazy_bpql"})
+    cfg = OmegaConf.merge(
+        cfg,
+        {
+            "env": {"name": TASK, "kwargs": {}},
+            "collector": {"num_workers": 1},
+            "logger": {"dir": "."},
+            "algorithm": "lazy_bpql",
+        },
+    )
     return OmegaConf.merge(cfg, {"action_delay": action_delay}) if action_delay else cfg
 
 
@@ -179,10 +204,16 @@ def test_config_defaults_and_learning_keys():
     assert cfg.action_delay.kind == "none" and action_delay_of(OmegaConf.to_container(cfg)) is None
     assert learning_keys(cfg) == {"augmented": ("lazy", "augmented"), "valid": ("lazy", "valid"), "action": "action"}
     cfg = _cfg(kind="uniform", a_max=2)
-    assert learning_keys(cfg) == {"augmented": ("total", "augmented"), "valid": ("total", "valid"), "action": APPLIED_ACTION_KEY}
-    train_env, eval_env = make_envs(cfg, "lazy", action_delays=True)
+    assert learning_keys(cfg) == {
+        "augmented": ("total", "augmented"),
+        "valid": ("total", "valid"),
+        "action": APPLIED_ACTION_KEY,
+    }
+    _train_env, eval_env = make_envs(cfg, "lazy", action_delays=True)
     assert eval_env.observation_spec["lazy", "augmented"].shape == (4 + cfg.delay.o_max + 2,)
-    with pytest.raises(ValueError, match=r"action_delay.kind='uniform': action delays are supported by recipes/lazy_bpql.py only"):
+    with pytest.raises(
+        ValueError, match=r"action_delay.kind='uniform': action delays are supported by recipes/lazy_bpql.py only"
+    ):
         make_envs(cfg, "ordered")
 
 
@@ -192,14 +223,21 @@ def test_make_env_and_make_action_delay_errors():
     with pytest.raises(ValueError, match="action_delay needs an observation delay"):
         make_env(TASK, delay=None, action_delay=ACTION_DELAY)
     with pytest.raises(ValueError, match=r"needs the known bound o_max and no on_missing policy .*'o_max': 'auto'"):
-        make_env(TASK, delay={"kind": "uniform", "o_max": 2}, action_delay=ACTION_DELAY, retiming_kwargs={"o_max": "auto", "o_cap": 4})
+        make_env(
+            TASK,
+            delay={"kind": "uniform", "o_max": 2},
+            action_delay=ACTION_DELAY,
+            retiming_kwargs={"o_max": "auto", "o_cap": 4},
+        )
     with pytest.raises(ValueError, match="action_delay.kind must be none or one of"):
         make_action_delay("none", 3)
     with pytest.raises(ValueError, match="a_max must be >= 1"):
         make_env(TASK, delay={"kind": "uniform", "o_max": 2}, action_delay={"kind": "constant", "a_max": 0})
     with pytest.raises(ValueError, match="stored_action_key"):
         make_sac_agent(make_env(TASK, delay={"kind": "uniform", "o_max": 2}), stored_action_key=("actuator", "action"))
-    with pytest.raises(ValueError, match=r"loss_actor_key: .observation. has 4 values, actor_key \(.lazy., .augmented.\) 6"):
+    with pytest.raises(
+        ValueError, match=r"loss_actor_key: .observation. has 4 values, actor_key \(.lazy., .augmented.\) 6"
+    ):
         make_sac_agent(make_env(TASK, delay={"kind": "uniform", "o_max": 2}), loss_actor_key="observation")
 
 
@@ -207,11 +245,18 @@ def test_run_name_trainer_mask_and_playback_env(tmp_path):
     assert run_name("lazy_bpql", TASK, {"kind": "uniform", "o_max": 5}, 1, action_delay=ACTION_DELAY) == (
         "lazy_bpql_InvertedPendulum-v5_uniform5_actuniform3_s1"
     )
-    config = {"algorithm": "lazy_bpql", "env": {"name": TASK, "kwargs": {}}, "delay": {"kind": "uniform", "o_max": O},
-              "action_delay": ACTION_DELAY, "network": {"hidden": [8]}}
+    config = {
+        "algorithm": "lazy_bpql",
+        "env": {"name": TASK, "kwargs": {}},
+        "delay": {"kind": "uniform", "o_max": O},
+        "action_delay": ACTION_DELAY,
+        "network": {"hidden": [8]},
+    }
     env = make_eval_env(config)
     assert env.observation_spec["total", "augmented"].shape == (4 + O + A,)
-    trained = TrainedPolicy(torch.nn.Identity(), config, "lazy_bpql", ("lazy", "valid"), tmp_path / "policy.pt", {"frames": 10})
+    trained = TrainedPolicy(
+        torch.nn.Identity(), config, "lazy_bpql", ("lazy", "valid"), tmp_path / "policy.pt", {"frames": 10}
+    )
     assert trained.describe() == (
         "lazy_bpql on InvertedPendulum-v5, uniform delays, o_max=2, uniform action delays, a_max=3 (10 frames)"
     )
@@ -221,16 +266,34 @@ def test_trainer_evaluates_on_the_agents_valid_flag(tmp_path):
     from lazy_torchrl.training import OffPolicyTrainer, TrainerConfig, make_collector
 
     env = make_env(TASK, delay={"kind": "uniform", "o_max": O}, action_delay=ACTION_DELAY)
-    agent = make_sac_agent(env, loss_actor_key=("total", "augmented"), stored_action_key=APPLIED_ACTION_KEY, hidden=(8,))
+    agent = make_sac_agent(
+        env, loss_actor_key=("total", "augmented"), stored_action_key=APPLIED_ACTION_KEY, hidden=(8,)
+    )
     rb = make_replay_buffer(agent.buffer_keys, 1000, 16, valid_key=("total", "valid"), prepare=agent.prepare, env=env)
-    config = TrainerConfig(total_frames=100, frames_per_batch=50, update_after=10, eval_every=100, eval_episodes=1,
-                           eval_max_steps=20, checkpoint_every=0)
+    config = TrainerConfig(
+        total_frames=100,
+        frames_per_batch=50,
+        update_after=10,
+        eval_every=100,
+        eval_episodes=1,
+        eval_max_steps=20,
+        checkpoint_every=0,
+    )
     collector = make_collector(env, agent.policy, rb, frames_per_batch=50, total_frames=100)
-    kwargs = dict(collector=collector, replay_buffer=rb, updater=agent, policy=agent.policy, eval_env=env,
-                  run_dir=tmp_path, progress=False)
+    kwargs = dict(
+        collector=collector,
+        replay_buffer=rb,
+        updater=agent,
+        policy=agent.policy,
+        eval_env=env,
+        run_dir=tmp_path,
+        progress=False,
+    )
     assert OffPolicyTrainer(config, **kwargs).policy.valid_key == ("total", "valid")  # the buffer's, by default
     trainer = OffPolicyTrainer(config, valid_key=("lazy", "valid"), **kwargs)
     assert trainer.policy.valid_key == ("lazy", "valid")
-    td = TensorDict({("lazy", "augmented"): torch.zeros(2, 4 + O + A), ("lazy", "valid"): torch.tensor([[False], [True]])}, [2])
+    td = TensorDict(
+        {("lazy", "augmented"): torch.zeros(2, 4 + O + A), ("lazy", "valid"): torch.tensor([[False], [True]])}, [2]
+    )
     assert trainer.policy(td)["action"][0].abs().sum() == 0  # a no-op only where the agent's state is not valid
     collector.shutdown()

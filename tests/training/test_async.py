@@ -3,6 +3,7 @@ next batch while the learner stores the last and updates): exact counts (every c
 counted once, every stored frame once, ``utd_ratio`` updates per stored frame), the policy
 weights copied to the collector every ``sync_every`` updates, a non-finite frame stopping the
 run, and the env given as a factory."""
+
 from __future__ import annotations
 
 import math
@@ -30,12 +31,24 @@ def _agent(env):
 
 def _trainer(tmp_path, train_env=None, **cfg):
     torch.manual_seed(0)
-    train_env = train_env or partial(StepCountingEnv, EPISODE, obs_dim=2, batch_size=(2,))  # built in the collector's process
+    train_env = train_env or partial(
+        StepCountingEnv, EPISODE, obs_dim=2, batch_size=(2,)
+    )  # built in the collector's process
     eval_env = StepCountingEnv(EPISODE, obs_dim=2)
     agent = _agent(eval_env)
-    config = dict(total_frames=600, frames_per_batch=20, init_random_frames=40, batch_size=8, update_after=0,
-                  eval_every=300, eval_episodes=1, eval_max_steps=5, checkpoint_every=0, asynchronous=True,
-                  sync_every=7)
+    config = dict(
+        total_frames=600,
+        frames_per_batch=20,
+        init_random_frames=40,
+        batch_size=8,
+        update_after=0,
+        eval_every=300,
+        eval_episodes=1,
+        eval_max_steps=5,
+        checkpoint_every=0,
+        asynchronous=True,
+        sync_every=7,
+    )
     return build_trainer(train_env, eval_env, agent, tmp_path, valid_key=None, **{**config, **cfg}), agent
 
 
@@ -43,7 +56,10 @@ def test_every_frame_is_counted_and_stored_once_with_one_update_per_stored_frame
     trainer, _ = _trainer(tmp_path, checkpoint_every=200)
     syncs = []
     update = trainer.collector.update_policy_weights_
-    trainer.collector.update_policy_weights_ = lambda *a, **k: (syncs.append(trainer.progress.updates), update(*a, **k))[1]
+    trainer.collector.update_policy_weights_ = lambda *a, **k: (
+        syncs.append(trainer.progress.updates),
+        update(*a, **k),
+    )[1]
     summary = trainer.train()
     assert summary["frames"] == 600 and summary["stored_frames"] == 600 == len(trainer.buffer)
     assert summary["updates"] == 600  # utd 1, update_after 0: one update per stored frame

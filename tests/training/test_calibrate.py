@@ -5,6 +5,7 @@ Before it, each env estimated its own bound, and the evaluation env, which steps
 evaluations, acted with ``o_cap`` for the many short episodes its own warm-up took: an ``auto``
 run's evaluation measured the untrained warm-up policy (benchmarks/results/issue12_unknown_bound).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -60,9 +61,16 @@ def test_no_reset_cuts_a_long_delay_short():
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_every_env_of_an_auto_run_uses_the_one_estimate_from_its_first_step(workers, tmp_path):
-    overrides = ["env=inverted_pendulum", "delay.kind=uniform", "delay.o_max=3", "delay.agent_o_max=auto",
-                 *(f"lazy.{k}={v}" for k, v in LAZY.items()), f"collector.num_workers={workers}", "seed=1",
-                 f"logger.dir={tmp_path}"]
+    overrides = [
+        "env=inverted_pendulum",
+        "delay.kind=uniform",
+        "delay.o_max=3",
+        "delay.agent_o_max=auto",
+        *(f"lazy.{k}={v}" for k, v in LAZY.items()),
+        f"collector.num_workers={workers}",
+        "seed=1",
+        f"logger.dir={tmp_path}",
+    ]
     with initialize_config_dir(str(ROOT / "recipes" / "config"), version_base="1.3"):
         cfg = compose("lazy_bpql", overrides=overrides)
     train_env, eval_env = make_envs(cfg, "lazy", retiming_kwargs=lazy_kwargs(cfg))

@@ -2,6 +2,7 @@
 written last and verified on loading, the newest complete checkpoint whichever folder holds it,
 damaged checkpoints, full disks and bad resumes that fail loudly and change nothing, only the
 stored replay rows written (and restored exactly), the final state and ``policy.pt``."""
+
 from __future__ import annotations
 
 import errno
@@ -17,10 +18,10 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from lazy_torchrl.training import make_env, make_sac_agent
 from lazy_torchrl.training import checkpoint as ckpt
-from lazy_torchrl.training.checkpoint import CheckpointError, find_checkpoint, save_checkpoint, verify_checkpoint
+from lazy_torchrl.training import make_env, make_sac_agent
 from lazy_torchrl.training import trainer as trainer_module
+from lazy_torchrl.training.checkpoint import CheckpointError, find_checkpoint, save_checkpoint, verify_checkpoint
 from lazy_torchrl.training.dcac import WindowSampler
 from lazy_torchrl.training.provenance import provenance
 from tests._trainer import build_trainer
@@ -85,7 +86,9 @@ def test_a_write_cut_short_has_no_manifest_and_the_previous_checkpoint_is_found(
     with pytest.raises(KeyboardInterrupt):
         save_checkpoint(tmp_path, {"w": torch.ones(3)}, _buffer(), progress={"frames": 200})
     monkeypatch.setattr(torch, "save", save)
-    assert (tmp_path / "checkpoint.tmp" / "state.pt").exists() and not (tmp_path / "checkpoint.tmp" / "manifest.json").exists()
+    assert (tmp_path / "checkpoint.tmp" / "state.pt").exists() and not (
+        tmp_path / "checkpoint.tmp" / "manifest.json"
+    ).exists()
     found = find_checkpoint(tmp_path)
     assert found.path.name == "checkpoint" and found.progress["frames"] == 100
     assert _snapshot(tmp_path / "checkpoint") == kept
@@ -130,7 +133,9 @@ def test_the_newest_complete_checkpoint_is_found_whichever_folder_holds_it(tmp_p
 def test_no_checkpoint_is_none_and_a_folder_without_manifest_is_an_error(tmp_path):
     assert find_checkpoint(tmp_path) is None
     _layout(tmp_path, {"checkpoint": (100, False)})
-    with pytest.raises(CheckpointError, match=r"checkpoint/manifest.json is missing.*run folder " + re.escape(str(tmp_path))):
+    with pytest.raises(
+        CheckpointError, match=r"checkpoint/manifest.json is missing.*run folder " + re.escape(str(tmp_path))
+    ):
         find_checkpoint(tmp_path)
 
 
@@ -205,8 +210,17 @@ def _trainer(run_dir, **cfg):
     torch.manual_seed(0)  # the networks' initialisation
     train_env, eval_env = make_env("InvertedPendulum-v5", delay=DELAY), make_env("InvertedPendulum-v5", delay=DELAY)
     agent = make_sac_agent(eval_env, hidden=(16,))
-    config = dict(total_frames=400, frames_per_batch=100, init_random_frames=100, batch_size=16, update_after=50,
-                  eval_every=200, eval_episodes=1, eval_max_steps=20, checkpoint_every=200)
+    config = dict(
+        total_frames=400,
+        frames_per_batch=100,
+        init_random_frames=100,
+        batch_size=16,
+        update_after=50,
+        eval_every=200,
+        eval_episodes=1,
+        eval_max_steps=20,
+        checkpoint_every=200,
+    )
     trainer = build_trainer(train_env, eval_env, agent, run_dir, run_config=RUN_CONFIG, **{**config, **cfg})
     return trainer, agent
 
@@ -374,9 +388,17 @@ def test_a_checkpoint_of_another_config_is_not_resumed_and_nothing_changes(finis
     assert torch.load(run_copy / "checkpoint" / "state.pt", weights_only=True)["config"] == RUN_CONFIG
     before = _snapshot(run_copy)
     trainer, _ = _trainer(run_copy)
-    trainer.run_config = {**RUN_CONFIG, "network": {"hidden": [32]}, "progress": False}  # progress: not the run's identity
-    with pytest.raises(ValueError, match=re.escape(
-            f"run folder {run_copy} holds a checkpoint of another config (network.hidden: [16] there, [32] here)")):
+    trainer.run_config = {
+        **RUN_CONFIG,
+        "network": {"hidden": [32]},
+        "progress": False,
+    }  # progress: not the run's identity
+    with pytest.raises(
+        ValueError,
+        match=re.escape(
+            f"run folder {run_copy} holds a checkpoint of another config (network.hidden: [16] there, [32] here)"
+        ),
+    ):
         trainer.train(resume=True)
     assert _snapshot(run_copy) == before
 
@@ -405,7 +427,9 @@ def test_the_run_records_what_it_was_computed_on_in_its_checkpoints_and_summary(
 
 @pytest.mark.slow
 @pytest.mark.parametrize("entry, value", [("mujoco", "99.0.0"), ("cpu", "Another CPU (AVX512)")])
-def test_a_resume_elsewhere_warns_naming_what_changed_and_records_a_new_segment(finished, run_copy, monkeypatch, entry, value):
+def test_a_resume_elsewhere_warns_naming_what_changed_and_records_a_new_segment(
+    finished, run_copy, monkeypatch, entry, value
+):
     moved = {**provenance(), entry: value}
     monkeypatch.setattr(trainer_module, "provenance", lambda device="cpu": dict(moved))
     trainer, _ = _trainer(run_copy, total_frames=600)
@@ -420,8 +444,11 @@ def test_a_resume_elsewhere_warns_naming_what_changed_and_records_a_new_segment(
 @pytest.mark.slow
 def test_a_checkpoint_without_provenance_starts_the_record_at_its_frames(finished, run_copy, monkeypatch):
     load = ckpt.RunCheckpoint.load  # as a checkpoint written before the provenance was kept
-    monkeypatch.setattr(ckpt.RunCheckpoint, "load", lambda self, buffer=None: {
-        k: v for k, v in load(self, buffer).items() if k != "provenance"})
+    monkeypatch.setattr(
+        ckpt.RunCheckpoint,
+        "load",
+        lambda self, buffer=None: {k: v for k, v in load(self, buffer).items() if k != "provenance"},
+    )
     trainer, _ = _trainer(run_copy, total_frames=600)
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
@@ -435,7 +462,7 @@ def _state_dict(path: Path) -> dict:
 
 @pytest.mark.slow
 def test_kept_policies_are_the_acting_policy_of_every_checkpoint_and_change_nothing(finished, tmp_path):
-    run, summary, agent, _ = finished
+    run, summary, _agent, _ = finished
     kept = tmp_path / "kept"
     other = _trainer(kept, keep_policies=True)[0].train()
     files = sorted(p.name for p in (kept / "policies").iterdir())
@@ -464,8 +491,11 @@ def test_a_resumed_run_keeps_the_policies_the_uninterrupted_run_keeps(tmp_path):
     resumed, _ = _trainer(tmp_path / "resumed", keep_policies=True)
     resumed.train(resume=True)
     for name in ("000000200.pt", "000000400.pt"):
-        _assert_equal_state(_state_dict(tmp_path / "resumed" / "policies" / name),
-                            _state_dict(tmp_path / "ref" / "policies" / name), name)
+        _assert_equal_state(
+            _state_dict(tmp_path / "resumed" / "policies" / name),
+            _state_dict(tmp_path / "ref" / "policies" / name),
+            name,
+        )
     # turned on at a resume, they start at the resume's checkpoints
     plain, _ = _trainer(tmp_path / "late", total_frames=200)
     plain.train()

@@ -2,6 +2,7 @@
 are consecutive steps of one episode (two workers, episodes across collection batches), the
 sampler is uniform over windows, the agent's keys and inputs, its checkpoint round trip, a short
 run through the shared trainer, and bad inputs."""
+
 from __future__ import annotations
 
 import io
@@ -19,8 +20,8 @@ from lazy_torchrl import NewestRetiming, OrderedRetiming, RandomDelay, TraceDela
 from lazy_torchrl.envs import StepCountingEnv
 from lazy_torchrl.objectives import DCACLoss
 from lazy_torchrl.training import EPISODE_KEY, make_dcac_agent
-from tests._trainer import build_trainer
 from lazy_torchrl.training.dcac import DCACAgent, WindowSampler
+from tests._trainer import build_trainer
 
 TRACE = [2, 1, 2, 3, 1, 0, 3]  # o_max = 3
 
@@ -40,11 +41,20 @@ def counting_env(batch_size=(), max_steps=9, trace=TRACE, retimer=OrderedRetimin
 
 def make_trainer(tmp_path, agent, train_env, eval_env, buffer_keys=None, **cfg):
     config = {
-        "total_frames": 120, "frames_per_batch": 20, "init_random_frames": 40, "batch_size": 4, "update_after": 20,
-        "eval_every": 60, "eval_episodes": 1, "eval_max_steps": 12, "checkpoint_every": 0, **cfg,
+        "total_frames": 120,
+        "frames_per_batch": 20,
+        "init_random_frames": 40,
+        "batch_size": 4,
+        "update_after": 20,
+        "eval_every": 60,
+        "eval_episodes": 1,
+        "eval_max_steps": 12,
+        "checkpoint_every": 0,
+        **cfg,
     }
-    return build_trainer(train_env, eval_env, agent, tmp_path, valid_key=("ordered", "valid"), buffer_keys=buffer_keys,
-                         **config)
+    return build_trainer(
+        train_env, eval_env, agent, tmp_path, valid_key=("ordered", "valid"), buffer_keys=buffer_keys, **config
+    )
 
 
 def collect(tmp_path, partial):
@@ -103,7 +113,12 @@ def test_partial_windows_start_at_every_frame_and_are_cut_at_their_episode_end(t
             assert not window["collector", "mask"][kept:].any()
             cut += kept < k
             ends_episode = window["next", "done"][kept - 1].item()
-            assert kept == k or ends_episode or start + kept == len(stored) or stored[EPISODE_KEY][start + kept] != window[EPISODE_KEY][0]
+            assert (
+                kept == k
+                or ends_episode
+                or start + kept == len(stored)
+                or stored[EPISODE_KEY][start + kept] != window[EPISODE_KEY][0]
+            )
             drawn.add(start)
     assert drawn == set(range(len(stored))) and cut > 0  # every stored frame starts a window
 
@@ -111,7 +126,9 @@ def test_partial_windows_start_at_every_frame_and_are_cut_at_their_episode_end(t
 def test_window_sampler_is_uniform_over_windows_or_frames_not_runs():
     ids = torch.tensor([0] * 3 + [1] * 101)  # a short run and a long one
     for partial, share in ((False, 2 / 102), (True, 3 / 104)):  # SliceSampler would give about 1/2
-        rb = TensorDictReplayBuffer(storage=LazyTensorStorage(200), sampler=WindowSampler(2, partial=partial), batch_size=2 * 4000)
+        rb = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(200), sampler=WindowSampler(2, partial=partial), batch_size=2 * 4000
+        )
         rb.extend(TensorDict({EPISODE_KEY: ids}, [len(ids)]))
         torch.manual_seed(0)
         starts = rb.sample()["index"].view(-1, 2)[:, 0]

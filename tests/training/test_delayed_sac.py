@@ -2,6 +2,7 @@
 state_dict round trip through ``torch.load(weights_only=True)``, the acting policy never reads
 the undelayed observation, a model trained on true transitions brings the predicted state closer
 to the true current state than the delayed state is, a tiny in-process training run, bad inputs."""
+
 from __future__ import annotations
 
 import io
@@ -13,7 +14,6 @@ from torchrl.envs import ExplorationType, set_exploration_type
 from lazy_torchrl.modules import ModelRolloutPolicy
 from lazy_torchrl.training import DelayedSACAgent, make_delayed_sac_agent, make_env
 from tests._trainer import build_trainer
-
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
@@ -41,7 +41,13 @@ def test_policy_layout_and_buffer_keys(retiming, slots, has_age):
     assert (agent.policy.num_slots, agent.policy.has_age) == (slots, has_age)
     assert agent.policy.actor.in_keys == ["observation"]  # SAC's actor, on true states
     # the buffer holds true transitions only: what SAC and the model train on
-    assert set(agent.buffer_keys) >= {"observation", "action", ("next", "observation"), ("next", "reward"), ("next", "terminated")}
+    assert set(agent.buffer_keys) >= {
+        "observation",
+        "action",
+        ("next", "observation"),
+        ("next", "reward"),
+        ("next", "terminated"),
+    }
     assert not any(retiming in str(k) for k in agent.buffer_keys)
 
 
@@ -163,8 +169,19 @@ def test_tiny_training_run(tmp_path):
     train_env, eval_env = _env(), _env()
     agent = _agent(eval_env)
     trainer = build_trainer(
-        train_env, eval_env, agent, tmp_path, valid_key=("ordered", "valid"), total_frames=200, frames_per_batch=100,
-        init_random_frames=100, batch_size=16, update_after=50, eval_every=200, eval_episodes=1, eval_max_steps=20,
+        train_env,
+        eval_env,
+        agent,
+        tmp_path,
+        valid_key=("ordered", "valid"),
+        total_frames=200,
+        frames_per_batch=100,
+        init_random_frames=100,
+        batch_size=16,
+        update_after=50,
+        eval_every=200,
+        eval_episodes=1,
+        eval_max_steps=20,
         checkpoint_every=100,
     )
     summary = trainer.train()

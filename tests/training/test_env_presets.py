@@ -1,5 +1,6 @@
 """The ``env=`` presets (``recipes/config/env/*.yaml``): gymnasium ``-v5`` tasks set as close to the
 paper's ``-v3`` (mujoco-py >= 2, contact forces all zeros) as their keyword arguments allow."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -24,16 +25,47 @@ PRESETS = {
 
 # the -v3 (-v2 for InvertedPendulum) settings the presets keep: v5's attribute -> v3's value
 V3_SETTINGS = {
-    "ant": {"frame_skip": 5, "_ctrl_cost_weight": 0.5, "_healthy_reward": 1.0, "_healthy_z_range": (0.2, 1.0),
-            "_reset_noise_scale": 0.1, "_contact_cost_weight": 0.0},
-    "halfcheetah": {"frame_skip": 5, "_forward_reward_weight": 1.0, "_ctrl_cost_weight": 0.1, "_reset_noise_scale": 0.1},
-    "hopper": {"frame_skip": 4, "_ctrl_cost_weight": 1e-3, "_healthy_reward": 1.0, "_healthy_z_range": (0.7, float("inf")),
-               "_healthy_angle_range": (-0.2, 0.2), "_healthy_state_range": (-100.0, 100.0), "_reset_noise_scale": 5e-3},
-    "humanoid": {"frame_skip": 5, "_forward_reward_weight": 1.25, "_ctrl_cost_weight": 0.1, "_healthy_reward": 5.0,
-                 "_healthy_z_range": (1.0, 2.0), "_reset_noise_scale": 1e-2, "_contact_cost_weight": 0.0},
+    "ant": {
+        "frame_skip": 5,
+        "_ctrl_cost_weight": 0.5,
+        "_healthy_reward": 1.0,
+        "_healthy_z_range": (0.2, 1.0),
+        "_reset_noise_scale": 0.1,
+        "_contact_cost_weight": 0.0,
+    },
+    "halfcheetah": {
+        "frame_skip": 5,
+        "_forward_reward_weight": 1.0,
+        "_ctrl_cost_weight": 0.1,
+        "_reset_noise_scale": 0.1,
+    },
+    "hopper": {
+        "frame_skip": 4,
+        "_ctrl_cost_weight": 1e-3,
+        "_healthy_reward": 1.0,
+        "_healthy_z_range": (0.7, float("inf")),
+        "_healthy_angle_range": (-0.2, 0.2),
+        "_healthy_state_range": (-100.0, 100.0),
+        "_reset_noise_scale": 5e-3,
+    },
+    "humanoid": {
+        "frame_skip": 5,
+        "_forward_reward_weight": 1.25,
+        "_ctrl_cost_weight": 0.1,
+        "_healthy_reward": 5.0,
+        "_healthy_z_range": (1.0, 2.0),
+        "_reset_noise_scale": 1e-2,
+        "_contact_cost_weight": 0.0,
+    },
     "inverted_pendulum": {"frame_skip": 2, "_reset_noise_scale": 0.01},
-    "walker2d": {"frame_skip": 4, "_ctrl_cost_weight": 1e-3, "_healthy_reward": 1.0, "_healthy_z_range": (0.8, 2.0),
-                 "_healthy_angle_range": (-1.0, 1.0), "_reset_noise_scale": 5e-3},
+    "walker2d": {
+        "frame_skip": 4,
+        "_ctrl_cost_weight": 1e-3,
+        "_healthy_reward": 1.0,
+        "_healthy_z_range": (0.8, 2.0),
+        "_healthy_angle_range": (-1.0, 1.0),
+        "_reset_noise_scale": 5e-3,
+    },
 }
 
 

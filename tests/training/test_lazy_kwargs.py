@@ -1,6 +1,7 @@
 """The lazy recipe's ``lazy`` config group: ``lazy_kwargs`` and the factories that pass it on
 (``make_env``/``make_envs`` with ``retiming_kwargs``), and a tiny ``recipes/lazy_bpql.py`` run with an
 estimated bound and held states (slow)."""
+
 from __future__ import annotations
 
 import json
@@ -40,10 +41,16 @@ def test_auto_passes_the_estimate_settings():
 
 def test_make_env_passes_the_agent_bound_with_the_lazy_group():
     delay = {"kind": "geometric", "o_max": 8, "p": 0.5}
-    env = make_env("InvertedPendulum-v5", delay={**delay, "agent_o_max": 3}, retiming_kwargs=lazy_kwargs(_with(3, on_missing="hold")))
+    env = make_env(
+        "InvertedPendulum-v5",
+        delay={**delay, "agent_o_max": 3},
+        retiming_kwargs=lazy_kwargs(_with(3, on_missing="hold")),
+    )
     assert env.observation_spec["lazy", "augmented"].shape == (4 + 3,)  # below the delay's bound: later states held
     with pytest.raises(ValueError, match=r"agent_o_max=3 .* must be an int >= the delay's o_max=8"):
-        make_env("InvertedPendulum-v5", delay={**delay, "agent_o_max": 3})  # without on_missing: states would be missing
+        make_env(
+            "InvertedPendulum-v5", delay={**delay, "agent_o_max": 3}
+        )  # without on_missing: states would be missing
     with pytest.raises(ValueError, match="agent_o_max='auto' .* for the lazy re-timer only"):
         make_env("InvertedPendulum-v5", delay={**delay, "agent_o_max": "auto"}, retiming="ordered")
 
@@ -54,8 +61,11 @@ def test_predict_is_refused_from_a_config():
 
 
 def test_make_env_builds_the_configured_lazy_agent():
-    env = make_env("InvertedPendulum-v5", delay={"kind": "geometric", "o_max": 8, "p": 0.5, "agent_o_max": "auto"},
-                   retiming_kwargs=lazy_kwargs(_with("auto", o_cap=8, warmup=20, on_missing="hold")))
+    env = make_env(
+        "InvertedPendulum-v5",
+        delay={"kind": "geometric", "o_max": 8, "p": 0.5, "agent_o_max": "auto"},
+        retiming_kwargs=lazy_kwargs(_with("auto", o_cap=8, warmup=20, on_missing="hold")),
+    )
     (lazy,) = [t for t in env.transform if isinstance(t, LazyRetiming)]
     assert lazy.auto and lazy.on_missing == "hold"
     assert env.observation_spec["lazy", "augmented"].shape == (4 + 8,)
@@ -67,8 +77,12 @@ def test_make_env_builds_the_configured_lazy_agent():
 def test_playback_env_has_the_run_s_lazy_agent():
     from lazy_torchrl.training.playback import make_eval_env
 
-    config = {"algorithm": "lazy_bpql", "env": {"name": "InvertedPendulum-v5", "kwargs": {}},
-              "delay": {"kind": "geometric", "o_max": 30, "p": 0.34, "agent_o_max": 10}, "lazy": {"on_missing": "hold"}}
+    config = {
+        "algorithm": "lazy_bpql",
+        "env": {"name": "InvertedPendulum-v5", "kwargs": {}},
+        "delay": {"kind": "geometric", "o_max": 30, "p": 0.34, "agent_o_max": 10},
+        "lazy": {"on_missing": "hold"},
+    }
     env = make_eval_env(config)
     assert env.observation_spec["lazy", "augmented"].shape == (4 + 10,)  # the trained actor's input
     assert ("lazy", "missing") in env.observation_spec.keys(True)
@@ -81,8 +95,16 @@ def test_tiny_recipe_run_with_an_estimated_bound(tmp_path):
     from tests.recipes.test_recipes import TINY
 
     run_dir = tmp_path / "run"
-    cmd = [sys.executable, str(ROOT / "recipes" / "lazy_bpql.py"), *TINY, "delay.agent_o_max=auto", "lazy.o_cap=4", "lazy.warmup=100",
-           "lazy.on_missing=hold", f"hydra.run.dir={run_dir}"]
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "lazy_bpql.py"),
+        *TINY,
+        "delay.agent_o_max=auto",
+        "lazy.o_cap=4",
+        "lazy.warmup=100",
+        "lazy.on_missing=hold",
+        f"hydra.run.dir={run_dir}",
+    ]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())

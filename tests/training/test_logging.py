@@ -1,6 +1,7 @@
 """Loggers (``logger.backend=csv|tensorboard|wandb|mlflow|none``): the run's name, where each
 backend writes, the config logged as hyperparameters, the W&B project reaching W&B, and a clear
 error naming the extra when an optional backend's package is missing."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -44,7 +45,11 @@ def test_run_name_rejects_a_missing_algorithm(algorithm):
     "recipe, overrides, expected",
     [
         ("lazy_bpql", [], NAME),
-        ("lazy_bpql", ["preset=constant_delay", "delay.o_max=3", "seed=2"], "lazy_bpql_InvertedPendulum-v5_constant3_s2"),
+        (
+            "lazy_bpql",
+            ["preset=constant_delay", "delay.o_max=3", "seed=2"],
+            "lazy_bpql_InvertedPendulum-v5_constant3_s2",
+        ),
         ("sac", ["variant=normal", "env=hopper"], "sac_normal_Hopper-v5_uniform5_s0"),
         ("delayed_sac", ["retiming=unordered"], "delayed_sac_unordered_InvertedPendulum-v5_uniform5_s0"),
         ("dcac", [], "dcac_newest_InvertedPendulum-v5_uniform5_s0"),
@@ -248,8 +253,14 @@ def test_recipe_logs_under_its_run_name(tmp_path, backend):
     if backend == "tensorboard":
         pytest.importorskip("tensorboard")
     run_dir = tmp_path / "run"
-    cmd = [sys.executable, str(ROOT / "recipes" / "lazy_bpql.py"), *TINY, f"logger.backend={backend}", "seed=3",
-           f"hydra.run.dir={run_dir}"]
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "lazy_bpql.py"),
+        *TINY,
+        f"logger.backend={backend}",
+        "seed=3",
+        f"hydra.run.dir={run_dir}",
+    ]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]
     name = "lazy_bpql_InvertedPendulum-v5_uniform2_s3"

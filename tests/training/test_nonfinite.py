@@ -5,6 +5,7 @@ dropped frame by frame and counted in the logs and ``summary.json`` (``"skip"``)
 updater rejects is named with its number in the run or counted; delayed-SAC's model update is
 checked with its SAC update; the config key ``optim.on_nonfinite`` reaches the trainer and every
 agent factory."""
+
 from __future__ import annotations
 
 import json
@@ -24,9 +25,9 @@ from lazy_torchrl.training import (
     make_dcac_agent,
     make_delayed_sac_agent,
     make_env,
+    make_replay_buffer,
     make_sac_agent,
     sac_kwargs,
-    make_replay_buffer,
 )
 from tests._trainer import build_trainer
 
@@ -70,15 +71,28 @@ class RecordingLogger:
         self.scalars.append((name, value, step))
 
 
-def _run(tmp_path, mode="error", *, nan_at=None, inf_at=None, row=None, batch_size=(), checkpoint_every=0,
-         agent_mode=None, wrap_step=None, total_frames=200):
+def _run(
+    tmp_path,
+    mode="error",
+    *,
+    nan_at=None,
+    inf_at=None,
+    row=None,
+    batch_size=(),
+    checkpoint_every=0,
+    agent_mode=None,
+    wrap_step=None,
+    total_frames=200,
+):
     """A tiny undelayed SAC run on the counting env, with the faults injected; returns the pieces."""
     torch.manual_seed(0)
-    train_env = TransformedEnv(StepCountingEnv(EPISODE, obs_dim=2, batch_size=batch_size),
-                               InjectNonFinite(nan_at, inf_at, row))
+    train_env = TransformedEnv(
+        StepCountingEnv(EPISODE, obs_dim=2, batch_size=batch_size), InjectNonFinite(nan_at, inf_at, row)
+    )
     eval_env = StepCountingEnv(EPISODE, obs_dim=2)
-    agent = make_sac_agent(eval_env, actor_key="observation", critic_key="observation", hidden=(8,),
-                           on_nonfinite=agent_mode or mode)
+    agent = make_sac_agent(
+        eval_env, actor_key="observation", critic_key="observation", hidden=(8,), on_nonfinite=agent_mode or mode
+    )
     seen = []  # the parameters after every update the agent made
     step = agent.step
 
@@ -91,10 +105,24 @@ def _run(tmp_path, mode="error", *, nan_at=None, inf_at=None, row=None, batch_si
 
     agent.step = recording_step
     logger = RecordingLogger()
-    trainer = build_trainer(train_env, eval_env, agent, tmp_path, valid_key=None, logger=logger, on_nonfinite=mode,
-                            total_frames=total_frames, frames_per_batch=20, init_random_frames=40, batch_size=8,
-                            update_after=20, eval_every=total_frames, eval_episodes=1, eval_max_steps=5,
-                            checkpoint_every=checkpoint_every)
+    trainer = build_trainer(
+        train_env,
+        eval_env,
+        agent,
+        tmp_path,
+        valid_key=None,
+        logger=logger,
+        on_nonfinite=mode,
+        total_frames=total_frames,
+        frames_per_batch=20,
+        init_random_frames=40,
+        batch_size=8,
+        update_after=20,
+        eval_every=total_frames,
+        eval_episodes=1,
+        eval_max_steps=5,
+        checkpoint_every=checkpoint_every,
+    )
     return trainer, agent, seen, logger
 
 
@@ -104,15 +132,20 @@ def _assert_parameters_are_the_last_update_s(agent, seen):
         assert torch.equal(p.detach(), q)
 
 
-@pytest.mark.parametrize("fault, frame, key, value", [
-    ({"nan_at": 87}, 87, ("next", "observation"), "nan"),
-    ({"inf_at": 63}, 63, ("next", "reward"), "inf"),
-])
+@pytest.mark.parametrize(
+    "fault, frame, key, value",
+    [
+        ({"nan_at": 87}, 87, ("next", "observation"), "nan"),
+        ({"inf_at": 63}, 63, ("next", "reward"), "inf"),
+    ],
+)
 def test_error_names_the_frame_and_key_keeps_the_parameters_and_the_last_checkpoint(tmp_path, fault, frame, key, value):
     trainer, agent, seen, _ = _run(tmp_path, checkpoint_every=40, **fault)
     batch_start = frame // 20 * 20
-    message = (f"non-finite {key!r} = {value} in frame {frame} (step {frame - batch_start} of the collection "
-               f"batch that starts at frame {batch_start})")
+    message = (
+        f"non-finite {key!r} = {value} in frame {frame} (step {frame - batch_start} of the collection "
+        f"batch that starts at frame {batch_start})"
+    )
     with pytest.raises(NonFiniteError, match=re.escape(message)):
         trainer.train()
     _assert_parameters_are_the_last_update_s(agent, seen)
@@ -125,8 +158,10 @@ def test_error_names_the_frame_and_key_keeps_the_parameters_and_the_last_checkpo
 def test_error_in_a_batched_env_names_the_worker_row(tmp_path):
     # 2 rows, 10 steps per batch: env step 33 is step 3 of the 4th batch (frames 60-79), worker 1: frame 73
     trainer, agent, seen, _ = _run(tmp_path, nan_at=33, row=1, batch_size=(2,))
-    with pytest.raises(NonFiniteError, match=re.escape("in frame 73 (worker 1, step 3 of the collection batch "
-                                                       "that starts at frame 60)")):
+    with pytest.raises(
+        NonFiniteError,
+        match=re.escape("in frame 73 (worker 1, step 3 of the collection batch that starts at frame 60)"),
+    ):
         trainer.train()
     _assert_parameters_are_the_last_update_s(agent, seen)
 
@@ -154,13 +189,17 @@ def _poison_update(at):
             batch = batch.clone()
             batch["next", "reward"][0] = math.nan
         return batch
+
     return wrap
 
 
 def test_an_update_the_updater_rejects_is_named_with_its_number_in_the_run(tmp_path):
     trainer, agent, seen, _ = _run(tmp_path, wrap_step=_poison_update(5))
-    with pytest.raises(NonFiniteError, match=r"^update 5 of the run \(counted from 0, after 20 frames\): "
-                                             r"BPQLUpdater: non-finite loss or gradient in update 5"):
+    with pytest.raises(
+        NonFiniteError,
+        match=r"^update 5 of the run \(counted from 0, after 20 frames\): "
+        r"BPQLUpdater: non-finite loss or gradient in update 5",
+    ):
         trainer.train()
     assert len(seen) == 5
     _assert_parameters_are_the_last_update_s(agent, seen)
@@ -190,18 +229,28 @@ def _delayed_sac(on_nonfinite):
 
 
 def _everything(agent):
-    return [t.detach().clone() for t in (
-        *agent.loss.state_dict().values(), *agent.model.state_dict().values(),
-        *[v for s in agent.updater.optimizer.state.values() for v in s.values()],
-        *[v for s in agent.model_optimizer.state.values() for v in s.values()])]
+    return [
+        t.detach().clone()
+        for t in (
+            *agent.loss.state_dict().values(),
+            *agent.model.state_dict().values(),
+            *[v for s in agent.updater.optimizer.state.values() for v in s.values()],
+            *[v for s in agent.model_optimizer.state.values() for v in s.values()],
+        )
+    ]
 
 
 def _assert_same(a, b):
     assert len(a) == len(b) and all(torch.equal(x, y) for x, y in zip(a, b))
 
 
-@pytest.mark.parametrize("key, who", [(("next", "observation"), "DelayedSACAgent: non-finite forward-model loss"),
-                                      (("next", "reward"), "BPQLUpdater: non-finite loss")])
+@pytest.mark.parametrize(
+    "key, who",
+    [
+        (("next", "observation"), "DelayedSACAgent: non-finite forward-model loss"),
+        (("next", "reward"), "BPQLUpdater: non-finite loss"),
+    ],
+)
 def test_delayed_sac_checks_both_updates_before_either_steps(key, who):
     agent, batch = _delayed_sac("error")
     agent.step(batch)
@@ -243,12 +292,16 @@ def test_config_key_reaches_the_replay_buffer_and_every_agent_factory():
     assert _cfg().optim.on_nonfinite == "error"  # common.yaml's default
     assert buffer_kwargs(_cfg())["on_nonfinite"] == "error" and sac_kwargs(_cfg())["on_nonfinite"] == "error"
     cfg = _cfg(on_nonfinite="skip")
-    assert make_replay_buffer(["x"], valid_key=None, **{**buffer_kwargs(cfg), "storage": "tensor"}).on_nonfinite == "skip"
+    assert (
+        make_replay_buffer(["x"], valid_key=None, **{**buffer_kwargs(cfg), "storage": "tensor"}).on_nonfinite == "skip"
+    )
     kwargs = {**sac_kwargs(cfg), "hidden": [8]}
     assert kwargs["on_nonfinite"] == "skip"
     delay = {"kind": "uniform", "o_max": 2}
     sac = make_sac_agent(make_env("InvertedPendulum-v5", delay=delay), **kwargs)
-    delayed = make_delayed_sac_agent(make_env("InvertedPendulum-v5", delay=delay, retiming="ordered"), model_hidden=(8,), **kwargs)
+    delayed = make_delayed_sac_agent(
+        make_env("InvertedPendulum-v5", delay=delay, retiming="ordered"), model_hidden=(8,), **kwargs
+    )
     dcac = make_dcac_agent(make_env("InvertedPendulum-v5", delay=delay, retiming="ordered", with_reward=True), **kwargs)
     assert [a.updater.on_nonfinite for a in (sac, delayed, dcac)] == ["skip"] * 3
 

@@ -1,6 +1,7 @@
 """``lazy_torchrl.training.playback``: a policy saved with ``save_policy`` comes back, for every recipe,
 acting exactly as the trained one; its env is the run's; episodes are the trainer's evaluation's;
 clear errors; the video helpers (a stand-in renderer, so that these tests run anywhere)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -18,9 +19,9 @@ from lazy_torchrl.training import (
     make_delayed_sac_agent,
     make_sac_agent,
     make_sac_variant_agent,
+    playback,
     sac_kwargs,
 )
-from lazy_torchrl.training import playback
 from lazy_torchrl.training.checkpoint import save_policy
 from lazy_torchrl.training.playback import (
     find_render_backend,
@@ -51,7 +52,9 @@ def recipe_config(name: str, *extra: str) -> dict:
 
     config_name, overrides = ALGORITHMS[name]
     with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
-        cfg = compose(config_name, overrides=[*overrides, "network.hidden=[16]", "delay.o_max=2", "logger.dir=unused", *extra])
+        cfg = compose(
+            config_name, overrides=[*overrides, "network.hidden=[16]", "delay.o_max=2", "logger.dir=unused", *extra]
+        )
     return OmegaConf.to_container(cfg, resolve=True)
 
 
@@ -64,11 +67,23 @@ def trained_agent(config: dict, env):
     if algorithm == "lazy_bpql":
         agent = make_sac_agent(env, actor_key=("lazy", "augmented"), critic_key="observation", **kwargs)
     elif algorithm.startswith("delayed_sac_"):
-        agent = make_delayed_sac_agent(env, retiming=cfg.retiming, model_hidden=list(cfg.model.hidden),
-                                       model_lr=float(cfg.model.lr), model_normalize=bool(cfg.model.normalize), **kwargs)
+        agent = make_delayed_sac_agent(
+            env,
+            retiming=cfg.retiming,
+            model_hidden=list(cfg.model.hidden),
+            model_lr=float(cfg.model.lr),
+            model_normalize=bool(cfg.model.normalize),
+            **kwargs,
+        )
     elif algorithm.startswith("dcac_"):
-        agent = make_dcac_agent(env, retiming=cfg.dcac.retiming, actor_weight=float(cfg.dcac.actor_weight),
-                                reward_scale=float(cfg.dcac.reward_scale), age_one_hot=bool(cfg.dcac.age_one_hot), **kwargs)
+        agent = make_dcac_agent(
+            env,
+            retiming=cfg.dcac.retiming,
+            actor_weight=float(cfg.dcac.actor_weight),
+            reward_scale=float(cfg.dcac.reward_scale),
+            age_one_hot=bool(cfg.dcac.age_one_hot),
+            **kwargs,
+        )
     else:
         agent = make_sac_variant_agent(cfg.variant, env, **kwargs)
     with torch.no_grad():
@@ -122,7 +137,7 @@ def test_loaded_policy_acts_as_the_trained_one(saved, one_thread):
 
 
 def test_episodes_are_the_trainers_evaluation(saved, one_thread):
-    name, config, agent, run_dir = saved
+    _name, config, agent, run_dir = saved
     loaded = load_policy(run_dir)
     env = loaded.make_env()
     episodes = run_episodes(env, loaded.acting_policy(env), 3, max_steps=30, seed=5)
@@ -143,7 +158,11 @@ def test_true_state_acts_with_the_sac_actor_on_the_undelayed_state(saved, one_th
     steps (the same no-ops), not on the model's prediction; any other recipe is refused."""
     name, config, agent, run_dir = saved
     loaded = load_policy(run_dir)
-    env = make_eval_env({**config, "delay": {**config["delay"], "kind": "constant"}}) if loaded.valid_key else loaded.make_env()
+    env = (
+        make_eval_env({**config, "delay": {**config["delay"], "kind": "constant"}})
+        if loaded.valid_key
+        else loaded.make_env()
+    )
     if not name.startswith("delayed_sac_"):
         with pytest.raises(ValueError, match=f"true_state=True: only a delayed-SAC policy.*'{name}'"):
             loaded.acting_policy(env, true_state=True)
@@ -161,11 +180,18 @@ def test_true_state_acts_with_the_sac_actor_on_the_undelayed_state(saved, one_th
 
 
 def test_eval_env_is_the_runs(saved):
-    name, config, agent, run_dir = saved
+    name, config, _agent, _run_dir = saved
     env = make_eval_env(config)
     keys = set(env.observation_spec.keys(True, True))
-    retiming = {"lazy_bpql": "lazy", "sac_normal": "ordered", "sac_lazy_augmented": "lazy", "sac_delay_free": None,
-                "delayed_sac_ordered": "ordered", "delayed_sac_unordered": "unordered", "dcac_newest": "newest"}[name]
+    retiming = {
+        "lazy_bpql": "lazy",
+        "sac_normal": "ordered",
+        "sac_lazy_augmented": "lazy",
+        "sac_delay_free": None,
+        "delayed_sac_ordered": "ordered",
+        "delayed_sac_unordered": "unordered",
+        "dcac_newest": "newest",
+    }[name]
     if retiming is None:
         assert not any(isinstance(k, tuple) for k in keys)  # no delay transforms at all
     else:
@@ -225,7 +251,7 @@ def test_damaged_or_foreign_file(saved, tmp_path):
 
 
 def test_unknown_algorithm_and_missing_keys(saved, tmp_path):
-    name, config, agent, _ = saved
+    _name, config, agent, _ = saved
     path = tmp_path / "policy.pt"
     save_policy(path, agent.policy, config={**config, "algorithm": "ppo"})
     with pytest.raises(ValueError, match=f"{path}: unknown algorithm 'ppo'"):
@@ -239,7 +265,7 @@ def test_unknown_algorithm_and_missing_keys(saved, tmp_path):
 
 
 def test_weights_that_do_not_fit(saved, tmp_path):
-    name, config, agent, _ = saved
+    _name, config, agent, _ = saved
     path = tmp_path / "policy.pt"
     save_policy(path, agent.policy, config={**config, "network": {"hidden": [8]}})
     with pytest.raises(ValueError, match="the saved weights do not fit"):

@@ -1,4 +1,5 @@
 """``lazy_torchrl.training.provenance``: what a run records of its machine and software, and how two records differ."""
+
 from __future__ import annotations
 
 import importlib.metadata
@@ -28,11 +29,21 @@ def test_a_cpu_run_records_no_accelerator():
 
 
 def test_changes_name_each_entry_that_differs_appears_or_disappears():
-    saved = {"from_frames": 50_000, "python": "3.11.7", "cpu": "A (AVX2)", "mujoco": "4.0.1", "torch": "2.13.0", "numpy": "2.4.6"}
+    saved = {
+        "from_frames": 50_000,
+        "python": "3.11.7",
+        "cpu": "A (AVX2)",
+        "mujoco": "4.0.1",
+        "torch": "2.13.0",
+        "numpy": "2.4.6",
+    }
     here = {"python": "3.11.7", "cpu": "B (AVX512)", "mujoco": "4.2.0", "torch": "2.13.0", "tensordict": "0.14.3"}
     assert provenance_changes(saved, here) == [
-        "cpu A (AVX2) there, B (AVX512) here", "mujoco 4.0.1 there, 4.2.0 here", "numpy 2.4.6 there, None here",
-        "tensordict None there, 0.14.3 here"]
+        "cpu A (AVX2) there, B (AVX512) here",
+        "mujoco 4.0.1 there, 4.2.0 here",
+        "numpy 2.4.6 there, None here",
+        "tensordict None there, 0.14.3 here",
+    ]
     assert provenance_changes(saved, {k: v for k, v in saved.items() if k != "from_frames"}) == []
 
 

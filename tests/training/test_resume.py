@@ -1,6 +1,7 @@
 """Resume modes (``lazy_torchrl.training.resume``): ``resume=false|true|auto``; a finished run known
 from its ``summary.json`` alone and checked to be the run asked for; ``auto`` continuing only from a
 complete checkpoint."""
+
 from __future__ import annotations
 
 import json
@@ -13,8 +14,15 @@ from lazy_torchrl.training import finished_run, resumes
 from lazy_torchrl.training.checkpoint import MANIFEST, CheckpointError, save_checkpoint
 from lazy_torchrl.training.resume import config_differences, resume_mode
 
-CONFIG = {"algorithm": "lazy_bpql", "seed": 0, "collector": {"total_frames": 1000, "num_workers": 2},
-          "optim": {"lr": 3e-4}, "logger": {"dir": "/somewhere", "exp_name": None}, "progress": True, "resume": "auto"}
+CONFIG = {
+    "algorithm": "lazy_bpql",
+    "seed": 0,
+    "collector": {"total_frames": 1000, "num_workers": 2},
+    "optim": {"lr": 3e-4},
+    "logger": {"dir": "/somewhere", "exp_name": None},
+    "progress": True,
+    "resume": "auto",
+}
 
 
 def _files(folder: Path) -> dict:
@@ -23,8 +31,13 @@ def _files(folder: Path) -> dict:
 
 def _finished(folder: Path, frames: int = 1000, **config) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
-    saved = {**CONFIG, "logger": {"dir": str(folder), "exp_name": "lazy_bpql_x_s0"}, "progress": False, "resume": False,
-             **config}
+    saved = {
+        **CONFIG,
+        "logger": {"dir": str(folder), "exp_name": "lazy_bpql_x_s0"},
+        "progress": False,
+        "resume": False,
+        **config,
+    }
     (folder / "summary.json").write_text(json.dumps({"frames": frames, "final_eval_return": 12.5, "config": saved}))
     return folder
 
@@ -41,14 +54,26 @@ def test_other_values_are_an_error_naming_resume(value):
 
 
 def test_config_differences_name_each_key_and_skip_how_a_run_is_computed_or_recorded():
-    requested = {**CONFIG, "threads": 2, "device": "cuda", "compile": True, "delay_tag": "uniform5",
-                 "logger": {"backend": "wandb"}, "optim": {"lr": 1e-3}, "collector": {"total_frames": 1000, "num_workers": 1},
-                 "checkpoint": {"keep_policies": True}}
+    requested = {
+        **CONFIG,
+        "threads": 2,
+        "device": "cuda",
+        "compile": True,
+        "delay_tag": "uniform5",
+        "logger": {"backend": "wandb"},
+        "optim": {"lr": 1e-3},
+        "collector": {"total_frames": 1000, "num_workers": 1},
+        "checkpoint": {"keep_policies": True},
+    }
     assert config_differences(CONFIG, requested) == [
-        "collector.num_workers: 2 there, 1 here", "optim.lr: 0.0003 there, 0.001 here"]
+        "collector.num_workers: 2 there, 1 here",
+        "optim.lr: 0.0003 there, 0.001 here",
+    ]
     # a key the saved config lacks (an older version) is None there: equal when the new key is null
     assert config_differences(CONFIG, {**CONFIG, "delay": {"agent_o_max": None}}) == []
-    assert config_differences(CONFIG, {**CONFIG, "delay": {"agent_o_max": 20}}) == ["delay.agent_o_max: None there, 20 here"]
+    assert config_differences(CONFIG, {**CONFIG, "delay": {"agent_o_max": 20}}) == [
+        "delay.agent_o_max: None there, 20 here"
+    ]
     assert config_differences(CONFIG, {**CONFIG, "optim": {"lr": 1e-3}}, ignore=("optim",)) == []
 
 
@@ -58,7 +83,10 @@ def test_a_finished_run_is_read_from_its_summary_alone_and_nothing_is_written(tm
     for resume in (True, "auto"):
         summary = finished_run(run, CONFIG, resume=resume)
         assert summary["final_eval_return"] == 12.5 and summary["frames"] == 1000
-        assert f"run folder {run} holds a finished run (1000 of collector.total_frames=1000 frames)" in capsys.readouterr().out
+        assert (
+            f"run folder {run} holds a finished run (1000 of collector.total_frames=1000 frames)"
+            in capsys.readouterr().out
+        )
     assert finished_run(run, CONFIG, resume=False) is None  # a new run over it
     assert _files(run) == before
 

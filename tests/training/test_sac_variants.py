@@ -1,5 +1,6 @@
 """The SAC baselines: what each variant reads, when the normal agent acts, what it stores and
 which reward it learns from (exact, on a counting env with a delay trace)."""
+
 from __future__ import annotations
 
 import copy
@@ -11,7 +12,6 @@ from torchrl.envs import Compose, ExplorationType, TransformedEnv, set_explorati
 from lazy_torchrl import OrderedRetiming, RandomDelay, TraceDelay
 from lazy_torchrl.envs import StepCountingEnv
 from lazy_torchrl.objectives import BPQLLoss
-from tests._trainer import build_trainer
 from lazy_torchrl.training import (
     SAC_VARIANTS,
     WarmupPolicy,
@@ -20,6 +20,7 @@ from lazy_torchrl.training import (
     sac_variant,
 )
 from lazy_torchrl.training.sac_variants import fresh_reward
+from tests._trainer import build_trainer
 
 TRACE = [2, 1, 2, 3, 1, 0, 3]
 DELAY = {"kind": "trace", "o_max": 3, "sequence": TRACE}
@@ -27,7 +28,12 @@ DELAY = {"kind": "trace", "o_max": 3, "sequence": TRACE}
 
 def _env(name: str):
     v = sac_variant(name)
-    return make_env("InvertedPendulum-v5", delay=None if v.retiming is None else DELAY, retiming=v.retiming, with_reward=v.with_reward)
+    return make_env(
+        "InvertedPendulum-v5",
+        delay=None if v.retiming is None else DELAY,
+        retiming=v.retiming,
+        with_reward=v.with_reward,
+    )
 
 
 def test_fresh_reward_is_the_reward_of_the_newly_used_packet():
@@ -70,10 +76,26 @@ def test_normal_agent_acts_and_stores_only_on_fresh_states(tmp_path):
     env, eval_env = _env("normal"), _env("normal")
     agent = make_sac_variant_agent(v, eval_env, hidden=(16,))
     # also store the flags and the packet reward, to inspect them
-    agent.stored_keys = agent.buffer_keys + [("ordered", "fresh"), ("next", "ordered", "fresh"), ("next", "ordered", "reward")]
-    trainer = build_trainer(env, eval_env, agent, tmp_path, valid_key=v.valid_key, total_frames=200, frames_per_batch=100,
-                            batch_size=16, update_after=50, eval_every=200, eval_episodes=1, eval_max_steps=20,
-                            checkpoint_every=0)
+    agent.stored_keys = agent.buffer_keys + [
+        ("ordered", "fresh"),
+        ("next", "ordered", "fresh"),
+        ("next", "ordered", "reward"),
+    ]
+    trainer = build_trainer(
+        env,
+        eval_env,
+        agent,
+        tmp_path,
+        valid_key=v.valid_key,
+        total_frames=200,
+        frames_per_batch=100,
+        batch_size=16,
+        update_after=50,
+        eval_every=200,
+        eval_episodes=1,
+        eval_max_steps=20,
+        checkpoint_every=0,
+    )
     summary = trainer.train()
     data = trainer.buffer.storage[: len(trainer.buffer)]
     # the trace makes 2 of every 7 steps non-fresh (s_2 held at step 5; s_0 not arrived before step 2): not stored
@@ -120,6 +142,7 @@ def test_normal_agent_bootstraps_on_the_stream_terminated_flag():
         return copy.deepcopy(agent).updater.step(b)
 
     for compute in (fast, fused, generic):
+
         def loss_qvalue(env_flag, stream_flag):
             torch.manual_seed(1)
             return compute(_flagged(batch, env_flag, stream_flag))["loss_qvalue"].item()

@@ -1,5 +1,6 @@
 """Unit tests of the training package: delay factory, env factory, warm-up policy, trainer config,
 agent factory, checkpoint round trip and what the replay buffer stores."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -10,8 +11,14 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.data import Bounded
 
-from lazy_torchrl import CategoricalDelay, ConstantDelay, MarkovModulatedDelay, TraceDelay, TruncatedGeometricDelay, UniformDelay
-from tests._trainer import build_trainer
+from lazy_torchrl import (
+    CategoricalDelay,
+    ConstantDelay,
+    MarkovModulatedDelay,
+    TraceDelay,
+    TruncatedGeometricDelay,
+    UniformDelay,
+)
 from lazy_torchrl.training import (
     TrainerConfig,
     WarmupPolicy,
@@ -19,6 +26,7 @@ from lazy_torchrl.training import (
     make_env,
     make_sac_agent,
 )
+from tests._trainer import build_trainer
 
 
 @pytest.mark.parametrize(
@@ -29,7 +37,12 @@ from lazy_torchrl.training import (
         ("categorical", {"probs": [0.5, 0.0, 0.0, 0.0, 0.5]}, CategoricalDelay, 4),
         ("geometric", {"p": 0.3}, TruncatedGeometricDelay, 4),
         ("trace", {"sequence": [1, 4, 0]}, TraceDelay, 4),
-        ("markov", {"probs": [[1, 0, 0, 0, 0], [0, 0, 0, 0, 1]], "transition": [[0.9, 0.1], [0.5, 0.5]]}, MarkovModulatedDelay, 4),
+        (
+            "markov",
+            {"probs": [[1, 0, 0, 0, 0], [0, 0, 0, 0, 1]], "transition": [[0.9, 0.1], [0.5, 0.5]]},
+            MarkovModulatedDelay,
+            4,
+        ),
     ],
 )
 def test_make_delay_kinds(kind, kwargs, cls, o_max):
@@ -77,7 +90,9 @@ def test_the_agent_can_be_told_a_larger_o_max_than_the_delay_not_a_smaller_one()
 
 
 def _policy(action_dim=2):
-    return TensorDictModule(lambda x: torch.full((*x.shape[:-1], action_dim), 0.5), in_keys=[("lazy", "augmented")], out_keys=["action"])
+    return TensorDictModule(
+        lambda x: torch.full((*x.shape[:-1], action_dim), 0.5), in_keys=[("lazy", "augmented")], out_keys=["action"]
+    )
 
 
 def test_warmup_policy_noops_while_invalid_and_random_in_bounds():
@@ -125,8 +140,12 @@ def test_recipe_flags_must_be_bools_and_the_error_names_the_key(key):
 
     cfg = OmegaConf.load(Path(__file__).resolve().parents[2] / "recipes" / "config" / "common.yaml")
     section, name = key.split(".")
-    assert getattr(trainer_config(OmegaConf.merge(cfg, {section: {name: True}})),
-                   {"async": "asynchronous"}.get(name, name)) is True
+    assert (
+        getattr(
+            trainer_config(OmegaConf.merge(cfg, {section: {name: True}})), {"async": "asynchronous"}.get(name, name)
+        )
+        is True
+    )
     with pytest.raises(ValueError, match=f"{key} must be true or false, got {key}='yes'"):
         trainer_config(OmegaConf.merge(cfg, {section: {name: "yes"}}))
 
@@ -138,7 +157,9 @@ def test_sac_agent_keys_and_inputs():
     keys = set(bpql.buffer_keys)
     assert {("lazy", "augmented"), "observation", ("next", "lazy", "augmented"), ("next", "observation")} <= keys
     assert ("next", "reward") in keys and ("next", "terminated") in keys
-    free = make_sac_agent(make_env("InvertedPendulum-v5"), actor_key="observation", critic_key="observation", hidden=(16,))
+    free = make_sac_agent(
+        make_env("InvertedPendulum-v5"), actor_key="observation", critic_key="observation", hidden=(16,)
+    )
     assert free.policy.in_keys == ["observation"]
     assert not any("lazy" in str(k) for k in free.buffer_keys)
     with pytest.raises(ValueError, match="actor_key"):
@@ -149,8 +170,17 @@ def _trainer(tmp_path, **cfg):
     delay = {"kind": "uniform", "o_max": 2}
     train_env, eval_env = make_env("InvertedPendulum-v5", delay=delay), make_env("InvertedPendulum-v5", delay=delay)
     agent = make_sac_agent(eval_env, hidden=(16,))
-    config = dict(total_frames=400, frames_per_batch=100, init_random_frames=100, batch_size=16, update_after=50,
-                  eval_every=200, eval_episodes=1, eval_max_steps=20, checkpoint_every=200)
+    config = dict(
+        total_frames=400,
+        frames_per_batch=100,
+        init_random_frames=100,
+        batch_size=16,
+        update_after=50,
+        eval_every=200,
+        eval_episodes=1,
+        eval_max_steps=20,
+        checkpoint_every=200,
+    )
     return build_trainer(train_env, eval_env, agent, tmp_path, **{**config, **cfg}), agent
 
 
@@ -249,8 +279,20 @@ def test_trainer_keeps_the_learner_threads_when_the_collector_closes_its_paralle
         seen = []
         step = agent.step
         agent.step = lambda batch: (seen.append(torch.get_num_threads()), step(batch))[1]
-        build_trainer(train_env, eval_env, agent, tmp_path, total_frames=300, frames_per_batch=100, batch_size=8,
-                      update_after=10, eval_every=300, eval_episodes=1, eval_max_steps=10, checkpoint_every=0).train()
+        build_trainer(
+            train_env,
+            eval_env,
+            agent,
+            tmp_path,
+            total_frames=300,
+            frames_per_batch=100,
+            batch_size=8,
+            update_after=10,
+            eval_every=300,
+            eval_episodes=1,
+            eval_max_steps=10,
+            checkpoint_every=0,
+        ).train()
         assert seen and set(seen) == {1}
         assert torch.get_num_threads() == 1
     finally:

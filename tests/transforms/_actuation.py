@@ -12,6 +12,7 @@ in the episode, or ``None`` for the no-op. :func:`expected_applied` turns a sche
 per-frame applied actions of a ``rollout`` of ``StepCountingEnv(echo_action=True)`` across
 auto-resets (every episode restarts the trace), given the actions sent at every frame.
 """
+
 from __future__ import annotations
 
 import torch
@@ -19,7 +20,7 @@ from torchrl.envs import Compose, TransformedEnv
 
 from lazy_torchrl.envs import StepCountingEnv
 
-__all__ = ["newest_schedule", "lazy_schedule", "expected_applied", "actuated_env", "episode_delays"]
+__all__ = ["actuated_env", "episode_delays", "expected_applied", "lazy_schedule", "newest_schedule"]
 
 
 def episode_delays(trace, length: int) -> list[int]:
@@ -58,5 +59,7 @@ def expected_applied(schedule_of, max_steps: int, frames: int, sent) -> torch.Te
 
 def actuated_env(actuator, max_steps: int = 1000, *, action_dim: int = 1, obs_dim: int = 1, batch_size=(), after=()):
     """``StepCountingEnv(echo_action=True)`` + ``Compose(actuator, *after)``."""
-    base = StepCountingEnv(max_steps=max_steps, obs_dim=obs_dim, action_dim=action_dim, batch_size=batch_size, echo_action=True)
+    base = StepCountingEnv(
+        max_steps=max_steps, obs_dim=obs_dim, action_dim=action_dim, batch_size=batch_size, echo_action=True
+    )
     return TransformedEnv(base, Compose(actuator, *after))

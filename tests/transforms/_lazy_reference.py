@@ -6,6 +6,7 @@ else ``"hold"`` uses the state used at ``t - 1`` and ``"predict"`` ``f(u_{t-1}, 
 ``f(s, a) = s + 100 a_0`` (:class:`ShiftModel`); with no state used yet in the episode nothing is
 valid. On ``StepCountingEnv`` the state ``s_n`` is ``n``.
 """
+
 from __future__ import annotations
 
 import torch

@@ -25,6 +25,7 @@ scrambles the undelayed observation, one that loses packets, an env builder, and
 (reference comparison over random traces, privileged observation, batched vs unbatched,
 ``del_keys``).
 """
+
 from __future__ import annotations
 
 import random
@@ -40,30 +41,30 @@ from lazy_torchrl.envs import StepCountingEnv
 from tests._factories import TRACE as _FACTORY_TRACE
 
 __all__ = [
-    "TRACE",
-    "steps_view",
-    "Used",
-    "episode_delays",
-    "lazy_schedule",
-    "ordered_schedule",
-    "ordered_tau",
-    "unordered_schedule",
-    "latest_schedule",
-    "newest_schedule",
-    "PREFIX",
-    "schedule",
-    "expected_stream",
-    "StepPolicy",
-    "ScrambleObservation",
-    "DropPackets",
-    "delayed_env",
     "OUTPUT_KEYS",
+    "PREFIX",
+    "TRACE",
+    "DropPackets",
+    "ScrambleObservation",
+    "StepPolicy",
+    "Used",
     "assert_matches_reference",
-    "random_reference_check",
-    "scrambled_equals_plain",
-    "step_of_runtime_error",
     "batched_equals_unbatched",
     "del_keys_behaviour",
+    "delayed_env",
+    "episode_delays",
+    "expected_stream",
+    "latest_schedule",
+    "lazy_schedule",
+    "newest_schedule",
+    "ordered_schedule",
+    "ordered_tau",
+    "random_reference_check",
+    "schedule",
+    "scrambled_equals_plain",
+    "step_of_runtime_error",
+    "steps_view",
+    "unordered_schedule",
 ]
 
 
@@ -174,10 +175,21 @@ def newest_schedule(delays: list[int]) -> list[Used]:
     return out
 
 
-SCHEDULES = {"ordered": ordered_schedule, "unordered": unordered_schedule, "unordered_latest": latest_schedule, "newest": newest_schedule}
+SCHEDULES = {
+    "ordered": ordered_schedule,
+    "unordered": unordered_schedule,
+    "unordered_latest": latest_schedule,
+    "newest": newest_schedule,
+}
 
 #: the output prefix of each kind (both unordered orders write under "unordered")
-PREFIX = {"lazy": "lazy", "ordered": "ordered", "unordered": "unordered", "unordered_latest": "unordered", "newest": "newest"}
+PREFIX = {
+    "lazy": "lazy",
+    "ordered": "ordered",
+    "unordered": "unordered",
+    "unordered_latest": "unordered",
+    "newest": "newest",
+}
 
 
 def schedule(kind: str, delays: list[int], o: int) -> list[Used]:
@@ -191,7 +203,9 @@ def slots_of(kind: str, o: int) -> int:
     return 2 * o if PREFIX[kind] == "unordered" else o
 
 
-def _augmented(kind: str, u: Used, t: int, o: int, actions: list[list[float]], obs_dim: int, act_dim: int) -> list[float]:
+def _augmented(
+    kind: str, u: Used, t: int, o: int, actions: list[list[float]], obs_dim: int, act_dim: int
+) -> list[float]:
     """The augmented vector at step ``t`` of an episode whose step-``j`` action is ``actions[j]``."""
     slots = slots_of(kind, o)
     dim = obs_dim + slots * act_dim + (0 if kind == "lazy" else 1)
@@ -226,7 +240,10 @@ def expected_stream(
     observation, augmented, valid, reward, terminated, and (held re-timers) age, fresh.
     """
     act_dim = len(actions[0])
-    out = {part: {k: [] for k in ("observation", "augmented", "valid", "reward", "terminated", "age", "fresh")} for part in ("root", "next")}
+    out = {
+        part: {k: [] for k in ("observation", "augmented", "valid", "reward", "terminated", "age", "fresh")}
+        for part in ("root", "next")
+    }
     delays = episode_delays(trace, max_steps)
     sched = schedule(kind, delays, o)
     for k in range(frames):
@@ -341,8 +358,13 @@ def delayed_env(retimers, delay, max_steps=1000, *, obs_dim=1, action_dim=1, bat
 
 
 _HELD_KEYS = ("observation", "augmented", "valid", "age", "fresh")
-OUTPUT_KEYS = {"lazy": ("observation", "augmented", "valid"), "ordered": _HELD_KEYS, "unordered": _HELD_KEYS,
-               "unordered_latest": _HELD_KEYS, "newest": _HELD_KEYS}
+OUTPUT_KEYS = {
+    "lazy": ("observation", "augmented", "valid"),
+    "ordered": _HELD_KEYS,
+    "unordered": _HELD_KEYS,
+    "unordered_latest": _HELD_KEYS,
+    "newest": _HELD_KEYS,
+}
 
 
 def assert_matches_reference(td, kind, trace, max_steps, o, actions, *, obs_dim=1, with_reward=False):
@@ -451,9 +473,13 @@ def batched_equals_unbatched(cls, kind: str, frames: int = 24, max_steps: int = 
     trace = [2, 1, 2, 3, 1, 0, 3]
     rows2d = [[2, 1, 2, 3, 1, 0, 3], [0, 0, 3, 3, 1, 2, 0], [3, 2, 1, 0, 3, 2, 1]]
     keys = [(PREFIX[kind], k) for k in OUTPUT_KEYS[kind]] + [("delay", "inbox"), ("delay", "inbox_mask")]
-    for batched_delay, row_delay in ((lambda: TraceDelay(trace), lambda r: TraceDelay(trace)),
-                                     (lambda: TraceDelay(rows2d), lambda r: TraceDelay(rows2d[r], o_max=3))):
-        env = delayed_env(cls(with_reward=True, del_keys=False), batched_delay(), max_steps, obs_dim=2, action_dim=2, batch_size=[3])
+    for batched_delay, row_delay in (
+        (lambda: TraceDelay(trace), lambda r: TraceDelay(trace)),
+        (lambda: TraceDelay(rows2d), lambda r: TraceDelay(rows2d[r], o_max=3)),
+    ):
+        env = delayed_env(
+            cls(with_reward=True, del_keys=False), batched_delay(), max_steps, obs_dim=2, action_dim=2, batch_size=[3]
+        )
         tdb = env.rollout(frames, StepPolicy(2, batch=3), break_when_any_done=False)
         assert tdb.batch_size == (3, frames)
         for r in range(3):
@@ -469,6 +495,7 @@ def del_keys_behaviour(cls, kind: str) -> None:
     """By default a re-timer removes the inbox keys it consumed (outputs and specs); with
     ``del_keys=False`` it keeps them, and a second re-timer can read the same inbox. The re-timed
     outputs are the same either way."""
+
     def run(retimers):
         env = delayed_env(retimers, TraceDelay([2, 1, 2, 3, 1, 0, 3]), 6)
         check_env_specs(env)
@@ -478,7 +505,9 @@ def del_keys_behaviour(cls, kind: str) -> None:
     assert "delay" not in td.keys() and "delay" not in td["next"].keys()
     assert "delay" not in env.observation_spec.keys()
     env_k, td_k = run([cls(del_keys=False)])
-    assert ("delay", "inbox_mask") in td_k["next"].keys(True) and ("delay", "inbox") in env_k.observation_spec.keys(True)
+    assert ("delay", "inbox_mask") in td_k["next"].keys(True) and ("delay", "inbox") in env_k.observation_spec.keys(
+        True
+    )
     # a second re-timer after one that keeps the inbox
     _, td_2 = run([cls(del_keys=False, out_prefix="first"), cls()])
     for key in OUTPUT_KEYS[kind]:

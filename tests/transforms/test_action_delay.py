@@ -13,6 +13,7 @@
   ``TransformedEnv(..., auto_unwrap=False)``;
 * errors: bad arguments, stepping before a reset, calls outside an env.
 """
+
 from __future__ import annotations
 
 import functools
@@ -74,7 +75,9 @@ def test_random_traces_match_the_reference(data):
     policy = StepPolicy(dim)
     frames = 3 * max_steps + 1  # several episodes: a reset drops the actions in flight
     td = env.rollout(frames, policy, break_when_any_done=False)
-    want = expected_applied(lambda n: newest_schedule(episode_delays(trace, n), a_max), max_steps, frames, policy.actions)
+    want = expected_applied(
+        lambda n: newest_schedule(episode_delays(trace, n), a_max), max_steps, frames, policy.actions
+    )
     assert torch.equal(applied(td), want)
 
 
@@ -132,17 +135,25 @@ def test_partial_reset_restarts_its_row_only():
     row1 = expected_applied(lambda n: newest_schedule(episode_delays([2, 2, 0], n), 2), 1000, 9, sent[1])
     assert torch.equal(got[1], row1)  # row 1 continues as if nothing happened
     first, second = newest_schedule(episode_delays([1, 0, 2], 4), 2), newest_schedule(episode_delays([1, 0, 2], 5), 2)
-    row0 = [[0.0] if m is None else sent[0][m] for m in first] + [[0.0] if m is None else sent[0][4 + m] for m in second]
+    row0 = [[0.0] if m is None else sent[0][m] for m in first] + [
+        [0.0] if m is None else sent[0][4 + m] for m in second
+    ]
     assert torch.equal(got[0], torch.tensor(row0))  # row 0 restarts: its actions in flight are dropped
 
 
 def _counting_workers(lengths, trace, inside: bool):
-    fns = [functools.partial(actuated_counting_env, "newest", trace, n) if inside else functools.partial(StepCountingEnv, n, echo_action=True)
-           for n in lengths]
+    fns = [
+        functools.partial(actuated_counting_env, "newest", trace, n)
+        if inside
+        else functools.partial(StepCountingEnv, n, echo_action=True)
+        for n in lengths
+    ]
     return fns
 
 
-@pytest.mark.parametrize("batched", [SerialEnv, pytest.param(ParallelEnv, marks=pytest.mark.slow)], ids=["serial", "parallel"])
+@pytest.mark.parametrize(
+    "batched", [SerialEnv, pytest.param(ParallelEnv, marks=pytest.mark.slow)], ids=["serial", "parallel"]
+)
 def test_transform_inside_and_outside_a_batched_env(batched):
     lengths, trace = (5, 8), [2, 0, 1, 2, 0]
 
@@ -294,7 +305,9 @@ def test_bad_arguments():
         RandomActionDelay(UniformDelay(2), generator="forked")
     with pytest.raises(TypeError, match="generator"):
         RandomActionDelay(UniformDelay(2), generator=7)
-    with pytest.raises(ValueError, match=r"action_key: 'act' is not an action key of the env \(actions: \['action'\]\)"):
+    with pytest.raises(
+        ValueError, match=r"action_key: 'act' is not an action key of the env \(actions: \['action'\]\)"
+    ):
         actuated_env(RandomActionDelay(UniformDelay(2), action_key="act")).reset()
     assert repr(RandomActionDelay(UniformDelay(2), generator="fork")) == (
         "RandomActionDelay(delay=UniformDelay(o_max=2, o_min=0), a_max=2, action_key='action', generator='fork')"

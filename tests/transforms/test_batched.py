@@ -19,6 +19,7 @@ The env is :class:`~lazy_torchrl.envs.StepCountingEnv` (observation = step index
 is a deterministic function of the true observation, so that a row and its single-env twin take
 the same actions.
 """
+
 from __future__ import annotations
 
 import functools
@@ -30,13 +31,13 @@ from torchrl.envs.utils import check_env_specs
 
 from lazy_torchrl.envs import StepCountingEnv
 from tests._factories import (
-    step_manually,
     RETIMERS,
     TRACE,
     counting_env,
     delayed_counting_env,
     make_transforms,
     pendulum_env,
+    step_manually,
 )
 
 KINDS = list(RETIMERS)
@@ -280,9 +281,7 @@ def test_direct_partial_reset(kind, k):
     prefix_keys = [key for key in _leaf_keys(ref0) if isinstance(key, tuple)]
     assert prefix_keys
     assert_same(td_r[0].select(*prefix_keys), ref0[0].select(*prefix_keys), what="reset row 0: ")
-    assert_same(
-        td_r[1].select(*prefix_keys), before[1, k - 1]["next"].select(*prefix_keys), what="kept row 1: "
-    )
+    assert_same(td_r[1].select(*prefix_keys), before[1, k - 1]["next"].select(*prefix_keys), what="kept row 1: ")
     assert td_r["observation"].squeeze(-1).tolist() == [0.0, float(k)]
     # the next steps: row 0 replays a fresh episode, row 1 continues its own
     after, _ = _run(env, td_r.exclude("_reset"), more)
@@ -296,7 +295,9 @@ def test_direct_partial_reset_keeps_unreset_row_packets_in_flight():
     With a constant delay of 3 the state generated just before the reset of row 0 arrives three
     steps later; if the reset dropped row 1's in-flight packets the re-timers would see a hole.
     """
-    env = TransformedEnv(StepCountingEnv(max_steps=100, batch_size=[2]), make_transforms(ALL, trace=[3], keep_inbox=True))
+    env = TransformedEnv(
+        StepCountingEnv(max_steps=100, batch_size=[2]), make_transforms(ALL, trace=[3], keep_inbox=True)
+    )
     td = env.reset()
     _, td = _run(env, td, 5)
     td = td.clone()
@@ -336,7 +337,9 @@ def _spec_env(env_kind, kind, o_delay, o_ret, parallel=None):
 
 
 @pytest.mark.parametrize("o_delay,o_ret", O_CASES, ids=[f"delay{a}-retimer{b}" for a, b in O_CASES])
-@pytest.mark.parametrize("env_kind", ["unbatched", "batched", "pendulum", pytest.param("parallel", marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "env_kind", ["unbatched", "batched", "pendulum", pytest.param("parallel", marks=pytest.mark.slow)]
+)
 @pytest.mark.parametrize("kind", KINDS)
 def test_check_env_specs(kind, env_kind, o_delay, o_ret, request):
     parallel = request.getfixturevalue("bare_parallel") if env_kind == "parallel" else None

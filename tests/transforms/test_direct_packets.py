@@ -12,6 +12,7 @@ must give the same tensordicts, element for element, with the same specs and no 
 * a re-timer that cannot reach the packets (outside the workers that hold ``RandomDelay``)
   raises, naming the cause; ``inbox`` must be a bool.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -64,8 +65,10 @@ def test_unbatched_streams_are_the_inbox_streams(kinds):
 @pytest.mark.parametrize("kind", KINDS)
 def test_batched_rows_with_their_own_episode_ends_and_a_partial_reset(kind):
     def build(inbox):
-        return TransformedEnv(SerialEnv(2, [functools.partial(StepCountingEnv, max_steps=n) for n in LENGTHS]),
-                              make_transforms((kind,), trace=TRACE, inbox=inbox))
+        return TransformedEnv(
+            SerialEnv(2, [functools.partial(StepCountingEnv, max_steps=n) for n in LENGTHS]),
+            make_transforms((kind,), trace=TRACE, inbox=inbox),
+        )
 
     (ea, a), (eb, b) = both(build)
     assert_same(a, b)
@@ -84,7 +87,9 @@ def test_lost_packets_held_and_an_estimated_bound():
     def build(inbox):
         delay = LossyDelay(TraceDelay([3, 1, 0, 2, 4, 1, 0]), p_loss=0.2)
         lazy = LazyRetiming("auto", o_cap=6, warmup=10, on_missing="hold")
-        return TransformedEnv(StepCountingEnv(max_steps=9), Compose(RandomDelay(delay, generator="fork", inbox=inbox), lazy))
+        return TransformedEnv(
+            StepCountingEnv(max_steps=9), Compose(RandomDelay(delay, generator="fork", inbox=inbox), lazy)
+        )
 
     (ea, a), (eb, b) = both(build)
     assert_same(a, b)
@@ -139,7 +144,9 @@ def test_no_retimer_after_it_in_its_env_is_an_error(capfd):
     with pytest.raises(ValueError, match=match):
         inner().reset()
     with pytest.raises(ValueError, match=match):  # the re-timer keeps the inbox: nobody drops its specs
-        TransformedEnv(StepCountingEnv(), Compose(RandomDelay(UniformDelay(2), inbox=False), LazyRetiming(del_keys=False))).reset()
+        TransformedEnv(
+            StepCountingEnv(), Compose(RandomDelay(UniformDelay(2), inbox=False), LazyRetiming(del_keys=False))
+        ).reset()
     base = ParallelEnv(2, inner)
     try:  # the workers fail at their first reset, with the message in their log
         with pytest.raises(RuntimeError, match=r"worker \d dead"):

@@ -7,6 +7,7 @@ specs are built: on ``env.observation_spec`` or on ``env.reset()`` (or already w
 ``TransformedEnv`` is built). A transform called outside an env, a lost packet and a trace
 with the wrong number of rows are runtime errors.
 """
+
 from __future__ import annotations
 
 import pytest
@@ -14,7 +15,6 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import Compose, TransformedEnv
 
-from lazy_torchrl.training import RETIMERS as RETIMER_BY_NAME
 from lazy_torchrl import (
     ConstantDelay,
     DelayDistribution,
@@ -24,6 +24,7 @@ from lazy_torchrl import (
     UniformDelay,
 )
 from lazy_torchrl.envs import StepCountingEnv
+from lazy_torchrl.training import RETIMERS as RETIMER_BY_NAME
 
 RETIMERS = list(RETIMER_BY_NAME.values())
 ids = [r.__name__ for r in RETIMERS]
@@ -38,7 +39,9 @@ def _both(make_env, exc, match):
 
 
 # -- RandomDelay --------------------------------------------------------------------------------
-@pytest.mark.parametrize("bad", ["uniform", 3, None, [0.5, 0.5], UniformDelay], ids=["str", "int", "None", "list", "class"])
+@pytest.mark.parametrize(
+    "bad", ["uniform", 3, None, [0.5, 0.5], UniformDelay], ids=["str", "int", "None", "list", "class"]
+)
 def test_random_delay_needs_a_delay_distribution(bad):
     with pytest.raises((TypeError, ValueError), match="delay"):
         RandomDelay(bad)
@@ -149,12 +152,15 @@ def test_retimer_after_a_retimer_that_consumed_the_inbox(cls):
     """The first re-timer removes the inbox by default: a second one finds no inbox."""
 
     def make():
-        return TransformedEnv(StepCountingEnv(), Compose(RandomDelay(UniformDelay(2)), LazyRetiming(out_prefix="first"), cls()))
+        return TransformedEnv(
+            StepCountingEnv(), Compose(RandomDelay(UniformDelay(2)), LazyRetiming(out_prefix="first"), cls())
+        )
 
     _both(make, ValueError, "in_prefix")
     # keeping the inbox for the next re-timer works
     TransformedEnv(
-        StepCountingEnv(), Compose(RandomDelay(UniformDelay(2)), LazyRetiming(out_prefix="first", del_keys=False), cls())
+        StepCountingEnv(),
+        Compose(RandomDelay(UniformDelay(2)), LazyRetiming(out_prefix="first", del_keys=False), cls()),
     ).rollout(3)
 
 
@@ -178,21 +184,26 @@ def test_retimer_bad_prefix_and_key_types(cls):
 
 # -- runtime errors -----------------------------------------------------------------------------
 @pytest.mark.parametrize(
-    "make", [lambda: RandomDelay(UniformDelay(2))] + [lambda c=c: c() for c in RETIMERS],
+    "make",
+    [lambda: RandomDelay(UniformDelay(2))] + [lambda c=c: c() for c in RETIMERS],
     ids=["RandomDelay"] + ids,
 )
 def test_transform_called_outside_an_env(make):
     t = make()
     td = TensorDict(
-        observation=torch.zeros(1), action=torch.zeros(1), reward=torch.zeros(1),
-        terminated=torch.zeros(1, dtype=torch.bool), batch_size=[],
+        observation=torch.zeros(1),
+        action=torch.zeros(1),
+        reward=torch.zeros(1),
+        terminated=torch.zeros(1, dtype=torch.bool),
+        batch_size=[],
     )
     with pytest.raises(RuntimeError):
         t(td)
 
 
 @pytest.mark.parametrize(
-    "make", [lambda: RandomDelay(UniformDelay(2))] + [lambda c=c: c() for c in RETIMERS],
+    "make",
+    [lambda: RandomDelay(UniformDelay(2))] + [lambda c=c: c() for c in RETIMERS],
     ids=["RandomDelay"] + ids,
 )
 def test_transform_called_through_call_gives_the_clear_error(make):
@@ -220,7 +231,9 @@ def test_numpy_integers_are_integers(cls):
 
 def test_transforms_called_on_stored_data_of_an_env():
     """Even inside an env, calling the transform on stored data (not a step) is refused."""
-    env = TransformedEnv(StepCountingEnv(), Compose(RandomDelay(UniformDelay(2)), *[c(del_keys=False) for c in RETIMERS]))
+    env = TransformedEnv(
+        StepCountingEnv(), Compose(RandomDelay(UniformDelay(2)), *[c(del_keys=False) for c in RETIMERS])
+    )
     data = env.rollout(4)
     for t in env.transform:
         with pytest.raises(RuntimeError):
@@ -257,11 +270,15 @@ def test_trace_rows_must_match_the_batch():
         env.reset()
     # one row per batch element, or a single row, is fine
     for trace in ([[1, 0], [0, 1]], [[1, 0]]):
-        TransformedEnv(StepCountingEnv(batch_size=[2]), Compose(RandomDelay(TraceDelay(trace)), LazyRetiming())).rollout(3)
+        TransformedEnv(
+            StepCountingEnv(batch_size=[2]), Compose(RandomDelay(TraceDelay(trace)), LazyRetiming())
+        ).rollout(3)
 
 
 def test_constant_delay_env_runs_for_reference():
     """The same constructions with good arguments run: the failures above are the arguments'."""
-    env = TransformedEnv(StepCountingEnv(), Compose(RandomDelay(ConstantDelay(2)), *[c(del_keys=c is RETIMERS[-1]) for c in RETIMERS]))
+    env = TransformedEnv(
+        StepCountingEnv(), Compose(RandomDelay(ConstantDelay(2)), *[c(del_keys=c is RETIMERS[-1]) for c in RETIMERS])
+    )
     td = env.rollout(5)
     assert td["lazy", "valid"].squeeze(-1).tolist() == [False, False, True, True, True]

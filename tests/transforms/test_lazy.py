@@ -10,6 +10,7 @@
 The checks every re-timer shares (reference traces, privileged observation, lost packets,
 batches, ``del_keys``) are in ``test_retiming_common.py``.
 """
+
 from __future__ import annotations
 
 import pytest
@@ -21,10 +22,11 @@ from lazy_torchrl import ConstantDelay, LazyRetiming, TraceDelay, UniformDelay
 
 from ._reference import (
     TRACE,
-    steps_view,
     StepPolicy,
     delayed_env,
+    steps_view,
 )
+
 
 def a(j):
     """The action StepPolicy(2) applies at step j of the first episode."""
@@ -157,7 +159,9 @@ def test_proposition_5_1_on_inverted_pendulum(pendulum, o):
         return td.set("action", 3 * torch.tanh(td.get(("lazy", "augmented")) @ w))
 
     def run(delay):
-        env = TransformedEnv(pendulum("InvertedPendulum-v5"), RandomDelay(delay, generator=torch.Generator().manual_seed(1)))
+        env = TransformedEnv(
+            pendulum("InvertedPendulum-v5"), RandomDelay(delay, generator=torch.Generator().manual_seed(1))
+        )
         env.append_transform(LazyRetiming(del_keys=False))
         env.set_seed(0)
         return env.rollout(80, policy, break_when_any_done=False)

@@ -13,6 +13,7 @@
 * batched rows, a partial reset, ``ParallelEnv`` inside and outside, ``check_env_specs``, state
   round trips; errors.
 """
+
 from __future__ import annotations
 
 import functools
@@ -42,8 +43,13 @@ from ._actuation import actuated_env, expected_applied, lazy_schedule
 from ._reference import StepPolicy
 
 PENDING = ("actuator", "pending")
-KEYS = (("next", "last_action"), ("actuator", "action"), ("actuator", "pending"), ("next", "actuator", "action"),
-        ("next", "actuator", "pending"))
+KEYS = (
+    ("next", "last_action"),
+    ("actuator", "action"),
+    ("actuator", "pending"),
+    ("next", "actuator", "action"),
+    ("next", "actuator", "pending"),
+)
 
 
 def applied(td):
@@ -107,9 +113,15 @@ def test_lazy_agent_on_the_pending_actions(data):
     act_trace = data.draw(st.lists(st.integers(0, a_max), min_size=1, max_size=10), label="action delays")
     max_steps = data.draw(st.integers(1, 14), label="max_steps")
     env = actuated_env(
-        LazyActuation(TraceDelay(act_trace, o_max=a_max)), max_steps, obs_dim=2, action_dim=2,
-        after=[RandomDelay(TraceDelay(obs_trace, o_max=o)), LazyRetiming(pending_key=PENDING, del_keys=False),
-               LazyRetiming(o + a_max, out_prefix="total")],
+        LazyActuation(TraceDelay(act_trace, o_max=a_max)),
+        max_steps,
+        obs_dim=2,
+        action_dim=2,
+        after=[
+            RandomDelay(TraceDelay(obs_trace, o_max=o)),
+            LazyRetiming(pending_key=PENDING, del_keys=False),
+            LazyRetiming(o + a_max, out_prefix="total"),
+        ],
     )
     policy = StepPolicy(2)
     frames = 2 * max_steps + 3
@@ -143,7 +155,9 @@ def test_lost_action_is_an_error():
     policy = StepPolicy(1, batch=2)
     for _ in range(5):  # a_3 is due at step 5
         td = step_mdp(env.step(policy(td)), keep_other=True)
-    with pytest.raises(RuntimeError, match=r"an action sent 2 steps ago never arrived \(lost packet\) in batch rows \[0, 1\]"):
+    with pytest.raises(
+        RuntimeError, match=r"an action sent 2 steps ago never arrived \(lost packet\) in batch rows \[0, 1\]"
+    ):
         env.step(policy(td))
 
 
@@ -178,7 +192,9 @@ def test_parallel_env_inside_equals_outside():
     inside = ParallelEnv(2, [functools.partial(actuated_counting_env, "lazy", [3, 0, 2, 1], n, o) for n in lengths])
     outside = TransformedEnv(
         ParallelEnv(2, [functools.partial(StepCountingEnv, n, echo_action=True) for n in lengths]),
-        Compose(LazyActuation(TraceDelay([3, 0, 2, 1])), RandomDelay(UniformDelay(o)), LazyRetiming(pending_key=PENDING)),
+        Compose(
+            LazyActuation(TraceDelay([3, 0, 2, 1])), RandomDelay(UniformDelay(o)), LazyRetiming(pending_key=PENDING)
+        ),
     )
     try:
         check_env_specs(inside)
@@ -194,8 +210,13 @@ def test_parallel_env_inside_equals_outside():
 
 @pytest.mark.parametrize("batch_size", [(), (3,)])
 def test_specs(batch_size):
-    env = actuated_env(LazyActuation(UniformDelay(2), 3), max_steps=6, action_dim=2, batch_size=batch_size,
-                       after=[RandomDelay(UniformDelay(1)), LazyRetiming(pending_key=PENDING)])
+    env = actuated_env(
+        LazyActuation(UniformDelay(2), 3),
+        max_steps=6,
+        action_dim=2,
+        batch_size=batch_size,
+        after=[RandomDelay(UniformDelay(1)), LazyRetiming(pending_key=PENDING)],
+    )
     check_env_specs(env)
     b = torch.Size(batch_size)
     spec = env.observation_spec
@@ -230,7 +251,9 @@ def test_state_survives_clone_state_dict_and_pickle(how):
         return torch.stack(out)
 
     a, b = cont(copy), cont(env)
-    assert torch.equal(a["last_action"], b["last_action"]) and torch.equal(a["actuator", "pending"], b["actuator", "pending"])
+    assert torch.equal(a["last_action"], b["last_action"]) and torch.equal(
+        a["actuator", "pending"], b["actuator", "pending"]
+    )
 
 
 # -- errors -----------------------------------------------------------------------------------
@@ -253,10 +276,16 @@ def test_bad_arguments():
 
 def test_pending_key_errors():
     with pytest.raises(ValueError, match=r"pending_key: \('actuator', 'pending'\) is not an observation"):
-        actuated_env(RandomActionDelay(UniformDelay(2)), after=[RandomDelay(UniformDelay(1)), LazyRetiming(pending_key=PENDING)]).reset()
+        actuated_env(
+            RandomActionDelay(UniformDelay(2)), after=[RandomDelay(UniformDelay(1)), LazyRetiming(pending_key=PENDING)]
+        ).reset()
     with pytest.raises(ValueError, match=r"pending_key: 'observation' must hold actions \[\*B, P, \*A\] with \|A\|=2"):
-        actuated_env(LazyActuation(UniformDelay(2)), action_dim=2, obs_dim=3,
-                     after=[RandomDelay(UniformDelay(1)), LazyRetiming(pending_key="observation")]).reset()
+        actuated_env(
+            LazyActuation(UniformDelay(2)),
+            action_dim=2,
+            obs_dim=3,
+            after=[RandomDelay(UniformDelay(1)), LazyRetiming(pending_key="observation")],
+        ).reset()
     with pytest.raises(TypeError, match="pending_key"):
         LazyRetiming(pending_key=3)
     # the total delay must be constant: no estimated bound, no held or predicted states
@@ -266,8 +295,12 @@ def test_pending_key_errors():
         LazyRetiming(on_missing="hold", pending_key=PENDING)
     # an outer env (auto_unwrap=False) records the sent actions, which pending_key cannot use
     inner = actuated_env(LazyActuation(UniformDelay(2)))
-    outer = TransformedEnv(inner, Compose(RandomDelay(UniformDelay(1)), LazyRetiming(pending_key=PENDING)), auto_unwrap=False)
+    outer = TransformedEnv(
+        inner, Compose(RandomDelay(UniformDelay(1)), LazyRetiming(pending_key=PENDING)), auto_unwrap=False
+    )
     # (the inner env's observations, its actuator's keys among them, are the outer RandomDelay's base env's)
-    with pytest.raises(RuntimeError, match="must record the applied actions"), \
-            pytest.warns(UserWarning, match=r"observations .*\('actuator', 'pending'\)\] of the env are not delayed"):
+    with (
+        pytest.raises(RuntimeError, match="must record the applied actions"),
+        pytest.warns(UserWarning, match=r"observations .*\('actuator', 'pending'\)\] of the env are not delayed"),
+    ):
         outer.rollout(5, StepPolicy(1))

@@ -11,6 +11,7 @@
   packet later than the estimate, ``state_dict`` / ``clone`` / pickling of the count and the
   estimate, a batched env pooling its rows, and ``ParallelEnv`` workers estimating their own bound.
 """
+
 from __future__ import annotations
 
 import functools
@@ -25,10 +26,10 @@ from torchrl.envs.utils import check_env_specs
 from lazy_torchrl import ConstantDelay, LazyRetiming, LossyDelay, RandomDelay, TraceDelay, TruncatedGeometricDelay
 from lazy_torchrl.envs import StepCountingEnv
 from lazy_torchrl.transforms.bound import estimate_bound
+from tests._factories import step_manually
 
 from ._lazy_reference import KEYS, ShiftModel, reference
 from ._reference import StepPolicy, delayed_env
-from tests._factories import step_manually
 
 
 def hand_estimate(trace, max_steps, warmup, quantile, margin, cap):
@@ -65,7 +66,9 @@ def hand_estimate(trace, max_steps, warmup, quantile, margin, cap):
 
 def auto_env(trace, max_steps, warmup, quantile=0.99, margin=1, cap=6, mode="hold", batch_size=(), lost=None):
     model = ShiftModel() if mode == "predict" else None
-    lazy = LazyRetiming("auto", o_cap=cap, warmup=warmup, quantile=quantile, margin=margin, on_missing=mode, forward_model=model)
+    lazy = LazyRetiming(
+        "auto", o_cap=cap, warmup=warmup, quantile=quantile, margin=margin, on_missing=mode, forward_model=model
+    )
     return delayed_env(lazy, TraceDelay(trace, lost=lost), max_steps, batch_size=batch_size), lazy
 
 
@@ -144,7 +147,7 @@ def test_a_given_estimate_must_be_within_o_cap(estimate):
 
 
 def test_estimate_needs_auto():
-    with pytest.raises(ValueError, match="o_cap and estimate are for o_max=\"auto\" only"):
+    with pytest.raises(ValueError, match='o_cap and estimate are for o_max="auto" only'):
         LazyRetiming(3, estimate=2)
 
 
@@ -232,7 +235,7 @@ def test_bad_arguments(kwargs, match):
 
 
 def test_o_cap_needs_auto():
-    with pytest.raises(ValueError, match="o_cap and estimate are for o_max=\"auto\" only"):
+    with pytest.raises(ValueError, match='o_cap and estimate are for o_max="auto" only'):
         LazyRetiming(3, o_cap=5)
 
 

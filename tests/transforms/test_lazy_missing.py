@@ -10,6 +10,7 @@
   pickling, ``LossyDelay`` end to end, a ``ForwardModel``, ``ParallelEnv`` workers (slow), and a
   replay storage that stores the (not rebuildable) stream as it is.
 """
+
 from __future__ import annotations
 
 import functools
@@ -22,12 +23,22 @@ from torch import nn
 from torchrl.envs import Compose, ParallelEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
-from lazy_torchrl import LOST, ConstantDelay, ForwardModel, LazyRetiming, LossyDelay, RandomDelay, TraceDelay, UniformDelay
+from lazy_torchrl import (
+    LOST,
+    ConstantDelay,
+    ForwardModel,
+    LazyRetiming,
+    LossyDelay,
+    RandomDelay,
+    TraceDelay,
+    UniformDelay,
+)
 from lazy_torchrl.envs import StepCountingEnv
+from tests._factories import step_manually
 
 from ._lazy_reference import KEYS, ShiftModel, reference
 from ._reference import StepPolicy, delayed_env, step_of_runtime_error
-from tests._factories import step_manually
+
 
 def run(trace, lost, o, max_steps, frames, mode, *, act_dim=1, delay_o_max=None):
     model = ShiftModel() if mode == "predict" else None
@@ -99,14 +110,20 @@ def test_matches_the_reference_on_random_lossy_traces(mode):
 def test_no_missing_state_gives_the_plain_lazy_stream():
     trace = [2, 1, 2, 3, 1, 0, 3]
     plain = delayed_env(LazyRetiming(), TraceDelay(trace), 9).rollout(30, StepPolicy(1), break_when_any_done=False)
-    hold = delayed_env(LazyRetiming(on_missing="hold"), TraceDelay(trace), 9).rollout(30, StepPolicy(1), break_when_any_done=False)
+    hold = delayed_env(LazyRetiming(on_missing="hold"), TraceDelay(trace), 9).rollout(
+        30, StepPolicy(1), break_when_any_done=False
+    )
     for key in ("observation", "augmented", "valid"):
-        assert torch.equal(plain["lazy", key], hold["lazy", key]) and torch.equal(plain["next", "lazy", key], hold["next", "lazy", key])
+        assert torch.equal(plain["lazy", key], hold["lazy", key]) and torch.equal(
+            plain["next", "lazy", key], hold["next", "lazy", key]
+        )
     assert not hold["lazy", "missing"].any() and not hold["next", "lazy", "missing"].any()
 
 
 def test_reward_and_terminated_of_a_substituted_state():
-    env = delayed_env(LazyRetiming(1, on_missing="hold", with_reward=True), TraceDelay([0, 0, 0], lost=[False, True, False]), 20)
+    env = delayed_env(
+        LazyRetiming(1, on_missing="hold", with_reward=True), TraceDelay([0, 0, 0], lost=[False, True, False]), 20
+    )
     td = env.rollout(4, StepPolicy(1))
     # steps 1..4 use s0, (s1 lost: s0 again, reward 0), s2, s3; the packet of s_n carries reward n
     assert td["next", "lazy", "observation"].squeeze(-1).tolist() == [0, 0, 2, 3]
@@ -147,7 +164,9 @@ def test_bad_arguments(kwargs, error, match):
 
 
 def test_forward_model_of_the_wrong_size():
-    env = delayed_env(LazyRetiming(on_missing="predict", forward_model=ForwardModel(3, 1, hidden=(4,))), UniformDelay(2), obs_dim=2)
+    env = delayed_env(
+        LazyRetiming(on_missing="predict", forward_model=ForwardModel(3, 1, hidden=(4,))), UniformDelay(2), obs_dim=2
+    )
     with pytest.raises(ValueError, match=r"forward_model maps \|S\|=3, \|A\|=1, but the env has \|S\|=2"):
         env.reset()
 
@@ -157,7 +176,9 @@ def test_forward_model_returning_the_wrong_shape():
         def forward(self, s, a):
             return s[..., :0]
 
-    env = delayed_env(LazyRetiming(0, on_missing="predict", forward_model=Bad()), TraceDelay([0, 0], lost=[False, True]), 20)
+    env = delayed_env(
+        LazyRetiming(0, on_missing="predict", forward_model=Bad()), TraceDelay([0, 0], lost=[False, True]), 20
+    )
     with pytest.raises(RuntimeError, match="forward_model returned"):
         env.rollout(3, StepPolicy(1))
 
@@ -185,15 +206,24 @@ def test_lossy_delay_with_a_forward_model():
 
 # -- batches, resets, specs, state --------------------------------------------------------------------
 ROWS = [[1, 0, 0, 3, 1, 0], [0, 2, 2, 0, 1, 1], [2, 2, 0, 1, 0, 2]]
-LOST_ROWS = [[False, False, True, False, False, True], [True, False, False, False, True, False], [False, True, True, False, False, False]]
+LOST_ROWS = [
+    [False, False, True, False, False, True],
+    [True, False, False, False, True, False],
+    [False, True, True, False, False, False],
+]
 
 
 @pytest.mark.parametrize("mode", ["hold", "predict"])
 def test_batched_equals_unbatched(mode):
     def make(batch, trace, lost):
         model = ShiftModel() if mode == "predict" else None
-        return delayed_env(LazyRetiming(2, on_missing=mode, forward_model=model), TraceDelay(trace, o_max=3, lost=lost), 7,
-                           action_dim=2, batch_size=batch)
+        return delayed_env(
+            LazyRetiming(2, on_missing=mode, forward_model=model),
+            TraceDelay(trace, o_max=3, lost=lost),
+            7,
+            action_dim=2,
+            batch_size=batch,
+        )
 
     tdb = make([3], ROWS, LOST_ROWS).rollout(20, StepPolicy(2, batch=3), break_when_any_done=False)
     for r in range(3):
@@ -206,14 +236,16 @@ def test_batched_equals_unbatched(mode):
 
 def test_partial_reset_keeps_the_other_rows():
     def make():
-        return delayed_env(LazyRetiming(2, on_missing="hold"), TraceDelay(ROWS, o_max=3, lost=LOST_ROWS), 100, batch_size=[3])
+        return delayed_env(
+            LazyRetiming(2, on_missing="hold"), TraceDelay(ROWS, o_max=3, lost=LOST_ROWS), 100, batch_size=[3]
+        )
 
     def policy(td):
         return td.set("action", torch.tanh(0.3 * td.get("observation")))
 
     env, twin = make(), make()
     td = env.reset()
-    out, td = step_manually(env, td, 5, policy, stack_dim=1)
+    _out, td = step_manually(env, td, 5, policy, stack_dim=1)
     td.set("_reset", torch.tensor([[True], [False], [False]]))
     td = env.reset(td)
     rest, _ = step_manually(env, td, 6, policy, stack_dim=1)
@@ -231,8 +263,12 @@ def _continue(env, td, steps=8):
 @pytest.mark.parametrize("how", ["pickle", "clone", "state_dict"])
 def test_state_survives_pickle_clone_and_state_dict(how):
     def make():
-        return delayed_env(LazyRetiming(2, on_missing="predict", forward_model=ShiftModel()),
-                           TraceDelay(ROWS, o_max=3, lost=LOST_ROWS), 100, batch_size=[3])
+        return delayed_env(
+            LazyRetiming(2, on_missing="predict", forward_model=ShiftModel()),
+            TraceDelay(ROWS, o_max=3, lost=LOST_ROWS),
+            100,
+            batch_size=[3],
+        )
 
     env = make()
     _, td = step_manually(env, env.reset(), 5, lambda t: t.set("action", torch.tanh(0.3 * t.get("observation"))))
@@ -254,13 +290,20 @@ def test_state_survives_pickle_clone_and_state_dict(how):
 
 # -- replay storage -----------------------------------------------------------------------------------
 def test_history_storage_stores_a_substituted_stream_as_it_is():
-    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+    from torchrl.data import TensorDictReplayBuffer
 
     from lazy_torchrl.data import HistoryStorage
 
     env = delayed_env(LazyRetiming(2, on_missing="hold"), TraceDelay(ROWS[0], o_max=3, lost=LOST_ROWS[0]), 9)
     td = env.rollout(30, StepPolicy(1), break_when_any_done=False)
-    keys = ["observation", "action", ("lazy", "augmented"), ("lazy", "missing"), ("next", "lazy", "augmented"), ("next", "observation")]
+    keys = [
+        "observation",
+        "action",
+        ("lazy", "augmented"),
+        ("lazy", "missing"),
+        ("next", "lazy", "augmented"),
+        ("next", "observation"),
+    ]
     ours = TensorDictReplayBuffer(storage=HistoryStorage.from_env(env, keys, 100), batch_size=8)
     assert ours.storage.streams == ()  # the lazy stream is not a fixed shift of the history: stored
     keep = td["lazy", "valid"].squeeze(-1)
@@ -277,7 +320,10 @@ def _worker_env(row: int, mode: str):
     model = ShiftModel() if mode == "predict" else None
     return TransformedEnv(
         StepCountingEnv(max_steps=7),
-        Compose(RandomDelay(TraceDelay(ROWS[row], o_max=3, lost=LOST_ROWS[row])), LazyRetiming(2, on_missing=mode, forward_model=model)),
+        Compose(
+            RandomDelay(TraceDelay(ROWS[row], o_max=3, lost=LOST_ROWS[row])),
+            LazyRetiming(2, on_missing=mode, forward_model=model),
+        ),
     )
 
 

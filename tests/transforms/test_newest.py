@@ -13,6 +13,7 @@ of ``s_n`` carries reward ``n``) at steps t = 0 .. 10::
 (step 6: s_3 arrives but is older than s_5: ignored; the age drops at 5 and 9.) The checks every
 re-timer shares are in ``test_retiming_common.py``.
 """
+
 from __future__ import annotations
 
 import random
@@ -33,7 +34,10 @@ def a(j):
 def test_appendix_e_sequence():
     env = delayed_env(NewestRetiming(with_reward=True), TraceDelay(TRACE))
     td = env.rollout(10, StepPolicy(1))
-    view = {k: steps_view(td, ("newest", k)).squeeze(-1).tolist() for k in ("observation", "age", "fresh", "valid", "reward")}
+    view = {
+        k: steps_view(td, ("newest", k)).squeeze(-1).tolist()
+        for k in ("observation", "age", "fresh", "valid", "reward")
+    }
     #                        t = 0  1  2  3  4  5  6  7  8  9  10
     assert view["observation"] == [0, 0, 1, 1, 2, 5, 5, 5, 5, 8, 8]
     assert view["age"] == [0, 0, 1, 2, 2, 0, 1, 2, 3, 1, 2]
@@ -72,7 +76,11 @@ def test_newest_is_never_older_than_the_ordered_or_lazy_state():
     from lazy_torchrl import LazyRetiming, OrderedRetiming
 
     torch.manual_seed(0)
-    env = delayed_env([NewestRetiming(del_keys=False), OrderedRetiming(del_keys=False), LazyRetiming()], UniformDelay(4), max_steps=1000)
+    env = delayed_env(
+        [NewestRetiming(del_keys=False), OrderedRetiming(del_keys=False), LazyRetiming()],
+        UniformDelay(4),
+        max_steps=1000,
+    )
     td = env.rollout(300, StepPolicy(1))
     valid = td["lazy", "valid"].squeeze(-1)
     newest, ordered = td["newest", "observation"][valid], td["ordered", "observation"][valid]

@@ -9,6 +9,7 @@ s_2 at 4 and 5, s_3 at 6, s_4 at 7, s_5 at 8, s_6 at 9. Also: the augmented layo
 rewards travelling with the state, the tau formula. The checks every re-timer shares are in
 ``test_retiming_common.py``.
 """
+
 from __future__ import annotations
 
 import random
@@ -20,12 +21,13 @@ from lazy_torchrl import LazyRetiming, OrderedRetiming, TraceDelay, UniformDelay
 
 from ._reference import (
     TRACE,
-    steps_view,
     StepPolicy,
     delayed_env,
     ordered_schedule,
     ordered_tau,
+    steps_view,
 )
+
 
 def a(j):
     """The action StepPolicy(1) applies at step j of the first episode."""
@@ -35,7 +37,10 @@ def a(j):
 def test_appendix_e_sequence():
     env = delayed_env(OrderedRetiming(with_reward=True), TraceDelay(TRACE))
     td = env.rollout(10, StepPolicy(1))
-    view = {k: steps_view(td, ("ordered", k)).squeeze(-1).tolist() for k in ("observation", "age", "fresh", "valid", "reward")}
+    view = {
+        k: steps_view(td, ("ordered", k)).squeeze(-1).tolist()
+        for k in ("observation", "age", "fresh", "valid", "reward")
+    }
     #                        t = 0  1  2  3  4  5  6  7  8  9  10
     assert view["observation"] == [0, 0, 0, 1, 2, 2, 3, 4, 5, 6, 7]
     assert view["age"] == [0, 0, 2, 2, 2, 3, 3, 3, 3, 3, 3]
@@ -71,7 +76,9 @@ def test_appendix_e_augmented_layout():
 
 def test_at_age_o_max_equals_lazy_plus_age():
     torch.manual_seed(0)
-    env = delayed_env([LazyRetiming(del_keys=False), OrderedRetiming()], UniformDelay(4), max_steps=17, obs_dim=2, action_dim=2)
+    env = delayed_env(
+        [LazyRetiming(del_keys=False), OrderedRetiming()], UniformDelay(4), max_steps=17, obs_dim=2, action_dim=2
+    )
     td = env.rollout(80, StepPolicy(2), break_when_any_done=False)
     for root in ((), ("next",)):
         age = td[root + ("ordered", "age")].squeeze(-1)

@@ -14,14 +14,15 @@ not: the cause of issue 9's constant/uniform run mismatch); partial resets and m
 continue the private generator; ``clone()``, ``state_dict()`` into a fresh instance and pickling
 carry its exact state; ``ParallelEnv.set_seed`` gives workers different, reproducible delays.
 """
+
 from __future__ import annotations
 
 import pickle
 
 import pytest
 import torch
-from torchrl.envs import Compose, ParallelEnv, TransformedEnv
 from torchrl.data import Categorical, Composite
+from torchrl.envs import Compose, ParallelEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from lazy_torchrl import (
@@ -148,7 +149,9 @@ def test_reset_drops_packets_in_flight():
     assert td["delay", "inbox_mask"][[2, 7, 12]].tolist() == [[False, True, True, False]] * 3
 
 
-@pytest.mark.parametrize("delay", [UniformDelay(4), CategoricalDelay([0.1, 0.0, 0.2, 0.7]), UniformDelay(5, o_min=2)], ids=repr)
+@pytest.mark.parametrize(
+    "delay", [UniformDelay(4), CategoricalDelay([0.1, 0.0, 0.2, 0.7]), UniformDelay(5, o_min=2)], ids=repr
+)
 def test_every_state_arrives_exactly_once_within_o_max(delay):
     torch.manual_seed(0)
     n_steps = 300
@@ -228,7 +231,9 @@ def test_specs(batch_size):
 
 
 def test_custom_out_prefix_and_in_key():
-    env = TransformedEnv(StepCountingEnv(), Compose(RandomDelay(ConstantDelay(1), in_keys=["observation"], out_prefix="net")))
+    env = TransformedEnv(
+        StepCountingEnv(), Compose(RandomDelay(ConstantDelay(1), in_keys=["observation"], out_prefix="net"))
+    )
     td = env.rollout(3)
     assert td["next", "net", "inbox"][:, 1, 0].tolist() == [0.0, 1.0, 2.0]
     assert "delay" not in td.keys()
@@ -266,8 +271,13 @@ def _forked(delay, max_steps=1000, **kw):
 
 STATEFUL = MarkovModulatedDelay(probs=[[0.7, 0.3, 0.0, 0.0], [0.0, 0.0, 0.5, 0.5]], transition=[[0.9, 0.1], [0.2, 0.8]])
 MODELS = [
-    ConstantDelay(3), UniformDelay(3), UniformDelay(3, o_min=2), CategoricalDelay([0.1, 0.0, 0.2, 0.7]),
-    TruncatedGeometricDelay(3, p=0.4), TraceDelay(TRACE), STATEFUL,
+    ConstantDelay(3),
+    UniformDelay(3),
+    UniformDelay(3, o_min=2),
+    CategoricalDelay([0.1, 0.0, 0.2, 0.7]),
+    TruncatedGeometricDelay(3, p=0.4),
+    TraceDelay(TRACE),
+    STATEFUL,
 ]
 
 
@@ -296,6 +306,7 @@ def test_fork_reproducible_from_manual_seed_before_a_full_reset():
 def test_fork_global_draws_do_not_depend_on_the_delay_model(generator):
     """With "fork" every model leaves the global stream (random actions, the next draw) as one seed per
     full reset does; with the global RNG (None) they differ: the cause of issue 9's run mismatch."""
+
     def run(delay):
         env = make_env(delay, max_steps=9, generator=generator)
         torch.manual_seed(0)
@@ -442,7 +453,9 @@ class _BoolObservationEnv(StepCountingEnv):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.observation_spec = Composite(observation=Categorical(2, shape=self.batch_size + (1,), dtype=torch.bool), shape=self.batch_size)
+        self.observation_spec = Composite(
+            observation=Categorical(2, shape=self.batch_size + (1,), dtype=torch.bool), shape=self.batch_size
+        )
 
     def _obs(self):
         return (self.count % 2 == 1).expand(self.batch_size + (1,)).clone()
@@ -452,7 +465,10 @@ class _BoolObservationEnv(StepCountingEnv):
 def test_bool_observation_keeps_its_dtype(retimer):
     from lazy_torchrl.training import RETIMERS
 
-    env = TransformedEnv(_BoolObservationEnv(max_steps=20), Compose(RandomDelay(TraceDelay([2, 1, 2, 3, 1, 0, 3])), RETIMERS[retimer](del_keys=False)))
+    env = TransformedEnv(
+        _BoolObservationEnv(max_steps=20),
+        Compose(RandomDelay(TraceDelay([2, 1, 2, 3, 1, 0, 3])), RETIMERS[retimer](del_keys=False)),
+    )
     check_env_specs(env)
     td = env.rollout(12)
     assert td["delay", "inbox"].dtype == torch.bool

@@ -5,15 +5,24 @@ references of ``_reference.py`` over many random traces, never reading the undel
 observation, lost packets raising a ``RuntimeError`` exactly when a state is overdue, batched
 equal to unbatched, and the ``del_keys`` behaviour.
 """
+
 from __future__ import annotations
+
+from functools import partial
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from functools import partial
-
-from lazy_torchrl import ConstantDelay, LazyRetiming, NewestRetiming, OrderedRetiming, TraceDelay, UniformDelay, UnorderedRetiming
+from lazy_torchrl import (
+    ConstantDelay,
+    LazyRetiming,
+    NewestRetiming,
+    OrderedRetiming,
+    TraceDelay,
+    UniformDelay,
+    UnorderedRetiming,
+)
 
 from ._reference import (
     TRACE,

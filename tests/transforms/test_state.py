@@ -12,6 +12,7 @@
   ``torch.Generator`` makes ``RandomDelay`` independent of the global RNG, and
   ``ParallelEnv.set_seed`` gives workers different, reproducible delay sequences.
 """
+
 from __future__ import annotations
 
 import functools
@@ -217,8 +218,10 @@ def test_bounded_memory():
 # -- step before reset ------------------------------------------------------------------------
 def _step_input(batch=()):
     return TensorDict(
-        observation=torch.zeros(batch + (1,)), action=torch.zeros(batch + (1,)),
-        done=torch.zeros(batch + (1,), dtype=torch.bool), batch_size=batch,
+        observation=torch.zeros(batch + (1,)),
+        action=torch.zeros(batch + (1,)),
+        done=torch.zeros(batch + (1,), dtype=torch.bool),
+        batch_size=batch,
     )
 
 

@@ -12,6 +12,7 @@
   their own keys, read by a CNN and an MLP, without the flattened image in a float vector;
 * the arguments' errors.
 """
+
 from __future__ import annotations
 
 import functools
@@ -42,14 +43,17 @@ def policy(td):
 
 def env_of(kind, keys=KEYS, *, trace=TRACE, max_steps=7, inbox=True, batch=None, pixels=PIXELS, **kwargs):
     """StepCountingEnv with an image, RandomDelay(in_keys=keys) and the re-timer ``kind``."""
+
     def base(n=max_steps):
         return StepCountingEnv(max_steps=n, pixels=pixels)
 
     env = base() if batch is None else SerialEnv(2, [functools.partial(base, n) for n in batch])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the single-key env leaves "pixels" undelayed on purpose
-        t = Compose(RandomDelay(TraceDelay(trace) if not hasattr(trace, "o_max") else trace, in_keys=keys, inbox=inbox),
-                    RETIMERS[kind](**kwargs))
+        t = Compose(
+            RandomDelay(TraceDelay(trace) if not hasattr(trace, "o_max") else trace, in_keys=keys, inbox=inbox),
+            RETIMERS[kind](**kwargs),
+        )
         out = TransformedEnv(env, t)
         out.observation_spec
     return out
@@ -84,7 +88,9 @@ def test_two_keys_one_packet_every_retimer(kind, inbox):
     check_env_specs(multi)
     retimer = multi.transform[1]
     retimer.transform_output_spec(multi.transform[0].transform_output_spec(multi.base_env.output_spec))  # again
-    assert retimer.out_keys[:2] == [(kind, "observation"), (kind, "pixels")] and len(set(retimer.out_keys)) == len(retimer.out_keys)
+    assert retimer.out_keys[:2] == [(kind, "observation"), (kind, "pixels")] and len(set(retimer.out_keys)) == len(
+        retimer.out_keys
+    )
     assert multi.observation_spec[kind, "pixels"].dtype == torch.uint8
     if inbox:
         box = multi.transform[0]
@@ -129,8 +135,9 @@ def test_batched_rows_and_a_partial_reset(kind):
 
 def test_lost_packets_held():
     def env(keys):
-        return env_of("lazy", keys, trace=LossyDelay(TraceDelay([3, 1, 0, 2, 1]), p_loss=0.25), max_steps=9,
-                      on_missing="hold")
+        return env_of(
+            "lazy", keys, trace=LossyDelay(TraceDelay([3, 1, 0, 2, 1]), p_loss=0.25), max_steps=9, on_missing="hold"
+        )
 
     multi, single = run(env(KEYS), 40), run(env(["observation"]), 40)
     assert multi["next", "lazy", "missing"].any()
@@ -179,7 +186,9 @@ def test_pixels_with_the_action_history_for_a_cnn():
     valid = td["next", "lazy", "valid"].squeeze(-1)
     image = td["next", "lazy", "observation"]
     assert image.shape == (20, *PIXELS)
-    assert torch.equal(image[..., 0, 0, 0].float(), ref["next", "lazy", "observation"][..., 0])  # the delayed step's image
+    assert torch.equal(
+        image[..., 0, 0, 0].float(), ref["next", "lazy", "observation"][..., 0]
+    )  # the delayed step's image
     assert torch.equal(td["next", "lazy", "actions"].flatten(-2), ref["next", "lazy", "augmented"][..., 1:])
     assert not td["next", "lazy", "actions"][~valid].any()
     # a CNN reads the delayed image, an MLP the actions; the policy acts in the env
@@ -217,10 +226,13 @@ def test_bad_output_arguments(kwargs, error, match):
 def test_bad_keys():
     with pytest.raises(ValueError, match="distinct state keys"):
         RandomDelay(TraceDelay(TRACE), in_keys=["observation", "observation"])
-    env = TransformedEnv(StepCountingEnv(), Compose(RandomDelay(TraceDelay(TRACE), in_keys=["observation", "pixels"]), LazyRetiming()))
+    env = TransformedEnv(
+        StepCountingEnv(), Compose(RandomDelay(TraceDelay(TRACE), in_keys=["observation", "pixels"]), LazyRetiming())
+    )
     with pytest.raises(ValueError, match=r"in_keys: 'pixels' is not an observation of the env"):
         env.observation_spec
     predict = LazyRetiming(on_missing="predict", forward_model=lambda s, a: s)
     with pytest.raises(ValueError, match="needs one delayed state key"):  # a forward model of a packet
-        TransformedEnv(StepCountingEnv(pixels=PIXELS),
-                       Compose(RandomDelay(TraceDelay(TRACE), in_keys=KEYS), predict)).observation_spec
+        TransformedEnv(
+            StepCountingEnv(pixels=PIXELS), Compose(RandomDelay(TraceDelay(TRACE), in_keys=KEYS), predict)
+        ).observation_spec

@@ -17,6 +17,7 @@ arrives and replaces s_5.) Also: ``2 * o_max`` action slots, the age bound ``2 *
 reward and terminated flag of the used state. The checks every re-timer shares are in
 ``test_retiming_common.py``.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -38,7 +39,10 @@ def a(j):
 def view(order, frames=10, **kwargs):
     env = delayed_env(UnorderedRetiming(order=order, with_reward=True, **kwargs), TraceDelay(TRACE))
     td = env.rollout(frames, StepPolicy(1))
-    return td, {k: steps_view(td, ("unordered", k)).squeeze(-1).tolist() for k in ("observation", "age", "fresh", "valid", "reward")}
+    return td, {
+        k: steps_view(td, ("unordered", k)).squeeze(-1).tolist()
+        for k in ("observation", "age", "fresh", "valid", "reward")
+    }
 
 
 def test_arrival_order_is_the_default_and_the_papers_appendix_e_sequence():

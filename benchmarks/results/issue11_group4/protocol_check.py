@@ -8,6 +8,7 @@ Writes ``protocol_check.csv`` (every evaluation of every run, labelled) and ``pr
 ``lazy_bpql_s0_eval.csv``, and group 2's lazy-BPQL seed 0 on the defaults, from its report), and
 prints each run's evaluations at 50k and 100k frames.
 """
+
 import csv
 import sys
 from pathlib import Path
@@ -26,8 +27,10 @@ group2 = here.parent / "issue11_group2" / "report" / "evaluations.csv"
 curves = {
     "first machine: preset=paper (1M run)": read(here / "lazy_bpql_s0_eval.csv"),
     "first machine: defaults (group 2)": [
-        [float(r["frames"]), float(r["return_mean"]), float(r["return_std"])] for r in csv.DictReader(open(group2))
-        if r["run"] == "frames_100000/lazy_bpql/HalfCheetah-v5/uniform5/s0"],
+        [float(r["frames"]), float(r["return_mean"]), float(r["return_std"])]
+        for r in csv.DictReader(open(group2))
+        if r["run"] == "frames_100000/lazy_bpql/HalfCheetah-v5/uniform5/s0"
+    ],
 }
 for arg in sys.argv[1:]:
     label, folder = arg.rsplit("=", 1)
@@ -37,7 +40,9 @@ with open(here / "protocol_check.csv", "w", newline="") as f:
     w.writerow(["run", "frames", "eval_return_mean", "eval_return_std"])
     for label, rows in curves.items():
         w.writerows([label, int(fr), m, s] for fr, m, s in rows)
-write_learning_curve(curves, here / "protocol_check.png", "lazy-BPQL, HalfCheetah-v5, o_max 5, seed 0: first 100k frames")
+write_learning_curve(
+    curves, here / "protocol_check.png", "lazy-BPQL, HalfCheetah-v5, o_max 5, seed 0: first 100k frames"
+)
 for label, rows in curves.items():
     at = {int(fr): m for fr, m, _ in rows}
     print(f"{label}: 50k {at.get(50_000, float('nan')):.1f}, 100k {at.get(100_000, float('nan')):.1f}")
