@@ -127,7 +127,7 @@ def _with_delay_free(block: Block) -> list[Block]:
     return [block, replace(block, algos=("sac_delay_free",), o_max=(), agent_o_max=())]
 
 
-#: the named grids: issue 11's run groups, the o_max sensitivity, the paper's grid
+#: the named grids: the settings of benchmarks/results/, the o_max sensitivity, the paper's grid
 GRIDS: dict[str, list[Block]] = {
     # InvertedPendulum-v5, uniform delays o_max 10, every algorithm and stream, 3 seeds, 30k frames
     "sanity": _with_delay_free(Block(DELAYED, ("inverted_pendulum",), (10,), SEEDS3, 30_000)),

@@ -33,7 +33,7 @@ FIELDS = [
 
 def kept_policies(run: Path) -> list[Path]:
     """The run's kept policy files, oldest first; a ``ValueError`` naming the run if it kept none."""
-    from lazy_torchrl.training.checkpoint import POLICIES
+    from lazy_torchrl.trainers.checkpoint import POLICIES
 
     files = sorted((run / POLICIES).glob("*.pt"))
     if not files:
@@ -45,8 +45,8 @@ def kept_policies(run: Path) -> list[Path]:
 
 def measure(run: Path, episodes: int = 10, seed: int = 1, max_steps: int | None = None) -> list[dict]:
     """One row (:data:`FIELDS`) per kept policy of the delayed-SAC run ``run``."""
-    from lazy_torchrl.training import load_policy
-    from lazy_torchrl.training.playback import run_episodes
+    from lazy_torchrl.trainers import load_policy
+    from lazy_torchrl.trainers.playback import run_episodes
 
     rows = []
     for path in kept_policies(run):
@@ -85,7 +85,7 @@ def measure(run: Path, episodes: int = 10, seed: int = 1, max_steps: int | None 
 
 def write(rows: list[dict], out: Path, title: str) -> None:
     """``model_cost.csv`` and ``model_cost.png`` (both returns, mean ± std, against frames) in ``out``."""
-    from lazy_torchrl.training import write_learning_curve
+    from lazy_torchrl.trainers import write_learning_curve
 
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "model_cost.csv", "w", newline="") as f:

@@ -5,8 +5,8 @@ env (``make_env(..., delay={"kind": "uniform", "o_max": o})``), keeps the valid 
 ``TensorDictReplayBuffer`` with BPQL's keys (``make_sac_agent(env).buffer_keys``) and capacity
 equal to the number of frames kept (so that both allocate exactly what they hold):
 
-* plain: ``LazyTensorStorage``, extended with ``batch.reshape(-1)[keep].select(*keys)``, as the
-  trainer stores today;
+* plain: ``LazyTensorStorage``, extended with ``batch.reshape(-1)[keep].select(*keys)``, as
+  ``optim.buffer_storage=tensor`` stores;
 * history: :class:`~lazy_torchrl.data.HistoryStorage`, ``extend_frames(batch, keep)``.
 
 It checks that both return the same sample (bit for bit), prints the bytes per stored frame
@@ -37,10 +37,11 @@ import torch
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
+from lazy_torchrl.agents import make_sac_agent
 from lazy_torchrl.data import HistoryStorage
-from lazy_torchrl.training import make_env, make_sac_agent
+from lazy_torchrl.envs import make_env
 
-#: the configurations of issue 13 (env, o_max, env kwargs)
+#: the measured configurations (env, o_max, env kwargs)
 CONFIGS = ["HalfCheetah-v5:5", "HalfCheetah-v5:20", "Humanoid-v5:20"]
 GOALS = {("HalfCheetah-v5", 20): 250, ("Humanoid-v5", 20): 3000}
 

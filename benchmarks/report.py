@@ -122,7 +122,7 @@ class Run:
     def provenance(self) -> str:
         """What the run was computed on (``summary.json``'s ``"provenance"``: CPU, device, package
         versions; one part a segment of the run), or ``""`` where the summary does not record it."""
-        from lazy_torchrl.training.provenance import provenance_text
+        from lazy_torchrl.trainers.provenance import provenance_text
 
         segments = (self.summary or {}).get("provenance") or []
         return " | ".join(
@@ -221,7 +221,8 @@ def random_return(env_id: str, env_kwargs: dict, episodes: int, seed: int, max_s
     """Mean and std of the return of uniform random actions (no delay) over ``episodes`` episodes."""
     import torch
 
-    from lazy_torchrl.training import evaluate, make_env
+    from lazy_torchrl.envs import make_env
+    from lazy_torchrl.trainers import evaluate
 
     torch.manual_seed(seed)
     env = make_env(env_id, env_kwargs, None, None)
@@ -356,7 +357,7 @@ def _pm(values, digits: int = 1) -> str:
 
 
 def _versions() -> str:
-    from lazy_torchrl.training.provenance import provenance, provenance_text
+    from lazy_torchrl.trainers.provenance import provenance, provenance_text
 
     return provenance_text(provenance())
 
@@ -364,7 +365,7 @@ def _versions() -> str:
 def provenance_lines(runs: list) -> list[str]:
     """One markdown bullet per provenance of the finished ``runs`` (``Run.provenance``), with its run
     count: a seeded run is bit-identical only on the same machine and software
-    (``lazy_torchrl.training.provenance``)."""
+    (``lazy_torchrl.trainers.provenance``)."""
     counts = Counter(r.provenance for r in runs if r.finished)
     return [
         f"- {record or 'not recorded (summaries written before the runs kept it)'}: {n} run{'s' * (n != 1)}"
@@ -457,9 +458,9 @@ def _curves(results: Results, budget: int, env_key: tuple, o_max: int, path: Pat
             r.budget == budget
             and r.env_key == env_key
             and (r.algorithm == DELAY_FREE or (r.o_max == o_max and not r.told))
+            and r.evals
         ):
-            if r.evals:
-                by_alg.setdefault(r.algorithm, []).append(r.evals)
+            by_alg.setdefault(r.algorithm, []).append(r.evals)
     if not by_alg:
         return False
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -467,7 +468,7 @@ def _curves(results: Results, budget: int, env_key: tuple, o_max: int, path: Pat
         frames = sorted(set.intersection(*({e[0] for e in c} for c in curves)))
         if not frames:
             continue
-        values = np.array([[dict((e[0], e[1]) for e in c)[f] for f in frames] for c in curves])
+        values = np.array([[{e[0]: e[1] for e in c}[f] for f in frames] for c in curves])
         m, s = values.mean(axis=0), values.std(axis=0)
         ax.plot(frames, m, marker="o", markersize=3, label=f"{alg} ({len(curves)} seed{'s' * (len(curves) > 1)})")
         ax.fill_between(frames, m - s, m + s, alpha=0.2)

@@ -68,7 +68,7 @@ def actuated(base, o: int, a: int):
     from torchrl.envs import Compose, TransformedEnv
 
     from lazy_torchrl import LazyActuation, LazyRetiming, RandomDelay, UniformDelay
-    from lazy_torchrl.training import PENDING_KEY, TOTAL_PREFIX
+    from lazy_torchrl.envs import PENDING_KEY, TOTAL_PREFIX
 
     return TransformedEnv(
         base,
@@ -150,15 +150,11 @@ def training_section(frames: int = 12_000, warmup: int = 2000) -> dict:
     """
     import tempfile
 
-    from lazy_torchrl.training import (
-        OffPolicyTrainer,
-        TrainerConfig,
-        make_collector,
-        make_env,
-        make_parallel_env,
-        make_replay_buffer,
-        make_sac_agent,
-    )
+    from lazy_torchrl.agents import make_sac_agent
+    from lazy_torchrl.collectors import make_collector
+    from lazy_torchrl.data import make_replay_buffer
+    from lazy_torchrl.envs import make_env, make_parallel_env
+    from lazy_torchrl.trainers import OffPolicyTrainer, TrainerConfig
 
     delay = {"kind": "uniform", "o_max": 5}
     train_env = make_parallel_env(2, "InvertedPendulum-v5", {}, delay, "lazy", num_threads=torch.get_num_threads())

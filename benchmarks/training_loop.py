@@ -88,16 +88,11 @@ def ours(
     compile: bool = False,
 ):
     """Our loop on the recipe's factories; returns (frames/s, updater-alone updates/s on its buffer)."""
-    from lazy_torchrl.training import (
-        OffPolicyTrainer,
-        TrainerConfig,
-        make_collector,
-        make_env,
-        make_parallel_env,
-        make_replay_buffer,
-        make_sac_agent,
-        make_serial_env,
-    )
+    from lazy_torchrl.agents import make_sac_agent
+    from lazy_torchrl.collectors import make_collector
+    from lazy_torchrl.data import make_replay_buffer
+    from lazy_torchrl.envs import make_env, make_parallel_env, make_serial_env
+    from lazy_torchrl.trainers import OffPolicyTrainer, TrainerConfig
 
     delay = {"kind": "constant", "o_max": DELAY}
     train_env = (
@@ -197,7 +192,7 @@ def plain(frames: int, warmup: int):
     act_q = collections.deque(maxlen=DELAY)  # the actions taken since it
 
     def augmented():
-        return torch.as_tensor(list(obs_q)[0], dtype=torch.float32), [
+        return torch.as_tensor(next(iter(obs_q)), dtype=torch.float32), [
             torch.as_tensor(a, dtype=torch.float32) for a in act_q
         ]
 

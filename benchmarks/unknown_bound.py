@@ -127,12 +127,11 @@ def effective_delay(agent: str, seed: int, p: float, steps: int, warmup: int = 1
     from torchrl.envs import Compose, TransformedEnv
 
     from lazy_torchrl import LazyRetiming, RandomDelay, TruncatedGeometricDelay
-    from lazy_torchrl.envs import StepCountingEnv
-    from lazy_torchrl.training import calibrate_bound, lazy_kwargs
+    from lazy_torchrl.envs import StepCountingEnv, calibrate_bound, lazy_kwargs_of
 
     base = OmegaConf.load(ROOT / "recipes" / "config" / "lazy_bpql.yaml")
     cfg = OmegaConf.merge(base, OmegaConf.from_dotlist(AGENTS[agent] + [f"lazy.warmup={warmup}"]))
-    kwargs = lazy_kwargs(cfg)
+    kwargs = lazy_kwargs_of(cfg)
     if cfg.delay.agent_o_max == "auto":  # the run's own estimate: the recipe's calibration, same seed
         delay = {"kind": "geometric", "o_max": O_MAX, "p": p}
         kwargs["estimate"] = calibrate_bound(delay, kwargs, seed=seed)

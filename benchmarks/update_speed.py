@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import itertools
 import json
 import math
 import os
@@ -81,7 +82,7 @@ class PlainBPQL:
         def mlp(n_in, n_out):
             sizes = [n_in, *hidden]
             layers = []
-            for a, b in zip(sizes[:-1], sizes[1:]):
+            for a, b in itertools.pairwise(sizes):
                 layers += [nn.Linear(a, b), nn.ReLU()]
             return nn.Sequential(*layers, nn.Linear(sizes[-1], n_out))
 
@@ -140,7 +141,8 @@ def _variants(batch_td, obs_dim, aug_dim, action_dim, hidden):
     """{name: zero-argument update function}."""
     from torchrl.objectives import SACLoss, SoftUpdate, group_optimizers
 
-    from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, make_bpql_modules
+    from lazy_torchrl.modules import make_bpql_modules
+    from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater
 
     out = {}
     plain = PlainBPQL(obs_dim, aug_dim, action_dim, hidden)
@@ -274,8 +276,9 @@ def check_time(reps: int = 3, calls: int = 2000, threads: int = 1) -> dict:
     machine: its round-to-round noise is a few percent."""
     from torchrl.data import Bounded
 
-    from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, make_bpql_modules
-    from lazy_torchrl.objectives._modules import all_finite, optimizer_grads
+    from lazy_torchrl.modules import make_bpql_modules
+    from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater
+    from lazy_torchrl.objectives.nonfinite import all_finite, optimizer_grads
 
     previous_threads, rng_state = torch.get_num_threads(), torch.get_rng_state()
     torch.set_num_threads(threads)

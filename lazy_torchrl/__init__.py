@@ -4,9 +4,12 @@ Delay models (:mod:`lazy_torchrl.delays`) draw a delay for every generated state
 :class:`RandomDelay` turns states into delayed packets; the re-timers :class:`LazyRetiming`,
 :class:`OrderedRetiming`, :class:`UnorderedRetiming` and :class:`NewestRetiming` decide which arrived
 state an agent uses; :class:`RandomActionDelay` and :class:`LazyActuation` delay the actions.
-Losses (:mod:`lazy_torchrl.objectives`): :class:`BPQLLoss` and :class:`DCACLoss`; delayed-SAC's
-:class:`ForwardModel` (:mod:`lazy_torchrl.modules`); the recipes' factories and training loop are
-in :mod:`lazy_torchrl.training`.
+Losses (:mod:`lazy_torchrl.objectives`): :class:`BPQLLoss` and :class:`DCACLoss`, with their updaters;
+networks (:mod:`lazy_torchrl.modules`): the actors and critics, delayed-SAC's :class:`ForwardModel`.
+What the recipes (``recipes/*.py``) put together, one package each: the delayed envs
+(:mod:`lazy_torchrl.envs`), the replay buffer (:mod:`lazy_torchrl.data`), the collector
+(:mod:`lazy_torchrl.collectors`), the agents (:mod:`lazy_torchrl.agents`) and the training loop,
+checkpoints, logs and playback (:mod:`lazy_torchrl.trainers`).
 """
 
 from .delays import (

@@ -278,9 +278,8 @@ class TraceDelay(DelayDistribution):
 
     def __init__(self, sequence, o_max: int | None = None, *, lost=None):
         seq = torch.as_tensor(sequence)
-        if seq.is_floating_point():
-            if not torch.equal(seq, seq.round()):
-                raise ValueError(f"sequence must hold integers, got {seq.tolist()}.")
+        if seq.is_floating_point() and not torch.equal(seq, seq.round()):
+            raise ValueError(f"sequence must hold integers, got {seq.tolist()}.")
         seq = seq.to(torch.int64)
         if seq.ndim == 1:
             seq = seq.unsqueeze(0)

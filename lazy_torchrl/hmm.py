@@ -173,7 +173,7 @@ def fit_categorical_hmm(
 
     flat = x.flatten()
     prev, gain, converged, it = -math.inf, math.inf, False, 0
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):  # noqa: B007 (the last count is returned)
         gamma, xi, loglik = _posteriors(x, initial, transition, emission)
         # M-step (a regime or row that receives no mass keeps its previous parameters)
         initial = gamma[:, 0].mean(0)

@@ -25,15 +25,15 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="dcac", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    from lazy_torchrl.training import (
-        OffPolicyTrainer,
+    from lazy_torchrl.agents import make_dcac_agent
+    from lazy_torchrl.collectors import make_collector
+    from lazy_torchrl.data import make_replay_buffer
+    from lazy_torchrl.trainers import OffPolicyTrainer
+    from recipe_utils import (
         buffer_kwargs,
         collector_kwargs,
         finished,
-        make_collector,
-        make_dcac_agent,
         make_envs,
-        make_replay_buffer,
         make_run_logger,
         run,
         sac_kwargs,

@@ -33,7 +33,7 @@ from omegaconf import DictConfig
 
 def _video_setup(cfg: DictConfig) -> tuple[str | None, str | None]:
     """``(video_format, note)``: the format to record in (``None``: no video) and what to tell the user."""
-    from lazy_torchrl.training.playback import find_render_backend, mp4_encoder_missing
+    from lazy_torchrl.trainers.playback import find_render_backend, mp4_encoder_missing
 
     video_format = str(cfg.video_format)
     if video_format not in ("mp4", "pt", "memmap"):
@@ -60,8 +60,8 @@ def main(cfg: DictConfig) -> dict:
         )
     import torch
 
-    from lazy_torchrl.training import action_delay_of
-    from lazy_torchrl.training.playback import load_policy, recording_env, run_episodes
+    from lazy_torchrl.envs import action_delay_of
+    from lazy_torchrl.trainers.playback import load_policy, recording_env, run_episodes
 
     torch.set_num_threads(int(cfg.threads))
 

@@ -28,19 +28,19 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="lazy_bpql", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    from lazy_torchrl.training import (
-        OffPolicyTrainer,
-        action_delay_of,
+    from lazy_torchrl.agents import make_sac_agent
+    from lazy_torchrl.collectors import make_collector
+    from lazy_torchrl.data import make_replay_buffer
+    from lazy_torchrl.envs import action_delay_of
+    from lazy_torchrl.trainers import OffPolicyTrainer
+    from recipe_utils import (
         buffer_kwargs,
         collector_kwargs,
         finished,
         lazy_kwargs,
         learning_keys,
-        make_collector,
         make_envs,
-        make_replay_buffer,
         make_run_logger,
-        make_sac_agent,
         run,
         sac_kwargs,
         setup,

@@ -1,7 +1,7 @@
 """SAC baselines of the paper: delay-free SAC, normal SAC, lazy-augmented SAC (``variant=``).
 
 All three are plain SAC (actor and twin critics on the same input); they differ in what the
-agent sees (``lazy_torchrl.training.SAC_VARIANTS``):
+agent sees (``lazy_torchrl.agents.SAC_VARIANTS``):
 
 * ``variant=delay_free``: no delays, everything on ``"observation"`` (normalises the scores);
 * ``variant=normal``: the naive agent of section 6.1 on the ordered stream, acting only on fresh
@@ -23,19 +23,18 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="sac", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    from lazy_torchrl.training import (
-        OffPolicyTrainer,
+    from lazy_torchrl.agents import make_sac_variant_agent, sac_variant
+    from lazy_torchrl.collectors import make_collector
+    from lazy_torchrl.data import make_replay_buffer
+    from lazy_torchrl.trainers import OffPolicyTrainer
+    from recipe_utils import (
         buffer_kwargs,
         collector_kwargs,
         finished,
-        make_collector,
         make_envs,
-        make_replay_buffer,
         make_run_logger,
-        make_sac_variant_agent,
         run,
         sac_kwargs,
-        sac_variant,
         setup,
         trainer_config,
     )

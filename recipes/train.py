@@ -38,7 +38,7 @@ def recipe_main(recipe: str):
 
 @hydra.main(config_path="config", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    from lazy_torchrl.training.playback import recipe_of
+    from lazy_torchrl.trainers.playback import recipe_of
 
     # lazy_bpql, sac, delayed_sac or dcac, from cfg.algorithm; a hydra.main given a config runs on it
     return recipe_main(recipe_of(cfg))(cfg)

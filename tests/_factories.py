@@ -21,8 +21,7 @@ from lazy_torchrl import (
     TraceDelay,
     UniformDelay,
 )
-from lazy_torchrl.envs import StepCountingEnv
-from lazy_torchrl.training import RETIMERS  # the re-timers by name, shared with the recipes
+from lazy_torchrl.envs import RETIMERS, StepCountingEnv
 
 __all__ = [
     "RETIMERS",

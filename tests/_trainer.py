@@ -7,7 +7,9 @@ small configurations, so this builds them from one flat set of keywords (the old
 
 from __future__ import annotations
 
-from lazy_torchrl.training import OffPolicyTrainer, TrainerConfig, make_collector, make_replay_buffer
+from lazy_torchrl.collectors import make_collector
+from lazy_torchrl.data import make_replay_buffer
+from lazy_torchrl.trainers import OffPolicyTrainer, TrainerConfig
 
 __all__ = ["build_trainer"]
 

@@ -60,7 +60,7 @@ class HistoryStorage(LazyTensorStorage):
 
     Written by :meth:`extend_frames` with whole collected batches (every frame, valid or not);
     read like any TorchRL storage, through a ``TensorDictReplayBuffer`` and its sampler
-    (``RandomSampler``, :class:`~lazy_torchrl.training.dcac.WindowSampler`, ...). Capacity counts
+    (``RandomSampler``, :class:`~lazy_torchrl.agents.dcac_agent.WindowSampler`, ...). Capacity counts
     stored frames, overwritten first in, first out, as with ``LazyTensorStorage``.
 
     Rebuilt (when listed in ``buffer_keys``): ``state_key`` and ``("next", state_key)``,
@@ -174,7 +174,7 @@ class HistoryStorage(LazyTensorStorage):
         re-timer is not :attr:`~lazy_torchrl.Retiming.rebuildable` (a ``LazyRetiming`` with
         ``o_max="auto"`` or an ``on_missing`` policy) are stored as they are. Under action delays
         (``LazyActuation``) the re-timers record the applied actions: the frames must then hold them
-        under ``action_key`` (``Agent.prepare``, :func:`~lazy_torchrl.training.store_action`).
+        under ``action_key`` (``Agent.prepare``, :func:`~lazy_torchrl.agents.store_action`).
 
         Args:
             env (EnvBase): the delayed env (batched or not).
@@ -484,7 +484,7 @@ class HistoryStorage(LazyTensorStorage):
         """The history the stored rows (and the trajectories still open) need, for a checkpoint.
 
         Plain tensors, ints, strings and lists (loads with ``torch.load(weights_only=True)``);
-        :func:`~lazy_torchrl.training.checkpoint.buffer_state_dict` adds it to the stored rows.
+        :func:`~lazy_torchrl.trainers.checkpoint.buffer_state_dict` adds it to the stored rows.
         """
         if self.history is None:
             return {"layout": self._layout(), "history": None}
@@ -528,7 +528,7 @@ class HistoryStorage(LazyTensorStorage):
 
     def dumps(self, path):
         raise NotImplementedError(
-            "HistoryStorage: save it with lazy_torchrl.training.checkpoint.buffer_state_dict (the stored rows and "
+            "HistoryStorage: save it with lazy_torchrl.trainers.checkpoint.buffer_state_dict (the stored rows and "
             "the history they need); TorchRL's dumps would lose the history."
         )
 

@@ -7,7 +7,10 @@ undelayed state ``s`` (``"observation"``), the actor ``π(a | x)`` on the augmen
 
 - :class:`BPQLLoss`: the loss, a TorchRL ``LossModule`` built on :class:`~torchrl.objectives.SACLoss`,
   one method per equation; it works wherever a TorchRL loss does (``Trainer``, ``SoftUpdate``).
-- :func:`make_bpql_modules`: the actor and critic with the default keys.
+- :func:`alpha_init_or_default`: the (initial) temperature when none is given (:data:`FIXED_ALPHA`,
+  :data:`TUNED_ALPHA_INIT`).
+
+The actor and critic with the default keys are :func:`~lazy_torchrl.modules.make_bpql_modules`'s.
 
 The update step the recipes run, with its fast path (stacked critics, gradients written by hand),
 is :class:`~lazy_torchrl.objectives.BPQLUpdater` in :mod:`lazy_torchrl.objectives.bpql_updater`.
@@ -16,32 +19,59 @@ is :class:`~lazy_torchrl.objectives.BPQLUpdater` in :mod:`lazy_torchrl.objective
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import (
-    NormalParamExtractor,
     ProbabilisticTensorDictSequential,
     TensorDictModule,
     dispatch,
 )
 from tensordict.utils import NestedKey, unravel_key
-from torch import nn
 from torchrl.data import TensorSpec
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import MLP, ProbabilisticActor
 from torchrl.modules.distributions.utils import rsample_and_log_prob
 from torchrl.objectives import SACLoss, ValueEstimators
 from torchrl.objectives.utils import distance_loss
 
-from ._modules import action_bounds, alpha_init_or_default, hidden_sizes, is_count, tanh_normal_actor
-from ._modules import is_real as _is_real
+from ._checks import is_real
 
-__all__ = ["BPQLLoss", "make_bpql_modules"]
+__all__ = ["FIXED_ALPHA", "TUNED_ALPHA_INIT", "BPQLLoss", "alpha_init_or_default"]
 
 _LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
+
+#: the paper's fixed temperature (Table 10): what ``fixed_alpha=True`` keeps unless ``alpha_init`` is given
+FIXED_ALPHA = 0.2
+
+
+#: where a tuned temperature starts unless ``alpha_init`` is given (the official BPQL code's ``log α = 0``)
+TUNED_ALPHA_INIT = 1.0
+
+
+def alpha_init_or_default(alpha_init, fixed_alpha: bool) -> float:
+    """The (initial) temperature: ``alpha_init`` if given, else 0.2 when fixed and 1.0 when tuned.
+
+    The one place where an unset ``alpha_init`` (``None``, the recipes' ``loss.alpha_init: null``)
+    is resolved: a fixed temperature defaults to the paper's Table 10 value :data:`FIXED_ALPHA`,
+    a tuned one starts from :data:`TUNED_ALPHA_INIT`, as the official BPQL code does.
+
+    Args:
+        alpha_init (float or None): the temperature asked for, ``> 0``, or ``None`` for the default.
+        fixed_alpha (bool): whether the temperature stays fixed.
+
+    Examples:
+        >>> from lazy_torchrl.objectives import alpha_init_or_default
+        >>> alpha_init_or_default(None, False), alpha_init_or_default(None, True), alpha_init_or_default(0.5, True)
+        (1.0, 0.2, 0.5)
+    """
+    if not isinstance(fixed_alpha, bool):
+        raise TypeError(f"fixed_alpha must be a bool, got {fixed_alpha!r}")
+    if alpha_init is None:
+        return FIXED_ALPHA if fixed_alpha else TUNED_ALPHA_INIT
+    if not (is_real(alpha_init) and math.isfinite(alpha_init) and alpha_init > 0):
+        raise ValueError(f"alpha_init must be a finite number > 0 (or None for the default), got {alpha_init!r}")
+    return float(alpha_init)
 
 
 def _as_tuple(key: NestedKey) -> tuple:
@@ -118,7 +148,8 @@ class BPQLLoss(SACLoss):
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl.objectives import SoftUpdate
-        >>> from lazy_torchrl.objectives import BPQLLoss, make_bpql_modules
+        >>> from lazy_torchrl.modules import make_bpql_modules
+        >>> from lazy_torchrl.objectives import BPQLLoss
         >>> _ = torch.manual_seed(0)
         >>> obs_dim, act_dim, o_max, batch = 3, 2, 2, 8
         >>> aug_dim = obs_dim + o_max * act_dim
@@ -195,11 +226,11 @@ class BPQLLoss(SACLoss):
             raise ValueError(f"loss_function must be one of {_LOSS_FUNCTIONS}, got {loss_function!r}")
         alpha_init = alpha_init_or_default(alpha_init, fixed_alpha)  # 0.2 fixed, 1.0 tuned unless given
         for name, value in (("min_alpha", min_alpha), ("max_alpha", max_alpha)):
-            if value is not None and not (_is_real(value) and math.isfinite(value) and value > 0):
+            if value is not None and not (is_real(value) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         if min_alpha is not None and max_alpha is not None and min_alpha > max_alpha:
             raise ValueError(f"min_alpha ({min_alpha}) must not exceed max_alpha ({max_alpha})")
-        if target_entropy != "auto" and not (_is_real(target_entropy) and math.isfinite(target_entropy)):
+        if target_entropy != "auto" and not (is_real(target_entropy) and math.isfinite(target_entropy)):
             raise ValueError(f"target_entropy must be 'auto' or a finite number, got {target_entropy!r}")
         self._keys_ready = False
         super().__init__(
@@ -287,7 +318,7 @@ class BPQLLoss(SACLoss):
         if unknown:
             raise ValueError(f"make_value_estimator accepts gamma (and device) only, got {sorted(unknown)}")
         gamma = hyperparams.get("gamma")
-        if gamma is not None and not (_is_real(gamma) and 0.0 <= gamma <= 1.0):
+        if gamma is not None and not (is_real(gamma) and 0.0 <= gamma <= 1.0):
             raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
         return super().make_value_estimator(value_type, **hyperparams)
 
@@ -387,68 +418,3 @@ class BPQLLoss(SACLoss):
             },
             batch_size=[],
         )
-
-
-def make_bpql_modules(
-    obs_dim: int,
-    aug_dim: int,
-    action_spec: TensorSpec | int,
-    *,
-    hidden: Sequence[int] = (256, 256),
-    activation: type[nn.Module] = nn.ReLU,
-    augmented_key: NestedKey = ("lazy", "augmented"),
-    observation_key: NestedKey = "observation",
-    action_key: NestedKey = "action",
-    device: torch.device | str | None = None,
-) -> tuple[ProbabilisticActor, TensorDictModule]:
-    """The BPQL actor ``π(a|x)`` and beta critic ``Q_β(s, a)``, as TorchRL's SAC recipe builds them.
-
-    Actor: ``MLP(aug_dim → hidden → 2|A|)`` and ``NormalParamExtractor`` giving ``loc, scale``,
-    then a ``TanhNormal`` on the action bounds (``ProbabilisticActor``, random by default; use
-    ``set_exploration_type(ExplorationType.DETERMINISTIC)`` to act with ``tanh(loc)``). Critic:
-    ``MLP(obs_dim + |A| → hidden → 1)`` on ``[observation_key, action_key]`` concatenated, writing
-    ``"state_action_value"``. With ReLU, :class:`BPQLUpdater` computes their gradients by hand.
-
-    Args:
-        obs_dim (int): ``|S|``, the size of the undelayed observation.
-        aug_dim (int): the size of the actor's input (``|S| + o_max·|A|`` for the lazy agent).
-        action_spec (TensorSpec or int): a 1-D ``Bounded`` action spec, or ``|A|`` for ``[-1, 1]^|A|``.
-
-    Keyword Args:
-        hidden (sequence of int, optional): hidden layer sizes of both networks. Defaults to ``(256, 256)``.
-        activation (type, optional): activation class. Defaults to ``nn.ReLU``.
-        augmented_key (NestedKey, optional): the actor's input. Defaults to ``("lazy", "augmented")``.
-        observation_key (NestedKey, optional): the critic's state input. Defaults to ``"observation"``.
-        action_key (NestedKey, optional): the action. Defaults to ``"action"``.
-        device (torch.device, optional): where the parameters live.
-
-    Examples:
-        >>> from lazy_torchrl.objectives import make_bpql_modules
-        >>> actor, qvalue = make_bpql_modules(17, 17 + 5 * 6, 6)
-        >>> actor.in_keys, qvalue.in_keys
-        ([('lazy', 'augmented')], ['observation', 'action'])
-    """
-    for name, value in (("obs_dim", obs_dim), ("aug_dim", aug_dim)):
-        if not is_count(value, 1):
-            raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    action_spec = action_bounds(action_spec, device)
-    hidden = hidden_sizes(hidden)
-    action_dim = action_spec.shape[-1]
-
-    def mlp(in_features, out_features):
-        return MLP(
-            in_features=in_features,
-            out_features=out_features,
-            num_cells=hidden,
-            activation_class=activation,
-            device=device,
-        )
-
-    actor_net = nn.Sequential(mlp(aug_dim, 2 * action_dim), NormalParamExtractor())
-    actor = tanh_normal_actor(actor_net, augmented_key, action_key, action_spec)
-    qvalue = TensorDictModule(
-        mlp(obs_dim + action_dim, 1),
-        in_keys=[observation_key, action_key],
-        out_keys=["state_action_value"],
-    )
-    return actor, qvalue

@@ -1,11 +1,11 @@
 """One BPQL update step, the recipes' default: :class:`BPQLUpdater` and :func:`make_bpql_optimizer`.
 
 The fast path lives here, not in the loss: when the networks are those
-:func:`~lazy_torchrl.objectives.make_bpql_modules` builds (ReLU MLPs, a TanhNormal actor with a
+:func:`~lazy_torchrl.modules.make_bpql_modules` builds (ReLU MLPs, a TanhNormal actor with a
 ``NormalParamExtractor``), :class:`BPQLUpdater` computes the losses of
 :class:`~lazy_torchrl.objectives.BPQLLoss` with the critics stacked into batched matrix products
-and writes their gradients by hand, without autograd (``_fused.py``, whose docstring gives the
-formulas; the kernels are in ``_fast.py``), optionally ``torch.compile``-d. Otherwise it steps the
+and writes their gradients by hand, without autograd (``_bpql_gradients.py``, whose docstring gives the
+formulas; the kernels are in ``_mlp_gradients.py``), optionally ``torch.compile``-d. Otherwise it steps the
 loss's autograd path: ``loss(batch)``, one ``backward()``, the optimizer, the target update. Both
 paths give the same numbers from the same noise draws (``tests/objectives/test_bpql_updater.py``).
 
@@ -23,10 +23,11 @@ from tensordict import TensorDictBase
 from torch import nn
 from torchrl.objectives import SoftUpdate
 
-from ._fused import FusedGradients, fused_unsupported
-from ._modules import NONFINITE_SKIPPED, UpdaterState, trainable
-from ._modules import is_real as _is_real
+from ._bpql_gradients import FusedGradients, fused_unsupported
+from ._checks import is_real as _is_real
+from ._state import UpdaterState, trainable
 from .bpql import BPQLLoss
+from .nonfinite import NONFINITE_SKIPPED
 
 __all__ = ["BPQLUpdater", "make_bpql_optimizer"]
 
@@ -55,7 +56,8 @@ def make_bpql_optimizer(
         **adam_kwargs: passed to :class:`torch.optim.Adam` (``betas``, ``eps``, ``fused``, ...).
 
     Examples:
-        >>> from lazy_torchrl.objectives import BPQLLoss, make_bpql_modules, make_bpql_optimizer
+        >>> from lazy_torchrl.modules import make_bpql_modules
+        >>> from lazy_torchrl.objectives import BPQLLoss, make_bpql_optimizer
         >>> loss = BPQLLoss(*make_bpql_modules(3, 7, 2, hidden=(8,)))
         >>> optimizer = make_bpql_optimizer(loss, critic_lr=1e-3)
         >>> [(g["name"], g["lr"]) for g in optimizer.param_groups]
@@ -94,7 +96,7 @@ class BPQLUpdater(UpdaterState):
     targets, so build the updater before loading a checkpoint (``loss.load_state_dict``).
 
     Fused gradients: when the networks are ReLU MLPs with a TanhNormal actor ending in a
-    ``NormalParamExtractor`` (as :func:`~lazy_torchrl.objectives.make_bpql_modules` builds them)
+    ``NormalParamExtractor`` (as :func:`~lazy_torchrl.modules.make_bpql_modules` builds them)
     and ``loss_function="l2"``, the losses and their gradients are computed by hand, without
     autograd, and written into the parameters' ``.grad`` (overwritten, not accumulated): the same
     numbers as ``loss_module(batch)`` + ``backward()`` from the same noise, in fewer operations.
@@ -130,7 +132,8 @@ class BPQLUpdater(UpdaterState):
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, NonFiniteError, make_bpql_modules
+        >>> from lazy_torchrl.modules import make_bpql_modules
+        >>> from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, NonFiniteError
         >>> loss = BPQLLoss(*make_bpql_modules(3, 5, 1, hidden=(8,)))
         >>> updater = BPQLUpdater(loss)
         >>> frames = lambda: {"observation": torch.randn(4, 3), ("lazy", "augmented"): torch.randn(4, 5)}

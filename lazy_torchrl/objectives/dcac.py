@@ -14,8 +14,10 @@ estimate below is an on-policy one built from off-policy data.
 - :func:`resample_trajectory`: the resampled actions, their log-probabilities and the rebuilt
   augmented states ``x̃_0, …, x̃_H``.
 - :class:`DCACLoss`: the losses (a TorchRL ``LossModule``); :class:`DCACUpdater`: one update step.
-- :func:`make_dcac_modules`: the actor and the state-value critic; :class:`AgeOneHot`: their input
-  encoding (the age as a one-hot vector, as rlrd encodes its delays).
+
+The actor and the state-value critic are :func:`~lazy_torchrl.modules.make_dcac_modules`'s, with
+:class:`~lazy_torchrl.modules.AgeOneHot` as their input encoding (the age as a one-hot vector, as rlrd
+encodes its delays).
 
 **Our setting and its mapping to rlrd** (``rmst/rlrd``, ``rlrd/dcac.py``, ``rlrd/wrappers_rd.py``,
 ``rlrd/memory.py``), as read from that code:
@@ -54,7 +56,7 @@ estimate below is an on-policy one built from off-policy data.
   length (the largest total delay); here a window is ``K`` consecutive frames of one episode,
   ``K = num_slots`` (``o_max`` on the ordered stream, its largest age), each frame holding
   ``x_i`` and ``x_{i+1}``: the same ``K + 1`` states. A window may be cut at the end of its
-  episode (the ``mask`` key, written by :class:`~lazy_torchrl.training.dcac.WindowSampler`):
+  episode (the ``mask`` key, written by :class:`~lazy_torchrl.agents.dcac_agent.WindowSampler`):
   ``L`` is then at most the number of frames before the cut.
 * *Losses* (``c`` the reward scale, ``α`` the temperature, ``term`` the ``("next", "terminated")``
   flag of transition ``L − 1``; all log-probabilities are of the resampled actions):
@@ -92,40 +94,38 @@ Where this differs from rlrd's code, on purpose:
   being learnt this made the value overshoot the return and the critic diverge in our
   InvertedPendulum runs (even with a frozen actor). By default every stored frame starts a window
   here (uniformly, as frames are drawn in SAC), cut at the end of its episode.
-* Episodes end when the base env ends (``DESIGN.md``: no drain phase): the last ``age`` rewards of
-  a terminated episode never reach the stream, and termination is read from the env's
-  ``("next", "terminated")``, since the terminal state itself is not used before the end.
+* Episodes end when the base env ends (docs/concepts.md, section "Data flow": no drain phase): the
+  last ``age`` rewards of a terminated episode never reach the stream, and termination is read from
+  the env's ``("next", "terminated")``, since the terminal state itself is not used before the end.
 * rlrd one-hot encodes its two delays; here the age column is one-hot encoded
-  (:class:`AgeOneHot`, ``num_slots + 1`` classes), the rest of ``x`` is fed as it is.
+  (:class:`~lazy_torchrl.modules.AgeOneHot`, ``num_slots + 1`` classes), the rest of ``x`` is fed as it is.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
-from tensordict.nn import NormalParamExtractor, ProbabilisticTensorDictSequential, TensorDictModule
+from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule
 from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 from torchrl.data import Bounded, TensorSpec
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import MLP, ProbabilisticActor
 from torchrl.modules.distributions.utils import rsample_and_log_prob
 from torchrl.objectives import LossModule, SoftUpdate
 from torchrl.objectives.utils import _vmap_func
 
-from ._modules import NONFINITE_SKIPPED, UpdaterState, action_bounds, hidden_sizes, tanh_normal_actor, trainable
-from ._modules import is_count as _is_count
-from ._modules import is_real as _is_real
+from ._checks import is_count as _is_count
+from ._checks import is_real as _is_real
+from ._state import UpdaterState, trainable
+from .nonfinite import NONFINITE_SKIPPED
 
 __all__ = [
-    "AgeOneHot",
     "DCACLoss",
     "DCACUpdater",
-    "make_dcac_modules",
     "multistep_length",
     "resample_trajectory",
 ]
@@ -284,109 +284,6 @@ def resample_trajectory(
     return torch.stack(states, 1), torch.stack(actions, 1), torch.stack(log_probs, 1)
 
 
-class AgeOneHot(nn.Module):
-    """Replaces the last column of ``x`` (the age) by its one-hot encoding over ``0 … max_age``.
-
-    rlrd feeds its delays one-hot encoded; an age near ``o_max`` (e.g. 20) fed as a number would
-    also dominate the first layer's input scale.
-
-    Args:
-        max_age (int): the largest age (``o_max`` for the ordered stream); larger ages are clamped.
-
-    Examples:
-        >>> import torch
-        >>> from lazy_torchrl.objectives import AgeOneHot
-        >>> AgeOneHot(3)(torch.tensor([[0.5, 2.0], [0.25, 0.0]])).tolist()
-        [[0.5, 0.0, 0.0, 1.0, 0.0], [0.25, 1.0, 0.0, 0.0, 0.0]]
-    """
-
-    def __init__(self, max_age: int):
-        super().__init__()
-        if not _is_count(max_age, 0):
-            raise ValueError(f"max_age must be an integer >= 0, got {max_age!r}")
-        self.max_age = max_age
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        age = x[..., -1].round().clamp(0, self.max_age).long()
-        return torch.cat([x[..., :-1], nn.functional.one_hot(age, self.max_age + 1).to(x.dtype)], -1)
-
-    def extra_repr(self) -> str:
-        return f"max_age={self.max_age}"
-
-
-def make_dcac_modules(
-    aug_dim: int,
-    action_spec: TensorSpec | int,
-    num_slots: int,
-    *,
-    hidden: Sequence[int] = (256, 256),
-    activation: type[nn.Module] = nn.ReLU,
-    augmented_key: NestedKey = ("ordered", "augmented"),
-    action_key: NestedKey = "action",
-    value_key: NestedKey = "state_value",
-    age_one_hot: bool = True,
-    device: torch.device | str | None = None,
-) -> tuple[ProbabilisticActor, TensorDictModule]:
-    """The DC/AC actor ``π(a|x)`` and state-value critic ``V(x)``, both on the augmented state only.
-
-    Actor: ``[AgeOneHot] → MLP(→ hidden → 2|A|) → NormalParamExtractor`` giving ``loc, scale``, then a
-    ``TanhNormal`` on the action bounds (a ``ProbabilisticActor``, random by default; deterministic
-    ``tanh(loc)`` under ``ExplorationType.DETERMINISTIC``). Critic: ``[AgeOneHot] → MLP(→ hidden → 1)``
-    writing ``value_key``. Neither reads anything but ``augmented_key``.
-
-    Args:
-        aug_dim (int): size of the augmented vector (``|S| + num_slots·|A| + 1``, the age last).
-        action_spec (TensorSpec or int): a 1-D ``Bounded`` action spec, or ``|A|`` for ``[-1, 1]^|A|``.
-        num_slots (int): action slots of the augmented vector (``o_max`` for the ordered stream),
-            also the largest age.
-
-    Keyword Args:
-        hidden (sequence of int, optional): hidden sizes of both networks. Defaults to ``(256, 256)``.
-        activation (type, optional): activation class. Defaults to ``nn.ReLU``.
-        augmented_key (NestedKey, optional): the input. Defaults to ``("ordered", "augmented")``.
-        action_key (NestedKey, optional): the actor's output. Defaults to ``"action"``.
-        value_key (NestedKey, optional): the critic's output. Defaults to ``"state_value"``.
-        age_one_hot (bool, optional): one-hot encode the age column. Defaults to ``True``.
-        device (torch.device, optional): where the parameters live.
-
-    Examples:
-        >>> from lazy_torchrl.objectives import make_dcac_modules
-        >>> actor, value = make_dcac_modules(4 + 3 * 1 + 1, 1, 3, hidden=(8,))
-        >>> actor.in_keys, value.in_keys, value.out_keys
-        ([('ordered', 'augmented')], [('ordered', 'augmented')], ['state_value'])
-    """
-    if not _is_count(num_slots, 1):
-        raise ValueError(f"num_slots must be an integer >= 1, got {num_slots!r}")
-    action_spec = action_bounds(action_spec, device)
-    action_dim = action_spec.shape[-1]
-    if not _is_count(aug_dim, num_slots * action_dim + 2):
-        raise ValueError(
-            f"aug_dim must be an integer >= num_slots * |A| + 2 = {num_slots * action_dim + 2} "
-            f"(a state, the action slots, the age), got {aug_dim!r}"
-        )
-    hidden = hidden_sizes(hidden)
-    if not isinstance(age_one_hot, bool):
-        raise TypeError(f"age_one_hot must be a bool, got {age_one_hot!r}")
-    in_dim = aug_dim - 1 + (num_slots + 1) if age_one_hot else aug_dim
-
-    def net(out_features, *tail):
-        layers = [AgeOneHot(num_slots)] if age_one_hot else []
-        layers.append(
-            MLP(
-                in_features=in_dim,
-                out_features=out_features,
-                num_cells=hidden,
-                activation_class=activation,
-                device=device,
-            )
-        )
-        return nn.Sequential(*layers, *tail)
-
-    actor = tanh_normal_actor(net(2 * action_dim, NormalParamExtractor()), augmented_key, action_key, action_spec)
-    value = TensorDictModule(net(1), in_keys=[augmented_key], out_keys=[value_key])
-    return actor, value
-
-
 class DCACLoss(LossModule):
     """DC/AC losses on sub-trajectories: multi-step state-value target with partial resampling.
 
@@ -412,7 +309,7 @@ class DCACLoss(LossModule):
 
     Args:
         actor_network (ProbabilisticTensorDictSequential): ``π(a|x)`` reading one key (the augmented
-            state), e.g. from :func:`make_dcac_modules`.
+            state), e.g. from :func:`~lazy_torchrl.modules.make_dcac_modules`.
         value_network (TensorDictModule): ``V(x)`` reading one key and writing ``state_value``; its
             parameters are copied ``num_value_nets`` times (resampled, as ``SACLoss`` does).
 
@@ -432,7 +329,8 @@ class DCACLoss(LossModule):
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> from lazy_torchrl.objectives import DCACLoss, DCACUpdater, make_dcac_modules
+        >>> from lazy_torchrl.modules import make_dcac_modules
+        >>> from lazy_torchrl.objectives import DCACLoss, DCACUpdater
         >>> _ = torch.manual_seed(0)
         >>> S, A, o_max, B = 3, 1, 2, 4
         >>> D = S + o_max * A + 1
@@ -467,7 +365,7 @@ class DCACLoss(LossModule):
                 ``"terminated"``.
             value (NestedKey): the critic's output. Defaults to ``"state_value"``.
             mask (NestedKey): optional, which frames of a window belong to its sub-trajectory
-                (written by :class:`~lazy_torchrl.training.dcac.WindowSampler` for windows cut at
+                (written by :class:`~lazy_torchrl.agents.dcac_agent.WindowSampler` for windows cut at
                 the end of an episode; TorchRL's ``SliceSampler`` uses the same key for padding).
                 Absent: every frame. Defaults to ``("collector", "mask")``.
         """
@@ -726,7 +624,8 @@ class DCACUpdater(UpdaterState):
             ``"ignore"`` does not check.
 
     Examples:
-        >>> from lazy_torchrl.objectives import DCACLoss, DCACUpdater, make_dcac_modules
+        >>> from lazy_torchrl.modules import make_dcac_modules
+        >>> from lazy_torchrl.objectives import DCACLoss, DCACUpdater
         >>> loss = DCACLoss(*make_dcac_modules(6, 1, 2, hidden=(8,)), num_slots=2, fixed_alpha=False)
         >>> [g["name"] for g in DCACUpdater(loss).optimizer.param_groups]
         ['actor', 'value', 'alpha']

@@ -316,7 +316,7 @@ class Retiming(StatefulTransform):
         if packing is None:
             obs_specs[(p, "observation")] = Unbounded(shape=batch + obs_shape, dtype=inbox.dtype, device=device)
         else:  # each delayed key under the prefix, in its shape and dtype
-            for k, shape, dtype in zip(packing.keys, packing.shapes, packing.dtypes):
+            for k, shape in zip(packing.keys, packing.shapes):
                 obs_specs[(p, *_path(k))] = Unbounded(shape=batch + shape, dtype=inbox[k].dtype, device=device)
             per_key = [(p, *_path(k)) for k in packing.keys]
             self.out_keys = per_key + [k for k in self.out_keys if k != (p, "observation") and k not in per_key]

@@ -1,6 +1,7 @@
 """``RandomActionDelay``: every action reaches the actuator after a random delay.
 
-Time convention, the action-side counterpart of DESIGN.md's for observations:
+Time convention, the action-side counterpart of the observations' (docs/concepts.md, section "Time and
+indexing"):
 
 * the agent **sends** ``a_t`` at step ``t``: the action in the step's tensordict (what the policy
   chose from its view at ``t``);

@@ -87,7 +87,7 @@ class LazyRetiming(Retiming):
             o_cap``: by a calibration rollout, or by another env of the same delays), frozen from
             the start: no warm-up. The recipes estimate once and give every env this, so that the
             collection workers and the evaluation env use the same bound
-            (:func:`~lazy_torchrl.training.calibrate_bound`).
+            (:func:`~lazy_torchrl.envs.calibrate_bound`).
         on_missing (str, optional): ``"error"``, ``"hold"`` or ``"predict"``. Defaults to ``"error"``.
         forward_model (callable, optional): with ``"predict"``, ``f(state [B, |S|], action [B, |A|])
             -> [B, |S|]``, e.g. a :class:`~lazy_torchrl.modules.ForwardModel`, called under
@@ -321,7 +321,8 @@ class LazyRetiming(Retiming):
 
     def _check(self):
         if self._plain:
-            return super()._check()
+            super()._check()
+            return
         bound, rows = self._np("bound"), self._rows()
         missing = (self._np("steps") >= bound) & ~self._np("arrived")[rows, bound]
         if self.on_missing == "error":
@@ -348,7 +349,8 @@ class LazyRetiming(Retiming):
 
     def _use(self, rows, arriving):
         if self._plain:
-            return super()._use(rows, arriving)
+            super()._use(rows, arriving)
+            return
         switch, bound = self._choose(rows, arriving)
         self._np("age")[:] = bound  # read only where valid: the used state is always `bound` steps old
         self._np("valid")[switch] = True

@@ -64,7 +64,7 @@ class RandomDelay(DelayDraws):
     removes it from the output, as TorchRL's ``CatTensors`` does with its inputs. With
     ``inbox=False`` the inbox is not written at all: the re-timers after this transform in the
     same ``Compose`` read its packets directly, without the per-step tensordict work (the
-    factories of :mod:`lazy_torchrl.training` build it so). The output and its specs are the same.
+    factories of :mod:`lazy_torchrl.envs` build it so). The output and its specs are the same.
 
     Args:
         delay (DelayDistribution): the delay model, e.g. :class:`~lazy_torchrl.UniformDelay`.

@@ -1,5 +1,5 @@
 """``benchmarks/learning.py``: the named grids are sweeps of ``recipes/train.py`` whose runs are the
-ones issue 11 names, each in a folder of its own; the launchers are Hydra overrides; a grid runs end to
+ones each grid names, each in a folder of its own; the launchers are Hydra overrides; a grid runs end to
 end (tiny) and its report reads the runs."""
 
 from __future__ import annotations

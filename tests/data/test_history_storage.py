@@ -22,11 +22,9 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import Compose, SerialEnv, StepCounter, TransformedEnv
 
 from lazy_torchrl import LazyRetiming, NewestRetiming, OrderedRetiming, RandomDelay, UniformDelay, UnorderedRetiming
-from lazy_torchrl.data import HistoryStorage, Stream
-from lazy_torchrl.envs import StepCountingEnv
-from lazy_torchrl.training import make_env, make_parallel_env
-from lazy_torchrl.training.checkpoint import buffer_state_dict, load_buffer_state_dict
-from lazy_torchrl.training.dcac import WindowSampler
+from lazy_torchrl.data import HistoryStorage, Stream, WindowSampler
+from lazy_torchrl.envs import StepCountingEnv, make_env, make_parallel_env
+from lazy_torchrl.trainers.checkpoint import buffer_state_dict, load_buffer_state_dict
 
 RETIMERS = {
     "lazy": LazyRetiming,
@@ -160,7 +158,7 @@ def test_lazy_o_max_zero_and_kept_subsets(one_thread):
 
 def test_pendulum_parallel_env_bpql_keys_window_sampler(one_thread):
     """Two ParallelEnv workers on InvertedPendulum-v5 (the recipes' env); BPQL's keys; DC/AC's sampler."""
-    from lazy_torchrl.training import make_sac_agent
+    from lazy_torchrl.agents import make_sac_agent
 
     delay = {"kind": "uniform", "o_max": 3}
     eval_env = make_env("InvertedPendulum-v5", delay=delay)

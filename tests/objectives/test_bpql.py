@@ -19,7 +19,8 @@ from torchrl.modules import MLP
 from torchrl.objectives import SACLoss, SoftUpdate
 from torchrl.trainers import TargetNetUpdaterHook, Trainer
 
-from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, make_bpql_modules, make_bpql_optimizer
+from lazy_torchrl.modules import make_bpql_modules
+from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, make_bpql_optimizer
 from tests.objectives._reference import mlp
 
 S, A, O_MAX, B = 4, 2, 3, 32
@@ -208,7 +209,7 @@ def test_loss_equals_plain_reference(fixed_alpha, bounded):
 @pytest.mark.parametrize("bounded", [False, True])
 def test_loss_equals_stock_sacloss(bounded):
     """Stock ``SACLoss(loss_function="l2")`` with the same parameters and noise: the same losses,
-    gradients and ``td_error`` (DESIGN.md §6)."""
+    gradients and ``td_error`` (docs/concepts.md, section "TorchRL facts")."""
     loss = make_loss(spec=BOUNDS if bounded else A, alpha_init=0.7)
     sac = SACLoss(loss.actor_network, loss.qvalue_network, num_qvalue_nets=2, loss_function="l2", alpha_init=0.7)
     sac.make_value_estimator(gamma=GAMMA)

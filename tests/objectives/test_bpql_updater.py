@@ -15,8 +15,9 @@ from torch import nn
 from torchrl.modules import MLP
 from torchrl.objectives import SoftUpdate
 
-from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, make_bpql_modules
-from lazy_torchrl.objectives._fused import FusedGradients
+from lazy_torchrl.modules import make_bpql_modules
+from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater
+from lazy_torchrl.objectives._bpql_gradients import FusedGradients
 from tests.objectives.test_bpql import AUG, BOUNDS, GAMMA, HIDDEN, A, B, S, assert_same, make_batch, make_loss, run
 
 

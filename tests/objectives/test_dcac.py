@@ -16,14 +16,8 @@ from torchrl.envs import Compose, TransformedEnv
 
 from lazy_torchrl import NewestRetiming, OrderedRetiming, RandomDelay, TraceDelay, UnorderedRetiming
 from lazy_torchrl.envs import StepCountingEnv
-from lazy_torchrl.objectives import (
-    AgeOneHot,
-    DCACLoss,
-    DCACUpdater,
-    make_dcac_modules,
-    multistep_length,
-    resample_trajectory,
-)
+from lazy_torchrl.modules import AgeOneHot, make_dcac_modules
+from lazy_torchrl.objectives import DCACLoss, DCACUpdater, multistep_length, resample_trajectory
 from tests.objectives._reference import mlp
 
 S, A, SLOTS, B, K = 3, 2, 4, 24, 4

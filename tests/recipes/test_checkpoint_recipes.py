@@ -88,7 +88,8 @@ def test_resume_in_a_mistyped_folder_is_an_error(tmp_path):
 
 
 def test_the_policy_file_rebuilds_the_acting_policy_from_the_run_config(uninterrupted):
-    from lazy_torchrl.training import make_env, make_sac_agent
+    from lazy_torchrl.agents import make_sac_agent
+    from lazy_torchrl.envs import make_env
 
     run_dir, full = uninterrupted
     saved = torch.load(run_dir / "policy.pt", weights_only=True)
@@ -112,8 +113,10 @@ def test_async_sigkill_then_resume_loses_and_duplicates_no_frame(tmp_path):
     resumed = _run("lazy_bpql", run_dir, *extra, "resume=true")
     assert resumed["frames"] == 1200 and resumed["config"]["collector"]["async"] is True
     assert resumed["updates"] == resumed["stored_frames"] == resumed["buffer_frames"] > 0
-    from lazy_torchrl.training import make_env, make_replay_buffer, make_sac_agent
-    from lazy_torchrl.training.checkpoint import find_checkpoint
+    from lazy_torchrl.agents import make_sac_agent
+    from lazy_torchrl.data import make_replay_buffer
+    from lazy_torchrl.envs import make_env
+    from lazy_torchrl.trainers.checkpoint import find_checkpoint
 
     config = resumed["config"]
     env = make_env(config["env"]["name"], config["env"]["kwargs"], config["delay"], "lazy")

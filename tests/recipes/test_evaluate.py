@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from lazy_torchrl.training import playback
+from lazy_torchrl.trainers import playback
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -130,7 +130,7 @@ def test_every_recipe_evaluates(name, tmp_path):
 
 def test_true_state_of_a_delayed_sac_run(tmp_path):
     """``true_state=true`` plays the episodes with delayed-SAC's actor on the undelayed state and says so
-    (which actions it takes: tests/training/test_playback.py); another recipe's run is refused with a
+    (which actions it takes: tests/trainers/test_playback.py); another recipe's run is refused with a
     one-line message."""
     run_dir = train("delayed_sac", tmp_path / "run")
     modelled = evaluate(f"run={run_dir}", "episodes=2", f"out={tmp_path / 'modelled.json'}")

@@ -28,7 +28,7 @@ import torch
 from tensordict import TensorDict
 
 from lazy_torchrl import RandomDelay
-from lazy_torchrl.training import make_env, make_parallel_env
+from lazy_torchrl.envs import make_env, make_parallel_env
 from tests.recipes.test_recipes import ROOT, TINY
 
 #: TINY (two evaluations and three checkpoints in 800 frames) without the keys every run here

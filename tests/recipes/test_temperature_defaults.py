@@ -9,8 +9,11 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from lazy_torchrl.objectives import BPQLLoss, make_bpql_modules
-from lazy_torchrl.training import make_env, make_sac_agent, sac_kwargs
+from lazy_torchrl.agents import make_sac_agent
+from lazy_torchrl.envs import make_env
+from lazy_torchrl.modules import make_bpql_modules
+from lazy_torchrl.objectives import BPQLLoss
+from recipe_utils import sac_kwargs
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "recipes" / "config")
 SAC_RECIPES = ["lazy_bpql", "sac", "delayed_sac"]

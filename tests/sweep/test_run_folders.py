@@ -14,7 +14,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from lazy_torchrl.training.playback import recipe_of
+from lazy_torchrl.trainers.playback import recipe_of
 from tests.recipes.test_checkpoint_recipes import _outputs
 from tests.recipes.test_recipes import kill_after_first_checkpoint
 
@@ -110,7 +110,8 @@ def test_each_algo_is_its_recipes_config_with_the_same_keys(algo, recipe, keys):
 def test_a_finished_run_is_skipped_before_any_env_is_built(tmp_path, monkeypatch, one_thread, capsys):
     """resume=auto (and true) on a finished run: its summary, read from summary.json; no env, agent,
     buffer or logger is built and no file written."""
-    import lazy_torchrl.training as training
+    import lazy_torchrl.data as data
+    import recipe_utils
 
     run = tmp_path / "run"
     run.mkdir()
@@ -122,8 +123,14 @@ def test_a_finished_run_is_skipped_before_any_env_is_built(tmp_path, monkeypatch
     def refuse(*args, **kwargs):
         raise AssertionError("an env was built for a finished run")
 
-    for name in ("make_envs", "make_env", "make_parallel_env", "make_run_logger", "make_replay_buffer"):
-        monkeypatch.setattr(training, name, refuse)
+    for module, name in (
+        (recipe_utils, "make_envs"),
+        (recipe_utils, "make_env"),
+        (recipe_utils, "make_parallel_env"),
+        (recipe_utils, "make_run_logger"),
+        (data, "make_replay_buffer"),
+    ):
+        monkeypatch.setattr(module, name, refuse)
     main = train.recipe_main("sac")
     for resume in ("auto", True):
         summary = main(OmegaConf.merge(cfg, {"resume": resume}))

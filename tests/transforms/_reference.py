@@ -1,7 +1,7 @@
 """Plain-Python reference re-timers and small helpers shared by the re-timer tests.
 
-The reference functions are written from the definitions in DESIGN.md section 1, with loops and
-lists, independently of the package code:
+The reference functions are written from the definitions in docs/concepts.md (sections "Time and
+indexing" and "Re-timing"), with loops and lists, independently of the package code:
 
 * lazy: at step ``t >= o`` the agent uses ``s_{t-o}``;
 * ordered: ``tau(s_0) = o_0``, ``tau(s_n) = max(n + o_n, tau(s_{n-1}) + 1)``; the agent keeps

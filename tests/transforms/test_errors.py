@@ -23,8 +23,8 @@ from lazy_torchrl import (
     TraceDelay,
     UniformDelay,
 )
+from lazy_torchrl.envs import RETIMERS as RETIMER_BY_NAME
 from lazy_torchrl.envs import StepCountingEnv
-from lazy_torchrl.training import RETIMERS as RETIMER_BY_NAME
 
 RETIMERS = list(RETIMER_BY_NAME.values())
 ids = [r.__name__ for r in RETIMERS]

@@ -10,7 +10,7 @@ reproducible from ``torch.manual_seed`` or a private generator.
 ``generator="fork"`` (a private generator seeded from the global RNG at every full reset):
 ``torch.manual_seed`` before a full reset reproduces the delays; the global stream (actions, later
 draws) is the same under every delay model, one draw per full reset (under the global RNG it is
-not: the cause of issue 9's constant/uniform run mismatch); partial resets and mid-episode steps
+not, and a constant-delay run and a uniform-delay run would differ); partial resets and mid-episode steps
 continue the private generator; ``clone()``, ``state_dict()`` into a fresh instance and pickling
 carry its exact state; ``ParallelEnv.set_seed`` gives workers different, reproducible delays.
 """
@@ -305,7 +305,7 @@ def test_fork_reproducible_from_manual_seed_before_a_full_reset():
 @pytest.mark.parametrize("generator", ["fork", None])
 def test_fork_global_draws_do_not_depend_on_the_delay_model(generator):
     """With "fork" every model leaves the global stream (random actions, the next draw) as one seed per
-    full reset does; with the global RNG (None) they differ: the cause of issue 9's run mismatch."""
+    full reset does; with the global RNG (None) they differ, and so would a constant- and a uniform-delay run."""
 
     def run(delay):
         env = make_env(delay, max_steps=9, generator=generator)
@@ -463,7 +463,7 @@ class _BoolObservationEnv(StepCountingEnv):
 
 @pytest.mark.parametrize("retimer", ["lazy", "ordered", "unordered", "newest"])
 def test_bool_observation_keeps_its_dtype(retimer):
-    from lazy_torchrl.training import RETIMERS
+    from lazy_torchrl.envs import RETIMERS
 
     env = TransformedEnv(
         _BoolObservationEnv(max_steps=20),

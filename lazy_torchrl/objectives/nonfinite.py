@@ -1,0 +1,98 @@
+"""Non-finite values in training: what the updaters, the replay buffer and the trainer do with a NaN or inf.
+
+:data:`NONFINITE_MODES` are the choices of every ``on_nonfinite`` setting (``"error"``, ``"skip"``,
+``"ignore"``; :func:`check_on_nonfinite` checks one); :class:`NonFiniteError` is what ``"error"``
+raises; :func:`all_finite` is the one check of many tensors at once, :func:`nonfinite_report` the
+message naming what is not finite, :func:`optimizer_grads` the gradients an optimizer step would apply;
+a skipped update's logs carry :data:`NONFINITE_SKIPPED`.
+"""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = [
+    "NONFINITE_MODES",
+    "NONFINITE_SKIPPED",
+    "NonFiniteError",
+    "all_finite",
+    "check_on_nonfinite",
+    "nonfinite_report",
+    "optimizer_grads",
+]
+
+#: what an updater or the trainer does with a non-finite loss, gradient or stored value:
+#: ``"error"`` raises :class:`NonFiniteError`, ``"skip"`` drops it (the update or the frame) and counts
+#: it, ``"ignore"`` does not check
+NONFINITE_MODES = ("error", "skip", "ignore")
+#: the entry a skipped update's logs carry (``True``), so that the trainer can count it
+NONFINITE_SKIPPED = "nonfinite_skipped"
+
+
+class NonFiniteError(FloatingPointError):
+    """A NaN or infinite value where training cannot go on: a stored observation or reward, a loss, a gradient.
+
+    Raised (with ``on_nonfinite="error"``, the default) by the updaters before the optimizer
+    step, so that the parameters are those from before the bad update, and by
+    :class:`~lazy_torchrl.trainers.OffPolicyTrainer` before a bad batch is stored; the message
+    names the update or the frame and the key.
+
+    Examples:
+        >>> from lazy_torchrl.objectives import NonFiniteError
+        >>> issubclass(NonFiniteError, FloatingPointError)
+        True
+    """
+
+
+def check_on_nonfinite(value, name: str = "on_nonfinite") -> str:
+    """``value`` if it is one of :data:`NONFINITE_MODES`, else a ``ValueError`` naming ``name`` and the value.
+
+    Examples:
+        >>> from lazy_torchrl.objectives.nonfinite import check_on_nonfinite
+        >>> check_on_nonfinite("skip")
+        'skip'
+    """
+    if not isinstance(value, str) or value not in NONFINITE_MODES:
+        raise ValueError(f"{name} must be one of {NONFINITE_MODES}, got {name}={value!r}.")
+    return value
+
+
+def all_finite(tensors) -> bool:
+    """Whether every entry of every tensor in ``tensors`` is finite, with one reduction per tensor.
+
+    The per-tensor sums are stacked and checked at once: NaN and ±inf propagate through a sum, so
+    the sums are all finite when the tensors are. A sum can also overflow on finite entries; only
+    then (a non-finite sum) is every tensor checked entry by entry, so the answer is exact. On a
+    GPU the ``bool`` is one device-to-host sync.
+
+    Examples:
+        >>> import torch
+        >>> from lazy_torchrl.objectives.nonfinite import all_finite
+        >>> all_finite([torch.ones(3), torch.tensor(2.0)]), all_finite([torch.ones(3), torch.tensor(float("nan"))])
+        (True, False)
+        >>> all_finite([torch.full((2,), 3e38)])  # the sum overflows, the entries are finite
+        True
+    """
+    tensors = list(tensors)
+    if not tensors or bool(torch.stack([t.sum() for t in tensors]).isfinite().all()):
+        return True
+    return all(bool(t.isfinite().all()) for t in tensors)
+
+
+def nonfinite_report(losses: dict, optimizer: torch.optim.Optimizer) -> str:
+    """Which of ``losses`` (name: tensor) and of ``optimizer``'s gradients are not finite, for an error message."""
+    parts = [f"{k}={float(v)}" for k, v in losses.items() if not bool(torch.isfinite(v).all())]
+    grads = [
+        f"{group.get('name', g)}[{i}]"
+        for g, group in enumerate(optimizer.param_groups)
+        for i, p in enumerate(group["params"])
+        if p.grad is not None and not bool(p.grad.isfinite().all())
+    ]
+    if grads:
+        parts.append(f"non-finite gradients of {', '.join(grads)}")
+    return "; ".join(parts)
+
+
+def optimizer_grads(optimizer: torch.optim.Optimizer) -> list:
+    """The gradients the optimizer's next step would apply (those that are not ``None``)."""
+    return [p.grad for group in optimizer.param_groups for p in group["params"] if p.grad is not None]

@@ -1,0 +1,174 @@
+"""Resume modes of a run folder: start it, continue it from its checkpoint, or skip it when finished.
+
+The recipes' ``resume`` key is one of:
+
+* ``false``: start a new run in the folder (files already there are overwritten);
+* ``true``: continue from the newest complete checkpoint (a folder without one is an error);
+* ``"auto"`` (the sweeps' mode, ``recipes/train.py``'s default): skip a finished run, continue a
+  killed one from its newest complete checkpoint, start a new run in a folder without one.
+
+A run is *finished* when its folder holds ``summary.json`` (the trainer writes it last, after the
+final checkpoint and ``policy.pt``) for ``collector.total_frames`` frames. :func:`finished_run`
+reads that file alone, before any env, network or buffer is built, and checks that the run saved
+there is the one asked for (:func:`config_differences`): a sweep that sends two different runs
+into one folder stops with the keys that differ instead of reporting one run as the other.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+
+from .checkpoint import find_checkpoint
+
+__all__ = ["SAME_RUN_IGNORES", "config_differences", "finished_note", "finished_run", "resume_mode", "resumes"]
+
+#: config keys that change how a run is computed or recorded, not what it computes: two configs that
+#: differ only there describe the same run (a sweep relaunched with other threads or another logger)
+SAME_RUN_IGNORES = (
+    "resume",
+    "progress",
+    "threads",
+    "device",
+    "compile",
+    "logger",
+    "delay_tag",
+    "checkpoint.keep_policies",
+)
+
+
+def resume_mode(resume) -> bool | str:
+    """``resume`` checked: ``False``, ``True`` or ``"auto"``.
+
+    Examples:
+        >>> from lazy_torchrl.trainers.resume import resume_mode
+        >>> resume_mode("auto"), resume_mode(False)
+        ('auto', False)
+        >>> resume_mode("yes")
+        Traceback (most recent call last):
+        ...
+        ValueError: resume must be true, false or auto, got resume='yes'
+    """
+    if resume is True or resume is False or resume == "auto":
+        return resume
+    raise ValueError(f"resume must be true, false or auto, got resume={resume!r}")
+
+
+def _flat(config: Mapping, prefix: str = "") -> dict:
+    out = {}
+    for key, value in config.items():
+        if isinstance(value, Mapping):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def config_differences(saved: Mapping, requested: Mapping, *, ignore=SAME_RUN_IGNORES) -> list[str]:
+    """The keys where two resolved run configs differ, as ``"key: saved there, requested here"``.
+
+    Sections and keys named in ``ignore`` are skipped; a key that one config lacks counts as
+    ``None`` there (a config saved by an older version of the package, before the key existed).
+
+    Args:
+        saved (mapping): the config saved with the run (``summary.json``'s or the checkpoint's).
+        requested (mapping): the config of the run asked for.
+
+    Keyword Args:
+        ignore (sequence of str): dotted keys or sections to skip. Defaults to :data:`SAME_RUN_IGNORES`.
+
+    Examples:
+        >>> from lazy_torchrl.trainers.resume import config_differences
+        >>> saved = {"seed": 0, "optim": {"lr": 3e-4}, "threads": 1}
+        >>> config_differences(saved, {"seed": 0, "optim": {"lr": 1e-3}, "threads": 2, "delay": {"agent_o_max": None}})
+        ['optim.lr: 0.0003 there, 0.001 here']
+    """
+    a, b = _flat(saved), _flat(requested)
+    skipped = tuple(ignore)
+    diffs = []
+    for key in sorted(a.keys() | b.keys()):
+        if any(key == k or key.startswith(k + ".") for k in skipped):
+            continue
+        if a.get(key) != b.get(key):
+            diffs.append(f"{key}: {a.get(key)!r} there, {b.get(key)!r} here")
+    return diffs
+
+
+def finished_note(run_dir, frames: int, total_frames: int) -> str:
+    """What a run says when its folder already holds the finished run."""
+    return (
+        f"run folder {run_dir} holds a finished run ({frames} of collector.total_frames={total_frames} frames): "
+        "nothing to do, nothing changed; raise collector.total_frames to continue it"
+    )
+
+
+def finished_run(run_dir, run_config: Mapping, *, resume) -> dict | None:
+    """The summary of the finished run in ``run_dir`` when ``resume`` is true or ``"auto"``, else ``None``.
+
+    Reads ``run_dir/summary.json`` only: nothing is built, nothing written. A summary for fewer
+    frames than ``collector.total_frames`` is a run to continue (``None``); one for more frames is
+    left to the trainer, which refuses it.
+
+    Args:
+        run_dir (path): the run folder (``logger.dir``).
+        run_config (mapping): the resolved config of the run asked for (``collector.total_frames``).
+
+    Keyword Args:
+        resume: the ``resume`` key (:func:`resume_mode`).
+
+    Raises:
+        ValueError: the folder holds a finished run of another config (the keys that differ are named).
+
+    Examples:
+        >>> import json, tempfile
+        >>> from pathlib import Path
+        >>> from lazy_torchrl.trainers.resume import finished_run
+        >>> config = {"seed": 0, "collector": {"total_frames": 1000}}
+        >>> run = Path(tempfile.mkdtemp())
+        >>> print(finished_run(run, config, resume="auto"))  # nothing there yet
+        None
+        >>> _ = (run / "summary.json").write_text(json.dumps({"frames": 1000, "config": config}))
+        >>> finished_run(run, config, resume="auto")["frames"]  # doctest: +ELLIPSIS
+        run folder ... holds a finished run (1000 of collector.total_frames=1000 frames): nothing to do, ...
+        1000
+        >>> finished_run(run, {**config, "seed": 1}, resume="auto")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: run folder ... holds a finished run of another config (seed: 0 there, 1 here): ...
+    """
+    if resume_mode(resume) is False:
+        return None
+    path = Path(run_dir) / "summary.json"
+    if not path.exists():
+        return None
+    summary = json.loads(path.read_text())
+    total = int(run_config["collector"]["total_frames"])
+    if summary["frames"] != total:
+        return None
+    diffs = config_differences(summary.get("config", {}), run_config)
+    if diffs:
+        raise ValueError(
+            f"run folder {run_dir} holds a finished run of another config ({'; '.join(diffs)}): give this run a "
+            "folder of its own (hydra.sweep.subdir naming the key you sweep, or hydra.run.dir), or resume=false to "
+            "overwrite it"
+        )
+    print(finished_note(run_dir, summary["frames"], total))
+    return summary
+
+
+def resumes(resume, run_dir) -> bool:
+    """Whether the trainer continues from a checkpoint: ``resume=true``; ``"auto"`` when ``run_dir``
+    holds a complete one (:func:`~lazy_torchrl.trainers.checkpoint.find_checkpoint`, which raises
+    on a damaged one).
+
+    Examples:
+        >>> import tempfile
+        >>> from lazy_torchrl.trainers.resume import resumes
+        >>> resumes("auto", tempfile.mkdtemp()), resumes(True, tempfile.mkdtemp())
+        (False, True)
+    """
+    mode = resume_mode(resume)
+    if mode == "auto":
+        return find_checkpoint(run_dir) is not None
+    return mode
