@@ -20,11 +20,12 @@ sys.path.insert(0, str(HERE))  # apigen
 sys.path.insert(0, str(HERE.parent))  # the checkout's lazy_torchrl (what `pip install -e .` installs)
 
 import apigen  # noqa: E402
+
 import lazy_torchrl  # noqa: E402
 
 project = "lazy_torchrl"
 author = "lazy_torchrl developers"
-copyright = "2026 lazy_torchrl developers (MIT License)"  # noqa: A001 (Sphinx's name)
+copyright = "2026 lazy_torchrl developers (MIT License)"
 version = release = lazy_torchrl.__version__
 
 extensions = [
@@ -50,7 +51,20 @@ exclude_patterns = [
 ]
 
 # -- API reference: docs/api/ is written here, at every build, from the packages' __all__ ------------
-apigen.write_api(HERE / "api")
+_pages = apigen.write_api(HERE / "api")
+# where each listed class is documented, for the "Bases:" line of its subclasses (a base defined in
+# a private module, e.g. transforms._retiming.Retiming, is shown under its public name)
+_documented = {id(e.obj): e.qualname for p in _pages for e in p.all_entries() if e.target == e.qualname}
+# other names of the documented objects, for cross-references written with them in docstrings:
+# the top-level re-exports (`lazy_torchrl.RandomDelay`) and the defining modules
+# (`lazy_torchrl.trainers.playback.load_policy`), members included (`lazy_torchrl.TraceDelay.fit`)
+_aliases = {}
+for _page in _pages:
+    for _e in _page.all_entries():
+        _defined = getattr(_e.obj, "__module__", None), getattr(_e.obj, "__qualname__", None)
+        for _name in (_e.qualname, ".".join(_defined) if all(isinstance(x, str) for x in _defined) else None):
+            if _name and _name != _e.target:
+                _aliases.setdefault(_name, _e.target)
 autosummary_generate = False  # apigen writes the stubs (docs/api/generated/): one per object
 autodoc_default_options = {"member-order": "bysource"}
 autodoc_typehints = "signature"
@@ -85,3 +99,27 @@ sphinx_gallery_conf = {
 html_theme = "furo"
 html_title = f"lazy_torchrl {release}"
 html_static_path: list[str] = []
+
+
+def _public_bases(app, name, obj, options, bases):
+    for i, base in enumerate(bases):
+        if id(base) in _documented:
+            bases[i] = f":py:class:`~{_documented[id(base)]}`"
+
+
+def _resolve_alias(app, env, node, contnode):
+    """A Python cross-reference to another name of a documented object resolves to its entry."""
+    target = node.get("reftarget", "")
+    if node.get("refdomain") != "py":
+        return None
+    for name, documented in _aliases.items():
+        if target == name or target.startswith(name + "."):
+            py = env.get_domain("py")
+            new = documented + target[len(name) :]
+            return py.resolve_xref(env, node["refdoc"], app.builder, node["reftype"], new, node, contnode)
+    return None
+
+
+def setup(app):
+    app.connect("autodoc-process-bases", _public_bases)
+    app.connect("missing-reference", _resolve_alias)

@@ -22,51 +22,34 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
+from lazy_torchrl.agents import spec_of
+from lazy_torchrl.collectors import make_collector
+from lazy_torchrl.data import make_replay_buffer
+from recipe_utils import buffer_kwargs, collector_kwargs, finished, make_envs, make_trainer, run, sac_kwargs, setup
+
 
 @hydra.main(config_path="config", config_name="dcac", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    from lazy_torchrl.agents import make_dcac_agent
-    from lazy_torchrl.collectors import make_collector
-    from lazy_torchrl.data import make_replay_buffer
-    from lazy_torchrl.trainers import OffPolicyTrainer
-    from recipe_utils import (
-        buffer_kwargs,
-        collector_kwargs,
-        finished,
-        make_envs,
-        make_run_logger,
-        run,
-        sac_kwargs,
-        setup,
-        trainer_config,
-    )
-
     run_config = setup(cfg)
     if (summary := finished(cfg, run_config)) is not None:  # resume=true|auto on a finished run: nothing to build
         return summary
-    valid = (cfg.dcac.retiming, "valid")
+    spec = spec_of(run_config)  # dcac_<dcac.retiming>: the stream DC/AC sees
 
     # 1. Envs: GymEnv -> RandomDelay -> the dcac.retiming re-timer (which also passes on the reward
     #    of the used state), in ParallelEnv workers for collection and once for evaluation.
-    train_env, eval_env = make_envs(cfg, cfg.dcac.retiming, with_reward=True)
+    train_env, eval_env = make_envs(cfg, spec)
 
     # 2. Agent: actor pi(a | x) and twin state-value critics V(x) on the augmented state only,
-    #    trained on windows of o_max consecutive frames with resampled actions.
+    #    trained on windows of o_max consecutive frames with resampled actions (the `dcac` keys:
+    #    spec.agent_kwargs).
     #    (network sizes, temperature, discount, learning rate, target decay: sac_kwargs(cfg))
-    agent = make_dcac_agent(
-        eval_env,
-        retiming=cfg.dcac.retiming,
-        actor_weight=float(cfg.dcac.actor_weight),
-        reward_scale=float(cfg.dcac.reward_scale),
-        age_one_hot=bool(cfg.dcac.age_one_hot),
-        **sac_kwargs(cfg),
-    )
+    agent = spec.build(eval_env, **spec.agent_kwargs(run_config), **sac_kwargs(cfg))
 
     # 3. Replay buffer: valid frames with their episode id, sampled as windows of o_max
     #    consecutive frames of one episode (agent.sampler, a WindowSampler).
     replay_buffer = make_replay_buffer(
         agent.buffer_keys,
-        valid_key=valid,
+        valid_key=spec.valid_key,
         sampler=agent.sampler,
         slice_len=agent.slice_len,
         env=eval_env,
@@ -74,21 +57,13 @@ def main(cfg: DictConfig) -> dict:
     )
 
     # 4. Collector: acts with the actor (no-ops while not valid, random warm-up), writes the buffer.
-    collector = make_collector(train_env, agent.policy, replay_buffer, valid_key=valid, **collector_kwargs(cfg))
+    collector = make_collector(
+        train_env, agent.policy, replay_buffer, valid_key=spec.valid_key, **collector_kwargs(cfg)
+    )
 
     # 5. Trainer: utd_ratio window updates per stored frame, evaluation, logs, checkpoints, policy.pt.
-    trainer = OffPolicyTrainer(
-        trainer_config(cfg),
-        collector=collector,
-        replay_buffer=replay_buffer,
-        updater=agent,
-        policy=agent.policy,
-        eval_env=eval_env,
-        run_dir=cfg.logger.dir,
-        logger=make_run_logger(cfg, run_config),
-        run_config=run_config,
-        title=f"DC/AC ({cfg.dcac.retiming}), {cfg.env.name}, {cfg.delay.kind} delays, o_max={cfg.delay.o_max}",
-        progress=cfg.progress,
+    trainer = make_trainer(
+        cfg, run_config, spec, agent=agent, collector=collector, replay_buffer=replay_buffer, eval_env=eval_env
     )
     return run(trainer, cfg)
 

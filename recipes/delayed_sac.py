@@ -19,66 +19,41 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
+from lazy_torchrl.agents import spec_of
+from lazy_torchrl.collectors import make_collector
+from lazy_torchrl.data import make_replay_buffer
+from recipe_utils import buffer_kwargs, collector_kwargs, finished, make_envs, make_trainer, run, sac_kwargs, setup
+
 
 @hydra.main(config_path="config", config_name="delayed_sac", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    from lazy_torchrl.agents import make_delayed_sac_agent
-    from lazy_torchrl.collectors import make_collector
-    from lazy_torchrl.data import make_replay_buffer
-    from lazy_torchrl.trainers import OffPolicyTrainer
-    from recipe_utils import (
-        buffer_kwargs,
-        collector_kwargs,
-        finished,
-        make_envs,
-        make_run_logger,
-        run,
-        sac_kwargs,
-        setup,
-        trainer_config,
-    )
-
     run_config = setup(cfg)
     if (summary := finished(cfg, run_config)) is not None:  # resume=true|auto on a finished run: nothing to build
         return summary
-    valid = (cfg.retiming, "valid")
+    spec = spec_of(run_config)  # delayed_sac_<retiming>: the stream the model rolls forward from
 
     # 1. Envs: GymEnv -> RandomDelay -> the chosen re-timer (ordered: states used in generation
     #    order), in ParallelEnv workers for collection and once for evaluation.
-    train_env, eval_env = make_envs(cfg, cfg.retiming)
+    train_env, eval_env = make_envs(cfg, spec)
 
     # 2. Agent: SAC (actor and twin critics) on the true "observation", a forward model trained on
-    #    true transitions, and a policy acting on the model's prediction of the current state.
+    #    true transitions (the `model` keys: spec.agent_kwargs), and a policy acting on the model's
+    #    prediction of the current state.
     #    (network sizes, temperature, discount, learning rate, target decay: sac_kwargs(cfg))
-    agent = make_delayed_sac_agent(
-        eval_env,
-        retiming=cfg.retiming,
-        model_hidden=list(cfg.model.hidden),
-        model_lr=float(cfg.model.lr),
-        model_normalize=bool(cfg.model.normalize),
-        **sac_kwargs(cfg),
-    )
+    agent = spec.build(eval_env, **spec.agent_kwargs(run_config), **sac_kwargs(cfg))
 
     # 3. Replay buffer: valid frames, the keys of SAC and of the model (true transitions).
-    replay_buffer = make_replay_buffer(agent.buffer_keys, valid_key=valid, env=eval_env, **buffer_kwargs(cfg))
+    replay_buffer = make_replay_buffer(agent.buffer_keys, valid_key=spec.valid_key, env=eval_env, **buffer_kwargs(cfg))
 
     # 4. Collector: acts with the model-predicting policy (no-ops while not valid, random warm-up).
-    collector = make_collector(train_env, agent.policy, replay_buffer, valid_key=valid, **collector_kwargs(cfg))
+    collector = make_collector(
+        train_env, agent.policy, replay_buffer, valid_key=spec.valid_key, **collector_kwargs(cfg)
+    )
 
     # 5. Trainer: each update is one SAC step and one forward-model step (agent.step), evaluation,
     #    logs, checkpoints, policy.pt.
-    trainer = OffPolicyTrainer(
-        trainer_config(cfg),
-        collector=collector,
-        replay_buffer=replay_buffer,
-        updater=agent,
-        policy=agent.policy,
-        eval_env=eval_env,
-        run_dir=cfg.logger.dir,
-        logger=make_run_logger(cfg, run_config),
-        run_config=run_config,
-        title=f"delayed-SAC ({cfg.retiming}), {cfg.env.name}, {cfg.delay.kind} delays, o_max={cfg.delay.o_max}",
-        progress=cfg.progress,
+    trainer = make_trainer(
+        cfg, run_config, spec, agent=agent, collector=collector, replay_buffer=replay_buffer, eval_env=eval_env
     )
     return run(trainer, cfg)
 

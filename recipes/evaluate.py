@@ -30,6 +30,8 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
+import recipe_utils  # noqa: F401  (registers evaluate.yaml's schema)
+
 
 def _video_setup(cfg: DictConfig) -> tuple[str | None, str | None]:
     """``(video_format, note)``: the format to record in (``None``: no video) and what to tell the user."""
@@ -69,7 +71,7 @@ def main(cfg: DictConfig) -> dict:
     try:
         trained = load_policy(Path(str(cfg.run)).expanduser())
     except (FileNotFoundError, ValueError) as e:
-        raise SystemExit(f"evaluate.py: {e}")
+        raise SystemExit(f"evaluate.py: {e}") from None
     run_dir = trained.run_dir
     kept = trained.path.parent != run_dir  # a policy kept at a checkpoint: its own results file
     out = (

@@ -25,49 +25,41 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
+from lazy_torchrl.agents import spec_of
+from lazy_torchrl.collectors import make_collector
+from lazy_torchrl.data import make_replay_buffer
+from recipe_utils import (
+    buffer_kwargs,
+    collector_kwargs,
+    finished,
+    learning_keys,
+    make_envs,
+    make_trainer,
+    run,
+    sac_kwargs,
+    setup,
+)
+
 
 @hydra.main(config_path="config", config_name="lazy_bpql", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    from lazy_torchrl.agents import make_sac_agent
-    from lazy_torchrl.collectors import make_collector
-    from lazy_torchrl.data import make_replay_buffer
-    from lazy_torchrl.envs import action_delay_of
-    from lazy_torchrl.trainers import OffPolicyTrainer
-    from recipe_utils import (
-        buffer_kwargs,
-        collector_kwargs,
-        finished,
-        lazy_kwargs,
-        learning_keys,
-        make_envs,
-        make_run_logger,
-        run,
-        sac_kwargs,
-        setup,
-        trainer_config,
-    )
-
     run_config = setup(cfg)
     if (summary := finished(cfg, run_config)) is not None:  # resume=true|auto on a finished run: nothing to build
         return summary
+    spec = spec_of(run_config)  # lazy_bpql: acts on ("lazy", ...), reads the `lazy` group, action delays
 
     # 1. Envs: GymEnv -> RandomDelay -> LazyRetiming, in ParallelEnv workers for collection and once
     #    for evaluation: every state used exactly o_max steps after it was generated (the `lazy` keys:
     #    an estimated bound, held states). Under action delays LazyActuation comes first, and the env
     #    also writes the total-delay stream ("total", ...).
-    train_env, eval_env = make_envs(cfg, "lazy", retiming_kwargs=lazy_kwargs(cfg), action_delays=True)
+    train_env, eval_env = make_envs(cfg, spec)
     learn = learning_keys(cfg)  # what the loss learns from: the lazy stream, or the total-delay one
 
     # 2. Agent: actor pi(a | x) on ("lazy", "augmented"), twin beta critics Q(s, a) on "observation",
     #    BPQLLoss and BPQLUpdater (losses, gradients, Adam, target update in one step).
     #    (network sizes, temperature, discount, learning rate, target decay: sac_kwargs(cfg))
-    agent = make_sac_agent(
-        eval_env,
-        actor_key=("lazy", "augmented"),
-        critic_key="observation",
-        loss_actor_key=learn["augmented"],
-        stored_action_key=learn["action"],
-        **sac_kwargs(cfg),
+    agent = spec.build(
+        eval_env, loss_actor_key=learn["augmented"], stored_action_key=learn["action"], **sac_kwargs(cfg)
     )
 
     # 3. Replay buffer: only frames whose learned-from state is valid, only the loss's keys (with the
@@ -78,25 +70,12 @@ def main(cfg: DictConfig) -> dict:
 
     # 4. Collector: acts with the actor (no-ops while not valid, random warm-up), writes the buffer.
     collector = make_collector(
-        train_env, agent.policy, replay_buffer, valid_key=("lazy", "valid"), **collector_kwargs(cfg)
+        train_env, agent.policy, replay_buffer, valid_key=spec.valid_key, **collector_kwargs(cfg)
     )
 
     # 5. Trainer: utd_ratio updates per stored frame, evaluation, logs, checkpoints, policy.pt.
-    action_delay = action_delay_of(run_config)
-    actions = "" if action_delay is None else f", {action_delay['kind']} action delays, a_max={action_delay['a_max']}"
-    trainer = OffPolicyTrainer(
-        trainer_config(cfg),
-        collector=collector,
-        replay_buffer=replay_buffer,
-        updater=agent,
-        policy=agent.policy,
-        eval_env=eval_env,
-        run_dir=cfg.logger.dir,
-        logger=make_run_logger(cfg, run_config),
-        run_config=run_config,
-        title=f"lazy-BPQL, {cfg.env.name}, {cfg.delay.kind} delays, o_max={cfg.delay.o_max}{actions}",
-        progress=cfg.progress,
-        valid_key=("lazy", "valid"),
+    trainer = make_trainer(
+        cfg, run_config, spec, agent=agent, collector=collector, replay_buffer=replay_buffer, eval_env=eval_env
     )
     return run(trainer, cfg)
 

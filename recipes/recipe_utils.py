@@ -1,27 +1,41 @@
-"""What every recipe shares around its own parts: config to factory keywords, setup, the run.
+"""The one module that reads a Hydra config: the recipes' config schema, and config → plain keyword values.
 
-A recipe (``recipes/*.py``) reads top to bottom, as TorchRL's ``sota-implementations`` do:
-:func:`setup` (threads, seed, the resolved config); :func:`finished` (a finished run asked to
-resume: its summary, and nothing built); :func:`make_envs` (parallel collection envs
-and an evaluation env with the same delay model, seen through one re-timer or none); its agent
-factory (networks, loss, updater); the replay buffer
-(:func:`~lazy_torchrl.data.make_replay_buffer` with :func:`buffer_kwargs`); the collector
-(:func:`~lazy_torchrl.collectors.make_collector` with :func:`collector_kwargs`); the logger
-(:func:`make_run_logger`); the :class:`~lazy_torchrl.trainers.OffPolicyTrainer` with
-:func:`trainer_config`; then :func:`run`. The ``*_kwargs`` helpers turn the recipe config's
-``collector``, ``optim``, ``network``, ``loss`` keys into the factories' keywords, so that a
-recipe's factory calls are one line each and what differs between recipes stands out.
+**The schema.** Dataclasses registered in Hydra's ConfigStore (:data:`SCHEMAS`) give the type of
+every key of ``recipes/config/common.yaml`` (:class:`RecipeConfig`) and of each recipe's own keys
+(:class:`LazyBPQLConfig`, :class:`SACConfig`, :class:`DelayedSACConfig`, :class:`DCACConfig`,
+:class:`EvaluateConfig`); each recipe's YAML lists its schema first in its defaults
+(``- lazy_bpql_schema``), so that a misspelt key (``optim.bach_size=1``) or a value of the wrong
+type (``collector.total_frames=abc``) fails when the config is composed, naming the key, before
+anything runs. The schema holds types only (every field is ``MISSING``): the default values are
+the YAML's, written once. Importing this module registers the schema (a recipe imports it before
+its ``@hydra.main`` composes).
+
+**Config → plain values.** A recipe (``recipes/*.py``) reads top to bottom, as TorchRL's
+``sota-implementations`` do: :func:`setup` (threads, seed, the resolved config); :func:`finished`
+(a finished run asked to resume: its summary, and nothing built); :func:`make_envs` (parallel
+collection envs and an evaluation env with the same delay model, seen through the algorithm's
+re-timer or none); its agent (:meth:`AgentSpec.build <lazy_torchrl.agents.AgentSpec.build>` with
+:func:`sac_kwargs`); the replay buffer (:func:`~lazy_torchrl.data.make_replay_buffer` with
+:func:`buffer_kwargs`); the collector (:func:`~lazy_torchrl.collectors.make_collector` with
+:func:`collector_kwargs`); the :class:`~lazy_torchrl.trainers.OffPolicyTrainer` with
+:func:`trainer_config` and the logger (:func:`make_run_logger`); then :func:`run`. The ``*_kwargs``
+helpers turn the config's ``collector``, ``optim``, ``network``, ``loss`` keys into the
+library's keywords, so that a recipe's calls are one line each and what differs between
+recipes stands out. Nothing in :mod:`lazy_torchrl` reads a Hydra config.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+from dataclasses import dataclass, field
 from functools import partial
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import torch
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
 
-from lazy_torchrl.agents import resolve_device
+from lazy_torchrl.agents import AgentSpec, resolve_device
 from lazy_torchrl.envs import (
     APPLIED_ACTION_KEY,
     TOTAL_PREFIX,
@@ -36,10 +50,17 @@ from lazy_torchrl.objectives import alpha_init_or_default, check_on_nonfinite
 from lazy_torchrl.trainers import OffPolicyTrainer, TrainerConfig, close_logger, log_hparams, make_logger, run_name
 from lazy_torchrl.trainers.resume import finished_run, resume_mode, resumes
 
-if TYPE_CHECKING:  # hydra/omegaconf come with the ``recipes`` extra
+if TYPE_CHECKING:
     from omegaconf import DictConfig
 
 __all__ = [
+    "SCHEMAS",
+    "DCACConfig",
+    "DelayedSACConfig",
+    "EvaluateConfig",
+    "LazyBPQLConfig",
+    "RecipeConfig",
+    "SACConfig",
     "buffer_kwargs",
     "collector_kwargs",
     "finished",
@@ -47,11 +68,262 @@ __all__ = [
     "learning_keys",
     "make_envs",
     "make_run_logger",
+    "make_trainer",
     "run",
     "sac_kwargs",
     "setup",
     "trainer_config",
 ]
+
+
+# The schema: one dataclass per config section, its fields in the YAML's order (so that a resolved
+# config, and summary.json, keeps the YAML's key order); types only, every default MISSING.
+
+
+@dataclass
+class DelaySchema:
+    """``delay``: the observation delay model (common.yaml)."""
+
+    kind: str = MISSING
+    o_max: int = MISSING
+    o_min: int = MISSING
+    probs: Any = MISSING  # a pmf, or [K, o_max + 1] regime pmfs
+    p: float = MISSING
+    sequence: list[int] | None = MISSING
+    transition: Any = MISSING  # a [K, K] matrix
+    agent_o_max: int | str | None = MISSING  # a bound, auto, or null
+
+
+@dataclass
+class ActionDelaySchema:
+    """``action_delay``: the action delay model (common.yaml; lazy_bpql only)."""
+
+    kind: str = MISSING
+    a_max: int = MISSING
+    a_min: int = MISSING
+    probs: Any = MISSING
+    p: float = MISSING
+    sequence: list[int] | None = MISSING
+    transition: Any = MISSING
+
+
+@dataclass
+class CollectorSchema:
+    """``collector`` (common.yaml); its ``async`` key is a Python keyword, named so below."""
+
+    total_frames: int = MISSING
+    frames_per_batch: int = MISSING
+    num_workers: int = MISSING
+    init_random_frames: int = MISSING
+    async_: bool = MISSING
+    sync_every: int = MISSING
+
+
+def _rename_field(cls, old: str, new: str):
+    """Name the dataclass field ``old`` of ``cls`` ``new`` (a name no class body can hold: ``async``).
+
+    OmegaConf reads a schema class's fields (:func:`dataclasses.fields`) and their type hints; the
+    class is never instantiated: its section is ``MISSING``, typed, and OmegaConf builds the node from
+    the class when the YAML fills it (the other sections are default instances, all fields ``MISSING``)."""
+    cls.__dataclass_fields__[old].name = new
+    cls.__dataclass_fields__ = {(new if k == old else k): v for k, v in cls.__dataclass_fields__.items()}
+    cls.__annotations__ = {(new if k == old else k): v for k, v in cls.__annotations__.items()}
+
+
+_rename_field(CollectorSchema, "async_", "async")
+
+
+@dataclass
+class OptimSchema:
+    """``optim`` (common.yaml)."""
+
+    batch_size: int = MISSING
+    utd_ratio: float = MISSING
+    lr: float = MISSING
+    update_after: int = MISSING
+    gamma: float = MISSING
+    target_eps: float = MISSING
+    buffer_size: int = MISSING
+    buffer_storage: str = MISSING
+    on_nonfinite: str = MISSING
+
+
+@dataclass
+class NetworkSchema:
+    """``network`` (common.yaml)."""
+
+    hidden: list[int] = MISSING
+
+
+@dataclass
+class LossSchema:
+    """``loss`` (common.yaml; dcac.yaml sets its own values)."""
+
+    alpha_init: float | None = MISSING
+    fixed_alpha: bool = MISSING
+    target_entropy: float | int | str = MISSING  # auto, or a number
+
+
+@dataclass
+class EvalSchema:
+    """``eval`` (common.yaml)."""
+
+    every: int = MISSING
+    episodes: int = MISSING
+    max_steps: int = MISSING
+
+
+@dataclass
+class LoggerSchema:
+    """``logger`` (common.yaml)."""
+
+    backend: str = MISSING
+    dir: str = MISSING
+    exp_name: str | None = MISSING
+    project: str = MISSING
+
+
+@dataclass
+class CheckpointSchema:
+    """``checkpoint`` (common.yaml)."""
+
+    every: int = MISSING
+    keep_policies: bool = MISSING
+
+
+@dataclass
+class EnvSchema:
+    """``env`` (recipes/config/env/*.yaml): the Gymnasium id and its ``gymnasium.make`` keywords."""
+
+    name: str = MISSING
+    kwargs: dict[str, Any] = MISSING
+
+
+@dataclass
+class RecipeConfig:
+    """The keys every recipe shares: common.yaml's, the ``env`` group and the recipe's ``algorithm``.
+
+    Examples:
+        >>> from hydra import compose, initialize_config_dir
+        >>> from pathlib import Path
+        >>> import recipe_utils  # registers the schema
+        >>> with initialize_config_dir(str(Path("recipes/config").resolve()), version_base="1.3"):
+        ...     cfg = compose("sac", ["optim.batch_size=64"])
+        >>> cfg.optim.batch_size, type(cfg.optim.utd_ratio).__name__
+        (64, 'float')
+        >>> with initialize_config_dir(str(Path("recipes/config").resolve()), version_base="1.3"):
+        ...     compose("sac", ["optim.bach_size=64"])
+        Traceback (most recent call last):
+        ...
+        hydra.errors.ConfigCompositionException: Could not override 'optim.bach_size'...
+    """
+
+    delay: DelaySchema = field(default_factory=DelaySchema)
+    action_delay: ActionDelaySchema = field(default_factory=ActionDelaySchema)
+    collector: CollectorSchema = MISSING
+    optim: OptimSchema = field(default_factory=OptimSchema)
+    network: NetworkSchema = field(default_factory=NetworkSchema)
+    loss: LossSchema = field(default_factory=LossSchema)
+    eval: EvalSchema = field(default_factory=EvalSchema)
+    logger: LoggerSchema = field(default_factory=LoggerSchema)
+    checkpoint: CheckpointSchema = field(default_factory=CheckpointSchema)
+    device: str = MISSING
+    seed: int = MISSING
+    threads: int = MISSING
+    compile: bool = MISSING
+    progress: bool = MISSING
+    resume: bool | str = MISSING  # false, true or auto
+    delay_tag: str = MISSING
+    env: EnvSchema = field(default_factory=EnvSchema)
+    algorithm: str = MISSING
+
+
+@dataclass
+class LazySchema:
+    """``lazy`` (lazy_bpql.yaml): the lazy agent's ``LazyRetiming`` settings."""
+
+    on_missing: str = MISSING
+    o_cap: int | None = MISSING
+    warmup: int = MISSING
+    quantile: float = MISSING
+    margin: int = MISSING
+
+
+@dataclass
+class LazyBPQLConfig(RecipeConfig):
+    """recipes/lazy_bpql.py's config: the shared keys and ``lazy``."""
+
+    lazy: LazySchema = field(default_factory=LazySchema)
+
+
+@dataclass
+class SACConfig(RecipeConfig):
+    """recipes/sac.py's config: the shared keys and ``variant``."""
+
+    variant: str = MISSING
+
+
+@dataclass
+class ModelSchema:
+    """``model`` (delayed_sac.yaml): the forward model."""
+
+    hidden: list[int] = MISSING
+    lr: float = MISSING
+    normalize: bool = MISSING
+
+
+@dataclass
+class DelayedSACConfig(RecipeConfig):
+    """recipes/delayed_sac.py's config: the shared keys, ``retiming`` and ``model``."""
+
+    retiming: str = MISSING
+    model: ModelSchema = field(default_factory=ModelSchema)
+
+
+@dataclass
+class DCACSchema:
+    """``dcac`` (dcac.yaml): DC/AC's own settings."""
+
+    retiming: str = MISSING
+    actor_weight: float = MISSING
+    reward_scale: float = MISSING
+    age_one_hot: bool = MISSING
+
+
+@dataclass
+class DCACConfig(RecipeConfig):
+    """recipes/dcac.py's config: the shared keys and ``dcac``."""
+
+    dcac: DCACSchema = field(default_factory=DCACSchema)
+
+
+@dataclass
+class EvaluateConfig:
+    """recipes/evaluate.py's config (evaluate.yaml). ``true_state`` is checked by the script itself."""
+
+    run: str | None = MISSING
+    episodes: int = MISSING
+    seed: int = MISSING
+    max_steps: int | None = MISSING
+    out: str | None = MISSING
+    true_state: Any = MISSING
+    threads: int = MISSING
+    video: bool = MISSING
+    video_format: str = MISSING
+    video_size: list[int] = MISSING
+
+
+#: the schema of each recipe config, by its name in Hydra's ConfigStore (the first entry of the
+#: YAML's defaults list)
+SCHEMAS = {
+    "lazy_bpql_schema": LazyBPQLConfig,
+    "sac_schema": SACConfig,
+    "delayed_sac_schema": DelayedSACConfig,
+    "dcac_schema": DCACConfig,
+    "evaluate_schema": EvaluateConfig,
+}
+for _name, _schema in SCHEMAS.items():
+    ConfigStore.instance().store(name=_name, node=_schema)
 
 
 def _resolved(cfg) -> dict:
@@ -82,14 +354,15 @@ def trainer_config(cfg) -> TrainerConfig:
         keep_policies=_flag(cfg, "checkpoint", "keep_policies"),
         seed=int(cfg.seed),
         asynchronous=_asynchronous(cfg),
-        sync_every=int(cfg.collector.get("sync_every", 50)),
-        device=str(cfg.get("device", "cpu")),
+        sync_every=int(cfg.collector.sync_every),
+        device=str(cfg.device),
     )
 
 
 def _flag(cfg, section: str, key: str) -> bool:
-    """``cfg.<section>.<key>`` (False if absent), a ``ValueError`` naming the dotted key unless a bool."""
-    value = cfg[section].get(key, False)
+    """``cfg.<section>.<key>``, a ``ValueError`` naming the dotted key unless a bool (a config built
+    without the schema, e.g. ``OmegaConf.load``, is not type-checked)."""
+    value = cfg[section][key]
     if not isinstance(value, bool):
         raise ValueError(f"{section}.{key} must be true or false, got {section}.{key}={value!r}")
     return value
@@ -102,8 +375,8 @@ def _asynchronous(cfg) -> bool:
 def buffer_kwargs(cfg) -> dict:
     """The replay buffer's settings of a recipe config, as keywords of
     :func:`~lazy_torchrl.data.make_replay_buffer`: ``capacity`` (``optim.buffer_size``),
-    ``batch_size`` (``optim.batch_size``), ``on_nonfinite`` (``optim.on_nonfinite``, ``"error"``
-    when absent), ``storage`` (``optim.buffer_storage``, ``"history"`` when absent).
+    ``batch_size`` (``optim.batch_size``), ``on_nonfinite`` (``optim.on_nonfinite``), ``storage``
+    (``optim.buffer_storage``).
 
     Examples:
         >>> from omegaconf import OmegaConf
@@ -114,13 +387,13 @@ def buffer_kwargs(cfg) -> dict:
     return dict(
         capacity=int(cfg.optim.buffer_size),
         batch_size=int(cfg.optim.batch_size),
-        on_nonfinite=check_on_nonfinite(_on_nonfinite(cfg), "optim.on_nonfinite"),
+        on_nonfinite=check_on_nonfinite(cfg.optim.on_nonfinite, "optim.on_nonfinite"),
         storage=_storage(cfg),
     )
 
 
 def _storage(cfg) -> str:
-    value = cfg.optim.get("buffer_storage", "history")
+    value = cfg.optim.buffer_storage
     if value not in ("history", "tensor"):
         raise ValueError(f"optim.buffer_storage must be history or tensor, got optim.buffer_storage={value!r}")
     return value
@@ -143,13 +416,8 @@ def collector_kwargs(cfg) -> dict:
         total_frames=int(cfg.collector.total_frames),
         init_random_frames=int(cfg.collector.init_random_frames),
         asynchronous=_asynchronous(cfg),
-        device=str(cfg.get("device", "cpu")),
+        device=str(cfg.device),
     )
-
-
-def _on_nonfinite(cfg) -> str:
-    """``optim.on_nonfinite``, ``"error"`` if the config has none; checked where it is used."""
-    return cfg.optim.get("on_nonfinite", "error")
 
 
 def sac_kwargs(cfg) -> dict:
@@ -164,15 +432,12 @@ def sac_kwargs(cfg) -> dict:
     Args:
         cfg (DictConfig): the recipe config (``network.hidden``, ``loss.alpha_init``,
             ``loss.fixed_alpha``, ``loss.target_entropy``, ``optim.gamma``, ``optim.lr``,
-            ``optim.target_eps``, ``optim.on_nonfinite`` (``"error"`` when absent), ``compile``,
-            ``device`` (``"cpu"`` when absent)).
+            ``optim.target_eps``, ``optim.on_nonfinite``, ``compile``, ``device``).
 
     Examples:
         >>> from omegaconf import OmegaConf
         >>> from recipe_utils import sac_kwargs
-        >>> cfg = OmegaConf.create({"network": {"hidden": [8]}, "compile": False,
-        ...     "loss": {"alpha_init": None, "fixed_alpha": True, "target_entropy": "auto"},
-        ...     "optim": {"gamma": 0.99, "lr": 3e-4, "target_eps": 0.995}})
+        >>> cfg = OmegaConf.merge(OmegaConf.load("recipes/config/common.yaml"), {"loss": {"fixed_alpha": True}})
         >>> sac_kwargs(cfg)["alpha_init"], sac_kwargs(OmegaConf.merge(cfg, {"loss": {"fixed_alpha": False}}))["alpha_init"]
         (0.2, 1.0)
         >>> sac_kwargs(cfg)["on_nonfinite"]
@@ -196,8 +461,8 @@ def sac_kwargs(cfg) -> dict:
         lr=float(cfg.optim.lr),
         target_eps=float(cfg.optim.target_eps),
         compile=bool(cfg.compile),
-        on_nonfinite=check_on_nonfinite(_on_nonfinite(cfg), "optim.on_nonfinite"),
-        device=str(cfg.get("device", "cpu")),
+        on_nonfinite=check_on_nonfinite(cfg.optim.on_nonfinite, "optim.on_nonfinite"),
+        device=str(cfg.device),
     )
 
 
@@ -209,7 +474,7 @@ def setup(cfg: DictConfig) -> dict:
     ``"loky"``), it becomes ``"spawn"``: the workers a run spawns (``ParallelEnv``, the async
     collector) read it when they start, and would not know ``"loky"``.
     """
-    resolve_device(cfg.get("device", "cpu"))  # before any env is built
+    resolve_device(cfg.device)  # before any env is built
     resume_mode(cfg.resume)
     if multiprocessing.get_start_method(allow_none=True) not in (None, *multiprocessing.get_all_start_methods()):
         multiprocessing.set_start_method("spawn", force=True)
@@ -251,7 +516,7 @@ def lazy_kwargs(cfg) -> dict:
 
 def make_envs(
     cfg: DictConfig,
-    retiming: str | None = "lazy",
+    retiming: AgentSpec | str | None = "lazy",
     *,
     with_reward: bool = False,
     retiming_kwargs=None,
@@ -259,15 +524,20 @@ def make_envs(
 ):
     """The collection env (``cfg.collector.num_workers`` workers) and an evaluation env.
 
+    A recipe passes its algorithm's :class:`~lazy_torchrl.agents.AgentSpec`, which says the rest:
+    its re-timer (``spec.retiming``), ``with_reward``, the ``lazy`` group as ``retiming_kwargs``
+    (:func:`lazy_kwargs`, when ``spec.lazy_group``) and whether it supports action delays.
+
     The collection env is a ``ParallelEnv`` of the workers (one worker: the env itself); with
     ``collector.async=true`` it is a factory of them (:func:`make_serial_env`), which the
     collector's own process builds and steps.
 
     Args:
         cfg (DictConfig): the recipe config (``env``, ``delay``, ``action_delay``, ``collector``, ``threads``).
-        retiming (str or None): ``"lazy"``, ``"ordered"`` or ``"unordered"``: which re-timed
-            stream the agent sees; ``None`` builds the delay-free env (no delay transforms, the
-            config's ``delay`` unused).
+        retiming (AgentSpec, str or None): the algorithm (the keywords below then come from it),
+            or ``"lazy"``, ``"ordered"``, ``"unordered"``, ``"newest"``: which re-timed stream the
+            agent sees; ``None`` builds the delay-free env (no delay transforms, the config's
+            ``delay`` unused).
 
     Keyword Args:
         with_reward (bool): the re-timer also writes the reward and terminated flag of the used state.
@@ -279,6 +549,10 @@ def make_envs(
     Returns:
         ``(train_env, eval_env)``: both with the same delay models (each draws its own delays).
     """
+    if isinstance(retiming, AgentSpec):
+        spec = retiming
+        retiming, with_reward, action_delays = spec.retiming, spec.with_reward, spec.action_delays
+        retiming_kwargs = lazy_kwargs(cfg) if spec.lazy_group else None
     run_config = _resolved(cfg)
     delay = None if retiming is None else run_config["delay"]
     action_delay = action_delay_of(run_config)
@@ -318,8 +592,7 @@ def learning_keys(cfg) -> dict:
         >>> learning_keys(OmegaConf.create({"action_delay": {"kind": "uniform", "a_max": 3}}))["augmented"]
         ('total', 'augmented')
     """
-    node = cfg.get("action_delay")
-    delayed = node is not None and action_delay_of({"action_delay": _resolved(node)}) is not None
+    delayed = action_delay_of({"action_delay": _resolved(cfg.action_delay)}) is not None
     prefix, action = (TOTAL_PREFIX, APPLIED_ACTION_KEY) if delayed else ("lazy", "action")
     return {"augmented": (prefix, "augmented"), "valid": (prefix, "valid"), "action": action}
 
@@ -334,10 +607,8 @@ def make_run_logger(cfg: DictConfig, run_config: dict, *, delayed: bool = True):
     ``run_config`` (so into ``summary.json``) before the resolved config is logged as the run's
     hyperparameters. Close it with :func:`run` (or :func:`~lazy_torchrl.trainers.close_logger`).
     """
-    exp_name = cfg.logger.get("exp_name")
+    exp_name = cfg.logger.exp_name
     if exp_name is None:
-        if cfg.get("algorithm") is None:
-            raise ValueError("the recipe config needs an `algorithm` key to name the run (or set logger.exp_name)")
         exp_name = run_name(
             cfg.algorithm,
             cfg.env.name,
@@ -354,6 +625,45 @@ def make_run_logger(cfg: DictConfig, run_config: dict, *, delayed: bool = True):
         close_logger(logger)
         raise
     return logger
+
+
+def make_trainer(
+    cfg: DictConfig, run_config: dict, spec: AgentSpec, *, agent, collector, replay_buffer, eval_env
+) -> OffPolicyTrainer:
+    """The run's :class:`~lazy_torchrl.trainers.OffPolicyTrainer` over the parts a recipe built.
+
+    Its settings are :func:`trainer_config`'s, its logger :func:`make_run_logger`'s (opened last,
+    once the settings are checked), its folder ``cfg.logger.dir``; the evaluated policy is
+    ``agent.policy`` behind no-ops where ``spec.valid_key`` is False, as the collector's; the learning
+    curve is titled :meth:`spec.title <lazy_torchrl.agents.AgentSpec.title>`.
+
+    Args:
+        cfg (DictConfig): the recipe config.
+        run_config (dict): the resolved config (:func:`setup`'s), written into ``summary.json``.
+        spec (AgentSpec): the algorithm.
+
+    Keyword Args:
+        agent (Agent): the updater (``step``, ``state_dict``) and its ``policy``.
+        collector: the collector writing ``replay_buffer``.
+        replay_buffer (DelayReplayBuffer): the buffer.
+        eval_env (EnvBase): the evaluation env.
+    """
+    config = trainer_config(cfg)
+    logger = make_run_logger(cfg, run_config, delayed=spec.retiming is not None)
+    return OffPolicyTrainer(
+        config,
+        collector=collector,
+        replay_buffer=replay_buffer,
+        updater=agent,
+        policy=agent.policy,
+        eval_env=eval_env,
+        run_dir=cfg.logger.dir,
+        logger=logger,
+        run_config=run_config,
+        title=spec.title(run_config),
+        progress=cfg.progress,
+        valid_key=spec.valid_key,
+    )
 
 
 def run(trainer: OffPolicyTrainer, cfg: DictConfig) -> dict:

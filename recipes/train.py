@@ -25,6 +25,9 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
+import recipe_utils  # noqa: F401  (registers the config schema that train.yaml's algo configs list first)
+from lazy_torchrl.agents import recipe_of
+
 RECIPES_DIR = Path(__file__).resolve().parent
 
 
@@ -38,9 +41,8 @@ def recipe_main(recipe: str):
 
 @hydra.main(config_path="config", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    from lazy_torchrl.trainers.playback import recipe_of
-
-    # lazy_bpql, sac, delayed_sac or dcac, from cfg.algorithm; a hydra.main given a config runs on it
+    # lazy_bpql, sac, delayed_sac or dcac: the recipe of cfg.algorithm in the agent registry
+    # (lazy_torchrl.agents.ALGORITHMS); a hydra.main given a config runs on it
     return recipe_main(recipe_of(cfg))(cfg)
 
 

@@ -6,6 +6,22 @@ import pytest
 import torch
 
 
+class _OneThreadPerWorker:
+    """Every test of an xdist worker (``-n 2``), doctests too, starts on one torch thread: two workers of two
+    threads each on the 2-core machine make every small matmul far slower (``one_thread`` for every test).
+    Set again before each test: closing a ``ParallelEnv`` gives this process its threads back."""
+
+    @pytest.hookimpl(tryfirst=True)
+    def pytest_runtest_setup(self, item):
+        if torch.get_num_threads() != 1:
+            torch.set_num_threads(1)
+
+
+def pytest_configure(config):
+    if hasattr(config, "workerinput"):  # an xdist worker
+        config.pluginmanager.register(_OneThreadPerWorker(), "one_thread_per_xdist_worker")
+
+
 @pytest.fixture
 def one_thread():
     """One torch thread: two threads on this shared 2-core machine make small matmuls far slower."""

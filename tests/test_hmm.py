@@ -92,7 +92,7 @@ def test_em_never_lowers_the_likelihood_and_is_deterministic(one_thread):
     true = MarkovModulatedDelay(probs=[[0.5, 0.4, 0.1, 0.0], [0.0, 0.2, 0.3, 0.5]], transition=[[0.9, 0.1], [0.3, 0.7]])
     x = true.sample((2, 300), generator=torch.Generator().manual_seed(0))
     lls = _em_logliks(x, 2, 15)
-    assert all(b >= a - 1e-9 for a, b in zip(lls, lls[1:])), lls
+    assert all(b >= a - 1e-9 for a, b in itertools.pairwise(lls)), lls
     f1, f2 = fit_categorical_hmm(x, 2), fit_categorical_hmm(x, 2)
     assert torch.equal(f1.transition, f2.transition) and torch.equal(f1.emission, f2.emission)
 

@@ -3,7 +3,10 @@
 The collector acts in the delayed env with the agent's policy behind a no-op mask
 (:class:`~lazy_torchrl.modules.WarmupPolicy`: zeros while the re-timed state is not valid,
 Algorithm 1's no-op actions), with uniform random actions for the first ``init_random_frames``
-collected frames (the collector's own warm-up), and its batches go to the replay buffer.
+collected frames (the collector's own warm-up), and its batches go to the replay buffer. The mask
+also checks the policy's input: a frame whose state holds a NaN or inf acts with the no-op and is
+flagged (the replay buffer counts it) or, with ``on_nonfinite="error"``, stops the run before its
+action is sent to the env.
 
 Two modes, chosen by ``asynchronous`` (the recipe key ``collector.async``):
 
@@ -44,6 +47,7 @@ def make_collector(
     valid_key=("lazy", "valid"),
     asynchronous: bool = False,
     device="cpu",
+    on_nonfinite: str | None = None,
 ):
     """A TorchRL collector over ``env`` acting with ``policy`` (masked), feeding ``replay_buffer``.
 
@@ -65,6 +69,12 @@ def make_collector(
         device: where the policy runs in the synchronous mode (the agent's device); the envs and
             the collected batches stay on the CPU, and an asynchronous collector acts on the CPU.
             Defaults to ``"cpu"``.
+        on_nonfinite (str, optional): what the acting policy does on a frame whose state holds a NaN
+            or inf (:class:`~lazy_torchrl.modules.WarmupPolicy`): ``"error"`` raises before the
+            action is sent (asynchronous: the collector's process acts with the no-op and flags the
+            frame, and the replay buffer raises when it is stored), ``"skip"`` acts with the no-op
+            and flags the frame, ``"ignore"`` does not check. Defaults to the replay buffer's
+            ``on_nonfinite`` (``"error"`` if it has none).
 
     Examples:
         >>> from lazy_torchrl.agents import make_sac_agent
@@ -94,6 +104,8 @@ def make_collector(
                 f"{name}={value} must be a multiple of frames_per_batch={frames_per_batch} "
                 "(budgets are exact, in whole collection batches)"
             )
+    if on_nonfinite is None:
+        on_nonfinite = getattr(replay_buffer, "on_nonfinite", "error")
     if asynchronous:
         if isinstance(env, EnvBase) or not callable(env):
             raise TypeError(
@@ -101,17 +113,20 @@ def make_collector(
                 f"(e.g. functools.partial(make_serial_env, ...)), got env={type(env).__name__}"
             )
         actor = copy.deepcopy(policy).to("cpu")  # the collector process's own copy
-        # no action spec: the mask needs none, and the random warm-up is the collector's own
+        # no action spec: the mask needs none, and the random warm-up is the collector's own. An
+        # error in that process would end it with no message for the learner: it acts with the
+        # no-op and flags the frame, and the replay buffer raises when the batch is stored
+        acting = "skip" if on_nonfinite == "error" else on_nonfinite
         return MultiAsyncCollector(
             [env],
-            WarmupPolicy(actor, None, valid_key=valid_key),
+            WarmupPolicy(actor, None, valid_key=valid_key, on_nonfinite=acting),
             frames_per_batch=frames_per_batch,
             total_frames=total_frames,
             init_random_frames=init_random_frames,
         )
     return Collector(
         env,
-        WarmupPolicy(policy, env.action_spec, valid_key=valid_key),
+        WarmupPolicy(policy, env.action_spec, valid_key=valid_key, on_nonfinite=on_nonfinite),
         frames_per_batch=frames_per_batch,
         total_frames=total_frames,
         init_random_frames=init_random_frames,

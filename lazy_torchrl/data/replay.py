@@ -8,7 +8,8 @@ takes the *whole* collected batch, as TorchRL's collectors hand it over
 asynchronous collector's batches), and stores only the valid frames' loss keys. On the way it
 derives the agent's extra keys (``prepare``), writes each frame's episode id (:data:`EPISODE_KEY`, for window samplers), and
 checks that every stored value is finite. It counts what it saw (:attr:`~DelayReplayBuffer.counts`:
-collected frames, stored frames, dropped non-finite frames), which is what the trainer's update
+collected frames, stored frames, dropped non-finite frames, frames the acting policy flagged for a
+non-finite state), which is what the trainer's update
 schedule, warm-up and checkpoints read; :attr:`~DelayReplayBuffer.write_count` is the number of
 *collected* frames, so a collector's ``init_random_frames`` counts env frames, as without a buffer.
 
@@ -34,7 +35,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs import EnvBase
 
-from ..objectives.nonfinite import NonFiniteError, check_on_nonfinite
+from ..objectives.nonfinite import NONFINITE_STATE, NonFiniteError, check_on_nonfinite
 
 __all__ = ["EPISODE_KEY", "DelayReplayBuffer", "StoreCounts", "make_replay_buffer"]
 
@@ -53,6 +54,8 @@ class StoreCounts:
         stored (int): frames stored (valid, finite).
         nonfinite_frames (int): valid frames dropped for a NaN or inf (``on_nonfinite="skip"``).
         episodes (list of int): per worker, the episodes begun (for :data:`EPISODE_KEY`).
+        nonfinite_states (int): collected frames whose acting policy got a non-finite state and
+            acted with the no-op (flagged :data:`~lazy_torchrl.objectives.NONFINITE_STATE`).
 
     Examples:
         >>> from lazy_torchrl.data import StoreCounts
@@ -64,6 +67,7 @@ class StoreCounts:
     stored: int = 0
     nonfinite_frames: int = 0
     episodes: list = field(default_factory=list)
+    nonfinite_states: int = 0
 
     def state(self) -> dict:
         return {
@@ -71,6 +75,7 @@ class StoreCounts:
             "stored": self.stored,
             "nonfinite_frames": self.nonfinite_frames,
             "episodes": list(self.episodes),
+            "nonfinite_states": self.nonfinite_states,
         }
 
 
@@ -91,6 +96,9 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
             ``"error"`` (default) raises :class:`~lazy_torchrl.objectives.NonFiniteError` naming
             the frame and key before anything of the batch is stored; ``"skip"`` drops those
             frames and counts them (``counts.nonfinite_frames``); ``"ignore"`` does not check.
+            A frame the acting policy flagged (:data:`~lazy_torchrl.objectives.NONFINITE_STATE`:
+            it got a non-finite state and acted with the no-op) is counted
+            (``counts.nonfinite_states``), and with ``"error"`` it is an error too.
         sampler (Sampler, optional): Defaults to uniform sampling of stored frames.
         batch_size (int, optional): rows per :meth:`sample`.
 
@@ -157,6 +165,9 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
             if bad is not None:
                 keep[index[bad]] = False
                 rows = rows[~bad]
+        flagged = batch.get(NONFINITE_STATE, None)  # frames the acting policy acted on with the no-op
+        if flagged is not None and self.on_nonfinite == "error":
+            self._flagged_error(flagged, shape, start)
         if self._frames_storage:  # every frame goes to the history; the kept ones become its rows
             rows = self.storage.frame_rows(batch, keep.reshape(shape))
         written = torch.zeros(0, dtype=torch.long)
@@ -165,7 +176,25 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
             written = super().extend(rows)
         self.counts.frames += shape.numel()
         self.counts.stored += stored
+        if flagged is not None:
+            self.counts.nonfinite_states += int(flagged.sum())
         return written
+
+    def _flagged_error(self, flagged: torch.Tensor, shape: torch.Size, start: int) -> None:
+        """``on_nonfinite="error"``: a :class:`NonFiniteError` naming the first frame whose acting policy got a
+        non-finite state (an asynchronous collector's process flags it and acts with the no-op)."""
+        frames = flagged.reshape(-1).nonzero()
+        if not frames.numel():
+            return
+        place = int(frames[0])
+        where = f"worker {place // shape[-1]}, step {place % shape[-1]}" if len(shape) > 1 else f"step {place}"
+        raise NonFiniteError(
+            f"the acting policy got a non-finite state in frame {start + place} ({where} of the collection batch "
+            f"that starts at frame {start}) and acted with the no-op there; {frames.numel()} of the batch's frames "
+            "are flagged. Nothing of this batch was stored and no checkpoint was written: the last one is kept. "
+            "The env produced it; optim.on_nonfinite=skip (on_nonfinite='skip') acts with the no-op on such "
+            "frames and counts them."
+        )
 
     def _label_episodes(self, batch: TensorDictBase) -> None:
         """Write :data:`EPISODE_KEY`: ``episode * workers + worker``, counted per worker."""

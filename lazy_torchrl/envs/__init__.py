@@ -1,6 +1,8 @@
 """Envs and env factories: small envs that make delay semantics visible, and the recipes' delayed envs.
 
 * :class:`StepCountingEnv` (``counting``): observation = step index, to read delays off the data;
+* :class:`BatchedCountingEnv` (``batched``): a batch of such counters with their own episode lengths,
+  in torch ops on any device;
 * ``factories``: :func:`make_delay` and :func:`make_action_delay` (delay models from config values),
   :func:`make_env` (one delayed env: ``GymEnv`` → ``RandomDelay`` → a re-timer of :data:`RETIMERS`),
   :func:`make_parallel_env` and :func:`make_serial_env` (workers of it); :func:`action_delay_of` and
@@ -8,6 +10,7 @@
 * ``calibrate``: :func:`calibrate_bound`, the one bound estimate of an ``agent_o_max=auto`` run.
 """
 
+from .batched import BatchedCountingEnv
 from .calibrate import calibrate_bound, with_calibrated_bound
 from .counting import StepCountingEnv
 from .factories import (
@@ -31,6 +34,7 @@ __all__ = [
     "PENDING_KEY",
     "RETIMERS",
     "TOTAL_PREFIX",
+    "BatchedCountingEnv",
     "StepCountingEnv",
     "action_delay_of",
     "calibrate_bound",

@@ -154,6 +154,14 @@ def lazy_kwargs_of(config: Mapping) -> dict:
 
     Raises:
         ValueError: ``lazy.on_missing`` is neither ``error`` nor ``hold``.
+
+    Examples:
+        >>> from lazy_torchrl.envs import lazy_kwargs_of
+        >>> lazy = {"on_missing": "hold", "o_cap": 30, "warmup": 1000, "quantile": 0.99, "margin": 1}
+        >>> lazy_kwargs_of({"lazy": lazy, "delay": {"agent_o_max": None}})
+        {'on_missing': 'hold'}
+        >>> lazy_kwargs_of({"lazy": lazy, "delay": {"agent_o_max": "auto"}})["o_cap"], lazy_kwargs_of({})
+        (30, {})
     """
     group = config.get("lazy")
     if group is None:

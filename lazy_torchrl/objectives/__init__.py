@@ -19,6 +19,7 @@ from .dcac import DCACLoss, DCACUpdater, multistep_length, resample_trajectory
 from .nonfinite import (
     NONFINITE_MODES,
     NONFINITE_SKIPPED,
+    NONFINITE_STATE,
     NonFiniteError,
     all_finite,
     check_on_nonfinite,
@@ -30,6 +31,7 @@ __all__ = [
     "FIXED_ALPHA",
     "NONFINITE_MODES",
     "NONFINITE_SKIPPED",
+    "NONFINITE_STATE",
     "TUNED_ALPHA_INIT",
     "BPQLLoss",
     "BPQLUpdater",

@@ -300,7 +300,8 @@ class BPQLLoss(SACLoss):
 
     def _set_in_keys(self):
         if not getattr(self, "_keys_ready", False):
-            return super()._set_in_keys()
+            super()._set_in_keys()
+            return
         tk = self.tensor_keys
         action = _as_tuple(tk.action)
         keys = [action] + [("next", *_as_tuple(k)) for k in (tk.reward, tk.done, tk.terminated)]

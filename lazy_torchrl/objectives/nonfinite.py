@@ -4,7 +4,8 @@
 ``"ignore"``; :func:`check_on_nonfinite` checks one); :class:`NonFiniteError` is what ``"error"``
 raises; :func:`all_finite` is the one check of many tensors at once, :func:`nonfinite_report` the
 message naming what is not finite, :func:`optimizer_grads` the gradients an optimizer step would apply;
-a skipped update's logs carry :data:`NONFINITE_SKIPPED`.
+a skipped update's logs carry :data:`NONFINITE_SKIPPED`, and a frame whose acting policy got a non-finite
+state (and acted with the no-op instead) carries :data:`NONFINITE_STATE`.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import torch
 __all__ = [
     "NONFINITE_MODES",
     "NONFINITE_SKIPPED",
+    "NONFINITE_STATE",
     "NonFiniteError",
     "all_finite",
     "check_on_nonfinite",
@@ -27,15 +29,20 @@ __all__ = [
 NONFINITE_MODES = ("error", "skip", "ignore")
 #: the entry a skipped update's logs carry (``True``), so that the trainer can count it
 NONFINITE_SKIPPED = "nonfinite_skipped"
+#: the flag (``bool``, one per frame) the acting policy (:class:`~lazy_torchrl.modules.WarmupPolicy`)
+#: writes: True where the state it acts on held a NaN or inf and it acted with the no-op instead
+#: (``on_nonfinite="skip"``); the replay buffer counts these frames (``counts.nonfinite_states``)
+NONFINITE_STATE = "nonfinite_state"
 
 
 class NonFiniteError(FloatingPointError):
     """A NaN or infinite value where training cannot go on: a stored observation or reward, a loss, a gradient.
 
     Raised (with ``on_nonfinite="error"``, the default) by the updaters before the optimizer
-    step, so that the parameters are those from before the bad update, and by
-    :class:`~lazy_torchrl.trainers.OffPolicyTrainer` before a bad batch is stored; the message
-    names the update or the frame and the key.
+    step, so that the parameters are those from before the bad update, by the acting policy
+    (:class:`~lazy_torchrl.modules.WarmupPolicy`) before an action on a non-finite state is sent to
+    the env, and by the replay buffer before a bad batch is stored; the message names the update,
+    the frame or the batch row, and the key.
 
     Examples:
         >>> from lazy_torchrl.objectives import NonFiniteError
@@ -80,7 +87,22 @@ def all_finite(tensors) -> bool:
 
 
 def nonfinite_report(losses: dict, optimizer: torch.optim.Optimizer) -> str:
-    """Which of ``losses`` (name: tensor) and of ``optimizer``'s gradients are not finite, for an error message."""
+    """Which of ``losses`` (name: tensor) and of ``optimizer``'s gradients are not finite, for an error message.
+
+    Args:
+        losses (dict): name → scalar loss tensor.
+        optimizer (torch.optim.Optimizer): its parameters' ``.grad`` are checked, named by their
+            group's ``name`` (or the group's index) and their index in it.
+
+    Examples:
+        >>> import torch
+        >>> from lazy_torchrl.objectives import nonfinite_report
+        >>> w = torch.nn.Parameter(torch.ones(2))
+        >>> w.grad = torch.tensor([1.0, float("inf")])
+        >>> optimizer = torch.optim.SGD([{"params": [w], "name": "actor"}], lr=0.1)
+        >>> nonfinite_report({"loss_actor": torch.tensor(float("nan")), "loss_qvalue": torch.tensor(1.0)}, optimizer)
+        'loss_actor=nan; non-finite gradients of actor[0]'
+    """
     parts = [f"{k}={float(v)}" for k, v in losses.items() if not bool(torch.isfinite(v).all())]
     grads = [
         f"{group.get('name', g)}[{i}]"
@@ -94,5 +116,17 @@ def nonfinite_report(losses: dict, optimizer: torch.optim.Optimizer) -> str:
 
 
 def optimizer_grads(optimizer: torch.optim.Optimizer) -> list:
-    """The gradients the optimizer's next step would apply (those that are not ``None``)."""
+    """The gradients the optimizer's next step would apply (those that are not ``None``).
+
+    Args:
+        optimizer (torch.optim.Optimizer): the optimizer.
+
+    Examples:
+        >>> import torch
+        >>> from lazy_torchrl.objectives import optimizer_grads
+        >>> a, b = torch.nn.Parameter(torch.ones(2)), torch.nn.Parameter(torch.ones(3))
+        >>> a.grad = torch.zeros(2)
+        >>> [g.shape for g in optimizer_grads(torch.optim.SGD([a, b], lr=0.1))]
+        [torch.Size([2])]
+    """
     return [p.grad for group in optimizer.param_groups for p in group["params"] if p.grad is not None]

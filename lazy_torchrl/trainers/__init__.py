@@ -6,12 +6,12 @@
 * ``checkpoint``: a run folder's checkpoints and ``policy.pt`` (:func:`~lazy_torchrl.trainers.checkpoint.save_policy`);
 * resume modes (``resume=false|true|auto``): :func:`finished_run`, :func:`resumes`;
 * provenance (:mod:`lazy_torchrl.trainers.provenance`): what a run records of its CPU, device and package versions, per segment;
-* loggers (``loggers``): :func:`make_logger`, :func:`run_name`, :func:`log_hparams`;
+* loggers (``loggers``): :func:`make_logger`, :func:`run_name`, :func:`log_hparams`, :func:`rewind_logger`;
 * playback (``recipes/evaluate.py``): :func:`load_policy`, :func:`make_eval_env`, :func:`run_episodes`.
 """
 
 from .evaluation import evaluate, play_episodes, write_learning_curve
-from .loggers import LOGGER_BACKENDS, close_logger, hparams, log_hparams, make_logger, run_name
+from .loggers import LOGGER_BACKENDS, close_logger, hparams, log_hparams, make_logger, rewind_logger, run_name
 from .playback import Episodes, TrainedPolicy, load_policy, make_eval_env, run_episodes
 from .resume import finished_run, resumes
 from .trainer import OffPolicyTrainer, TrainerConfig
@@ -32,6 +32,7 @@ __all__ = [
     "make_logger",
     "play_episodes",
     "resumes",
+    "rewind_logger",
     "run_episodes",
     "run_name",
     "write_learning_curve",

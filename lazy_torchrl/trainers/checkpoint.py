@@ -39,19 +39,27 @@ What ``torchrl.checkpoint`` (TorchRL 0.14.1) gives and what is used of it:
 
 :func:`save_policy` writes ``policy.pt``: the acting policy's ``state_dict`` with its keys and the
 run's resolved config, loadable with ``torch.load(weights_only=True)``.
+
+:func:`write_atomic` is how every file of a run folder is written (``summary.json``, ``eval.csv``,
+``learning_curve.png``, ``policy.pt``, a checkpoint's manifest): a temporary file in the same folder,
+fsynced, then renamed over the file, so that a kill or a full disk never leaves a part of it; a
+failed write raises an ``OSError`` naming the file. :func:`remove_trash` removes the
+``checkpoint.trash-*`` folders a kill during a swap's cleanup can leave (the trainer calls it when a
+run starts or resumes).
 """
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import hashlib
 import json
 import os
 import shutil
 import uuid
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -63,9 +71,11 @@ __all__ = [
     "buffer_state_dict",
     "find_checkpoint",
     "load_buffer_state_dict",
+    "remove_trash",
     "save_checkpoint",
     "save_policy",
     "verify_checkpoint",
+    "write_atomic",
 ]
 
 MANIFEST = "manifest.json"
@@ -238,6 +248,64 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def write_atomic(path, data: bytes | str | Callable[[BinaryIO], object]) -> Path:
+    """Write a run file whole or not at all: a temporary file in the same folder, then ``os.replace``.
+
+    The content goes to ``<path>.part`` (ordinary buffered I/O: a full disk raises ``OSError``),
+    which is flushed and fsynced, renamed over ``path`` and its folder fsynced, as the
+    checkpoints' files are: a crash, a kill or a full disk leaves the previous file or the new
+    one, never a part of it. On a failure the temporary file is removed. Every file a run
+    writes into its folder (``summary.json``, ``eval.csv``, ``learning_curve.png``,
+    ``policy.pt``, the manifest of a checkpoint, the logs cut back at a resume) is written
+    through it.
+
+    Args:
+        path (path): the file; its folder must exist.
+        data (bytes, str or callable): the content (a ``str`` is written as UTF-8), or a function
+            that writes it into the binary file object it is given (e.g. ``lambda f: torch.save(obj, f)``).
+
+    Returns:
+        Path: ``path``.
+
+    Raises:
+        OSError: the write failed; the errno is the failure's (``ENOSPC``: the disk is full),
+            ``filename`` and the message name ``path``.
+
+    Examples:
+        >>> import json, tempfile
+        >>> from pathlib import Path
+        >>> from lazy_torchrl.trainers.checkpoint import write_atomic
+        >>> run = Path(tempfile.mkdtemp())
+        >>> write_atomic(run / "summary.json", json.dumps({"frames": 1000})).read_text()
+        '{"frames": 1000}'
+        >>> try:
+        ...     write_atomic(run / "no_such_folder" / "eval.csv", "frames\\n")
+        ... except OSError as e:
+        ...     print(e.errno, Path(e.filename).name)
+        2 eval.csv
+    """
+    path = Path(path)
+    part = path.with_name(path.name + ".part")
+    try:
+        with open(part, "wb") as f:
+            if callable(data):
+                data(f)
+            else:
+                f.write(data.encode() if isinstance(data, str) else data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(part, path)
+        _fsync_dir(path.parent)
+    except BaseException as e:
+        with contextlib.suppress(OSError):
+            part.unlink(missing_ok=True)
+        if isinstance(e, OSError):
+            why = e.strerror or str(e)
+            raise OSError(e.errno, f"{why} (writing {path.name}: no partial file is left)", str(path)) from e
+        raise
+    return path
+
+
 def _write(obj, path: Path) -> dict:
     """``torch.save`` through an ordinary file object (ENOSPC raises OSError), fsync, size and hash."""
     with open(path, "wb") as f:
@@ -252,6 +320,29 @@ def _discard(path: Path) -> None:
     if path.exists():
         trash = path.with_name(f"checkpoint.trash-{uuid.uuid4().hex[:8]}")
         os.replace(path, trash)
+        shutil.rmtree(trash, ignore_errors=True)
+
+
+def remove_trash(run_dir) -> None:
+    """Remove the ``checkpoint.trash-*`` folders of a run folder: old checkpoints on their way out.
+
+    :func:`save_checkpoint` renames a checkpoint it replaces to a trash name, then deletes it; a
+    kill during the deletion leaves the folder behind. Nothing reads these folders.
+
+    Args:
+        run_dir (path): the run folder (need not exist).
+
+    Examples:
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> from lazy_torchrl.trainers.checkpoint import remove_trash
+        >>> run = Path(tempfile.mkdtemp())
+        >>> (run / "checkpoint.trash-0123abcd").mkdir()
+        >>> remove_trash(run)
+        >>> list(run.iterdir())
+        []
+    """
+    for trash in Path(run_dir).glob("checkpoint.trash-*"):
         shutil.rmtree(trash, ignore_errors=True)
 
 
@@ -300,8 +391,7 @@ def save_checkpoint(run_dir, state: Mapping[str, Any], buffer=None, *, progress:
     tmp, final, old = (run_dir / n for n in ("checkpoint.tmp", "checkpoint", "checkpoint.old"))
     _finish_interrupted_swap(run_dir)
     _discard(tmp)
-    for trash in run_dir.glob("checkpoint.trash-*"):
-        shutil.rmtree(trash, ignore_errors=True)
+    remove_trash(run_dir)
     kept = f"the last complete checkpoint {final} is kept" if final.exists() else "no earlier checkpoint exists"
     buffer_state = None if buffer is None else buffer_state_dict(buffer)
     need = _nbytes(state) + _nbytes(buffer_state) + _SLACK_BYTES
@@ -329,13 +419,7 @@ def save_checkpoint(run_dir, state: Mapping[str, Any], buffer=None, *, progress:
             "files": files,
         }
         target = tmp / MANIFEST
-        part = tmp / (MANIFEST + ".part")
-        with open(part, "w") as f:
-            json.dump(manifest, f, indent=2)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(part, target)  # the checkpoint is complete from here on
-        _fsync_dir(tmp)
+        write_atomic(target, json.dumps(manifest, indent=2))  # the checkpoint is complete from here on
     except OSError as e:
         shutil.rmtree(tmp, ignore_errors=True)
         why = "the disk is full" if e.errno in (errno.ENOSPC, errno.EDQUOT) else "the write failed"
@@ -541,7 +625,7 @@ def find_checkpoint(run_dir) -> RunCheckpoint | None:
 def save_policy(path, policy: torch.nn.Module, *, config: Mapping | None = None, **info) -> Path:
     """Write ``policy.pt``: the acting policy's ``state_dict``, its keys and the run's resolved config.
 
-    Written to a temporary name and renamed, so the file is whole or absent. It loads with
+    Written with :func:`write_atomic`, so the file is whole or absent. It loads with
     ``torch.load(weights_only=True)``; :func:`~lazy_torchrl.trainers.playback.load_policy` rebuilds
     the policy from ``config`` with the recipe's agent factory and loads ``saved["state_dict"]``.
 
@@ -575,13 +659,10 @@ def save_policy(path, policy: torch.nn.Module, *, config: Mapping | None = None,
         "config": dict(config or {}),
         **info,
     }
-    part = path.with_name(path.name + ".part")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)  # <run>/policies/ for a kept policy
-        _write(payload, part)
-        os.replace(part, path)
+        write_atomic(path, lambda f: torch.save(payload, f))
     except OSError as e:
-        part.unlink(missing_ok=True)
         raise CheckpointError(
             f"writing {path} in run folder {path.parent} failed: {e}", path=path, run_dir=path.parent
         ) from e

@@ -4,11 +4,14 @@
 
 from __future__ import annotations
 
+import io
 from collections.abc import Mapping
 from pathlib import Path
 
 import torch
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
+
+from .checkpoint import write_atomic
 
 __all__ = ["evaluate", "play_episodes", "write_learning_curve"]
 
@@ -42,7 +45,8 @@ def evaluate(env: EnvBase, policy, episodes: int, max_steps: int) -> tuple[float
 
 
 def write_learning_curve(evals, path: Path, title: str) -> None:
-    """The evaluation returns (mean ± std) against frames, as a PNG.
+    """The evaluation returns (mean ± std) against frames, as a PNG, written whole or not at all
+    (:func:`~lazy_torchrl.trainers.checkpoint.write_atomic`).
 
     ``evals``: ``(frames, mean, std)`` rows, one curve; or a mapping of labels to such rows, one
     labelled curve each (e.g. ``benchmarks/model_cost.py``'s two ways of playing one policy).
@@ -76,5 +80,7 @@ def write_learning_curve(evals, path: Path, title: str) -> None:
     ax.set_title(title)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    image = io.BytesIO()
+    fig.savefig(image, format=Path(path).suffix.lstrip(".") or "png", dpi=100)
     plt.close(fig)
+    write_atomic(path, image.getvalue())  # whole or not at all

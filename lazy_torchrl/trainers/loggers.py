@@ -15,6 +15,10 @@
 
 ``<name>`` is ``logger.exp_name``, by default :func:`run_name`'s
 ``<algorithm>_<task>_<delay kind><o_max>_s<seed>``, e.g. ``lazy_bpql_InvertedPendulum-v5_uniform5_s0``.
+
+A run resumed from its checkpoint logs again the steps between the checkpoint and the kill;
+:func:`rewind_logger` (which the trainer calls when it resumes) first cuts the logger's output back
+to the checkpoint's step, where the backend allows it (see there).
 """
 
 from __future__ import annotations
@@ -26,7 +30,9 @@ from pathlib import Path
 
 from torchrl.record.loggers import CSVLogger, Logger, MLFlowLogger, TensorboardLogger, WandbLogger
 
-__all__ = ["LOGGER_BACKENDS", "close_logger", "hparams", "log_hparams", "make_logger", "run_name"]
+from .checkpoint import write_atomic
+
+__all__ = ["LOGGER_BACKENDS", "close_logger", "hparams", "log_hparams", "make_logger", "rewind_logger", "run_name"]
 
 #: the backends :func:`make_logger` builds (``logger.backend`` of the recipes); ``"none"`` logs nothing
 LOGGER_BACKENDS = ("csv", "tensorboard", "wandb", "mlflow", "none")
@@ -95,7 +101,7 @@ def _wandb_run_id(log_dir: Path) -> str:
     if path.exists():
         return path.read_text().strip()
     run_id = uuid.uuid4().hex[:16]
-    path.write_text(run_id + "\n")
+    write_atomic(path, run_id + "\n")
     return run_id
 
 
@@ -234,3 +240,87 @@ def close_logger(logger: Logger | None) -> None:
         import mlflow
 
         mlflow.end_run()
+
+
+def _csv_step(line: str) -> int | None:
+    """The step of a whole ``step,value`` row of a CSV log; ``None`` for a line a kill cut short."""
+    step, sep, value = line.rstrip("\n").partition(",")
+    if not line.endswith("\n") or not sep:
+        return None
+    try:
+        float(value)
+        return int(step)
+    except ValueError:
+        return None
+
+
+def _rewind_csv(logger: CSVLogger, step: int) -> None:
+    experiment = logger.experiment
+    scalars = Path(experiment.log_dir) / "scalars"
+    for path in sorted(scalars.rglob("*.csv")):
+        for key in [k for k in experiment.files if Path(k) == path]:  # reopened (appending) at the next row
+            experiment.files.pop(key).close()
+        lines = path.read_text().splitlines(keepends=True)
+        kept = [line for line in lines if (s := _csv_step(line)) is not None and s <= step]
+        if kept != lines:
+            write_atomic(path, "".join(kept))
+    for name, rows in experiment.scalars.items():
+        experiment.scalars[name] = [row for row in rows if row[0] is None or row[0] <= step]
+
+
+def _rewind_tensorboard(logger: TensorboardLogger, step: int) -> None:
+    from torch.utils.tensorboard import SummaryWriter
+
+    old = logger.experiment
+    old.close()
+    logger.experiment = SummaryWriter(
+        log_dir=old.log_dir,
+        max_queue=old.max_queue,
+        flush_secs=old.flush_secs,
+        filename_suffix=old.filename_suffix,
+        purge_step=step + 1,
+    )
+
+
+def rewind_logger(logger: Logger | None, step: int) -> None:
+    """Cut what a logger holds back to ``step``: a run resuming from its checkpoint at ``step`` frames.
+
+    A run killed after a checkpoint has logged the steps up to the kill; resumed, it logs the steps
+    after the checkpoint again. Where the backend allows, this removes what was logged after
+    ``step`` first, so that every step is logged once:
+
+    * ``csv``: every ``scalars/**/*.csv`` loses its rows with a step above ``step`` (and a row a kill
+      cut short), rewritten with :func:`~lazy_torchrl.trainers.checkpoint.write_atomic`;
+    * ``tensorboard``: the writer is reopened with ``purge_step=step + 1``; TensorBoard then hides
+      every event of a later step that was written before (the event files themselves stay);
+    * ``mlflow``: nothing is cut (MLflow's metric history only grows): each start of a run, a resume
+      included, logs into a new MLflow run of the same name, the killed segment's run keeps its steps;
+    * ``wandb``: nothing is cut: the resume continues the same W&B run (``resume="allow"``), which keeps
+      its history; W&B drops, with a warning, the values logged at a step below the last one it has,
+      so for the steps between the checkpoint and the kill the killed segment's values stay;
+    * ``None`` and other loggers: nothing.
+
+    Args:
+        logger (Logger or None): from :func:`make_logger`, before the resumed run logs anything.
+        step (int): the checkpoint's step (its frames).
+
+    Examples:
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> from lazy_torchrl.trainers import make_logger, rewind_logger
+        >>> run_dir = tempfile.mkdtemp()
+        >>> logger = make_logger("csv", run_dir, "demo")
+        >>> for step in (100, 200, 300):
+        ...     logger.log_scalar("x", step / 100, step=step)
+        >>> rewind_logger(logger, 200)
+        >>> logger.log_scalar("x", 3.5, step=300)
+        >>> print((Path(run_dir) / "logs" / "demo" / "scalars" / "x.csv").read_text())
+        100,1.0
+        200,2.0
+        300,3.5
+        <BLANKLINE>
+    """
+    if isinstance(logger, CSVLogger):
+        _rewind_csv(logger, int(step))
+    elif isinstance(logger, TensorboardLogger):
+        _rewind_tensorboard(logger, int(step))

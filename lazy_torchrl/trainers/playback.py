@@ -10,9 +10,9 @@ package's own agent factories and loads the weights into it (a :class:`TrainedPo
 :func:`find_render_backend`, :func:`mp4_encoder_missing` and :func:`recording_env` record an episode with TorchRL's
 ``VideoRecorder`` where MuJoCo can render headless. ``recipes/evaluate.py`` puts them together.
 
-The recipe is read from the config's ``algorithm`` (see :data:`RECIPES`): ``lazy_bpql``,
-``sac_<variant>``, ``delayed_sac_<retiming>``, ``dcac_<retiming>``, with the recipe's own keys
-(``variant``; ``retiming`` and ``model``; ``dcac``).
+The algorithm is read from the config's ``algorithm``, looked up in the agent registry
+(:func:`~lazy_torchrl.agents.spec_of`): the stream it acts on, its valid key, the config keys that
+shape its policy and its agent builder.
 """
 
 from __future__ import annotations
@@ -29,91 +29,27 @@ import numpy as np
 import torch
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
-from ..agents.dcac_agent import make_dcac_agent
-from ..agents.delayed_sac import make_delayed_sac_agent
-from ..agents.sac import make_sac_agent, make_sac_variant_agent, sac_variant
+from ..agents.registry import config_value, spec_of
 from ..envs.calibrate import with_calibrated_bound
-from ..envs.factories import action_delay_of, lazy_kwargs_of, make_env
+from ..envs.factories import action_delay_of, make_env
 from ..modules.warmup import WarmupPolicy
 from .checkpoint import POLICIES, POLICY
 from .evaluation import play_episodes
 
 __all__ = [
-    "RECIPES",
     "Episodes",
     "TrainedPolicy",
     "find_render_backend",
     "load_policy",
     "make_eval_env",
     "mp4_encoder_missing",
-    "recipe_of",
     "recording_env",
     "run_episodes",
 ]
 
-#: the recipes whose policies :func:`load_policy` rebuilds, by their config's ``algorithm``
-#: (``lazy_bpql``, or the prefix before the variant / re-timer)
-RECIPES = ("lazy_bpql", "sac", "delayed_sac", "dcac")
 _POLICY_FORMAT = "lazy_torchrl.policy"
 #: MuJoCo's headless OpenGL backends, in the order tried
 _HEADLESS = ("egl", "osmesa")
-
-
-def _get(config: Mapping, dotted: str, where: str):
-    """``config["a"]["b"]`` for ``"a.b"``; a ``ValueError`` naming the key and ``where`` if absent."""
-    value = config
-    for part in dotted.split("."):
-        if not isinstance(value, Mapping) or part not in value:
-            raise ValueError(f"{where}: the run config has no {dotted!r} (is it a lazy_torchrl run's config?)")
-        value = value[part]
-    return value
-
-
-def recipe_of(config: Mapping, *, where: str = "config") -> str:
-    """Which recipe trained a run: one of :data:`RECIPES`, from its config's ``algorithm``.
-
-    Args:
-        config (mapping): the run's resolved config (``summary.json``'s ``"config"``).
-
-    Keyword Args:
-        where (str): names the config's source in error messages (e.g. the policy file).
-
-    Raises:
-        ValueError: no ``algorithm``, an unknown one, or the recipe's own keys missing.
-
-    Examples:
-        >>> from lazy_torchrl.trainers.playback import recipe_of
-        >>> recipe_of({"algorithm": "lazy_bpql"}), recipe_of({"algorithm": "sac_normal", "variant": "normal"})
-        ('lazy_bpql', 'sac')
-        >>> recipe_of({"algorithm": "ppo"})
-        Traceback (most recent call last):
-        ...
-        ValueError: config: unknown algorithm 'ppo': one of lazy_bpql, sac_<variant>, delayed_sac_<retiming>, dcac_<retiming>
-    """
-    algorithm = _get(config, "algorithm", where)
-    if algorithm == "lazy_bpql":
-        return "lazy_bpql"
-    for recipe, key in (("delayed_sac", "retiming"), ("dcac", "dcac"), ("sac", "variant")):
-        if isinstance(algorithm, str) and algorithm.startswith(recipe + "_"):
-            _get(config, key, where)
-            return recipe
-    raise ValueError(
-        f"{where}: unknown algorithm {algorithm!r}: one of lazy_bpql, sac_<variant>, delayed_sac_<retiming>, dcac_<retiming>"
-    )
-
-
-def _stream(recipe: str, config: Mapping, where: str) -> tuple[str | None, bool, Any]:
-    """``(retiming, with_reward, valid_key)`` of a recipe's env and policy, as its script builds them."""
-    if recipe == "lazy_bpql":
-        return "lazy", False, ("lazy", "valid")
-    if recipe == "sac":
-        variant = sac_variant(_get(config, "variant", where))
-        return variant.retiming, variant.with_reward, variant.valid_key
-    if recipe == "delayed_sac":
-        retiming = _get(config, "retiming", where)
-        return retiming, False, (retiming, "valid")
-    retiming = _get(config, "dcac.retiming", where)
-    return retiming, True, (retiming, "valid")
 
 
 def make_eval_env(config: Mapping, **gym_kwargs) -> TransformedEnv:
@@ -141,48 +77,14 @@ def make_eval_env(config: Mapping, **gym_kwargs) -> TransformedEnv:
         >>> env.rollout(3)["newest", "augmented"].shape
         torch.Size([3, 7])
     """
-    recipe = recipe_of(config)
-    retiming, with_reward, _ = _stream(recipe, config, "config")
-    env_kwargs = {**dict(_get(config, "env.kwargs", "config") or {}), **gym_kwargs}
-    delay = None if retiming is None else dict(_get(config, "delay", "config"))
-    retiming_kwargs = lazy_kwargs_of(config) if recipe == "lazy_bpql" else {}  # the run's `lazy` group, if any
+    env_kwargs = spec_of(config).env_kwargs(config)  # the algorithm's stream, its `lazy` group and action delays
+    gym_kwargs = {**dict(config_value(config, "env.kwargs") or {}), **gym_kwargs}
+    delay = None if env_kwargs["retiming"] is None else dict(config_value(config, "delay"))
     # an estimated bound: the one the run trained with (the same calibration, from the run's seed)
-    retiming_kwargs = with_calibrated_bound(delay, retiming_kwargs, seed=lambda: int(_get(config, "seed", "config")))
-    action_delay = action_delay_of(config) if recipe == "lazy_bpql" else None  # the other recipes have none
-    return make_env(
-        _get(config, "env.name", "config"),
-        env_kwargs,
-        delay,
-        retiming,
-        with_reward=with_reward,
-        retiming_kwargs=retiming_kwargs,
-        action_delay=action_delay,
+    env_kwargs["retiming_kwargs"] = with_calibrated_bound(
+        delay, env_kwargs["retiming_kwargs"], seed=lambda: int(config_value(config, "seed"))
     )
-
-
-def _build_policy(recipe: str, config: Mapping, env: EnvBase, where: str) -> torch.nn.Module:
-    """The acting policy of ``recipe``, built by its agent factory with the run's network settings."""
-    hidden = list(_get(config, "network.hidden", where))
-    if recipe == "lazy_bpql":
-        agent = make_sac_agent(env, actor_key=("lazy", "augmented"), critic_key="observation", hidden=hidden)
-    elif recipe == "sac":
-        agent = make_sac_variant_agent(_get(config, "variant", where), env, hidden=hidden)
-    elif recipe == "delayed_sac":
-        agent = make_delayed_sac_agent(
-            env,
-            retiming=_get(config, "retiming", where),
-            model_hidden=list(_get(config, "model.hidden", where)),
-            model_normalize=bool(_get(config, "model.normalize", where)),
-            hidden=hidden,
-        )
-    else:
-        agent = make_dcac_agent(
-            env,
-            retiming=_get(config, "dcac.retiming", where),
-            age_one_hot=bool(_get(config, "dcac.age_one_hot", where)),
-            hidden=hidden,
-        )
-    return agent.policy
+    return make_env(config_value(config, "env.name"), gym_kwargs, delay, **env_kwargs)
 
 
 @dataclass
@@ -193,7 +95,7 @@ class TrainedPolicy:
         policy (nn.Module): the acting policy (e.g. a ``ProbabilisticActor``) with the saved
             weights, in eval mode; it reads only re-timed keys.
         config (dict): the run's resolved config.
-        recipe (str): one of :data:`RECIPES`.
+        recipe (str): the recipe that trained it, one of :data:`~lazy_torchrl.agents.RECIPES`.
         valid_key (nested key or None): where the policy acts (no-ops elsewhere); ``None``: always.
         path (Path): the policy file.
         info (dict): the other entries of the file (``frames``, ``updates``, ``in_keys``, ...).
@@ -272,12 +174,14 @@ class TrainedPolicy:
 def load_policy(path) -> TrainedPolicy:
     """Rebuild a run's trained acting policy from its ``policy.pt``.
 
-    Reads the file with ``torch.load(weights_only=True, map_location="cpu")``, finds the recipe
-    (:func:`recipe_of`), rebuilds the run's env (:func:`make_eval_env`) for its specs and the
-    recipe's agent with the package's factory (``make_sac_agent``, ``make_sac_variant_agent``,
-    ``make_delayed_sac_agent``, ``make_dcac_agent``), then loads the saved weights into its policy
-    (strictly: every key, every shape). Only the settings that shape the acting policy are read
-    (``network.hidden``; ``model.hidden`` and ``model.normalize`` for delayed-SAC;
+    Reads the file with ``torch.load(weights_only=True, map_location="cpu")``, finds the algorithm
+    in the agent registry (:func:`~lazy_torchrl.agents.spec_of`), rebuilds the run's env
+    (:func:`make_eval_env`) for its specs and the algorithm's agent with its builder
+    (:meth:`AgentSpec.build <lazy_torchrl.agents.AgentSpec.build>`: ``make_sac_agent``,
+    ``make_sac_variant_agent``, ``make_delayed_sac_agent``, ``make_dcac_agent``), then loads the saved
+    weights into its policy (strictly: every key, every shape). Only the settings that shape the
+    acting policy are read (:attr:`AgentSpec.policy_keys <lazy_torchrl.agents.AgentSpec.policy_keys>`:
+    ``network.hidden``; ``model.hidden`` and ``model.normalize`` for delayed-SAC;
     ``dcac.age_one_hot`` for DC/AC); the temperature, discount and learning rates do not touch it.
     The caller's torch RNG is left as it was (the fresh networks' initialisation draws are undone).
 
@@ -338,23 +242,25 @@ def load_policy(path) -> TrainedPolicy:
             f"{path} is not a lazy_torchrl policy file (no format {_POLICY_FORMAT!r}; written by save_policy)"
         )
     config = saved.get("config") or {}
-    recipe = recipe_of(config, where=str(path))
-    _, _, valid_key = _stream(recipe, config, str(path))
+    spec = spec_of(config, where=str(path))
+    kwargs = spec.policy_kwargs(config, where=str(path))  # e.g. network.hidden: what shapes the acting policy
     env = make_eval_env(config)
     try:
         with torch.random.fork_rng(devices=[]):  # initialising the networks must not move the caller's RNG
-            policy = _build_policy(recipe, config, env, str(path))
+            policy = spec.build(env, **kwargs).policy
     finally:
         env.close()
     try:
         policy.load_state_dict(saved["state_dict"])
     except (RuntimeError, KeyError, TypeError) as e:
         raise ValueError(
-            f"{path}: the saved weights do not fit the {recipe} policy rebuilt from its config: {e}"
+            f"{path}: the saved weights do not fit the {spec.recipe} policy rebuilt from its config: {e}"
         ) from e
     policy.eval()
     info = {k: v for k, v in saved.items() if k not in ("state_dict", "config", "format")}
-    return TrainedPolicy(policy=policy, config=dict(config), recipe=recipe, valid_key=valid_key, path=path, info=info)
+    return TrainedPolicy(
+        policy=policy, config=dict(config), recipe=spec.recipe, valid_key=spec.valid_key, path=path, info=info
+    )
 
 
 @dataclass
@@ -555,12 +461,12 @@ def recording_env(env: TransformedEnv, logger, *, tag: str = "episode", fps: int
 
     if fps is None:
         metadata = getattr(getattr(env.base_env, "_env", None), "metadata", None) or {}
-        fps = int(round(metadata.get("render_fps", 30)))
+        fps = round(metadata.get("render_fps", 30))
     recorder = VideoRecorder(logger, tag=tag, in_keys=["pixels"], skip=1, fps=fps)
     wrapper = TransformedEnv(
         env, Compose(PixelRenderTransform(out_keys=["pixels"], preproc=_contiguous), recorder), auto_unwrap=False
     )
-    wrapper.observation_spec  # PixelRenderTransform resets and renders once for its spec: now, not mid-evaluation
+    _ = wrapper.observation_spec  # PixelRenderTransform resets and renders once for its spec: now, not mid-evaluation
     recorder.obs.clear()
     recorder.count = 0
     return wrapper, recorder

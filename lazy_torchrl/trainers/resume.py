@@ -11,18 +11,29 @@ A run is *finished* when its folder holds ``summary.json`` (the trainer writes i
 final checkpoint and ``policy.pt``) for ``collector.total_frames`` frames. :func:`finished_run`
 reads that file alone, before any env, network or buffer is built, and checks that the run saved
 there is the one asked for (:func:`config_differences`): a sweep that sends two different runs
-into one folder stops with the keys that differ instead of reporting one run as the other.
+into one folder stops with the keys that differ instead of reporting one run as the other. A
+``summary.json`` that is cut short or does not parse (:func:`read_summary`) is a run that has not
+finished: it continues from its checkpoint and writes the file again.
 """
 
 from __future__ import annotations
 
 import json
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 
 from .checkpoint import find_checkpoint
 
-__all__ = ["SAME_RUN_IGNORES", "config_differences", "finished_note", "finished_run", "resume_mode", "resumes"]
+__all__ = [
+    "SAME_RUN_IGNORES",
+    "config_differences",
+    "finished_note",
+    "finished_run",
+    "read_summary",
+    "resume_mode",
+    "resumes",
+]
 
 #: config keys that change how a run is computed or recorded, not what it computes: two configs that
 #: differ only there describe the same run (a sweep relaunched with other threads or another logger)
@@ -103,12 +114,57 @@ def finished_note(run_dir, frames: int, total_frames: int) -> str:
     )
 
 
+def read_summary(run_dir) -> dict | None:
+    """The run's ``summary.json``; ``None`` when there is none, or when it is cut short or unreadable.
+
+    A ``summary.json`` that does not parse as a summary (0 bytes or a part of one, left by a kill
+    or a full disk during an older, non-atomic write) is a run that has not finished: a warning
+    names the file, and the run continues from its checkpoint and writes it again.
+
+    Args:
+        run_dir (path): the run folder.
+
+    Examples:
+        >>> import tempfile, warnings
+        >>> from pathlib import Path
+        >>> from lazy_torchrl.trainers.resume import read_summary
+        >>> run = Path(tempfile.mkdtemp())
+        >>> print(read_summary(run))
+        None
+        >>> _ = (run / "summary.json").write_text('{"frames": 1000}')
+        >>> read_summary(run)
+        {'frames': 1000}
+        >>> _ = (run / "summary.json").write_text('{"fra')
+        >>> with warnings.catch_warnings(record=True) as caught:
+        ...     warnings.simplefilter("always")
+        ...     print(read_summary(run), "cut short or unreadable" in str(caught[0].message))
+        None True
+    """
+    path = Path(run_dir) / "summary.json"
+    if not path.exists():
+        return None
+    try:
+        summary = json.loads(path.read_text())
+        if not isinstance(summary, dict) or not isinstance(summary.get("frames"), int):
+            raise ValueError("no frame count")
+    except (OSError, ValueError) as e:  # a JSONDecodeError, a UnicodeDecodeError, no "frames"
+        warnings.warn(
+            f"{path} is cut short or unreadable ({e}): the run is not finished; it continues from its newest "
+            f"checkpoint and writes {path.name} again",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return None
+    return summary
+
+
 def finished_run(run_dir, run_config: Mapping, *, resume) -> dict | None:
     """The summary of the finished run in ``run_dir`` when ``resume`` is true or ``"auto"``, else ``None``.
 
-    Reads ``run_dir/summary.json`` only: nothing is built, nothing written. A summary for fewer
-    frames than ``collector.total_frames`` is a run to continue (``None``); one for more frames is
-    left to the trainer, which refuses it.
+    Reads ``run_dir/summary.json`` only (:func:`read_summary`): nothing is built, nothing written. A
+    summary for fewer frames than ``collector.total_frames`` is a run to continue (``None``), and so
+    is a cut-short or unreadable one (with a warning naming the file); one for more frames is left
+    to the trainer, which refuses it.
 
     Args:
         run_dir (path): the run folder (``logger.dir``).
@@ -139,10 +195,9 @@ def finished_run(run_dir, run_config: Mapping, *, resume) -> dict | None:
     """
     if resume_mode(resume) is False:
         return None
-    path = Path(run_dir) / "summary.json"
-    if not path.exists():
+    summary = read_summary(run_dir)
+    if summary is None:
         return None
-    summary = json.loads(path.read_text())
     total = int(run_config["collector"]["total_frames"])
     if summary["frames"] != total:
         return None

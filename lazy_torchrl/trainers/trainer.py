@@ -39,6 +39,7 @@ resume of a finished run changes nothing; with a larger ``total_frames`` it cont
 from __future__ import annotations
 
 import csv
+import io
 import json
 import time
 import warnings
@@ -53,10 +54,20 @@ from torchrl.envs import EnvBase
 from ..data.replay import StoreCounts
 from ..modules.warmup import WarmupPolicy
 from ..objectives.nonfinite import NONFINITE_SKIPPED, NonFiniteError
-from .checkpoint import POLICIES, POLICY, CheckpointError, find_checkpoint, save_checkpoint, save_policy
+from .checkpoint import (
+    POLICIES,
+    POLICY,
+    CheckpointError,
+    find_checkpoint,
+    remove_trash,
+    save_checkpoint,
+    save_policy,
+    write_atomic,
+)
 from .evaluation import evaluate, write_learning_curve
+from .loggers import rewind_logger
 from .provenance import provenance, provenance_changes
-from .resume import SAME_RUN_IGNORES, config_differences, finished_note
+from .resume import SAME_RUN_IGNORES, config_differences, finished_note, read_summary
 
 __all__ = ["OffPolicyTrainer", "TrainerConfig"]
 
@@ -143,6 +154,7 @@ class _Progress:
     update_credit: float = 0.0
     checkpoints: int = 0
     nonfinite_updates: int = 0  # updates the updater skipped for a NaN/inf loss or gradient
+    eval_nonfinite_states: int = 0  # evaluation frames acted with the no-op for a NaN/inf state
     wall_time_s: float = 0.0
     evals: list = field(default_factory=list)  # [frames, mean, std]
 
@@ -196,7 +208,10 @@ class OffPolicyTrainer:
         valid_key (nested key or None, optional): the flag under which the evaluated policy acts
             (no-ops elsewhere), as the collector's. Defaults to the replay buffer's ``valid_key``;
             under action delays the agent acts on ``("lazy", "valid")`` while the buffer stores
-            the frames of ``("total", "valid")``.
+            the frames of ``("total", "valid")``. The evaluated policy also checks its input as the
+            collector's does, with the replay buffer's ``on_nonfinite``: a NaN or inf state is an
+            error before the action is sent, or (``"skip"``) a no-op counted in ``summary.json``'s
+            ``eval_nonfinite_states`` (the collection's in ``nonfinite_states``).
 
     Examples:
         >>> import tempfile
@@ -256,8 +271,14 @@ class OffPolicyTrainer:
         self.show_progress = progress
         if valid_key is _BUFFER_VALID_KEY:
             valid_key = getattr(replay_buffer, "valid_key", None)
-        # the eval policy masks as the collector's does; the same structure carries the weights to it
-        self.policy = WarmupPolicy(policy, eval_env.action_spec, valid_key=valid_key)
+        # the eval policy masks (and checks its input) as the collector's does; the same structure
+        # carries the weights to it
+        self.policy = WarmupPolicy(
+            policy,
+            eval_env.action_spec,
+            valid_key=valid_key,
+            on_nonfinite=getattr(replay_buffer, "on_nonfinite", "error"),
+        )
         self.progress = _Progress()
         self._on_cpu = torch.device(config.device).type == "cpu"
         #: (frames, updates, seconds) of every collection batch of this process: steady-state speed
@@ -305,7 +326,9 @@ class OffPolicyTrainer:
         ``collector.total_frames`` and the keys of
         :data:`~lazy_torchrl.trainers.resume.SAME_RUN_IGNORES`). Another CPU, device or package
         versions than the checkpoint's are a warning that names them (the run goes on, no longer
-        bit-identical to an uninterrupted one) and start a new segment of :attr:`provenance`.
+        bit-identical to an uninterrupted one) and start a new segment of :attr:`provenance`. The
+        logger's output is cut back to the checkpoint's frames
+        (:func:`~lazy_torchrl.trainers.rewind_logger`), so that the steps logged again are logged once.
         """
         checkpoint = find_checkpoint(self.run_dir)
         if checkpoint is None:
@@ -327,6 +350,7 @@ class OffPolicyTrainer:
         self._pending_rng = state["rng"]  # applied once the envs are reset (see train)
         self._checkpoint_frames = self.counts.frames
         self._resume_provenance(state.get("provenance"), self.counts.frames)
+        rewind_logger(self.logger, self.counts.frames)  # the steps after the checkpoint are logged again
         return True
 
     def _resume_provenance(self, saved: list | None, frames: int) -> None:
@@ -368,17 +392,23 @@ class OffPolicyTrainer:
                 self.logger.log_scalar(k, float(v), step=self.counts.frames)
 
     def _evaluate(self) -> tuple[float, float]:
+        p, before = self.progress, self.policy.nonfinite_states
         mean, std = evaluate(self.eval_env, self.policy, self.cfg.eval_episodes, self.cfg.eval_max_steps)
-        self.progress.evals.append([self.counts.frames, mean, std])
-        self._log({"eval/return_mean": mean, "eval/return_std": std})
+        p.eval_nonfinite_states += self.policy.nonfinite_states - before
+        p.evals.append([self.counts.frames, mean, std])
+        logs = {"eval/return_mean": mean, "eval/return_std": std}
+        if p.eval_nonfinite_states:
+            logs["eval/nonfinite_states"] = p.eval_nonfinite_states
+        self._log(logs)
         self._write_eval_csv()
         return mean, std
 
     def _write_eval_csv(self) -> None:
-        with open(self.run_dir / "eval.csv", "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(["frames", "eval_return_mean", "eval_return_std"])
-            w.writerows(self.progress.evals)
+        text = io.StringIO(newline="")
+        w = csv.writer(text)
+        w.writerow(["frames", "eval_return_mean", "eval_return_std"])
+        w.writerows(self.progress.evals)
+        write_atomic(self.run_dir / "eval.csv", text.getvalue())
 
     def _owed_updates(self, new_stored: int) -> int:
         """The updates a batch of ``new_stored`` stored frames earns (``utd_ratio`` per stored frame,
@@ -411,6 +441,7 @@ class OffPolicyTrainer:
         counts = {
             "nonfinite_frames": self.counts.nonfinite_frames,
             "nonfinite_updates": self.progress.nonfinite_updates,
+            "nonfinite_states": self.counts.nonfinite_states,
         }
         if out is None:
             return counts if any(counts.values()) else {}
@@ -433,6 +464,7 @@ class OffPolicyTrainer:
         torch.manual_seed(cfg.seed)
         self._pending_rng = None
         self._checkpoint_frames = None
+        remove_trash(self.run_dir)  # old checkpoints a kill during a swap's cleanup left behind
         if resume:
             if not self.load_checkpoint():
                 raise CheckpointError(
@@ -483,16 +515,18 @@ class OffPolicyTrainer:
 
     def _finished(self) -> dict | None:
         """After a resume: the summary of a run that is already finished (nothing is changed), else None."""
-        frames, summary = self.counts.frames, self.run_dir / "summary.json"
+        frames = self.counts.frames
         if frames > self.cfg.total_frames:
             raise ValueError(
                 f"collector.total_frames={self.cfg.total_frames} is below the {frames} frames of the checkpoint in "
                 f"run folder {self.run_dir}: raise it to continue the run"
             )
-        if frames < self.cfg.total_frames or not summary.exists():
-            return None  # to continue, or a run killed between its final checkpoint and summary.json
-        print(finished_note(self.run_dir, frames, self.cfg.total_frames))
-        return json.loads(summary.read_text())
+        if frames < self.cfg.total_frames:
+            return None  # to continue
+        summary = read_summary(self.run_dir)  # None: killed between its final checkpoint and summary.json
+        if summary is not None:
+            print(finished_note(self.run_dir, frames, self.cfg.total_frames))
+        return summary
 
     # -- the loop: collect (or receive) a batch, store it, update ------------------------------
     def _run(self, threads: int) -> None:
@@ -565,13 +599,15 @@ class OffPolicyTrainer:
             "updates": p.updates,
             "nonfinite_frames": c.nonfinite_frames,  # dropped (on_nonfinite="skip"), not stored
             "nonfinite_updates": p.nonfinite_updates,  # skipped by the updater, counted in "updates"
+            "nonfinite_states": c.nonfinite_states,  # collected frames acted with the no-op for a NaN/inf state
+            "eval_nonfinite_states": p.eval_nonfinite_states,  # the same in the evaluations
             "buffer_frames": len(self.buffer),
             "buffer_checksum": self.buffer_checksum(),
             "wall_time_s": round(p.wall_time_s, 2),
             "provenance": self.provenance,  # what each segment of the run was computed on (CPU, versions)
             "config": self.run_config,
         }
-        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+        write_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2))
         self._write_eval_csv()
         write_learning_curve(p.evals, self.run_dir / "learning_curve.png", self.title)
         return summary

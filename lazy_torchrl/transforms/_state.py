@@ -157,7 +157,7 @@ class StatefulTransform(Transform):
         """Shapes and dtypes of the data, recorded when the env's specs are built."""
         if self._layout is None:
             if self.parent is None:
-                raise RuntimeError(f"{type(self).__name__} must be used inside a TransformedEnv.")
+                raise NotImplementedError(f"{type(self).__name__} must be used inside a TransformedEnv.")
             self.transform_output_spec(self.parent.output_spec.clone())
         return self._layout
 
@@ -212,7 +212,8 @@ class StatefulTransform(Transform):
         )
 
     def forward(self, tensordict):
-        raise RuntimeError(
+        # NotImplementedError, as TorchRL's env-only transforms raise from forward()
+        raise NotImplementedError(
             f"{type(self).__name__} is stateful across steps and only works inside an environment "
             "(TransformedEnv step / reset), not on stored data."
         )

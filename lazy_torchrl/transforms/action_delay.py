@@ -159,7 +159,7 @@ class RandomActionDelay(DelayDraws):
     # -- hooks --------------------------------------------------------------------------------
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.parent is None:
-            raise RuntimeError(
+            raise NotImplementedError(
                 f"{type(self).__name__} is stateful across steps and only works inside an environment "
                 "(TransformedEnv step / reset), not on stored data."
             )

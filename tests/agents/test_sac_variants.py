@@ -140,7 +140,7 @@ def test_normal_agent_bootstraps_on_the_stream_terminated_flag():
 
         def loss_qvalue(env_flag, stream_flag):
             torch.manual_seed(1)
-            return compute(_flagged(batch, env_flag, stream_flag))["loss_qvalue"].item()
+            return compute(_flagged(batch, env_flag, stream_flag))["loss_qvalue"].item()  # noqa: B023 (called in this iteration)
 
         bootstrapped, stopped = loss_qvalue(False, False), loss_qvalue(True, True)
         assert bootstrapped != stopped

@@ -14,6 +14,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+import recipe_utils  # noqa: F401  (registers the config schema the recipe configs list first)
 from tests.sweep.test_run_folders import TINY
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -42,7 +42,8 @@ def test_one_row_per_kept_policy_with_evaluate_py_returns(run, tmp_path):
     assert sorted(p.name for p in (run / "policies").iterdir()) == ["000000300.pt", "000000600.pt"]
     rows = bench.main(["--run", str(run), "--episodes", "2", "--out", str(tmp_path)])
     assert [r["frames"] for r in rows] == [300, 600]
-    written = list(csv.DictReader(open(tmp_path / "model_cost.csv")))
+    with open(tmp_path / "model_cost.csv") as f:
+        written = list(csv.DictReader(f))
     assert [int(r["frames"]) for r in written] == [300, 600] and list(written[0]) == bench.FIELDS
     assert (tmp_path / "model_cost.png").stat().st_size > 0
     for row in rows:  # the returns evaluate.py gives the same kept policy, with the model and on the true state
@@ -61,7 +62,7 @@ def test_one_row_per_kept_policy_with_evaluate_py_returns(run, tmp_path):
 
 
 def test_a_run_without_kept_policies_or_of_another_recipe_is_a_clear_error(tmp_path, capsys):
-    with pytest.raises(ValueError, match="holds no policies/<frames>.pt: train it with checkpoint.keep_policies=true"):
+    with pytest.raises(ValueError, match=r"holds no policies/<frames>.pt: train it with checkpoint.keep_policies=true"):
         bench.measure(tmp_path)
     other = train("sac_normal", tmp_path / "sac", "checkpoint.keep_policies=true")
     with pytest.raises(ValueError, match="is a 'sac_normal' run: the model's cost needs a delayed-SAC run"):

@@ -54,7 +54,8 @@ def test_tables_from_finished_runs(tmp_path, monkeypatch):
                 json.dumps({"frames": 2000, "final_eval_return": ret, "final_eval_return_std": 0.0, "wall_time_s": 1.0})
             )
     bench.main(["--frames", "2000", "--out", str(tmp_path)])
-    rows = list(csv.DictReader(open(tmp_path / "results.csv")))
+    with open(tmp_path / "results.csv") as f:
+        rows = list(csv.DictReader(f))
     assert [(r["agent"], r["seed"], float(r["final_eval_return"])) for r in rows] == [
         ("true", "0", 100.0),
         ("true", "1", 300.0),

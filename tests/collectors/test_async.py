@@ -6,6 +6,7 @@ run, and the env given as a factory."""
 
 from __future__ import annotations
 
+import itertools
 import math
 from functools import partial
 
@@ -68,7 +69,7 @@ def test_every_frame_is_counted_and_stored_once_with_one_update_per_stored_frame
     pairs = set(zip(rows[EPISODE_KEY].tolist(), rows["observation"][:, 0].tolist()))
     assert len(pairs) == 600  # no frame stored twice
     # the collector's policy copy got the learner's weights at the start and every 7 updates
-    assert syncs[0] == 0 and all(b - a == 7 for a, b in zip(syncs[1:], syncs[2:]))
+    assert syncs[0] == 0 and all(b - a == 7 for a, b in itertools.pairwise(syncs[1:]))
     assert len(syncs) == 1 + 600 // 7
     assert [e[0] for e in trainer.progress.evals] == [300, 600]
 
@@ -92,7 +93,7 @@ def nan_env():
 
 def test_a_nonfinite_frame_stops_the_run_before_it_is_stored(tmp_path):
     trainer, _ = _trainer(tmp_path, train_env=nan_env)
-    with pytest.raises(NonFiniteError, match="non-finite .*reward"):
+    with pytest.raises(NonFiniteError, match=r"non-finite .*reward"):
         trainer.train()
     assert trainer.counts.frames == 200 and not (tmp_path / "summary.json").exists()
 

@@ -26,7 +26,9 @@ from torchrl.envs.utils import RandomPolicy
 
 from tests._factories import delayed_pendulum_env
 
-pytestmark = pytest.mark.slow  # every test here runs ParallelEnv workers and collectors
+#: every test here runs ParallelEnv workers and collectors; one xdist worker runs them all, so that the
+#: two collectors' batches (module fixtures) are collected once
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("collector")]
 
 O = 3
 FRAMES_PER_BATCH = 64

@@ -284,9 +284,10 @@ def test_checkpoint_of_plain_buffer_unchanged():
     other = TensorDictReplayBuffer(storage=LazyTensorStorage(4))
     load_buffer_state_dict(other, state)
     assert other.storage[:4]["x"].tolist() == [4.0, 5.0, 2.0, 3.0]
+    env = counting_env("lazy")
+    tensor_buffer = TensorDictReplayBuffer(storage=HistoryStorage.from_env(env, ["x"], 4))
     with pytest.raises(ValueError, match="history"):
-        env = counting_env("lazy")
-        load_buffer_state_dict(TensorDictReplayBuffer(storage=HistoryStorage.from_env(env, ["x"], 4)), state)
+        load_buffer_state_dict(tensor_buffer, state)
 
 
 def test_bytes_per_frame_smaller(one_thread):

@@ -24,7 +24,7 @@ import pytest
 
 pytest.importorskip("sphinx", reason="the docs extra (pip install -e '.[docs]') builds the reference")
 
-import lazy_torchrl  # noqa: E402
+import lazy_torchrl
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
 

@@ -177,7 +177,7 @@ def test_history_storage_without_the_applied_action_refuses_the_frames():
     keys = ["observation", "action", ("total", "augmented"), ("next", "reward")]
     storage = HistoryStorage.from_env(first, keys, 1000)
     rb = make_replay_buffer(keys, 1000, 8, valid_key=("total", "valid"), env=first)  # no prepare: the sent actions
-    with pytest.raises(RuntimeError, match="rebuilt .*'total', 'augmented'.* differs"):
+    with pytest.raises(RuntimeError, match=r"rebuilt .*'total', 'augmented'.* differs"):
         rb.extend(td1)
     assert storage.streams and storage.streams[0].prefix == TOTAL_PREFIX
 
@@ -227,7 +227,7 @@ def test_make_env_and_make_action_delay_errors():
             action_delay=ACTION_DELAY,
             retiming_kwargs={"o_max": "auto", "o_cap": 4},
         )
-    with pytest.raises(ValueError, match="action_delay.kind must be none or one of"):
+    with pytest.raises(ValueError, match=r"action_delay.kind must be none or one of"):
         make_action_delay("none", 3)
     with pytest.raises(ValueError, match="a_max must be >= 1"):
         make_env(TASK, delay={"kind": "uniform", "o_max": 2}, action_delay={"kind": "constant", "a_max": 0})

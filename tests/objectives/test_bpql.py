@@ -548,9 +548,9 @@ def test_bad_arguments_elsewhere():
     loss = BPQLLoss(actor, qvalue)
     with pytest.raises(ValueError, match="gamma"):
         loss.make_value_estimator(gamma=1.5)
-    with pytest.raises(ValueError, match="value_type"):
-        from torchrl.objectives import ValueEstimators
+    from torchrl.objectives import ValueEstimators
 
+    with pytest.raises(ValueError, match="value_type"):
         loss.make_value_estimator(ValueEstimators.TDLambda, gamma=0.9)
     with pytest.raises(ValueError, match="eps"):
         BPQLUpdater(loss, eps=1.5)

@@ -458,7 +458,7 @@ def test_set_keys_and_in_keys():
 def test_age_one_hot_and_modules():
     enc = AgeOneHot(2)
     assert enc(torch.tensor([[1.0, 7.0]])).tolist() == [[1.0, 0.0, 0.0, 1.0]]  # clamped to max_age
-    actor, value = make_dcac_modules(D, A, SLOTS, hidden=(8,), age_one_hot=False)
+    _actor, value = make_dcac_modules(D, A, SLOTS, hidden=(8,), age_one_hot=False)
     assert len(value.module) == 1 and value.module[0][0].in_features == D
     _actor, value = make_dcac_modules(D, A, SLOTS, hidden=(8,))
     assert isinstance(value.module[0], AgeOneHot) and value.module[1][0].in_features == D - 1 + SLOTS + 1

@@ -94,7 +94,7 @@ def test_error_raises_naming_the_update_and_steps_nothing(make, path, data, rewa
 @pytest.mark.parametrize("value", [float("nan"), float("inf")])
 def test_skip_leaves_parameters_targets_and_optimizer_bit_identical(make, path, data, reward, value):
     twin = None
-    for u in ("twin", "updater"):  # the same updater twice; the twin never sees the bad batch
+    for _role in ("twin", "updater"):  # the same updater twice; the twin never sees the bad batch
         torch.manual_seed(0)
         updater = make(path, "skip")
         updater.step(data(0))
@@ -148,7 +148,7 @@ def test_finite_batches_give_bit_identical_results_with_the_check(make, path, da
         torch.manual_seed(0)
         updater = make(path, on_nonfinite)
         logs = [updater.step(data(s)) for s in range(3)]
-        results.append((_state(updater), [dict(l.items()) for l in logs]))
+        results.append((_state(updater), [dict(log.items()) for log in logs]))
     _assert_identical(*results)
 
 

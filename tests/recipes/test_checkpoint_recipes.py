@@ -2,7 +2,10 @@
 workers): a kill during the first checkpoint's folder swap resumes from the complete
 ``checkpoint.tmp`` and ends as the uninterrupted run; ``resume=true`` on a finished run changes
 nothing, and with more frames continues it; on a mistyped folder it is an error; ``policy.pt``
-rebuilds the acting policy from the run's config."""
+rebuilds the acting policy from the run's config.
+
+The tests that read the uninterrupted run, or a copy of the killed one, share them with ``test_recipes``
+(one xdist group)."""
 
 from __future__ import annotations
 
@@ -15,9 +18,20 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.recipes.test_recipes import ROOT, TINY, _command, _run, kill_after_first_checkpoint
+from tests.recipes.test_recipes import (
+    ONE,
+    ROOT,
+    TINY,
+    _command,
+    _run,
+    kill_after_first_checkpoint,
+    shared_killed_run,
+    shared_run,
+)
 
 pytestmark = pytest.mark.slow
+#: the tests that read lazy-BPQL's uninterrupted run: where ``test_recipes`` trains it
+SHARED = pytest.mark.xdist_group("recipe_lazy_bpql")
 
 #: what a finished run's resume must leave as it was (hydra rewrites .hydra/, the logger logs/)
 OUTPUTS = ("summary.json", "eval.csv", "learning_curve.png", "policy.pt", "checkpoint")
@@ -34,14 +48,16 @@ def _outputs(run_dir: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory) -> tuple[Path, dict]:
-    run_dir = tmp_path_factory.mktemp("lazy_bpql") / "run"
-    return run_dir, _run("lazy_bpql", run_dir)
+    return shared_run("lazy_bpql", tmp_path_factory)
 
 
-def test_a_kill_during_the_first_swap_resumes_from_the_complete_tmp_and_matches_uninterrupted(uninterrupted, tmp_path):
+@SHARED
+def test_a_kill_during_the_first_swap_resumes_from_the_complete_tmp_and_matches_uninterrupted(
+    uninterrupted, tmp_path, tmp_path_factory
+):
     _, full = uninterrupted
     run_dir = tmp_path / "run"
-    kill_after_first_checkpoint(_command("lazy_bpql", run_dir), run_dir)
+    shared_killed_run("lazy_bpql", tmp_path_factory, run_dir)  # SIGKILL after the first checkpoint
     # a kill between the swap's two renames: the first checkpoint, complete, is still checkpoint.tmp
     # (the kill may have come later: keep the newest checkpoint only, as checkpoint.tmp)
     for name in ("checkpoint.tmp", "checkpoint.old"):
@@ -60,6 +76,7 @@ def test_a_kill_during_the_first_swap_resumes_from_the_complete_tmp_and_matches_
     assert resumed["final_eval_return"] == pytest.approx(full["final_eval_return"], rel=1e-9)
 
 
+@SHARED
 def test_resume_of_a_finished_run_changes_nothing_and_more_frames_continue_it(uninterrupted, tmp_path):
     source, full = uninterrupted
     run_dir = tmp_path / "run"
@@ -69,24 +86,25 @@ def test_resume_of_a_finished_run_changes_nothing_and_more_frames_continue_it(un
         _command("lazy_bpql", run_dir, "resume=true"), capture_output=True, text=True, timeout=300, cwd=ROOT
     )
     assert out.returncode == 0, out.stderr[-3000:]
-    assert "holds a finished run (1200 of collector.total_frames=1200 frames)" in out.stdout
+    assert "holds a finished run (600 of collector.total_frames=600 frames)" in out.stdout
     assert _outputs(run_dir) == before
-    more = _run("lazy_bpql", run_dir, "resume=true", "collector.total_frames=1400")
-    assert more["frames"] == 1400 and more["updates"] > full["updates"]
+    more = _run("lazy_bpql", run_dir, "resume=true", "collector.total_frames=800")
+    assert more["frames"] == 800 and more["updates"] > full["updates"]
     rows = (run_dir / "eval.csv").read_text().strip().splitlines()[1:]
-    assert [int(r.split(",")[0]) for r in rows] == [400, 800, 1200, 1400]
+    assert [int(r.split(",")[0]) for r in rows] == [200, 400, 600, 800]
 
 
 def test_resume_in_a_mistyped_folder_is_an_error(tmp_path):
     run_dir = tmp_path / "no_such_run"
-    out = subprocess.run(
-        _command("lazy_bpql", run_dir, "resume=true"), capture_output=True, text=True, timeout=300, cwd=ROOT
+    out = subprocess.run(  # one collection worker: the error comes once the trainer is built
+        _command("lazy_bpql", run_dir, "resume=true", ONE), capture_output=True, text=True, timeout=300, cwd=ROOT
     )
     assert out.returncode != 0
     assert f"run folder {run_dir} holds no checkpoint" in out.stderr
     assert not (run_dir / "summary.json").exists() and not (run_dir / "checkpoint").exists()
 
 
+@SHARED
 def test_the_policy_file_rebuilds_the_acting_policy_from_the_run_config(uninterrupted):
     from lazy_torchrl.agents import make_sac_agent
     from lazy_torchrl.envs import make_env
@@ -94,7 +112,7 @@ def test_the_policy_file_rebuilds_the_acting_policy_from_the_run_config(uninterr
     run_dir, full = uninterrupted
     saved = torch.load(run_dir / "policy.pt", weights_only=True)
     config = saved["config"]
-    assert config == full["config"] and saved["frames"] == 1200 and saved["updates"] == full["updates"]
+    assert config == full["config"] and saved["frames"] == 600 and saved["updates"] == full["updates"]
     env = make_env(config["env"]["name"], config["env"]["kwargs"], config["delay"], "lazy")
     policy = make_sac_agent(env, hidden=config["network"]["hidden"]).policy
     policy.load_state_dict(saved["state_dict"])  # strict: every weight, of the right shape
@@ -108,10 +126,15 @@ def test_async_sigkill_then_resume_loses_and_duplicates_no_frame(tmp_path):
     moment past the first checkpoint and a resume, the run has collected exactly total_frames,
     stored each frame once (no two stored rows alike) and made one update per stored frame."""
     run_dir = tmp_path / "run"
-    extra = ("collector.async=true", "collector.sync_every=10", "optim.update_after=0")
+    extra = (
+        "collector.async=true",
+        "collector.sync_every=10",
+        "optim.update_after=0",
+        ONE,
+    )  # env: in the collector's process
     kill_after_first_checkpoint(_command("lazy_bpql", run_dir, *extra), run_dir)
     resumed = _run("lazy_bpql", run_dir, *extra, "resume=true")
-    assert resumed["frames"] == 1200 and resumed["config"]["collector"]["async"] is True
+    assert resumed["frames"] == 600 and resumed["config"]["collector"]["async"] is True
     assert resumed["updates"] == resumed["stored_frames"] == resumed["buffer_frames"] > 0
     from lazy_torchrl.agents import make_sac_agent
     from lazy_torchrl.data import make_replay_buffer
@@ -130,7 +153,7 @@ def test_async_sigkill_then_resume_loses_and_duplicates_no_frame(tmp_path):
 def test_sigkill_then_resume_with_one_worker_matches_uninterrupted(tmp_path):
     # collector.num_workers=1: the env runs in the learner's process and draws its delays' seeds
     # from the learner's RNG, which a resume restores after the collector was built
-    one = [a if not a.startswith("collector.num_workers=") else "collector.num_workers=1" for a in TINY]
+    one = [a if not a.startswith("collector.num_workers=") else ONE for a in TINY]
     script = ROOT / "recipes" / "lazy_bpql.py"
 
     def command(run_dir, *extra):

@@ -13,13 +13,27 @@ from pathlib import Path
 import pytest
 import torch
 
+import recipe_utils  # noqa: F401  (registers the config schema the recipe configs list first)
 from lazy_torchrl.trainers import playback
+from tests.recipes.test_recipes import shared_run
 
 ROOT = Path(__file__).resolve().parents[2]
 
-pytestmark = pytest.mark.slow  # every test here runs recipes (subprocesses)
+#: every test here runs recipes (subprocesses). The finished runs it evaluates are ``test_recipes``' tiny runs
+#: (:func:`~tests.recipes.test_recipes.shared_run`), read in that recipe's xdist group, where it is trained
+pytestmark = pytest.mark.slow
 
-#: a run of a few seconds: one collection worker, tiny networks, one evaluation at the end
+
+def _group(name: str):
+    """The xdist group of ``test_recipes``' run ``name``: its worker has trained it."""
+    return pytest.mark.xdist_group(f"recipe_{name}")
+
+
+#: the tests of lazy-BPQL's run (``run``), and of the delayed-SAC run trained here (``trained``)
+LAZY = _group("lazy_bpql")
+
+#: a run of a few seconds: one collection worker, tiny networks, one evaluation at the end (the runs that
+#: ``test_recipes`` does not train: delayed-SAC on the unordered stream; benchmarks/test_model_cost.py's)
 TINY = [
     "collector.total_frames=600",
     "collector.frames_per_batch=100",
@@ -66,8 +80,26 @@ def evaluate(*args: str, cwd: Path = ROOT, check: bool = True) -> subprocess.Com
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> Path:
-    """A finished tiny lazy-BPQL run."""
-    return train("lazy_bpql", tmp_path_factory.mktemp("lazy_bpql") / "run")
+    """A finished tiny lazy-BPQL run (``test_recipes``')."""
+    return shared_run("lazy_bpql", tmp_path_factory)[0]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """``trained(name)``: the folder of a finished tiny run, trained once for the tests that only evaluate it
+    (``evaluate.py`` writes ``evaluate.json`` there, or at its ``out=``): ``test_recipes``' run of that
+    recipe, or for ``delayed_sac`` the :data:`RUNS` one (unordered stream)."""
+    runs = {}
+
+    def get(name: str) -> Path:
+        if name not in runs:
+            if name == "delayed_sac":
+                runs[name] = train(name, tmp_path_factory.mktemp(name) / "run")
+            else:
+                runs[name] = shared_run(name, tmp_path_factory)[0]
+        return runs[name]
+
+    return get
 
 
 @pytest.fixture(scope="module")
@@ -77,11 +109,12 @@ def plain(run) -> dict:
     return {"stdout": out.stdout, **json.loads((run / "evaluate.json").read_text())}
 
 
+@LAZY
 def test_prints_and_writes_the_returns(run, plain):
     assert plain["episodes"] == len(plain["returns"]) == len(plain["lengths"]) == 3
     assert plain["algorithm"] == "lazy_bpql" and plain["env"] == "InvertedPendulum-v5"
     assert plain["delay"]["kind"] == "uniform" and plain["delay"]["o_max"] == 3
-    assert plain["frames"] == 600 and plain["max_steps"] == 40  # the run's eval.max_steps
+    assert plain["frames"] == 600 and plain["max_steps"] == 50  # the run's eval.max_steps
     returns = torch.tensor(plain["returns"], dtype=torch.float64)
     assert plain["return_mean"] == pytest.approx(float(returns.mean()))
     assert plain["return_std"] == pytest.approx(float(returns.std(unbiased=False)))
@@ -92,6 +125,7 @@ def test_prints_and_writes_the_returns(run, plain):
     assert (run / ".hydra" / "overrides.yaml").read_text().count("collector.total_frames=600") == 1  # the run's, kept
 
 
+@LAZY
 def test_same_seed_same_returns_and_out_path(run, plain, tmp_path):
     out = tmp_path / "sub" / "again.json"
     evaluate(f"run={run}", "episodes=3", f"out={out}", cwd=tmp_path)
@@ -114,9 +148,15 @@ def test_missing_or_wrong_run_is_a_clear_error(tmp_path):
     assert out.returncode != 0 and "does not load" in out.stderr and "Traceback" not in out.stderr
 
 
-@pytest.mark.parametrize("name", ["sac_normal", "sac_delay_free", "delayed_sac", "dcac", "lazy_bpql_action_delay"])
-def test_every_recipe_evaluates(name, tmp_path):
-    run_dir = train(name, tmp_path / "run")
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param(name, marks=LAZY if name == "delayed_sac" else _group(name))
+        for name in ["sac_normal", "sac_delay_free", "delayed_sac", "dcac", "lazy_bpql_action_delay"]
+    ],
+)
+def test_every_recipe_evaluates(name, trained):
+    run_dir = trained(name)
     out = evaluate(f"run={run_dir}", "episodes=2")
     result = json.loads((run_dir / "evaluate.json").read_text())
     assert result["episodes"] == 2 and "return " in out.stdout
@@ -128,11 +168,12 @@ def test_every_recipe_evaluates(name, tmp_path):
     )
 
 
-def test_true_state_of_a_delayed_sac_run(tmp_path):
+@LAZY
+def test_true_state_of_a_delayed_sac_run(trained, run, tmp_path):
     """``true_state=true`` plays the episodes with delayed-SAC's actor on the undelayed state and says so
     (which actions it takes: tests/trainers/test_playback.py); another recipe's run is refused with a
     one-line message."""
-    run_dir = train("delayed_sac", tmp_path / "run")
+    run_dir = trained("delayed_sac")
     modelled = evaluate(f"run={run_dir}", "episodes=2", f"out={tmp_path / 'modelled.json'}")
     oracle = evaluate(f"run={run_dir}", "episodes=2", "true_state=true", f"out={tmp_path / 'oracle.json'}")
     a, b = (json.loads((tmp_path / f).read_text()) for f in ("modelled.json", "oracle.json"))
@@ -143,9 +184,8 @@ def test_true_state_of_a_delayed_sac_run(tmp_path):
     assert b["episodes"] == a["episodes"] == 2 and b["delay"] == a["delay"]
     out = evaluate(f"run={run_dir}", "true_state=no", check=False)
     assert out.returncode != 0 and "true_state must be true or false, got true_state='no'" in out.stderr
-    other = train("sac_normal", tmp_path / "other")
-    out = evaluate(f"run={other}", "true_state=true", check=False)
-    assert out.returncode != 0 and "true_state=true needs a delayed-SAC run, got 'sac_normal'" in out.stderr
+    out = evaluate(f"run={run}", "true_state=true", check=False)  # lazy-BPQL's
+    assert out.returncode != 0 and "true_state=true needs a delayed-SAC run, got 'lazy_bpql'" in out.stderr
     assert "Traceback" not in out.stderr
 
 
@@ -158,6 +198,7 @@ def can_render() -> str:
     return backend
 
 
+@LAZY
 def test_video_records_the_first_episode(run, plain, can_render, tmp_path):
     out = tmp_path / "video.json"
     res = evaluate(f"run={run}", "episodes=3", "video=true", "video_format=pt", "video_size=[64,48]", f"out={out}")
@@ -170,6 +211,7 @@ def test_video_records_the_first_episode(run, plain, can_render, tmp_path):
     assert video.float().std() > 0, "the frames are blank"
 
 
+@LAZY
 def test_video_mp4_or_why_not(run, plain, can_render, tmp_path):
     out = tmp_path / "video.json"
     res = evaluate(f"run={run}", "episodes=1", "video=true", "video_size=[64,48]", f"out={out}")
@@ -218,6 +260,7 @@ def test_video_choices(monkeypatch):
         script._video_setup(_config("video=true", "video_format=gif"))
 
 
+@LAZY
 def test_video_where_mujoco_cannot_render(run, plain, tmp_path, monkeypatch, capsys, one_thread):
     """Simulated: no headless backend. One line says why; the episodes are played all the same."""
     why = "MuJoCo cannot render headless here (simulated): install EGL or OSMesa"

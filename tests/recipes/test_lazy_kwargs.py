@@ -52,12 +52,12 @@ def test_make_env_passes_the_agent_bound_with_the_lazy_group():
         make_env(
             "InvertedPendulum-v5", delay={**delay, "agent_o_max": 3}
         )  # without on_missing: states would be missing
-    with pytest.raises(ValueError, match="agent_o_max='auto' .* for the lazy re-timer only"):
+    with pytest.raises(ValueError, match=r"agent_o_max='auto' .* for the lazy re-timer only"):
         make_env("InvertedPendulum-v5", delay={**delay, "agent_o_max": "auto"}, retiming="ordered")
 
 
 def test_predict_is_refused_from_a_config():
-    with pytest.raises(ValueError, match="lazy.on_missing must be error or hold"):
+    with pytest.raises(ValueError, match=r"lazy.on_missing must be error or hold"):
         lazy_kwargs(_with(on_missing="predict"))
 
 
@@ -109,7 +109,7 @@ def test_tiny_recipe_run_with_an_estimated_bound(tmp_path):
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["frames"] == 1200 and summary["updates"] > 0
+    assert summary["frames"] == 600 and summary["updates"] > 0
     assert summary["config"]["delay"]["agent_o_max"] == "auto" and summary["config"]["lazy"]["on_missing"] == "hold"
     from lazy_torchrl.trainers import load_policy, run_episodes
 

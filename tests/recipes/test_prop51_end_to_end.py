@@ -31,10 +31,13 @@ from lazy_torchrl import RandomDelay
 from lazy_torchrl.envs import make_env, make_parallel_env
 from tests.recipes.test_recipes import ROOT, TINY
 
-#: TINY (two evaluations and three checkpoints in 800 frames) without the keys every run here
-#: sets itself; a small replay capacity (above the 800 frames) keeps the checkpointed buffer small
+#: the runs are shared by the tests (``tiny_run``): one xdist worker runs them all
+pytestmark = pytest.mark.xdist_group("prop51")
+
+#: TINY (three evaluations and three checkpoints in 600 frames) without the keys every run here
+#: sets itself; a small replay capacity (above the 600 frames) keeps the checkpointed buffer small
 _SET_HERE = ("collector.num_workers=", "delay.o_max=", "collector.total_frames=")
-BASE = [o for o in TINY if not o.startswith(_SET_HERE)] + ["collector.total_frames=800", "optim.buffer_size=2000"]
+BASE = [o for o in TINY if not o.startswith(_SET_HERE)] + ["collector.total_frames=600", "optim.buffer_size=2000"]
 #: logged series that measure wall-clock speed, not the run
 _TIMINGS = {"updates_per_s.csv", "frames_per_s.csv"}
 
@@ -65,7 +68,7 @@ def _run(run_dir: Path, kind: str, o_max: int, seed: int, workers: int, action_k
         if path.name not in _TIMINGS:
             files[str(path.relative_to(logs))] = path.read_bytes()
     assert any("loss_actor" in f for f in files) and any("loss_qvalue" in f for f in files), sorted(files)
-    # the replay buffer of the final checkpoint (at 800 frames): its stored frames, which are all
+    # the replay buffer of the final checkpoint (at 600 frames): its stored frames, which are all
     # that a checkpoint holds
     saved = torch.load(run_dir / "checkpoint" / "buffer.pt", weights_only=True)
     stored = saved["len"]
@@ -105,7 +108,7 @@ def test_uniform_observation_and_action_delays_run_is_bit_identical_to_constant_
 
 def _assert_bit_identical(uniform: dict, constant: dict) -> None:
     s = uniform["summary"]
-    assert s["frames"] == 800 and 0 < s["stored_frames"] < 800 and s["updates"] > 0  # a real run
+    assert s["frames"] == 600 and 0 < s["stored_frames"] < 600 and s["updates"] > 0  # a real run
     assert uniform["summary"] == constant["summary"]  # exact: the checksum and returns are floats
     assert uniform["files"].keys() == constant["files"].keys()
     for name in uniform["files"]:

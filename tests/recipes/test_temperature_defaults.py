@@ -60,7 +60,8 @@ def test_common_config_leaves_alpha_init_unset():
     ],
 )
 def test_sac_kwargs_rejects_bad_temperatures(loss, match):
-    cfg = OmegaConf.merge(_compose("lazy_bpql", []), {"loss": loss})
+    # an untyped copy: sac_kwargs' own checks (the schema rejects "big" and "yes" when a config is composed)
+    cfg = OmegaConf.merge(OmegaConf.create(OmegaConf.to_container(_compose("lazy_bpql", []))), {"loss": loss})
     with pytest.raises(ValueError, match=match):
         sac_kwargs(cfg)
 

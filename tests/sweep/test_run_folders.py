@@ -14,7 +14,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from lazy_torchrl.trainers.playback import recipe_of
+from lazy_torchrl.agents import recipe_of
 from tests.recipes.test_checkpoint_recipes import _outputs
 from tests.recipes.test_recipes import kill_after_first_checkpoint
 

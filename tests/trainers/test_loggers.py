@@ -8,11 +8,13 @@ import importlib.util
 import json
 import subprocess
 import sys
+import typing
 from pathlib import Path
 
 import pytest
 
 import lazy_torchrl.trainers.loggers as logging_mod
+import recipe_utils  # noqa: F401  (registers the config schema the recipe configs list first)
 from lazy_torchrl.trainers import LOGGER_BACKENDS, close_logger, hparams, log_hparams, make_logger, run_name
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -75,13 +77,13 @@ def test_backends():
 
 @pytest.mark.parametrize("backend", ["CSV", "tb", "", "trackio"])
 def test_unknown_backend_is_a_value_error(tmp_path, backend):
-    with pytest.raises(ValueError, match="logger.backend"):
+    with pytest.raises(ValueError, match=r"logger.backend"):
         make_logger(backend, tmp_path, NAME)
 
 
 @pytest.mark.parametrize("exp_name", ["", None])
 def test_missing_exp_name_is_a_value_error(tmp_path, exp_name):
-    with pytest.raises(ValueError, match="logger.exp_name"):
+    with pytest.raises(ValueError, match=r"logger.exp_name"):
         make_logger("csv", tmp_path, exp_name)
 
 
@@ -167,7 +169,7 @@ def test_tensorboard_logger_writes_scalars_and_hparams(tmp_path):
 class _FakeWandbLogger:
     """Records what ``make_logger`` hands TorchRL's ``WandbLogger``."""
 
-    calls: list[dict] = []
+    calls: typing.ClassVar[list[dict]] = []
 
     def __init__(self, **kwargs):
         type(self).calls.append(kwargs)

@@ -1,6 +1,7 @@
-"""Non-finite values in training (``on_nonfinite``): a NaN observation or an inf reward from the
-env stops the run before the batch is stored, naming the frame, the key and the worker row, with
-the parameters those of the last update and the last checkpoint kept (``"error"``), or is
+"""Non-finite values in training (``on_nonfinite``): an inf reward from the env stops the run before
+the batch is stored, naming the frame, the key and the worker row, and a NaN observation stops it
+before the action on that state is sent, naming the key and the row, with the parameters those of
+the last update and the last checkpoint kept (``"error"``), or is
 dropped frame by frame and counted in the logs and ``summary.json`` (``"skip"``); an update the
 updater rejects is named with its number in the run or counted; delayed-SAC's model update is
 checked with its SAC update; the config key ``optim.on_nonfinite`` reaches the trainer and every
@@ -127,19 +128,20 @@ def _assert_parameters_are_the_last_update_s(agent, seen):
 
 
 @pytest.mark.parametrize(
-    "fault, frame, key, value",
+    "fault, frame, message",
     [
-        ({"nan_at": 87}, 87, ("next", "observation"), "nan"),
-        ({"inf_at": 63}, 63, ("next", "reward"), "inf"),
+        # frame 87's NaN next observation is the state frame 88 acts on: the acting policy stops there
+        ({"nan_at": 87}, 88, "non-finite 'observation' in the acting policy's input: the run stops before the action"),
+        (
+            {"inf_at": 63},
+            63,
+            "non-finite ('next', 'reward') = inf in frame 63 (step 3 of the collection batch that starts at frame 60)",
+        ),
     ],
 )
-def test_error_names_the_frame_and_key_keeps_the_parameters_and_the_last_checkpoint(tmp_path, fault, frame, key, value):
+def test_error_names_the_frame_and_key_keeps_the_parameters_and_the_last_checkpoint(tmp_path, fault, frame, message):
     trainer, agent, seen, _ = _run(tmp_path, checkpoint_every=40, **fault)
     batch_start = frame // 20 * 20
-    message = (
-        f"non-finite {key!r} = {value} in frame {frame} (step {frame - batch_start} of the collection "
-        f"batch that starts at frame {batch_start})"
-    )
     with pytest.raises(NonFiniteError, match=re.escape(message)):
         trainer.train()
     _assert_parameters_are_the_last_update_s(agent, seen)
@@ -150,11 +152,10 @@ def test_error_names_the_frame_and_key_keeps_the_parameters_and_the_last_checkpo
 
 
 def test_error_in_a_batched_env_names_the_worker_row(tmp_path):
-    # 2 rows, 10 steps per batch: env step 33 is step 3 of the 4th batch (frames 60-79), worker 1: frame 73
+    # 2 rows, 10 steps per batch: env step 33's next observation in row 1 is the state worker 1 acts on next
     trainer, agent, seen, _ = _run(tmp_path, nan_at=33, row=1, batch_size=(2,))
     with pytest.raises(
-        NonFiniteError,
-        match=re.escape("in frame 73 (worker 1, step 3 of the collection batch that starts at frame 60)"),
+        NonFiniteError, match=re.escape("non-finite 'observation' in the acting policy's input, batch rows [1]")
     ):
         trainer.train()
     _assert_parameters_are_the_last_update_s(agent, seen)

@@ -12,7 +12,7 @@ from omegaconf import OmegaConf
 from torchrl.envs import ExplorationType, set_exploration_type
 from torchrl.record import CSVLogger
 
-from lazy_torchrl.agents import make_dcac_agent, make_delayed_sac_agent, make_sac_agent, make_sac_variant_agent
+from lazy_torchrl.agents import recipe_of, spec_of
 from lazy_torchrl.modules import WarmupPolicy
 from lazy_torchrl.trainers import evaluate, playback
 from lazy_torchrl.trainers.checkpoint import save_policy
@@ -20,7 +20,6 @@ from lazy_torchrl.trainers.playback import (
     find_render_backend,
     load_policy,
     make_eval_env,
-    recipe_of,
     recording_env,
     run_episodes,
 )
@@ -53,33 +52,12 @@ def recipe_config(name: str, *extra: str) -> dict:
 
 
 def trained_agent(config: dict, env):
-    """The agent as its recipe builds it (``recipes/*.py``), its acting policy's weights moved off their
-    initialisation so that loading them is visible."""
+    """The agent as its recipe builds it (``recipes/*.py``: the registry's builder with the recipe's
+    keys), its acting policy's weights moved off their initialisation so that loading them is visible."""
     cfg = OmegaConf.create(config)
     kwargs = sac_kwargs(cfg)
-    algorithm = config["algorithm"]
-    if algorithm == "lazy_bpql":
-        agent = make_sac_agent(env, actor_key=("lazy", "augmented"), critic_key="observation", **kwargs)
-    elif algorithm.startswith("delayed_sac_"):
-        agent = make_delayed_sac_agent(
-            env,
-            retiming=cfg.retiming,
-            model_hidden=list(cfg.model.hidden),
-            model_lr=float(cfg.model.lr),
-            model_normalize=bool(cfg.model.normalize),
-            **kwargs,
-        )
-    elif algorithm.startswith("dcac_"):
-        agent = make_dcac_agent(
-            env,
-            retiming=cfg.dcac.retiming,
-            actor_weight=float(cfg.dcac.actor_weight),
-            reward_scale=float(cfg.dcac.reward_scale),
-            age_one_hot=bool(cfg.dcac.age_one_hot),
-            **kwargs,
-        )
-    else:
-        agent = make_sac_variant_agent(cfg.variant, env, **kwargs)
+    spec = spec_of(config)
+    agent = spec.build(env, **spec.agent_kwargs(config), **kwargs)
     with torch.no_grad():
         for value in list(agent.policy.parameters()) + list(agent.policy.buffers()):
             if value.is_floating_point():
@@ -157,7 +135,7 @@ def test_true_state_acts_with_the_sac_actor_on_the_undelayed_state(saved, one_th
         if loaded.valid_key
         else loaded.make_env()
     )
-    if not name.startswith("delayed_sac_"):
+    if spec_of(config).recipe != "delayed_sac":
         with pytest.raises(ValueError, match=f"true_state=True: only a delayed-SAC policy.*'{name}'"):
             loaded.acting_policy(env, true_state=True)
         return
@@ -251,7 +229,7 @@ def test_unknown_algorithm_and_missing_keys(saved, tmp_path):
     with pytest.raises(ValueError, match=f"{path}: unknown algorithm 'ppo'"):
         load_policy(path)
     save_policy(path, agent.policy, config={k: v for k, v in config.items() if k != "network"})
-    with pytest.raises(ValueError, match="no 'network.hidden'"):
+    with pytest.raises(ValueError, match=r"no 'network.hidden'"):
         load_policy(path)
     save_policy(path, agent.policy)  # no config at all
     with pytest.raises(ValueError, match="no 'algorithm'"):

@@ -118,5 +118,5 @@ def test_auto_resumes_only_from_a_complete_checkpoint(tmp_path):
     save_checkpoint(run, {"w": [2.0]}, progress={"frames": 200})
     assert resumes("auto", run) is True
     (run / "checkpoint" / "state.pt").write_bytes(b"damaged")
-    with pytest.raises(CheckpointError, match="state.pt"):  # a damaged checkpoint is never skipped over
+    with pytest.raises(CheckpointError, match=r"state.pt"):  # a damaged checkpoint is never skipped over
         resumes("auto", run)

@@ -48,13 +48,13 @@ def test_make_delay_kinds(kind, kwargs, cls, o_max):
 
 
 def test_make_delay_bad_inputs():
-    with pytest.raises(ValueError, match="delay.kind"):
+    with pytest.raises(ValueError, match=r"delay.kind"):
         make_delay("poisson", 3)
-    with pytest.raises(ValueError, match="delay.probs"):
+    with pytest.raises(ValueError, match=r"delay.probs"):
         make_delay("categorical", 3)
     with pytest.raises(ValueError, match="o_max=2"):
         make_delay("categorical", 2, probs=[0.5, 0.5])
-    with pytest.raises(ValueError, match="delay.sequence"):
+    with pytest.raises(ValueError, match=r"delay.sequence"):
         make_delay("trace", 3)
 
 

@@ -458,7 +458,7 @@ def step_of_runtime_error(env, max_steps: int = 30):
         try:
             td = env.step(td)
         except RuntimeError as err:
-            assert "lost packet" in str(err), str(err)
+            assert "lost packet" in str(err), str(err)  # noqa: PT017 (a helper returning the step)
             return t
         td = step_mdp(td)
     return None

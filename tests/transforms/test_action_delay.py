@@ -114,7 +114,7 @@ def test_batched_rows_equal_their_own_trace():
     td = env.rollout(12, policy, break_when_any_done=False)
     for r in range(2):
         sent = [frame[r] for frame in policy.actions]
-        want = expected_applied(lambda n: newest_schedule(episode_delays(seq[r], n), 2), 5, 12, sent)
+        want = expected_applied(lambda n: newest_schedule(episode_delays(seq[r], n), 2), 5, 12, sent)  # noqa: B023
         assert torch.equal(applied(td)[r], want), r
 
 
@@ -270,15 +270,18 @@ def test_randomness_global_rng_generator_and_fork():
 
 @pytest.mark.slow
 def test_parallel_env_workers_differ_and_reproduce():
-    def run(seed):
+    def run(*seeds):  # one ParallelEnv, a rollout after each seed
         env = ParallelEnv(2, functools.partial(actuated_counting_env, "newest", None, 200))
         try:
-            env.set_seed(seed)
-            return applied(env.rollout(40, StepPolicy(1, batch=2)))
+            out = []
+            for seed in seeds:
+                env.set_seed(seed)
+                out.append(applied(env.rollout(40, StepPolicy(1, batch=2))))
+            return out
         finally:
             env.close()
 
-    a, b, c = run(11), run(11), run(12)
+    (a, c), (b,) = run(11, 12), run(11)  # the same seed in a second ParallelEnv
     assert not torch.equal(a[0], a[1]) and torch.equal(a, b) and not torch.equal(a, c)
 
 
@@ -297,7 +300,7 @@ def test_a_retimer_records_the_applied_action_in_the_same_compose_and_the_sent_o
 
 # -- errors -----------------------------------------------------------------------------------
 def test_bad_arguments():
-    with pytest.raises(TypeError, match="delay must be a DelayDistribution.*3"):
+    with pytest.raises(TypeError, match=r"delay must be a DelayDistribution.*3"):
         RandomActionDelay(3)
     with pytest.raises(TypeError, match="action_key"):
         RandomActionDelay(UniformDelay(2), action_key=5)
@@ -321,7 +324,7 @@ def test_stepping_before_a_reset_and_calls_outside_an_env():
         env.step(td)
     t = RandomActionDelay(UniformDelay(2))
     for call in (t.inv, t._inv_call, t, t._call):
-        with pytest.raises(RuntimeError, match="only works inside an environment"):
+        with pytest.raises(NotImplementedError, match="only works inside an environment"):
             call(td.clone())
     env.reset()
     with pytest.raises(KeyError, match="no 'action'"):

@@ -82,6 +82,10 @@ def _factories(kinds=None, trace=TRACE):
 
 
 # -- fixtures ---------------------------------------------------------------------------------
+#: the tests of the two ParallelEnvs below (module fixtures): on one xdist worker, so that each starts once
+PARALLEL = [pytest.mark.slow, pytest.mark.xdist_group("batched_parallel")]
+
+
 def _parallel(kinds=None):
     """A ``ParallelEnv(2)`` of the two counting envs, closed when the fixture ends."""
     env = ParallelEnv(2, _factories(kinds))
@@ -130,7 +134,7 @@ def test_reference_has_partial_resets(single_rollouts):
 
 def test_lazy_closed_form_on_single_env(single_rollouts):
     """Independent check of the reference: lazy uses s_{t-o_max} within each episode."""
-    for n, td in single_rollouts.items():
+    for td in single_rollouts.values():
         t = td["observation"].squeeze(-1)  # step index within the episode
         valid = t >= O
         assert torch.equal(td["lazy", "valid"].squeeze(-1), valid)
@@ -169,7 +173,7 @@ def test_ordered_unordered_closed_form_on_single_env(single_rollouts):
 
 
 # -- transforms outside the batched env -------------------------------------------------------
-@pytest.mark.parametrize("batched_kind", ["serial", pytest.param("parallel", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("batched_kind", ["serial", pytest.param("parallel", marks=PARALLEL)])
 @pytest.mark.parametrize("kind", KINDS)
 def test_outside_batched_rows_equal_single_env(kind, batched_kind, request):
     base = _batched(batched_kind, request)
@@ -215,8 +219,9 @@ def inside_vs_outside(bare_parallel, inside_parallel):
     )
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.slow
+@pytest.mark.xdist_group("batched_parallel")
 def test_inside_parallel_equals_outside(kind, inside_vs_outside, single_rollouts):
     inside, outside = inside_vs_outside
     assert inside.batch_size == outside.batch_size == (2, STEPS)
@@ -337,9 +342,7 @@ def _spec_env(env_kind, kind, o_delay, o_ret, parallel=None):
 
 
 @pytest.mark.parametrize("o_delay,o_ret", O_CASES, ids=[f"delay{a}-retimer{b}" for a, b in O_CASES])
-@pytest.mark.parametrize(
-    "env_kind", ["unbatched", "batched", "pendulum", pytest.param("parallel", marks=pytest.mark.slow)]
-)
+@pytest.mark.parametrize("env_kind", ["unbatched", "batched", "pendulum", pytest.param("parallel", marks=PARALLEL)])
 @pytest.mark.parametrize("kind", KINDS)
 def test_check_env_specs(kind, env_kind, o_delay, o_ret, request):
     parallel = request.getfixturevalue("bare_parallel") if env_kind == "parallel" else None
@@ -363,6 +366,7 @@ def test_check_env_specs(kind, env_kind, o_delay, o_ret, request):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("batched_parallel")
 def test_check_env_specs_inside_parallel(inside_parallel):
     check_env_specs(inside_parallel, seed=0)
 

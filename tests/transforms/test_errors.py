@@ -4,8 +4,9 @@ Every bad argument gives a ``ValueError`` (``TypeError`` for a wrong type) whose
 the argument. Arguments that can only be checked against an env (unknown keys, a re-timer
 ``o_max`` below the delay model's, a re-timer without ``RandomDelay`` before it) fail when the
 specs are built: on ``env.observation_spec`` or on ``env.reset()`` (or already when the
-``TransformedEnv`` is built). A transform called outside an env, a lost packet and a trace
-with the wrong number of rows are runtime errors.
+``TransformedEnv`` is built). A transform called outside an env (or on stored data) raises
+``NotImplementedError``, as TorchRL's env-only transforms do; a lost packet and a trace with the
+wrong number of rows are runtime errors.
 """
 
 from __future__ import annotations
@@ -197,7 +198,7 @@ def test_transform_called_outside_an_env(make):
         terminated=torch.zeros(1, dtype=torch.bool),
         batch_size=[],
     )
-    with pytest.raises(RuntimeError):
+    with pytest.raises(NotImplementedError, match="only works inside an environment"):  # TorchRL's convention
         t(td)
 
 
@@ -210,9 +211,9 @@ def test_transform_called_through_call_gives_the_clear_error(make):
     # TorchRL applies a transform to data outside an env through ``_call`` (a Compose called
     # directly, a replay buffer transform): the clear message, not "_apply_transform is not coded"
     td = TensorDict(observation=torch.zeros(1), batch_size=[])
-    with pytest.raises(RuntimeError, match="only works inside an environment"):
+    with pytest.raises(NotImplementedError, match="only works inside an environment"):
         make()._call(td)
-    with pytest.raises(RuntimeError, match="only works inside an environment"):
+    with pytest.raises(NotImplementedError, match="only works inside an environment"):
         Compose(make())(td)
 
 
@@ -223,9 +224,9 @@ def test_numpy_integers_are_integers(cls):
     assert cls(np.int64(2)).o_max == 2 and cls(np.int32(3)).o_max == 3
     for c in RETIMERS:
         assert c(o_max=np.int64(4)).o_max == 4 and type(c(o_max=np.int64(4)).o_max) is int
-    with pytest.raises(TypeError, match="must be an integer, got np.True_"):
+    with pytest.raises(TypeError, match=r"must be an integer, got np.True_"):
         cls(np.bool_(True))
-    with pytest.raises(TypeError, match="must be an integer, got np.float64"):
+    with pytest.raises(TypeError, match=r"must be an integer, got np.float64"):
         cls(np.float64(2.5))
 
 
@@ -236,7 +237,7 @@ def test_transforms_called_on_stored_data_of_an_env():
     )
     data = env.rollout(4)
     for t in env.transform:
-        with pytest.raises(RuntimeError):
+        with pytest.raises(NotImplementedError, match="only works inside an environment"):
             t(data[-1].clone())
 
 
@@ -256,7 +257,7 @@ class _LyingDelay(DelayDistribution):
 @pytest.mark.parametrize("cls", RETIMERS, ids=ids)
 def test_lost_packet_is_a_runtime_error(cls):
     env = TransformedEnv(StepCountingEnv(), Compose(RandomDelay(_LyingDelay()), cls()))
-    with pytest.raises(RuntimeError, match="arrive|lost"):
+    with pytest.raises(RuntimeError, match=r"arrive|lost"):
         env.rollout(8)
     # the same env with honest delays runs
     TransformedEnv(StepCountingEnv(), Compose(RandomDelay(ConstantDelay(2)), cls())).rollout(8)

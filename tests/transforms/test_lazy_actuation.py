@@ -262,7 +262,7 @@ def test_bad_arguments():
         LazyActuation(UniformDelay(2), 1)
     with pytest.raises(ValueError, match="a_max must be >= 1, got a_max=0"):
         LazyActuation(ConstantDelay(0))
-    with pytest.raises(TypeError, match="a_max must be an int or None, got a_max=2.5"):
+    with pytest.raises(TypeError, match=r"a_max must be an int or None, got a_max=2.5"):
         LazyActuation(UniformDelay(2), 2.5)
     with pytest.raises(TypeError, match="a_max must be an int or None, got a_max=True"):
         LazyActuation(UniformDelay(1), True)

@@ -415,15 +415,18 @@ def _forked_counting_env():
 
 
 def test_fork_parallel_env_workers_differ_and_reproduce():
-    def run(seed):
+    def run(*seeds):  # one ParallelEnv, a rollout after each seed
         env = ParallelEnv(2, _forked_counting_env)
         try:
-            env.set_seed(seed)  # seeds every worker's torch RNG (seed, then TorchRL's next seed)
-            return env.rollout(40)["next", "delay", "inbox_mask"]
+            out = []
+            for seed in seeds:
+                env.set_seed(seed)  # seeds every worker's torch RNG (seed, then TorchRL's next seed)
+                out.append(env.rollout(40)["next", "delay", "inbox_mask"])
+            return out
         finally:
             env.close()
 
-    a, b, c = run(11), run(11), run(12)
+    (a, c), (b,) = run(11, 12), run(11)  # the same seed in a second ParallelEnv
     assert a.shape == (2, 40, 4)
     assert not torch.equal(a[0], a[1]), "the two workers should draw different delays"
     assert torch.equal(a, b), "the same seed should reproduce them"

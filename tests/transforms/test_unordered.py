@@ -138,7 +138,7 @@ def test_retimer_o_max_above_the_delays():
 def test_bad_arguments():
     with pytest.raises(ValueError, match="o_max"):
         delayed_env(UnorderedRetiming(0), TraceDelay(TRACE)).reset()
-    with pytest.raises(ValueError, match="order must be one of .*'newest'"):
+    with pytest.raises(ValueError, match=r"order must be one of .*'newest'"):
         UnorderedRetiming(order="newest")
 
 
