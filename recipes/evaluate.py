@@ -63,6 +63,7 @@ def main(cfg: DictConfig) -> dict:
     import torch
 
     from lazy_torchrl.envs import action_delay_of
+    from lazy_torchrl.trainers.checkpoint import write_atomic
     from lazy_torchrl.trainers.playback import load_policy, recording_env, run_episodes
 
     torch.set_num_threads(int(cfg.threads))
@@ -146,7 +147,7 @@ def main(cfg: DictConfig) -> dict:
         "video_note": note,
     }
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
+    write_atomic(out, json.dumps(result, indent=2))  # whole or not at all
     print(f"-> {out}")
     return result
 

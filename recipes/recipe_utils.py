@@ -26,7 +26,10 @@ recipes stands out. Nothing in :mod:`lazy_torchrl` reads a Hydra config.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import partial
 from typing import TYPE_CHECKING, Any
@@ -41,6 +44,8 @@ from lazy_torchrl.envs import (
     TOTAL_PREFIX,
     action_delay_of,
     lazy_kwargs_of,
+    make_action_delay,
+    make_delay,
     make_env,
     make_parallel_env,
     make_serial_env,
@@ -48,7 +53,7 @@ from lazy_torchrl.envs import (
 )
 from lazy_torchrl.objectives import alpha_init_or_default, check_on_nonfinite
 from lazy_torchrl.trainers import OffPolicyTrainer, TrainerConfig, close_logger, log_hparams, make_logger, run_name
-from lazy_torchrl.trainers.resume import finished_run, resume_mode, resumes
+from lazy_torchrl.trainers.resume import check_resume, finished_run, resume_mode, resumes
 
 if TYPE_CHECKING:
     from omegaconf import DictConfig
@@ -326,6 +331,69 @@ for _name, _schema in SCHEMAS.items():
     ConfigStore.instance().store(name=_name, node=_schema)
 
 
+# A library call's error names its keyword (``o_max``, ``total_frames``); a config's value is named by
+# its dotted key: keyword -> key, for the calls a config's section reaches.
+_DELAY_KEYS = {
+    "kind": "delay.kind",
+    "o_max": "delay.o_max",
+    "o": "delay.o_max",  # ConstantDelay's
+    "o_min": "delay.o_min",
+    "probs": "delay.probs",
+    "p": "delay.p",
+    "sequence": "delay.sequence",
+    "transition": "delay.transition",
+}
+_ACTION_DELAY_KEYS = {
+    **{k: v.replace("delay.", "action_delay.") for k, v in _DELAY_KEYS.items()},
+    "o_max": "action_delay.a_max",  # make_action_delay hands a_max and a_min on as o_max and o_min
+    "o": "action_delay.a_max",
+    "a_max": "action_delay.a_max",
+    "o_min": "action_delay.a_min",
+    "a_min": "action_delay.a_min",
+}
+_TRAINER_KEYS = {
+    "total_frames": "collector.total_frames",
+    "frames_per_batch": "collector.frames_per_batch",
+    "utd_ratio": "optim.utd_ratio",
+    "update_after": "optim.update_after",
+    "eval_every": "eval.every",
+    "eval_episodes": "eval.episodes",
+    "eval_max_steps": "eval.max_steps",
+    "checkpoint_every": "checkpoint.every",
+    "keep_policies": "checkpoint.keep_policies",
+    "asynchronous": "collector.async",
+    "sync_every": "collector.sync_every",
+}
+
+
+@contextlib.contextmanager
+def _named_by_keys(keys: Mapping[str, str]):
+    """Re-raise a ``ValueError`` or ``TypeError`` of the calls inside with the config's dotted keys
+    (``keys``: keyword -> key) in place of the keywords its message names (``o_max=-1``,
+    ``o_max must``), the original error chained."""
+    try:
+        yield
+    except (ValueError, TypeError) as e:
+        message = str(e)
+        for name in sorted(keys, key=len, reverse=True):  # o_max before o
+            pattern = rf"(?<![\w.])(?<!'s ){re.escape(name)}(?==|\s+(?:must|is|has|disagrees)\b)"
+            message = re.sub(pattern, keys[name], message)
+        if type(e) not in (ValueError, TypeError) or message == str(e):
+            raise
+        raise type(e)(message) from e
+
+
+def _check_delays(delay: Mapping | None, action_delay: Mapping | None) -> None:
+    """Build the delay models of the config once (small objects), so that a bad value stops the run
+    before any env is built, named by its key (``delay.o_max``, ``action_delay.a_max``)."""
+    if delay is not None:
+        with _named_by_keys(_DELAY_KEYS):
+            make_delay(**{k: v for k, v in delay.items() if k != "agent_o_max"})
+    if action_delay is not None:
+        with _named_by_keys(_ACTION_DELAY_KEYS):
+            make_action_delay(**action_delay)
+
+
 def _resolved(cfg) -> dict:
     from omegaconf import OmegaConf
 
@@ -335,13 +403,25 @@ def _resolved(cfg) -> dict:
 def trainer_config(cfg) -> TrainerConfig:
     """The :class:`TrainerConfig` of a recipe config (``collector``, ``optim``, ``eval``, ``checkpoint``, ``seed``).
 
+    A bad value is a ``ValueError`` naming the config's key (``collector.total_frames``), not the
+    field's (``total_frames``).
+
     Examples:
         >>> from omegaconf import OmegaConf
         >>> from recipe_utils import trainer_config
         >>> cfg = OmegaConf.load("recipes/config/common.yaml")
         >>> trainer_config(OmegaConf.merge(cfg, {"collector": {"async": True}})).asynchronous
         True
+        >>> trainer_config(OmegaConf.merge(cfg, {"collector": {"total_frames": 0}}))
+        Traceback (most recent call last):
+        ...
+        ValueError: collector.total_frames must be a positive int, got collector.total_frames=0.
     """
+    with _named_by_keys(_TRAINER_KEYS):
+        return _trainer_config(cfg)
+
+
+def _trainer_config(cfg) -> TrainerConfig:
     return TrainerConfig(
         total_frames=int(cfg.collector.total_frames),
         frames_per_batch=int(cfg.collector.frames_per_batch),
@@ -467,8 +547,9 @@ def sac_kwargs(cfg) -> dict:
 
 
 def setup(cfg: DictConfig) -> dict:
-    """Check ``cfg.device`` and ``cfg.resume``, set the learner's torch threads and seed; return the
-    resolved config as a plain dict.
+    """Check ``cfg.device``, ``cfg.resume`` and the trainer's settings (:func:`trainer_config`: a bad
+    value named by its key), set the learner's torch threads and seed; return the resolved config as
+    a plain dict. Nothing is built.
 
     In a process whose default start method is none of Python's (a joblib launcher's worker:
     ``"loky"``), it becomes ``"spawn"``: the workers a run spawns (``ParallelEnv``, the async
@@ -476,6 +557,7 @@ def setup(cfg: DictConfig) -> dict:
     """
     resolve_device(cfg.device)  # before any env is built
     resume_mode(cfg.resume)
+    trainer_config(cfg)  # the budgets and schedules, checked before anything is built
     if multiprocessing.get_start_method(allow_none=True) not in (None, *multiprocessing.get_all_start_methods()):
         multiprocessing.set_start_method("spawn", force=True)
     torch.set_num_threads(int(cfg.threads))
@@ -487,12 +569,18 @@ def finished(cfg: DictConfig, run_config: dict) -> dict | None:
     """With ``resume=true`` or ``resume=auto``: the summary of the finished run already in
     ``cfg.logger.dir``, read before anything is built (:func:`~lazy_torchrl.trainers.resume.finished_run`);
     ``None`` when there is a run to do. A recipe returns it at once: a sweep relaunched over its
-    run folders skips the finished ones in a moment.
+    run folders skips the finished ones in a moment. With ``resume=true`` a run to do needs a
+    checkpoint to continue from, and a folder without one stops here, before anything is built
+    (:func:`~lazy_torchrl.trainers.resume.check_resume`).
 
     Raises:
         ValueError: the folder holds a finished run of another config.
+        CheckpointError: ``resume=true`` and the folder holds no checkpoint (the message names it).
     """
-    return finished_run(cfg.logger.dir, run_config, resume=cfg.resume)
+    summary = finished_run(cfg.logger.dir, run_config, resume=cfg.resume)
+    if summary is None:
+        check_resume(cfg.logger.dir, resume=cfg.resume)
+    return summary
 
 
 def lazy_kwargs(cfg) -> dict:
@@ -561,6 +649,7 @@ def make_envs(
             f"action_delay.kind={action_delay['kind']!r}: action delays are supported by recipes/lazy_bpql.py only "
             "(set action_delay.kind=none)"
         )
+    _check_delays(delay, action_delay)  # a bad value named by its key, before any env is built
     env_kwargs = run_config["env"]["kwargs"]
     workers = int(cfg.collector.num_workers)
     # delay.agent_o_max=auto: one bound estimate, before training, for every env (calibrate.py)

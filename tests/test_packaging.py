@@ -97,3 +97,14 @@ def test_the_results_constraints_pin_versions_the_requirements_allow():
         assert spec.operator == "==", pin
         assert wanted[name].specifier.contains(spec.version), (pin, wanted[name])
     assert str(pins["torch"].specifier) == "==2.13.0"  # the CPU build on this machine's disk (.ci/run)
+
+
+def test_ci_runs_exactly_the_readme_test_command():
+    readme = (ROOT / "README.md").read_text().splitlines()
+    ci = (ROOT / ".ci" / "run").read_text().strip().splitlines()
+    quick = [line for line in readme if line.startswith("pip install torch==2.13.0") and "pytest" in line]
+    assert len(quick) == 1, quick
+    install, _, tests = quick[0].partition(" && python -m pytest")
+    assert ci[-1] == "python -m pytest" + tests  # the same pytest invocations, in the same order
+    extras = install.split('pip install -e ".[')[1].split("]")[0]
+    assert f'pip install -q -e ".[{extras}]"' in "\n".join(ci)  # CI installs what the README installs

@@ -60,7 +60,7 @@ class HistoryStorage(LazyTensorStorage):
 
     Written by :meth:`extend_frames` with whole collected batches (every frame, valid or not);
     read like any TorchRL storage, through a ``TensorDictReplayBuffer`` and its sampler
-    (``RandomSampler``, :class:`~lazy_torchrl.agents.dcac_agent.WindowSampler`, ...). Capacity counts
+    (``RandomSampler``, :class:`~lazy_torchrl.data.WindowSampler`, ...). Capacity counts
     stored frames, overwritten first in, first out, as with ``LazyTensorStorage``.
 
     Rebuilt (when listed in ``buffer_keys``): ``state_key`` and ``("next", state_key)``,

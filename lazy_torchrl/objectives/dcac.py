@@ -56,7 +56,7 @@ encodes its delays).
   length (the largest total delay); here a window is ``K`` consecutive frames of one episode,
   ``K = num_slots`` (``o_max`` on the ordered stream, its largest age), each frame holding
   ``x_i`` and ``x_{i+1}``: the same ``K + 1`` states. A window may be cut at the end of its
-  episode (the ``mask`` key, written by :class:`~lazy_torchrl.agents.dcac_agent.WindowSampler`):
+  episode (the ``mask`` key, written by :class:`~lazy_torchrl.data.WindowSampler`):
   ``L`` is then at most the number of frames before the cut.
 * *Losses* (``c`` the reward scale, ``α`` the temperature, ``term`` the ``("next", "terminated")``
   flag of transition ``L − 1``; all log-probabilities are of the resampled actions):
@@ -116,7 +116,6 @@ from torchrl.data import Bounded, TensorSpec
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules.distributions.utils import rsample_and_log_prob
 from torchrl.objectives import LossModule, SoftUpdate
-from torchrl.objectives.utils import _vmap_func
 
 from ._checks import is_count as _is_count
 from ._checks import is_real as _is_real
@@ -365,7 +364,7 @@ class DCACLoss(LossModule):
                 ``"terminated"``.
             value (NestedKey): the critic's output. Defaults to ``"state_value"``.
             mask (NestedKey): optional, which frames of a window belong to its sub-trajectory
-                (written by :class:`~lazy_torchrl.agents.dcac_agent.WindowSampler` for windows cut at
+                (written by :class:`~lazy_torchrl.data.WindowSampler` for windows cut at
                 the end of an episode; TorchRL's ``SliceSampler`` uses the same key for padding).
                 Absent: every frame. Defaults to ``("collector", "mask")``.
         """
@@ -459,7 +458,8 @@ class DCACLoss(LossModule):
             self.log_alpha = nn.Parameter(log_alpha)
         entropy = -float(self.action_dim) if target_entropy == "auto" else float(target_entropy)
         self.register_buffer("target_entropy", torch.tensor(entropy))
-        self._vmap_value = _vmap_func(self.value_network, (None, 0), randomness="error")
+        # V_k(x) for every critic k at once: the stacked parameters swapped into the one network, under vmap
+        self._vmap_value = torch.vmap(self._value_with, (None, 0), randomness="error")
         self._set_in_keys()
 
     # ----------------------------------------------------------------------------------- keys
@@ -520,6 +520,11 @@ class DCACLoss(LossModule):
         td = TensorDict({self.value_network.in_keys[0]: x}, batch_size=x.shape[:1])
         out = self._vmap_value(td, params).get(self.value_network.out_keys[0])
         return out.squeeze(-1)
+
+    def _value_with(self, td: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
+        """The value network on ``td`` with the parameters ``params`` (one critic's, inside the vmap)."""
+        with params.to_module(self.value_network, preserve_module_state=False):
+            return self.value_network(td)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """The losses of a batch of ``[B, K]`` windows (see the class docstring)."""

@@ -70,6 +70,7 @@ __all__ = [
     "RunCheckpoint",
     "buffer_state_dict",
     "find_checkpoint",
+    "has_checkpoint",
     "load_buffer_state_dict",
     "remove_trash",
     "save_checkpoint",
@@ -581,6 +582,31 @@ def verify_checkpoint(path) -> RunCheckpoint:
         if _sha256(file) != record["sha256"]:
             fail(file, "has been altered: its sha256 differs from the manifest's")
     return RunCheckpoint(path, manifest)
+
+
+def has_checkpoint(run_dir) -> bool:
+    """Whether a run folder holds a checkpoint to resume from, by its names alone (nothing is read).
+
+    True when :func:`find_checkpoint` has a folder to look at: ``checkpoint`` or ``checkpoint.old``,
+    or a ``checkpoint.tmp`` with its manifest; whether that checkpoint verifies is
+    :func:`find_checkpoint`'s to say.
+
+    Args:
+        run_dir (path): the run folder (need not exist).
+
+    Examples:
+        >>> import tempfile
+        >>> from lazy_torchrl.trainers.checkpoint import has_checkpoint, save_checkpoint
+        >>> run = tempfile.mkdtemp()
+        >>> has_checkpoint(run), has_checkpoint(save_checkpoint(run, {}, progress={"frames": 1}).parent)
+        (False, True)
+    """
+    run_dir = Path(run_dir)
+    return (
+        (run_dir / "checkpoint").exists()
+        or (run_dir / "checkpoint.old").exists()
+        or (run_dir / "checkpoint.tmp" / MANIFEST).exists()
+    )
 
 
 def find_checkpoint(run_dir) -> RunCheckpoint | None:

@@ -23,13 +23,15 @@ import warnings
 from collections.abc import Mapping
 from pathlib import Path
 
-from .checkpoint import find_checkpoint
+from .checkpoint import CheckpointError, find_checkpoint, has_checkpoint
 
 __all__ = [
     "SAME_RUN_IGNORES",
+    "check_resume",
     "config_differences",
     "finished_note",
     "finished_run",
+    "no_checkpoint_error",
     "read_summary",
     "resume_mode",
     "resumes",
@@ -210,6 +212,53 @@ def finished_run(run_dir, run_config: Mapping, *, resume) -> dict | None:
         )
     print(finished_note(run_dir, summary["frames"], total))
     return summary
+
+
+def no_checkpoint_error(run_dir) -> CheckpointError:
+    """The error of ``resume=true`` in a run folder without a checkpoint (one message, whoever finds it).
+
+    Examples:
+        >>> from lazy_torchrl.trainers.resume import no_checkpoint_error
+        >>> print(no_checkpoint_error("runs/typo"))  # doctest: +ELLIPSIS
+        resume=true, but run folder runs/typo holds no checkpoint (no checkpoint, checkpoint.old or complete ...
+    """
+    run_dir = Path(run_dir)
+    return CheckpointError(
+        f"resume=true, but run folder {run_dir} holds no checkpoint (no checkpoint, checkpoint.old "
+        "or complete checkpoint.tmp): check the folder (hydra.run.dir), or start a new run without resume",
+        path=run_dir / "checkpoint",
+        run_dir=run_dir,
+    )
+
+
+def check_resume(run_dir, *, resume) -> None:
+    """With ``resume=true``, stop at once when ``run_dir`` holds no checkpoint to continue from.
+
+    What a recipe checks before it builds its envs and networks (a mistyped folder would otherwise
+    be found only once the trainer starts, seconds to minutes later). It looks at the folder's
+    names only (:func:`~lazy_torchrl.trainers.checkpoint.has_checkpoint`); the trainer verifies the
+    checkpoint when it loads it. ``resume=false`` and ``"auto"`` pass.
+
+    Args:
+        run_dir (path): the run folder.
+
+    Keyword Args:
+        resume: the ``resume`` key (:func:`resume_mode`).
+
+    Raises:
+        CheckpointError: ``resume=true`` and no checkpoint; the message names the folder.
+
+    Examples:
+        >>> import tempfile
+        >>> from lazy_torchrl.trainers.resume import check_resume
+        >>> check_resume(tempfile.mkdtemp(), resume="auto")  # nothing to continue: a new run
+        >>> check_resume("runs/typo", resume=True)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        lazy_torchrl.trainers.checkpoint.CheckpointError: resume=true, but run folder runs/typo holds no checkpoint ...
+    """
+    if resume_mode(resume) is True and not has_checkpoint(run_dir):
+        raise no_checkpoint_error(run_dir)
 
 
 def resumes(resume, run_dir) -> bool:

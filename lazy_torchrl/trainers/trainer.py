@@ -57,7 +57,6 @@ from ..objectives.nonfinite import NONFINITE_SKIPPED, NonFiniteError
 from .checkpoint import (
     POLICIES,
     POLICY,
-    CheckpointError,
     find_checkpoint,
     remove_trash,
     save_checkpoint,
@@ -67,7 +66,7 @@ from .checkpoint import (
 from .evaluation import evaluate, write_learning_curve
 from .loggers import rewind_logger
 from .provenance import provenance, provenance_changes
-from .resume import SAME_RUN_IGNORES, config_differences, finished_note, read_summary
+from .resume import SAME_RUN_IGNORES, config_differences, finished_note, no_checkpoint_error, read_summary
 
 __all__ = ["OffPolicyTrainer", "TrainerConfig"]
 
@@ -467,12 +466,7 @@ class OffPolicyTrainer:
         remove_trash(self.run_dir)  # old checkpoints a kill during a swap's cleanup left behind
         if resume:
             if not self.load_checkpoint():
-                raise CheckpointError(
-                    f"resume=true, but run folder {self.run_dir} holds no checkpoint (no checkpoint, checkpoint.old "
-                    "or complete checkpoint.tmp): check the folder (hydra.run.dir), or start a new run without resume",
-                    path=self.run_dir / "checkpoint",
-                    run_dir=self.run_dir,
-                )
+                raise no_checkpoint_error(self.run_dir)
             finished = self._finished()
             if finished is not None:
                 return finished

@@ -45,9 +45,11 @@ optim:
   buffer_size: 1000000            # replay capacity (paper: 1e6)
   buffer_storage: history         # history: each state and action stored once, the augmented states rebuilt when
                                   # sampled (HalfCheetah o_max 20: 128 B a frame); tensor: the rows as they are (1,270 B)
-  on_nonfinite: error             # a NaN/inf observation or reward when stored, or loss or gradient in an update:
-                                  # error: stop with a message naming the frame or update (the last checkpoint is kept);
-                                  # skip: drop those frames / that update and count them (train/nonfinite_frames,
+  on_nonfinite: error             # a NaN/inf state the policy would act on, observation or reward when stored, or
+                                  # loss or gradient in an update: error: stop with a message naming the key and the
+                                  # row, frame or update (before the action is sent; the last checkpoint is kept);
+                                  # skip: act with the no-op on such a state, drop those frames / that update and
+                                  # count them (train/nonfinite_states, train/nonfinite_frames,
                                   # train/nonfinite_updates, summary.json); ignore: no check
 
 network:

@@ -93,13 +93,14 @@ def test_playback_env_has_the_run_s_lazy_agent():
 
 @pytest.mark.slow
 def test_tiny_recipe_run_with_an_estimated_bound(tmp_path):
-    from tests.recipes.test_recipes import TINY
+    from tests.recipes.test_recipes import ONE, TINY
 
     run_dir = tmp_path / "run"
     cmd = [
         sys.executable,
         str(ROOT / "recipes" / "lazy_bpql.py"),
         *TINY,
+        ONE,  # the env in this process (the estimate in every worker: tests/envs/test_calibrate.py)
         "delay.agent_o_max=auto",
         "lazy.o_cap=4",
         "lazy.warmup=100",
