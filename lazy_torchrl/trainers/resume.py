@@ -119,9 +119,10 @@ def finished_note(run_dir, frames: int, total_frames: int) -> str:
 def read_summary(run_dir) -> dict | None:
     """The run's ``summary.json``; ``None`` when there is none, or when it is cut short or unreadable.
 
-    A ``summary.json`` that does not parse as a summary (0 bytes or a part of one, left by a kill
-    or a full disk during an older, non-atomic write) is a run that has not finished: a warning
-    names the file, and the run continues from its checkpoint and writes it again.
+    A ``summary.json`` that does not parse as a summary (0 bytes or a part of one: a file cut short
+    outside :func:`~lazy_torchrl.trainers.checkpoint.write_atomic`, e.g. copied from a full disk) is
+    a run that has not finished: a warning names the file, and the run continues from its
+    checkpoint and writes it again.
 
     Args:
         run_dir (path): the run folder.
