@@ -30,7 +30,7 @@ from tests.recipes.test_recipes import (
 )
 
 pytestmark = pytest.mark.slow
-#: the tests that read lazy-BPQL's uninterrupted run: where ``test_recipes`` trains it
+#: the tests that read lazy-BPQL's uninterrupted (or killed) run: on the xdist worker where ``test_recipes`` has it
 SHARED = pytest.mark.xdist_group("recipe_lazy_bpql")
 
 #: what a finished run's resume must leave as it was (hydra rewrites .hydra/, the logger logs/)
@@ -126,12 +126,8 @@ def test_async_sigkill_then_resume_loses_and_duplicates_no_frame(tmp_path):
     moment past the first checkpoint and a resume, the run has collected exactly total_frames,
     stored each frame once (no two stored rows alike) and made one update per stored frame."""
     run_dir = tmp_path / "run"
-    extra = (
-        "collector.async=true",
-        "collector.sync_every=10",
-        "optim.update_after=0",
-        ONE,
-    )  # env: in the collector's process
+    # one collection worker: the env runs in the async collector's own process
+    extra = ("collector.async=true", "collector.sync_every=10", "optim.update_after=0", ONE)
     kill_after_first_checkpoint(_command("lazy_bpql", run_dir, *extra), run_dir)
     resumed = _run("lazy_bpql", run_dir, *extra, "resume=true")
     assert resumed["frames"] == 600 and resumed["config"]["collector"]["async"] is True
