@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.recipes.test_evaluate import evaluate, train  # its tiny recipe runs and evaluate.py calls
+from tests.recipes.test_evaluate import _evaluate_in_process, train  # its tiny recipe runs and evaluate.py's main
 
 ROOT = Path(__file__).resolve().parents[2]
 spec = importlib.util.spec_from_file_location("model_cost_benchmark", ROOT / "benchmarks" / "model_cost.py")
@@ -34,7 +34,8 @@ def run(tmp_path_factory) -> Path:
 
 
 def _evaluate(policy: Path, out: Path | None, *args: str) -> dict:
-    evaluate(f"run={policy}", "episodes=2", "seed=1", *([f"out={out}"] if out else []), *args)
+    """``recipes/evaluate.py``'s result for ``policy`` (its ``main``, in this process: no interpreter to start)."""
+    _evaluate_in_process(f"run={policy}", "episodes=2", "seed=1", *([f"out={out}"] if out else []), *args)
     return json.loads(out.read_text()) if out else {}
 
 

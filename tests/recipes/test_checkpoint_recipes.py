@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 import torch
 
+from tests import _launcher
 from tests.recipes.test_recipes import (
     ONE,
     ROOT,
@@ -64,9 +64,7 @@ def test_a_kill_during_the_first_swap_resumes_from_the_complete_tmp_and_matches_
         shutil.rmtree(run_dir / name, ignore_errors=True)
     (run_dir / "checkpoint").rename(run_dir / "checkpoint.tmp")
     frames = json.loads((run_dir / "checkpoint.tmp" / "manifest.json").read_text())["progress"]["frames"]
-    out = subprocess.run(
-        _command("lazy_bpql", run_dir, "resume=true"), capture_output=True, text=True, timeout=300, cwd=ROOT
-    )
+    out = _launcher.run(_command("lazy_bpql", run_dir, "resume=true"), cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     assert f"from checkpoint.tmp at {frames} frames" in out.stdout  # resumed, not restarted from 0
     resumed = json.loads((run_dir / "summary.json").read_text())
@@ -82,9 +80,7 @@ def test_resume_of_a_finished_run_changes_nothing_and_more_frames_continue_it(un
     run_dir = tmp_path / "run"
     shutil.copytree(source, run_dir)
     before = _outputs(run_dir)
-    out = subprocess.run(
-        _command("lazy_bpql", run_dir, "resume=true"), capture_output=True, text=True, timeout=300, cwd=ROOT
-    )
+    out = _launcher.run(_command("lazy_bpql", run_dir, "resume=true"), cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "holds a finished run (600 of collector.total_frames=600 frames)" in out.stdout
     assert _outputs(run_dir) == before
@@ -96,8 +92,8 @@ def test_resume_of_a_finished_run_changes_nothing_and_more_frames_continue_it(un
 
 def test_resume_in_a_mistyped_folder_is_an_error(tmp_path):
     run_dir = tmp_path / "no_such_run"
-    out = subprocess.run(  # one collection worker: the error comes once the trainer is built
-        _command("lazy_bpql", run_dir, "resume=true", ONE), capture_output=True, text=True, timeout=300, cwd=ROOT
+    out = _launcher.run(  # one collection worker: the error comes once the trainer is built
+        _command("lazy_bpql", run_dir, "resume=true", ONE), cwd=ROOT, timeout=300
     )
     assert out.returncode != 0
     assert f"run folder {run_dir} holds no checkpoint" in out.stderr
@@ -156,7 +152,7 @@ def test_sigkill_then_resume_with_one_worker_matches_uninterrupted(tmp_path):
         return [sys.executable, str(script), *one, f"hydra.run.dir={run_dir}", *extra]
 
     def run(run_dir, *extra):
-        out = subprocess.run(command(run_dir, *extra), capture_output=True, text=True, timeout=300, cwd=ROOT)
+        out = _launcher.run(command(run_dir, *extra), cwd=ROOT, timeout=300)
         assert out.returncode == 0, out.stderr[-3000:]
         return json.loads((run_dir / "summary.json").read_text())
 

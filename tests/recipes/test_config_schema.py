@@ -5,7 +5,6 @@ typed by it and composes to the YAML's values."""
 from __future__ import annotations
 
 import dataclasses
-import subprocess
 import sys
 from pathlib import Path
 
@@ -15,6 +14,7 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
 import recipe_utils
+from tests import _launcher
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG_DIR = str(ROOT / "recipes" / "config")
@@ -99,12 +99,10 @@ def test_every_recipe_config_is_typed_by_its_schema_and_keeps_the_yaml_values(re
 
 def test_a_script_stops_before_building_anything(tmp_path):
     run = tmp_path / "run"
-    out = subprocess.run(
+    out = _launcher.run(
         [sys.executable, str(ROOT / "recipes" / "sac.py"), "optim.bach_size=1", f"hydra.run.dir={run}"],
-        capture_output=True,
-        text=True,
-        timeout=300,
         cwd=ROOT,
+        timeout=300,
     )
     assert out.returncode != 0 and "optim.bach_size" in out.stderr
     assert not run.exists() or not any(run.rglob("*"))

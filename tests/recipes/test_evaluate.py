@@ -15,12 +15,15 @@ import torch
 
 import recipe_utils  # noqa: F401  (registers the config schema the recipe configs list first)
 from lazy_torchrl.trainers import playback
+from tests import _launcher
 from tests.recipes.test_recipes import shared_run
 
 ROOT = Path(__file__).resolve().parents[2]
 
 #: every test here runs recipes (subprocesses). The finished runs it evaluates are ``test_recipes``' tiny runs
-#: (:func:`~tests.recipes.test_recipes.shared_run`), read in that recipe's xdist group, where it is trained
+#: (:func:`~tests.recipes.test_recipes.shared_run`), read in that recipe's xdist group, where it is trained;
+#: evaluate.py is started as a command where a test is about the command (its exit code, messages, Hydra's
+#: outputs), else run in this process (``evaluate_in_process``)
 pytestmark = pytest.mark.slow
 
 
@@ -65,14 +68,14 @@ def train(name: str, run_dir: Path, *extra: str) -> Path:
     """Train the tiny run ``name`` of :data:`RUNS` into ``run_dir``; ``extra``: more overrides (the last of a key wins)."""
     script, overrides = RUNS[name]
     command = [sys.executable, str(ROOT / "recipes" / script), *TINY, *overrides, *extra, f"hydra.run.dir={run_dir}"]
-    out = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    out = _launcher.run(command, cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     return run_dir
 
 
 def evaluate(*args: str, cwd: Path = ROOT, check: bool = True) -> subprocess.CompletedProcess:
     command = [sys.executable, str(ROOT / "recipes" / "evaluate.py"), *args]
-    out = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=cwd)
+    out = _launcher.run(command, cwd=cwd, timeout=300)
     if check:
         assert out.returncode == 0, out.stderr[-3000:]
     return out
@@ -155,11 +158,11 @@ def test_missing_or_wrong_run_is_a_clear_error(tmp_path):
         for name in ["sac_normal", "sac_delay_free", "delayed_sac", "dcac", "lazy_bpql_action_delay"]
     ],
 )
-def test_every_recipe_evaluates(name, trained):
+def test_every_recipe_evaluates(name, trained, capsys):
     run_dir = trained(name)
-    out = evaluate(f"run={run_dir}", "episodes=2")
+    printed = evaluate_in_process(capsys, f"run={run_dir}", "episodes=2")
     result = json.loads((run_dir / "evaluate.json").read_text())
-    assert result["episodes"] == 2 and "return " in out.stdout
+    assert result["episodes"] == 2 and "return " in printed
     assert (result["delay"] is None) == (name == "sac_delay_free")
     assert result["action_delay"] == (
         {"kind": "uniform", "a_max": 2, "a_min": 0, "probs": None, "p": 0.5, "sequence": None, "transition": None}
@@ -169,18 +172,18 @@ def test_every_recipe_evaluates(name, trained):
 
 
 @LAZY
-def test_true_state_of_a_delayed_sac_run(trained, run, tmp_path):
+def test_true_state_of_a_delayed_sac_run(trained, run, tmp_path, capsys):
     """``true_state=true`` plays the episodes with delayed-SAC's actor on the undelayed state and says so
     (which actions it takes: tests/trainers/test_playback.py); another recipe's run is refused with a
     one-line message."""
     run_dir = trained("delayed_sac")
-    modelled = evaluate(f"run={run_dir}", "episodes=2", f"out={tmp_path / 'modelled.json'}")
-    oracle = evaluate(f"run={run_dir}", "episodes=2", "true_state=true", f"out={tmp_path / 'oracle.json'}")
+    modelled = evaluate_in_process(capsys, f"run={run_dir}", "episodes=2", f"out={tmp_path / 'modelled.json'}")
+    oracle = evaluate_in_process(
+        capsys, f"run={run_dir}", "episodes=2", "true_state=true", f"out={tmp_path / 'oracle.json'}"
+    )
     a, b = (json.loads((tmp_path / f).read_text()) for f in ("modelled.json", "oracle.json"))
     assert (a["true_state"], b["true_state"]) == (False, True)
-    assert (
-        "(its SAC actor on the true state, no forward model)" in oracle.stdout and "true state" not in modelled.stdout
-    )
+    assert "(its SAC actor on the true state, no forward model)" in oracle and "true state" not in modelled
     assert b["episodes"] == a["episodes"] == 2 and b["delay"] == a["delay"]
     out = evaluate(f"run={run_dir}", "true_state=no", check=False)
     assert out.returncode != 0 and "true_state must be true or false, got true_state='no'" in out.stderr
@@ -240,8 +243,17 @@ def _config(*overrides: str):
 
 
 def _evaluate_in_process(*overrides: str) -> None:
-    """``recipes/evaluate.py``'s ``main`` in this process (so that a test can monkeypatch), on its composed config."""
+    """``recipes/evaluate.py``'s ``main`` in this process (so that a test can monkeypatch, and no interpreter
+    starts), on its composed config."""
     _script().main.__wrapped__(_config(*overrides))  # the function under @hydra.main
+
+
+def evaluate_in_process(capsys, *overrides: str) -> str:
+    """What ``recipes/evaluate.py``'s ``main`` prints, run in this process (:func:`_evaluate_in_process`): the
+    tests of its results; those of the command line itself (exit codes, messages, Hydra's outputs) start it."""
+    capsys.readouterr()
+    _evaluate_in_process(*overrides)
+    return capsys.readouterr().out
 
 
 def test_video_choices(monkeypatch):

@@ -5,7 +5,6 @@ estimated bound and held states (slow)."""
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -15,6 +14,7 @@ from omegaconf import OmegaConf
 from lazy_torchrl import LazyRetiming
 from lazy_torchrl.envs import make_env
 from recipe_utils import lazy_kwargs
+from tests import _launcher
 
 ROOT = Path(__file__).resolve().parents[2]
 CFG = OmegaConf.load(ROOT / "recipes" / "config" / "lazy_bpql.yaml")
@@ -107,7 +107,7 @@ def test_tiny_recipe_run_with_an_estimated_bound(tmp_path):
         "lazy.on_missing=hold",
         f"hydra.run.dir={run_dir}",
     ]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    out = _launcher.run(cmd, cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["frames"] == 600 and summary["updates"] > 0

@@ -19,7 +19,6 @@ is bit-identical to the run under constant ones.
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -29,6 +28,7 @@ from tensordict import TensorDict
 
 from lazy_torchrl import RandomDelay
 from lazy_torchrl.envs import make_env, make_parallel_env
+from tests import _launcher
 from tests.recipes.test_recipes import ROOT, TINY
 
 #: the runs are shared by the tests (``tiny_run``): one xdist worker runs them all
@@ -52,7 +52,7 @@ def _run(run_dir: Path, kind: str, o_max: int, seed: int, workers: int, action_k
         "action_delay.a_max=2",
     ]
     cmd = [sys.executable, str(ROOT / "recipes" / "lazy_bpql.py"), *BASE, *overrides, f"hydra.run.dir={run_dir}"]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    out = _launcher.run(cmd, cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())
     config = summary.pop("config")

@@ -10,15 +10,15 @@ uninterrupted run is trained once; lazy-BPQL's, and its killed run, are shared w
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+
+from tests import _launcher
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -75,7 +75,7 @@ def _command(recipe: str, run_dir: Path, *extra: str) -> list[str]:
 
 
 def _run(recipe: str, run_dir: Path, *extra: str) -> dict:
-    out = subprocess.run(_command(recipe, run_dir, *extra), capture_output=True, text=True, timeout=300, cwd=ROOT)
+    out = _launcher.run(_command(recipe, run_dir, *extra), cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     return json.loads((run_dir / "summary.json").read_text())
 
@@ -125,20 +125,17 @@ def test_tiny_run_writes_its_outputs(uninterrupted):
 
 def kill_after_first_checkpoint(command: list[str], run_dir: Path) -> None:
     """Start ``command``, SIGKILL it (and its workers) once its first checkpoint is complete."""
-    proc = subprocess.Popen(
-        command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
-    )
+    proc = _launcher.Started(command, cwd=ROOT)
     try:
         deadline = time.time() + 240
         while not (run_dir / "checkpoint" / "manifest.json").exists():  # the manifest is written last
-            assert proc.poll() is None, proc.stderr.read().decode()[-3000:]
+            assert proc.poll() is None, proc.stderr[-3000:]
             assert time.time() < deadline, "no checkpoint written"
             time.sleep(0.02)
-        os.killpg(proc.pid, signal.SIGKILL)  # the recipe and its ParallelEnv workers
-        proc.wait(timeout=30)
+        proc.kill_group()  # the recipe and its ParallelEnv workers
     finally:
         if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+            proc.kill_group()
     assert proc.returncode == -signal.SIGKILL
     assert not (run_dir / "summary.json").exists(), "the run finished before it was killed"
 

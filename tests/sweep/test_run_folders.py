@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -15,6 +14,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from lazy_torchrl.agents import recipe_of
+from tests import _launcher
 from tests.recipes.test_checkpoint_recipes import _outputs
 from tests.recipes.test_recipes import kill_after_first_checkpoint
 
@@ -149,7 +149,7 @@ def _sweep(sweep_dir: Path, *extra: str) -> list[str]:
 
 
 def _launch(command) -> str:
-    out = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    out = _launcher.run(command, cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     return out.stdout
 

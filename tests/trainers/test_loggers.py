@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import subprocess
 import sys
 import typing
 from pathlib import Path
@@ -16,6 +15,7 @@ import pytest
 import lazy_torchrl.trainers.loggers as logging_mod
 import recipe_utils  # noqa: F401  (registers the config schema the recipe configs list first)
 from lazy_torchrl.trainers import LOGGER_BACKENDS, close_logger, hparams, log_hparams, make_logger, run_name
+from tests import _launcher
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -263,7 +263,7 @@ def test_recipe_logs_under_its_run_name(tmp_path, backend):
         "seed=3",
         f"hydra.run.dir={run_dir}",
     ]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    out = _launcher.run(cmd, cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     name = "lazy_bpql_InvertedPendulum-v5_uniform2_s3"
     summary = json.loads((run_dir / "summary.json").read_text())
