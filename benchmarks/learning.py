@@ -54,6 +54,9 @@ PAPER = ("lazy_bpql", "bpql_constant", "sac_normal", "sac_lazy_augmented", "dela
 TASKS = ("inverted_pendulum", "halfcheetah", "hopper", "walker2d", "ant", "humanoid")
 SEEDS3 = (0, 1, 2)
 SEEDS5 = (0, 1, 2, 3, 4)
+#: the locomotion grid's tasks and its evaluation protocol (every 10k frames, 10 episodes)
+LOCOMOTION = ("hopper", "walker2d", "ant")
+_LOCO = ("eval.every=10000", "eval.episodes=10")
 #: the o_max sensitivity runs' folders name the bound the agent is told: uniform10_agent15
 TOLD = "delay_tag=${delay.kind}${delay.o_max}_agent${delay.agent_o_max}"
 
@@ -79,6 +82,8 @@ class Block:
         overrides (tuple of str): more Hydra overrides of every run of the block (``preset=paper``).
         agent_o_max (tuple of int): ``delay.agent_o_max`` values (the bound the agent is told);
             empty: the true bound. Their run folders are named ``<kind><o_max>_agent<agent_o_max>``.
+        folder (str): the sweep folder below ``--out``; empty: ``frames_<frames>``. A grid whose runs are
+            extended (a larger ``--frames`` later) names one, so that every run continues in its folder.
     """
 
     algos: tuple
@@ -88,6 +93,7 @@ class Block:
     frames: int
     overrides: tuple = ()
     agent_o_max: tuple = ()
+    folder: str = ""
 
     @property
     def runs(self) -> int:
@@ -101,7 +107,7 @@ class Block:
         )
 
     def overrides_for(self, out: Path) -> list[str]:
-        """The block's multirun overrides, its sweep folder ``<out>/frames_<frames>`` included."""
+        """The block's multirun overrides, its sweep folder (``<out>/frames_<frames>`` or ``<out>/<folder>``) included."""
 
         def values(v):
             return ",".join(str(x) for x in v)
@@ -116,7 +122,7 @@ class Block:
             f"seed={values(self.seeds)}",
             f"collector.total_frames={self.frames}",
             *self.overrides,
-            f"hydra.sweep.dir={out / f'frames_{self.frames}'}",
+            f"hydra.sweep.dir={out / (self.folder or f'frames_{self.frames}')}",
             "resume=auto",
             "progress=false",
         ]
@@ -149,6 +155,16 @@ GRIDS: dict[str, list[Block]] = {
     "sensitivity": [
         *_with_delay_free(Block(("lazy_bpql",), ("inverted_pendulum",), (10,), SEEDS3, 30_000)),
         Block(("lazy_bpql",), ("inverted_pendulum",), (10,), SEEDS3, 30_000, agent_o_max=(15, 20)),
+    ],
+    # Hopper, Walker2d and Ant (-v5, the paper's 27-dim Ant state), uniform o_max 5 (Hopper also 10): lazy-BPQL and
+    # delayed-SAC, BPQL under the constant delay on Hopper o_max 5 (Prop. 5.1's pair); 3 seeds; evaluated every 10k
+    # frames, 10 episodes. Run at 100k frames, then extended in place (`--frames 200000`): one folder for both
+    "locomotion": [
+        *_with_delay_free(
+            Block(("lazy_bpql", "delayed_sac_ordered"), LOCOMOTION, (5,), SEEDS3, 100_000, _LOCO, folder="locomotion")
+        ),
+        Block(("bpql_constant",), ("hopper",), (5,), SEEDS3, 100_000, _LOCO, folder="locomotion"),
+        Block(("lazy_bpql", "delayed_sac_ordered"), ("hopper",), (10,), SEEDS3, 100_000, _LOCO, folder="locomotion"),
     ],
     # HalfCheetah-v5 lazy-BPQL at 1M frames, the paper's protocol, one seed (on a GPU: add device=cuda)
     "halfcheetah_1m": [Block(("lazy_bpql",), ("halfcheetah",), (5,), (0,), 1_000_000, ("preset=paper",))],

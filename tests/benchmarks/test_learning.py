@@ -86,11 +86,30 @@ def test_every_run_of_a_grid_is_the_run_it_names_in_a_folder_of_its_own(grid, tm
             subdir = OmegaConf.select(cfg, "hydra.sweep.subdir")
             assert subdir.endswith(f"/s{block.seeds[-1]}")
             for seed in block.seeds:
-                folder = (block.frames, subdir.rsplit("/s", 1)[0] + f"/s{seed}")
+                folder = (block.folder or block.frames, subdir.rsplit("/s", 1)[0] + f"/s{seed}")
                 assert folder not in folders, f"two runs of {grid} in {folder}"
                 folders.add(folder)
     if grid != "paper":
         assert len(folders) == sum(b.runs for b in blocks)
+
+
+def test_the_locomotion_grid_is_the_papers_next_three_tasks_and_extends_in_place(tmp_path):
+    runs = [(b, r) for b in learning.GRIDS["locomotion"] for r in _runs(b)]
+    cells = {(r[0], r[1], r[2]) for _, r in runs}
+    tasks = ("hopper", "walker2d", "ant")
+    want = {(a, t, 5) for a in ("lazy_bpql", "delayed_sac_ordered") for t in tasks}
+    want |= {("sac_delay_free", t, None) for t in tasks} | {("bpql_constant", "hopper", 5)}
+    want |= {(a, "hopper", 10) for a in ("lazy_bpql", "delayed_sac_ordered")}
+    assert cells == want and len(runs) == 3 * len(want) == 36
+    assert {r[4] for _, r in runs} == {0, 1, 2} and {b.frames for b, _ in runs} == {100_000}
+    assert all({"eval.every=10000", "eval.episodes=10"} <= set(b.overrides) for b, _ in runs)
+    cfg = _compose(_job_overrides(learning.GRIDS["locomotion"][0], tmp_path, ("lazy_bpql", "ant", 5, None, 0)))
+    assert cfg.env.name == "Ant-v5" and cfg.env.kwargs.include_cfrc_ext_in_observation is False  # 27-dim state
+    # a larger budget later: the same sweep folder, so that each finished run continues in its own folder
+    for budget in (None, 200_000):
+        for cmd in learning.commands("locomotion", tmp_path, frames=budget):
+            assert f"hydra.sweep.dir={tmp_path / 'locomotion'}" in cmd
+            assert f"collector.total_frames={budget or 100_000}" in cmd
 
 
 def test_the_sensitivity_grid_tells_lazy_bpql_1x_1_5x_and_2x_the_true_bound():
