@@ -48,6 +48,7 @@ DELAYED = (
     "dcac_newest",
     "dcac_ordered",
     "dcac_unordered",
+    "dcac_rlrd",
 )
 #: the paper's Table 1 algorithms with lazy-augmented SAC (Table 5)
 PAPER = ("lazy_bpql", "bpql_constant", "sac_normal", "sac_lazy_augmented", "delayed_sac_ordered", "dcac_newest")

@@ -308,13 +308,35 @@ def score_matrix(by_task: dict) -> tuple[np.ndarray, str]:
 
 # -- the paper's numbers ---------------------------------------------------------------------------
 def paper_rows() -> dict:
-    """``(task, o_max or "x", label) -> (mean, std)`` from the paper's tables (first table listing it)."""
+    """``(task, o_max or "x", label) -> (mean, std)`` from the paper's return tables (first table listing it)."""
     rows = {}
     with open(PAPER) as f:
         for r in csv.DictReader(f):
+            if not r["mean_return"]:  # a score table's row (Tables 2, 4, 7)
+                continue
             task = r["environment"].rsplit("-v", 1)[0]
             rows.setdefault((task, r["o_max"], r["algorithm"]), (float(r["mean_return"]), float(r["std_return"])))
     return rows
+
+
+def paper_listed_scores() -> dict:
+    """``(task, o_max, label) -> score`` as the paper's score tables print them (Tables 2, 4 and 7,
+    first table listing it): its own rounding of its own returns, which a score recomputed from
+    Table 1 (``paper_score``) can miss by 0.01 or more."""
+    scores = {}
+    with open(PAPER) as f:
+        for r in csv.DictReader(f):
+            if r.get("score"):
+                task = r["environment"].rsplit("-v", 1)[0]
+                scores.setdefault((task, r["o_max"], r["algorithm"]), float(r["score"]))
+    return scores
+
+
+def paper_listed_score(task: str, o_max, algorithm: str) -> float:
+    """The paper's printed score of ``algorithm`` on ``task`` at ``o_max``; NaN where no score table
+    lists it (normal SAC, the unordered agent, delay-free SAC)."""
+    label = PAPER_ROWS.get(algorithm)
+    return paper_listed_scores().get((task, str(o_max), label), math.nan) if label else math.nan
 
 
 def paper_env(task: str) -> str:
@@ -625,6 +647,7 @@ def report(
                             f"{p[0]:.1f} ± {p[1]:.0f}" if p else "–",
                             _pm([results.scores[r.folder] for r in mine], 2),
                             _fmt(paper_score(paper, task, o_max, alg), 2),
+                            _fmt(paper_listed_score(task, o_max, alg), 2),
                         ]
                     )
                 lines += _table(
@@ -636,7 +659,8 @@ def report(
                         f"ours: return ({budget:,} frames)",
                         "paper: return (1M, 5 seeds)",
                         "ours: score",
-                        "paper: score",
+                        "paper: score from its Table 1",
+                        "paper: score (Tables 2, 4)",
                     ],
                     rows,
                 )
@@ -754,7 +778,7 @@ def _comparisons(results: Results, paper: dict, budget: int) -> list[str]:
                         alg,
                         ", ".join(
                             f"{o}: {_pm([results.scores[r.folder] for r in results.group(budget, env_key, o, alg)], 2)} "
-                            f"(paper {_fmt(paper_score(paper, task, o, alg), 2)})"
+                            f"(paper {_fmt(paper_listed_score(task, o, alg), 2)})"
                             for o in o_values
                         ),
                     ]

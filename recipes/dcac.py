@@ -11,6 +11,7 @@ target on sub-trajectories of o_max frames whose actions are resampled from the 
     python recipes/dcac.py dcac.retiming=ordered                  # on the ordered stream instead
     python recipes/dcac.py loss.fixed_alpha=false loss.alpha_init=1.0   # tune the temperature to -|A|
     python recipes/dcac.py env=halfcheetah delay.o_max=10 preset=paper seed=1
+    python recipes/dcac_rlrd.py delay.o_max=10                    # rlrd's setting: full windows, action delay, delayed done
     python recipes/dcac.py resume=true hydra.run.dir=<run folder>      # continue a killed run
 
 Every shared config key is described in ``recipes/config/common.yaml``; DC/AC's own under ``dcac``
@@ -33,10 +34,16 @@ def main(cfg: DictConfig) -> dict:
     run_config = setup(cfg)
     if (summary := finished(cfg, run_config)) is not None:  # resume=true|auto on a finished run: nothing to build
         return summary
-    spec = spec_of(run_config)  # dcac_<dcac.retiming>: the stream DC/AC sees
+    spec = spec_of(run_config)  # dcac_<dcac.retiming> (or dcac_rlrd): the stream DC/AC sees
+    if cfg.dcac.retiming != spec.retiming:
+        raise ValueError(
+            f"dcac.retiming={cfg.dcac.retiming!r}: algorithm {spec.name!r} acts on the {spec.retiming!r} stream"
+        )
 
     # 1. Envs: GymEnv -> RandomDelay -> the dcac.retiming re-timer (which also passes on the reward
-    #    of the used state), in ParallelEnv workers for collection and once for evaluation.
+    #    of the used state), in ParallelEnv workers for collection and once for evaluation; with
+    #    action_delay a RandomActionDelay, with dcac.delayed_done the episode ending when the stream
+    #    shows the terminal state (lazy_torchrl.envs.delayed_done).
     train_env, eval_env = make_envs(cfg, spec)
 
     # 2. Agent: actor pi(a | x) and twin state-value critics V(x) on the augmented state only,

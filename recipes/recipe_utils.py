@@ -101,7 +101,7 @@ class DelaySchema:
 
 @dataclass
 class ActionDelaySchema:
-    """``action_delay``: the action delay model (common.yaml; lazy_bpql only)."""
+    """``action_delay``: the action delay model (common.yaml; lazy-BPQL and DC/AC)."""
 
     kind: str = MISSING
     a_max: int = MISSING
@@ -293,6 +293,8 @@ class DCACSchema:
     actor_weight: float = MISSING
     reward_scale: float = MISSING
     age_one_hot: bool = MISSING
+    full_windows: bool = MISSING
+    delayed_done: bool = MISSING
 
 
 @dataclass
@@ -631,30 +633,34 @@ def make_envs(
         with_reward (bool): the re-timer also writes the reward and terminated flag of the used state.
         retiming_kwargs (mapping, optional): more keyword arguments of the re-timer (the lazy
             recipe's :func:`lazy_kwargs`).
-        action_delays (bool): whether the recipe supports ``action_delay`` (lazy-BPQL does); a
-            config with ``action_delay.kind`` other than ``none`` is otherwise a ``ValueError``.
+        action_delays (bool): whether the recipe supports ``action_delay`` (lazy-BPQL and DC/AC
+            do); a config with ``action_delay.kind`` other than ``none`` is otherwise a ``ValueError``.
 
     Returns:
         ``(train_env, eval_env)``: both with the same delay models (each draws its own delays).
     """
+    run_config = _resolved(cfg)
+    options = {}  # the algorithm's own env settings (DC/AC's delayed_done)
     if isinstance(retiming, AgentSpec):
         spec = retiming
         retiming, with_reward, action_delays = spec.retiming, spec.with_reward, spec.action_delays
         retiming_kwargs = lazy_kwargs(cfg) if spec.lazy_group else None
-    run_config = _resolved(cfg)
+        options = spec.env_options(run_config)
     delay = None if retiming is None else run_config["delay"]
     action_delay = action_delay_of(run_config)
+    if options.pop("sent_action_delay", None) is not None:  # DC/AC: rlrd's actuator (make_env(sent_action_delay=))
+        options["sent_action_delay"], action_delay, action_delays = action_delay, None, True
     if action_delay is not None and not action_delays:
         raise ValueError(
             f"action_delay.kind={action_delay['kind']!r}: action delays are supported by recipes/lazy_bpql.py only "
-            "(set action_delay.kind=none)"
+            "among the SAC-based recipes, and by recipes/dcac.py (set action_delay.kind=none)"
         )
-    _check_delays(delay, action_delay)  # a bad value named by its key, before any env is built
+    _check_delays(delay, action_delay or options.get("sent_action_delay"))  # a bad value named by its key
     env_kwargs = run_config["env"]["kwargs"]
     workers = int(cfg.collector.num_workers)
     # delay.agent_o_max=auto: one bound estimate, before training, for every env (calibrate.py)
     retiming_kwargs = with_calibrated_bound(delay, retiming_kwargs or {}, seed=int(cfg.seed))
-    extra = dict(with_reward=with_reward, retiming_kwargs=retiming_kwargs, action_delay=action_delay)
+    extra = dict(with_reward=with_reward, retiming_kwargs=retiming_kwargs, action_delay=action_delay, **options)
     if _asynchronous(cfg):  # built in the collector's own process: its factory, the envs stepped in turn there
         train_env = partial(make_serial_env, workers, cfg.env.name, env_kwargs, delay, retiming, **extra)
     else:

@@ -78,6 +78,7 @@ def make_dcac_agent(
     actor_weight: float = 0.2,
     reward_scale: float = 1.0,
     age_one_hot: bool = True,
+    full_windows: bool = False,
     compile: bool = False,
     on_nonfinite: str = "error",
     device="cpu",
@@ -104,6 +105,10 @@ def make_dcac_agent(
         actor_weight (float): rlrd's ``loss_alpha``, the actor's weight in the total loss.
         reward_scale (float): multiplies the stream's rewards in the critic target.
         age_one_hot (bool): one-hot encode the age for the networks.
+        full_windows (bool): sample only full windows of ``K`` frames of one episode (rlrd's
+            trajectory memory, which keeps a window only once it is full and clears it at every
+            episode end): ``WindowSampler(partial=False)``. Defaults to False: every stored frame
+            starts a window, cut by a mask at its episode's end.
         compile (bool): ``torch.compile`` the loss (off by default: ~30 s to compile here, one graph
             break at the window's horizon; not measured to pay on CPU).
         on_nonfinite (str): ``"error"`` (default), ``"skip"`` or ``"ignore"``: what an update with a
@@ -115,9 +120,13 @@ def make_dcac_agent(
         >>> from lazy_torchrl.envs import make_env
         >>> env = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 3}, retiming="ordered", with_reward=True)
         >>> agent = make_dcac_agent(env, hidden=(16, 16))
-        >>> agent.policy.in_keys, agent.slice_len
-        ([('ordered', 'augmented')], 3)
+        >>> agent.policy.in_keys, agent.slice_len, agent.sampler.partial
+        ([('ordered', 'augmented')], 3, True)
+        >>> make_dcac_agent(env, hidden=(16, 16), full_windows=True).sampler.partial  # rlrd's full windows only
+        False
     """
+    if not isinstance(full_windows, bool):
+        raise TypeError(f"full_windows must be a bool, got full_windows={full_windows!r}")
     if retiming not in DCAC_RETIMINGS:
         raise ValueError(f"retiming must be one of {DCAC_RETIMINGS} (a stream with an age), got retiming={retiming!r}")
     if not isinstance(env, EnvBase):
@@ -168,5 +177,5 @@ def make_dcac_agent(
         loss=loss,
         updater=updater,
         stored_keys=list(loss.in_keys) + [EPISODE_KEY],
-        sampler=WindowSampler(num_slots, traj_key=EPISODE_KEY),
+        sampler=WindowSampler(num_slots, traj_key=EPISODE_KEY, partial=not full_windows),
     )

@@ -17,7 +17,9 @@ The names are the run configs' ``algorithm`` (and ``recipes/train.py``'s ``algo=
   ``sac_normal``, ``sac_lazy_augmented``): :func:`~lazy_torchrl.agents.make_sac_variant_agent`;
 * ``delayed_sac_<retiming>`` (``ordered``, ``unordered``, ``lazy``, ``newest``):
   :func:`~lazy_torchrl.agents.make_delayed_sac_agent`;
-* ``dcac_<retiming>`` (``newest``, ``ordered``, ``unordered``): :func:`~lazy_torchrl.agents.make_dcac_agent`.
+* ``dcac_<retiming>`` (``newest``, ``ordered``, ``unordered``): :func:`~lazy_torchrl.agents.make_dcac_agent`;
+  ``dcac_rlrd``: the same on the newest stream in rlrd's setting (``recipes/dcac_rlrd.py``, whose
+  config sets full windows, the action delay and the delayed ``done``).
 
 The recipes, ``recipes/train.py``, playback (:func:`~lazy_torchrl.trainers.load_policy`,
 :func:`~lazy_torchrl.trainers.make_eval_env`) and the tests look algorithms up here
@@ -27,7 +29,7 @@ The recipes, ``recipes/train.py``, playback (:func:`~lazy_torchrl.trainers.load_
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from torchrl.envs import EnvBase
@@ -72,6 +74,17 @@ def config_value(config: Mapping, dotted: str, *, where: str = "config"):
     return value
 
 
+def _present(config: Mapping, keys: Mapping[str, str]) -> dict:
+    """``{keyword: value}`` for the dotted ``keys`` a plain run config has (a missing one is left out)."""
+    out = {}
+    for keyword, dotted in keys.items():
+        try:
+            out[keyword] = _plain(config_value(config, dotted))
+        except ValueError:
+            continue
+    return out
+
+
 def _plain(value):
     """A list for a sequence read from a config (a resolved config's lists are lists already)."""
     return list(value) if isinstance(value, (list, tuple)) else value
@@ -100,7 +113,14 @@ class AgentSpec:
         policy_keys (mapping): builder keyword → dotted run-config key: the settings that shape the
             acting policy, all that :func:`~lazy_torchrl.trainers.load_policy` reads.
         lazy_group (bool): its env reads the config's ``lazy`` group (``LazyRetiming``'s settings).
-        action_delays (bool): it supports the config's ``action_delay`` (``LazyActuation``).
+        action_delays (bool or str): it supports the config's ``action_delay``: ``True`` as the lazy
+            agent's ``LazyActuation`` (``make_env(action_delay=...)``), ``"sent"`` as rlrd's actuator,
+            ``RandomActionDelay`` (``make_env(sent_action_delay=...)``, DC/AC).
+        optional_keys (mapping): builder keyword → dotted run-config key, like :attr:`config_keys`,
+            left to the builder's default where the config lacks it.
+        env_keys (mapping): :func:`~lazy_torchrl.envs.make_env` keyword → dotted run-config key: the
+            algorithm's own env settings (DC/AC's ``delayed_done``); a config without the key (a run
+            saved before it existed) gets ``make_env``'s default.
 
     Examples:
         >>> from lazy_torchrl.agents import agent_spec
@@ -127,7 +147,9 @@ class AgentSpec:
     config_keys: Mapping[str, str] = field(default_factory=dict)
     policy_keys: Mapping[str, str] = field(default_factory=lambda: {"hidden": "network.hidden"})
     lazy_group: bool = False
-    action_delays: bool = False
+    action_delays: bool | str = False
+    optional_keys: Mapping[str, str] = field(default_factory=dict)
+    env_keys: Mapping[str, str] = field(default_factory=dict)
 
     def build(self, env: EnvBase, **kwargs) -> Agent:
         """The agent: ``builder(env, **fixed, **kwargs)``.
@@ -142,8 +164,10 @@ class AgentSpec:
         return self.builder(env, **self.fixed, **kwargs)
 
     def agent_kwargs(self, config: Mapping, *, where: str = "config") -> dict:
-        """The algorithm's own settings from a plain run config, as :meth:`build`'s keywords (:attr:`config_keys`)."""
-        return {k: _plain(config_value(config, key, where=where)) for k, key in self.config_keys.items()}
+        """The algorithm's own settings from a plain run config, as :meth:`build`'s keywords (:attr:`config_keys`,
+        and the :attr:`optional_keys` the config has)."""
+        out = {k: _plain(config_value(config, key, where=where)) for k, key in self.config_keys.items()}
+        return out | _present(config, self.optional_keys)
 
     def policy_kwargs(self, config: Mapping, *, where: str = "config") -> dict:
         """The settings that shape the acting policy from a plain run config (:attr:`policy_keys`)."""
@@ -153,14 +177,23 @@ class AgentSpec:
         """:func:`~lazy_torchrl.envs.make_env`'s keywords for the algorithm's env from a plain run config:
         ``retiming``, ``with_reward``, ``retiming_kwargs`` (the ``lazy`` group, if it reads it:
         :func:`~lazy_torchrl.envs.lazy_kwargs_of`) and ``action_delay`` (if it supports them:
-        :func:`~lazy_torchrl.envs.action_delay_of`). An estimated bound is left to the caller
-        (:func:`~lazy_torchrl.envs.with_calibrated_bound`)."""
+        :func:`~lazy_torchrl.envs.action_delay_of`) and its :attr:`env_keys`. An estimated bound is
+        left to the caller (:func:`~lazy_torchrl.envs.with_calibrated_bound`)."""
         return dict(
             retiming=self.retiming,
             with_reward=self.with_reward,
             retiming_kwargs=lazy_kwargs_of(config) if self.lazy_group else {},
-            action_delay=action_delay_of(config) if self.action_delays else None,
+            action_delay=action_delay_of(config) if self.action_delays is True else None,
+            **self.env_options(config),
         )
+
+    def env_options(self, config: Mapping) -> dict:
+        """The algorithm's own :func:`~lazy_torchrl.envs.make_env` keywords from a plain run config: its
+        :attr:`env_keys` the config has, and ``sent_action_delay`` (``action_delays="sent"``)."""
+        out = _present(config, self.env_keys)
+        if self.action_delays == "sent":
+            out["sent_action_delay"] = action_delay_of(config)
+        return out
 
     def title(self, config: Mapping) -> str:
         """The learning curve's title: the algorithm, the task, the delays (and action delays)."""
@@ -241,9 +274,16 @@ def _registry() -> dict[str, AgentSpec]:
                     "reward_scale": "dcac.reward_scale",
                     "age_one_hot": "dcac.age_one_hot",
                 },
+                optional_keys={"full_windows": "dcac.full_windows"},
                 policy_keys={"hidden": "network.hidden", "age_one_hot": "dcac.age_one_hot"},
+                action_delays="sent",
+                env_keys={"delayed_done": "dcac.delayed_done"},
             )
         )
+    # DC/AC in rlrd's setting (recipes/config/algo/dcac_rlrd.yaml): the newest stream, full windows,
+    # actions delayed by 1-2 steps, the episode ending when the stream shows the terminal state
+    dcac = next(s for s in specs if s.name == "dcac_newest")
+    specs.append(replace(dcac, name="dcac_rlrd", recipe="dcac_rlrd", label="DC/AC (rlrd's setting)"))
     return {s.name: s for s in specs}
 
 

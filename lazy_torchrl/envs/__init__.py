@@ -7,12 +7,15 @@
   :func:`make_env` (one delayed env: ``GymEnv`` → ``RandomDelay`` → a re-timer of :data:`RETIMERS`),
   :func:`make_parallel_env` and :func:`make_serial_env` (workers of it); :func:`action_delay_of` and
   :func:`lazy_kwargs_of` read a run config's ``action_delay`` and ``lazy`` groups;
-* ``calibrate``: :func:`calibrate_bound`, the one bound estimate of an ``agent_o_max=auto`` run.
+* ``calibrate``: :func:`calibrate_bound`, the one bound estimate of an ``agent_o_max=auto`` run;
+* ``delayed_done``: :class:`HoldTerminal` and :class:`DelayedDone`, rlrd's delayed ``done`` (the
+  episode ends when the agent's stream shows the terminal state).
 """
 
 from .batched import BatchedCountingEnv
 from .calibrate import calibrate_bound, with_calibrated_bound
 from .counting import StepCountingEnv
+from .delayed_done import DelayedDone, HoldTerminal
 from .factories import (
     APPLIED_ACTION_KEY,
     DELAY_KINDS,
@@ -35,6 +38,8 @@ __all__ = [
     "RETIMERS",
     "TOTAL_PREFIX",
     "BatchedCountingEnv",
+    "DelayedDone",
+    "HoldTerminal",
     "StepCountingEnv",
     "action_delay_of",
     "calibrate_bound",

@@ -6,6 +6,14 @@ env (``GymEnv`` → ``DoubleToFloat`` → ``RandomDelay`` → re-timer → ``Rew
 with the transforms inside the workers. The factories are module-level functions so that
 ``ParallelEnv``'s spawned workers can import them.
 
+With ``delayed_done=True`` (rlrd's semantics, :mod:`lazy_torchrl.envs.delayed_done`) a
+``HoldTerminal`` follows ``DoubleToFloat`` and a ``DelayedDone`` the re-timer: the episode ends when
+the agent's stream shows the terminal state. With ``sent_action_delay=`` (a re-timer other than
+the lazy one: DC/AC in rlrd's setting) a ``RandomActionDelay`` follows ``DoubleToFloat`` (the
+actuator applies the newest arrived action, as rlrd's does), in an inner ``TransformedEnv`` so that
+the re-timer records the actions sent, and the re-timer keeps ``o_max + a_max`` action slots
+(rlrd's action buffer covers both delays).
+
 With an action delay (``action_delay=``, the lazy agent only) the env is ``GymEnv`` →
 ``DoubleToFloat`` → ``LazyActuation`` → ``RandomDelay`` → ``LazyRetiming(pending_key=...)`` (the
 agent's ``("lazy", ...)``: ``x_t = [s_{t-o}, a_{t-o-a}, ..., a_{t-1}]``) → ``LazyRetiming(o + a)``
@@ -40,7 +48,16 @@ from torchrl.envs import (
 )
 
 from .. import delays as D
-from ..transforms import LazyActuation, LazyRetiming, NewestRetiming, OrderedRetiming, RandomDelay, UnorderedRetiming
+from ..transforms import (
+    LazyActuation,
+    LazyRetiming,
+    NewestRetiming,
+    OrderedRetiming,
+    RandomActionDelay,
+    RandomDelay,
+    UnorderedRetiming,
+)
+from .delayed_done import DelayedDone, HoldTerminal
 
 __all__ = [
     "APPLIED_ACTION_KEY",
@@ -208,6 +225,8 @@ def make_env(
     delay_generator="fork",
     retiming_kwargs: Mapping[str, Any] | None = None,
     action_delay: Mapping[str, Any] | None = None,
+    sent_action_delay: Mapping[str, Any] | None = None,
+    delayed_done: bool = False,
 ) -> TransformedEnv:
     """One delayed Gymnasium env.
 
@@ -235,6 +254,13 @@ def make_env(
             ``a_max`` steps after it was sent; ``retiming`` must be ``"lazy"``. The env then also
             writes :data:`APPLIED_ACTION_KEY`, :data:`PENDING_KEY` and the total-delay stream under
             :data:`TOTAL_PREFIX` (see the module docstring). Defaults to none.
+        sent_action_delay (mapping, optional): keyword arguments of :func:`make_action_delay`: a
+            ``RandomActionDelay`` (with ``delay_generator``) applies the newest arrived action, and
+            the re-timer, which records the actions sent, keeps ``o_max + a_max`` action slots
+            (rlrd's actuator and action buffer; a re-timer other than the lazy one). Defaults to none.
+        delayed_done (bool): end the episode when the re-timed stream shows the terminal state
+            (``HoldTerminal`` and ``DelayedDone``; needs ``with_reward=True`` and a re-timer other
+            than the lazy one). Defaults to False: the env's own termination.
 
     Examples:
         >>> from lazy_torchrl.envs import make_env
@@ -249,7 +275,23 @@ def make_env(
         >>> told = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 5, "agent_o_max": 10})
         >>> told.observation_spec["lazy", "augmented"].shape  # uses s_{t-10}: |S| + 10 |A|
         torch.Size([14])
+        >>> rlrd = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 5}, retiming="newest", with_reward=True,
+        ...                 sent_action_delay={"kind": "uniform", "a_min": 1, "a_max": 2}, delayed_done=True)
+        >>> rlrd.observation_spec["newest", "augmented"].shape  # |S| + (o_max + a_max) |A| + the age
+        torch.Size([12])
     """
+    if not isinstance(delayed_done, bool):
+        raise TypeError(f"delayed_done must be a bool, got delayed_done={delayed_done!r}")
+    if delayed_done and (delay is None or retiming == "lazy" or not with_reward):
+        raise ValueError(
+            "delayed_done needs an observation delay, a re-timer other than the lazy one and with_reward=True "
+            f"(its terminated flag), got delay={delay!r}, retiming={retiming!r}, with_reward={with_reward!r}"
+        )
+    if sent_action_delay is not None and (delay is None or retiming == "lazy" or action_delay is not None):
+        raise ValueError(
+            "sent_action_delay needs an observation delay and a re-timer other than the lazy one (the lazy agent's "
+            f"action delay is action_delay), got delay={delay!r}, retiming={retiming!r}, action_delay={action_delay!r}"
+        )
     if action_delay is not None:
         if delay is None or retiming != "lazy":
             raise ValueError(
@@ -270,11 +312,22 @@ def make_env(
         agent_o_max = delay.pop("agent_o_max", None)
         model = make_delay(**delay)
         told = _agent_o_max(agent_o_max, model.o_max, retiming, dict(retiming_kwargs or {}))
+        if delayed_done:
+            transforms.append(HoldTerminal())
         if action_delay is None:
+            if sent_action_delay is not None:  # rlrd's actuator: the newest arrived action; the slots cover both delays
+                actuator = RandomActionDelay(make_action_delay(**dict(sent_action_delay)), generator=delay_generator)
+                told = {"o_max": told.get("o_max", model.o_max) + actuator.a_max}
+                # in an env of its own below the re-timer, which then records the sent actions (as rlrd's
+                # buffer holds them), not the applied ones the actuator writes into its own step's copy
+                base = TransformedEnv(base, Compose(*transforms, actuator))
+                transforms = []
             transforms += [
                 RandomDelay(model, generator=delay_generator, inbox=False),
                 RETIMERS[retiming](with_reward=with_reward, **told, **dict(retiming_kwargs or {})),
             ]
+            if delayed_done:
+                transforms.append(DelayedDone(retiming))
         else:
             actuation = LazyActuation(make_action_delay(**dict(action_delay)), generator=delay_generator)
             o = told.get("o_max", model.o_max)
@@ -285,7 +338,8 @@ def make_env(
                 LazyRetiming(o + actuation.a_max, out_prefix=TOTAL_PREFIX, with_reward=with_reward),
             ]
     transforms += [RewardSum(), StepCounter()]
-    return TransformedEnv(base, Compose(*transforms))
+    # an inner env (the action delay) stays one: TorchRL would otherwise merge it into this one's Compose
+    return TransformedEnv(base, Compose(*transforms), auto_unwrap=not isinstance(base, TransformedEnv))
 
 
 def _agent_o_max(value, o_max: int, retiming: str, retiming_kwargs: dict) -> dict:

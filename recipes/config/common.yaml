@@ -15,9 +15,10 @@ delay:
                                   # more conservative agent (the o_max sensitivity runs: 1.5x, 2x); smaller: an error,
                                   # unless lazy.on_missing=hold (lazy_bpql); auto: estimated (lazy_bpql, see its `lazy` keys)
 
-action_delay:                     # delays of the actions on their way to the actuator (lazy_bpql only)
+action_delay:                     # delays of the actions on their way to the actuator (lazy_bpql and dcac)
   kind: none                      # none (every action applied when sent) | uniform | constant | categorical | geometric
-                                  # | trace | markov; LazyActuation applies every action exactly a_max steps after it was sent
+                                  # | trace | markov; lazy_bpql: LazyActuation applies every action exactly a_max steps after
+                                  # it was sent; dcac: RandomActionDelay applies the newest arrived action (rlrd's actuator)
   a_max: 3                        # maximum action delay; the total delay the lazy agent covers is delay.o_max + a_max
   a_min: 0                        # smallest delay of `uniform`
   probs: null                     # pmf for `categorical`; [K, a_max+1] regime pmfs for `markov`

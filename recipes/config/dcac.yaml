@@ -22,3 +22,7 @@ dcac:
   actor_weight: 0.2               # rlrd's loss_alpha: total loss = w * actor loss + (1 - w) * critic loss
   reward_scale: 1.0               # multiplies the stream's rewards in the critic target (rlrd: 5, with alpha 1)
   age_one_hot: true               # feed the age one-hot encoded (as rlrd encodes its delays) instead of as a number
+  full_windows: false             # true: only full windows of K frames of one episode (rlrd's trajectory memory, cleared
+                                  # at every episode end); false: every stored frame starts a window, masked at its end
+  delayed_done: false             # true: the episode ends when the stream shows the terminal state (rlrd: `done` travels
+                                  # with the state); false: at the env's own termination

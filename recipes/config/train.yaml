@@ -5,7 +5,8 @@
 # Every shared key is described in common.yaml.
 defaults:
   - algo: lazy_bpql               # lazy_bpql | bpql_constant | sac_delay_free | sac_normal | sac_lazy_augmented |
-                                  # delayed_sac_ordered | delayed_sac_unordered | dcac_newest | dcac_ordered | dcac_unordered
+                                  # delayed_sac_ordered | delayed_sac_unordered | dcac_newest | dcac_ordered | dcac_unordered |
+                                  # dcac_rlrd (DC/AC in rlrd's setting: algo/dcac_rlrd.yaml)
   - _self_
 
 resume: auto                      # sweeps skip finished runs and continue killed ones (common.yaml: resume)

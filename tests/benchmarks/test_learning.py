@@ -59,7 +59,7 @@ def _compose(overrides):
 def test_the_sanity_grid_is_every_algorithm_on_inverted_pendulum_at_o_max_10_three_seeds_30k_frames():
     algos = {p.stem for p in (ROOT / "recipes" / "config" / "algo").glob("*.yaml")}
     runs = [r for b in learning.GRIDS["sanity"] for r in _runs(b)]
-    assert {r[0] for r in runs} == algos and len(runs) == 3 * len(algos) == 30
+    assert {r[0] for r in runs} == algos and len(runs) == 3 * len(algos) == 33
     assert {(r[1], r[4]) for r in runs} == {("inverted_pendulum", s) for s in (0, 1, 2)}
     assert {r[2] for r in runs if r[0] != "sac_delay_free"} == {10} and {
         b.frames for b in learning.GRIDS["sanity"]

@@ -8,3 +8,6 @@ eval:
   episodes: 10                    # more episodes for the reported returns
 checkpoint:
   every: 50000                    # checkpoint cadence of long runs
+loss:
+  alpha_init: 0.2                 # Table 10's temperature: alpha starts at 0.2 and is tuned to loss.target_entropy
+                                  # (-dim A, Table 10) unless loss.fixed_alpha=true (the defaults start at 1.0)

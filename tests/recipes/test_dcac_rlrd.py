@@ -1,0 +1,111 @@
+"""``recipes/train.py algo=dcac_rlrd``: DC/AC in rlrd's setting (newest stream, full windows, actions
+applied 1-2 steps late, the episode ending when the stream shows the terminal state); each of the
+three settings put back to our default by one override that changes that setting alone; a tiny run."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from lazy_torchrl.agents import spec_of
+from recipe_utils import _resolved, make_envs, sac_kwargs
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIG_DIR = str(ROOT / "recipes" / "config")
+BASE = ["algo=dcac_rlrd", "delay.o_max=3", "collector.num_workers=1", "logger.dir=unused"]
+
+#: the override that puts one of rlrd's settings back to our default -> the config keys it changes
+ABLATIONS = {
+    "dcac.full_windows=false": {"dcac.full_windows"},
+    "action_delay.kind=none": {"action_delay.kind"},
+    "dcac.delayed_done=false": {"dcac.delayed_done"},
+}
+
+
+def _config(*overrides: str) -> dict:
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        return compose(config_name="train", overrides=[*BASE, *overrides])
+
+
+def _flat(tree, prefix="") -> dict:
+    if isinstance(tree, dict):
+        return {k: v for key, sub in tree.items() for k, v in _flat(sub, f"{prefix}{key}.").items()}
+    return {prefix[:-1]: tree}
+
+
+def _built(cfg):
+    """What the config builds: the agent's sampler, the eval env's transforms, the augmented size."""
+    run_config = _resolved(cfg)
+    spec = spec_of(run_config)
+    _train, env = make_envs(cfg, spec)
+    agent = spec.build(env, **spec.agent_kwargs(run_config), **sac_kwargs(cfg))
+    inner = env.base_env.transform if hasattr(env.base_env, "transform") else []
+    names = [type(t).__name__ for t in (*inner, *env.transform)]
+    return agent, names, env.observation_spec["newest", "augmented"].shape[-1]
+
+
+def test_the_preset_sets_rlrds_setting():
+    cfg = _config()
+    assert cfg.algorithm == "dcac_rlrd" and cfg.dcac.retiming == "newest"
+    assert cfg.dcac.full_windows is True and cfg.dcac.delayed_done is True
+    assert (cfg.action_delay.kind, cfg.action_delay.a_min, cfg.action_delay.a_max) == ("uniform", 1, 2)
+    agent, names, size = _built(cfg)
+    assert agent.sampler.partial is False
+    assert {"HoldTerminal", "RandomActionDelay", "DelayedDone"} <= set(names) and "LazyActuation" not in names
+    assert size == 4 + (3 + 2) + 1 and agent.slice_len == 3 + 2  # |S| + (o_max + a_max) |A| + age; K = o_max + a_max
+    assert (sac_kwargs(cfg)["alpha_init"], sac_kwargs(cfg)["fixed_alpha"]) == (0.2, True)  # DC/AC's own
+
+
+@pytest.mark.parametrize("override", sorted(ABLATIONS))
+def test_each_ablation_changes_exactly_its_setting(override):
+    preset, ablated = _flat(_resolved(_config())), _flat(_resolved(_config(override)))
+    changed = {k for k in preset.keys() | ablated.keys() if preset.get(k) != ablated.get(k)}
+    assert changed == ABLATIONS[override]
+    agent, names, size = _built(_config(override))
+    assert agent.sampler.partial is (override == "dcac.full_windows=false")
+    assert ("RandomActionDelay" in names) is (override != "action_delay.kind=none")
+    assert ("DelayedDone" in names and "HoldTerminal" in names) is (override != "dcac.delayed_done=false")
+    assert size == 4 + 3 + (0 if override == "action_delay.kind=none" else 2) + 1
+
+
+def test_our_dcac_has_none_of_them():
+    agent, names, _ = _built(_config("algo=dcac_newest"))
+    assert agent.sampler.partial is True
+    assert not {"HoldTerminal", "RandomActionDelay", "DelayedDone"} & set(names)
+
+
+@pytest.mark.slow
+def test_tiny_run(tmp_path):
+    run_dir = tmp_path / "run"
+    command = [
+        sys.executable,
+        str(ROOT / "recipes" / "train.py"),
+        "algo=dcac_rlrd",
+        "delay.o_max=3",
+        "collector.num_workers=1",
+        "collector.total_frames=400",
+        "collector.frames_per_batch=100",
+        "collector.init_random_frames=200",
+        "optim.batch_size=8",
+        "optim.update_after=100",
+        "network.hidden=[16]",
+        "eval.every=200",
+        "eval.episodes=1",
+        "eval.max_steps=50",
+        "checkpoint.every=200",
+        "progress=false",
+        f"hydra.run.dir={run_dir}",
+    ]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}  # this tree's package
+    out = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["frames"] == 400 and summary["updates"] > 0
+    config = summary["config"]
+    assert config["algorithm"] == "dcac_rlrd" and config["dcac"]["full_windows"] and config["dcac"]["delayed_done"]
