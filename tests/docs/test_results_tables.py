@@ -15,6 +15,10 @@ once rendered) holding a YAML mapping that says where each number comes from::
       - {runs: {algorithm: sac_normal}, cells: {"paper: score": none}}  # a row's own cell specs win
     -->
 
+A long mapping can live in a YAML file of its own, named relative to the page:
+``<!-- results-table spec: benchmarks/results/readme_table.yaml -->`` (its sources stay relative to
+the page).
+
 A source is a file or a glob: CSV files give a row per line, JSON files a row per file, each row
 with its file's ``path`` relative to the page. A cell spec is ``;``-separated parts, each
 ``stat alias.field [alias.field] [filter ...] [xSCALE]``. The matching rows of a source are those
@@ -258,6 +262,8 @@ def _name(page: Path) -> str:
 def check_table(page: Path, table: dict) -> list[str]:
     """The mismatches between one marked table and its files, each naming the page, line, row and column."""
     spec = yaml.safe_load(table["marker"]) or {}
+    if set(spec) == {"spec"}:  # the mapping kept in a file of its own (relative to the page)
+        spec = yaml.safe_load((page.parent / spec["spec"]).read_text()) or {}
     where_all = {a: _as_filter(w) for a, w in (spec.get("where") or {}).items()}
     sources = {alias: _load(page, path) for alias, path in spec["sources"].items()}
     rows_spec = spec.get("rows") or [{}] * len(table["rows"])
