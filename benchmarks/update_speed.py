@@ -19,6 +19,13 @@ batch 256) and timed on the same fixed batch (replay-buffer sampling is not time
 - ``bpql_unchecked``, ``bpql_autograd_unchecked``: ``bpql`` and ``bpql_autograd`` with
   ``on_nonfinite="ignore"``: without the check of the losses and gradients for NaN/inf that every
   update runs by default (``on_nonfinite="error"``); the pairs give the check's cost;
+- ``bpql_bf16``, ``bpql_bf16_compiled`` (``run(bf16=True)``, the command line's default; ``--no-bf16``
+  leaves them out): the
+  recipe's ``precision=bf16``, ``BPQLUpdater(precision="bf16")`` (autocast to bfloat16 through
+  autograd, fp32 weights, optimizer state and losses) and the same with ``compile=True`` (the
+  loss's forward compiled), timed only where :func:`~lazy_torchrl.objectives.choose_precision`'s
+  probe finds bf16 native (what ``precision=auto`` would pick); elsewhere they are reported as
+  unsupported, with the probe's reason;
 - ``sac``: stock ``SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2")`` (actor on the
   augmented key, Q on ``["observation", "action"]``) updated as TorchRL's SAC recipe does: one
   backward of the summed losses, three default Adams grouped, ``SoftUpdate(eps=0.995)``.
@@ -53,6 +60,8 @@ from torch import nn
 
 OBS_DIM, ACTION_DIM, O_MAX, BATCH, HIDDEN = 17, 6, 5, 256, (256, 256)
 VARIANTS = ("plain", "bpql", "bpql_autograd", "bpql_compiled", "bpql_unchecked", "bpql_autograd_unchecked", "sac")
+#: the bf16 variants, timed where bf16 is native (``run(bf16=True)``)
+BF16_VARIANTS = ("bpql_bf16", "bpql_bf16_compiled")
 #: variant -> the variant with the same path without the non-finite check (its cost is their ratio)
 UNCHECKED = {"bpql": "bpql_unchecked", "bpql_autograd": "bpql_autograd_unchecked"}
 
@@ -193,6 +202,21 @@ def _variants(batch_td, obs_dim, aug_dim, action_dim, hidden):
     return out
 
 
+def _bf16_variants(batch_td, obs_dim, aug_dim, action_dim, hidden):
+    """{name: zero-argument update function} of :data:`BF16_VARIANTS`."""
+    from lazy_torchrl.modules import make_bpql_modules
+    from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater
+
+    out = {}
+    for name in BF16_VARIANTS:
+        compile = name.endswith("_compiled")
+        loss = BPQLLoss(*make_bpql_modules(obs_dim, aug_dim, action_dim, hidden=hidden))
+        loss.make_value_estimator(gamma=0.99)
+        updater = BPQLUpdater(loss, compile=compile, precision="bf16")
+        out[name] = (lambda u: lambda: u.step(batch_td))(updater)
+    return out
+
+
 def run(
     reps: int = 7,
     threads: int = 1,
@@ -204,11 +228,15 @@ def run(
     o_max: int = O_MAX,
     hidden: tuple = HIDDEN,
     variants: tuple = VARIANTS,
+    bf16: bool = False,
 ) -> dict:
     """Median update steps/s of each variant and the ratios against ``plain``.
 
     Returns ``{"updates_per_s": {...}, "ratio_vs_plain": {...}, "samples": {...}, "loadavg_before",
-    "loadavg_after", "threads", "config"}``. Restores torch's thread count and RNG state afterwards.
+    "loadavg_after", "threads", "config"}``; with ``bf16``, also ``"bf16"``: ``{"precision_auto",
+    "reason", "probe", "variants": {name: {"supported": True, "updates_per_s", "ratio_vs_bpql"} or
+    {"supported": False, "why"}}}`` for :data:`BF16_VARIANTS` (timed with the others where the probe
+    finds bf16 native). Restores torch's thread count and RNG state afterwards.
     """
     if reps < 1 or updates < 1:
         raise ValueError(f"reps and updates must be >= 1, got reps={reps}, updates={updates}")
@@ -222,10 +250,17 @@ def run(
         torch.manual_seed(0)
         aug_dim = obs_dim + o_max * action_dim
         batch_td = make_batch(batch, obs_dim, action_dim, o_max)
+        choice = None
+        if bf16:
+            from lazy_torchrl.objectives import choose_precision
+
+            choice = choose_precision("auto", "cpu")  # the probe, at this thread count
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             fns = _variants(batch_td, obs_dim, aug_dim, action_dim, tuple(hidden))
             fns = {k: fns[k] for k in VARIANTS if k in variants}
+            if choice is not None and choice.precision == "bf16":
+                fns.update(_bf16_variants(batch_td, obs_dim, aug_dim, action_dim, tuple(hidden)))
             for fn in fns.values():  # warm-up: caches, lazy buffers, optimizer state
                 for _ in range(5):
                     fn()
@@ -247,7 +282,7 @@ def run(
         for name, other in UNCHECKED.items()
         if name in samples and other in samples
     }
-    return {
+    out = {
         "updates_per_s": speed,
         "ratio_vs_plain": {name: v / speed["plain"] for name, v in speed.items()},
         "nonfinite_check_cost": check_cost,
@@ -266,19 +301,39 @@ def run(
             "cpu_count": os.cpu_count(),
         },
     }
+    if choice is not None:
+        native = choice.precision == "bf16"
+        out["bf16"] = {
+            "precision_auto": choice.precision,
+            "reason": choice.reason,
+            "probe": choice.probe,
+            "variants": {
+                name: {"supported": True, "updates_per_s": speed[name], "ratio_vs_bpql": speed[name] / speed["bpql"]}
+                if native and "bpql" in speed
+                else {"supported": True, "updates_per_s": speed[name]}
+                if native
+                else {"supported": False, "why": f"bf16 is not native here ({choice.reason})"}
+                for name in BF16_VARIANTS
+            },
+        }
+    return out
 
 
-def check_time(reps: int = 3, calls: int = 2000, threads: int = 1) -> dict:
-    """The non-finite check alone: ``all_finite`` over the three losses and every gradient of a
-    ``BPQLUpdater`` at HalfCheetah sizes (what ``on_nonfinite="error"`` adds to each update),
-    timed over ``calls`` calls, against that updater's own step; medians of ``reps``. The A/B of
-    whole updates (``bpql`` vs ``bpql_unchecked``) cannot resolve a cost this small on a shared
-    machine: its round-to-round noise is a few percent."""
+def check_time(reps: int = 5, calls: int = 2000, threads: int = 1, updates: int = 100) -> dict:
+    """The non-finite check alone, against a ``BPQLUpdater``'s own step at HalfCheetah sizes.
+
+    Times, over ``calls`` calls each, in alternation with ``updates`` update steps (medians of
+    ``reps`` rounds): ``losses_finite`` over the three losses (what every update runs), ``all_finite``
+    over the losses and every gradient (what every ``grad_check_every``-th update adds, and what every
+    update ran when each checked its gradients), and returns each as a fraction of an update, with
+    the schedule's average ``(losses + gradients / grad_check_every) / update``. The A/B of whole
+    updates (``bpql`` vs ``bpql_unchecked``) cannot resolve a cost this small on a shared machine:
+    its round-to-round noise is a few percent."""
     from torchrl.data import Bounded
 
     from lazy_torchrl.modules import make_bpql_modules
     from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater
-    from lazy_torchrl.objectives.nonfinite import all_finite, optimizer_grads
+    from lazy_torchrl.objectives.nonfinite import all_finite, losses_finite, optimizer_grads
 
     previous_threads, rng_state = torch.get_num_threads(), torch.get_rng_state()
     torch.set_num_threads(threads)
@@ -290,28 +345,36 @@ def check_time(reps: int = 3, calls: int = 2000, threads: int = 1) -> dict:
         )
         loss = BPQLLoss(actor, qvalue)
         loss.make_value_estimator(gamma=0.99)
-        updater = BPQLUpdater(loss)
+        updater = BPQLUpdater(loss, on_nonfinite="ignore")  # its step alone; the checks are timed apart
         for _ in range(10):
             out = updater.step(batch)
-        checked = [out[k] for k in ("loss_actor", "loss_qvalue", "loss_alpha")] + optimizer_grads(updater.optimizer)
-        check, update = [], []
+        losses = [out[k] for k in ("loss_actor", "loss_qvalue", "loss_alpha")]
+        checked = losses + optimizer_grads(updater.optimizer)
+        timed = {"losses": lambda: losses_finite(losses), "gradients": lambda: all_finite(checked)}
+        samples = {name: [] for name in (*timed, "update")}
         for _ in range(reps):
+            for name, fn in timed.items():
+                t0 = time.perf_counter()
+                for _ in range(calls):
+                    fn()
+                samples[name].append((time.perf_counter() - t0) / calls)
             t0 = time.perf_counter()
-            for _ in range(calls):
-                all_finite(checked)
-            check.append((time.perf_counter() - t0) / calls)
-            t0 = time.perf_counter()
-            for _ in range(100):
+            for _ in range(updates):
                 updater.step(batch)
-            update.append((time.perf_counter() - t0) / 100)
+            samples["update"].append((time.perf_counter() - t0) / updates)
+        every = BPQLUpdater(loss).grad_check_every
     finally:
         torch.set_num_threads(previous_threads)
         torch.set_rng_state(rng_state)
-    c, u = statistics.median(check), statistics.median(update)
+    c, g, u = (statistics.median(samples[k]) for k in ("losses", "gradients", "update"))
     return {
-        "check_us": c * 1e6,
+        "check_us": (c + g / every) * 1e6,  # per update, on average over the schedule
+        "losses_us": c * 1e6,
+        "gradients_us": g * 1e6,
         "update_ms": u * 1e3,
-        "fraction": c / u,
+        "grad_check_every": every,
+        "fraction": (c + g / every) / u,
+        "fraction_every_update": g / u,
         "tensors": len(checked),
         "entries": sum(t.numel() for t in checked),
     }
@@ -324,8 +387,11 @@ def main(argv=None):
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--batch", type=int, default=BATCH)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument(
+        "--no-bf16", dest="bf16", action="store_false", help="leave out bpql_bf16, bpql_bf16_compiled and their probe"
+    )
     args = parser.parse_args(argv)
-    result = run(args.reps, args.threads, updates=args.updates, batch=args.batch)
+    result = run(args.reps, args.threads, updates=args.updates, batch=args.batch, bf16=args.bf16)
     if args.json:
         print(json.dumps(result))
         return
@@ -336,12 +402,19 @@ def main(argv=None):
     print(f"{'variant':<24}{'updates/s':>10}{'ms/update':>11}{'vs plain':>10}")
     for name, ups in result["updates_per_s"].items():
         print(f"{name:<24}{ups:>10.1f}{1e3 / ups:>11.2f}{result['ratio_vs_plain'][name]:>9.2f}x")
+    if "bf16" in result:
+        print(f"precision=auto would pick {result['bf16']['precision_auto']}: {result['bf16']['reason']}")
+        for name, entry in result["bf16"]["variants"].items():
+            if not entry["supported"]:
+                print(f"{name:<24}unsupported: {entry['why']}")
     for name, cost in result["nonfinite_check_cost"].items():
         print(f"non-finite check, {name}: {100 * cost:+.2f}% of an update (median over rounds vs {UNCHECKED[name]})")
     c = check_time(threads=args.threads)
     print(
-        f"non-finite check alone (all_finite over {c['tensors']} tensors, {c['entries']} entries): {c['check_us']:.1f} us "
-        f"per update of {c['update_ms']:.2f} ms: {100 * c['fraction']:.2f}%"
+        f"non-finite check alone, per update of {c['update_ms']:.2f} ms: the losses {c['losses_us']:.1f} us (every "
+        f"update), every gradient {c['gradients_us']:.1f} us ({c['tensors']} tensors, {c['entries']} entries; every "
+        f"{c['grad_check_every']}th update): {100 * c['fraction']:.2f}% on average "
+        f"({100 * c['fraction_every_update']:.2f}% if every update checked its gradients)"
     )
     print(
         "load average (1, 5, 15 min) before: {:.2f} {:.2f} {:.2f}".format(*result["loadavg_before"]),

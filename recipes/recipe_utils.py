@@ -27,6 +27,7 @@ recipes stands out. Nothing in :mod:`lazy_torchrl` reads a Hydra config.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import multiprocessing
 import re
 from collections.abc import Mapping
@@ -39,6 +40,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from lazy_torchrl.agents import AgentSpec, resolve_device
+from lazy_torchrl.collectors.collector import collector_mode
 from lazy_torchrl.envs import (
     APPLIED_ACTION_KEY,
     TOTAL_PREFIX,
@@ -51,7 +53,13 @@ from lazy_torchrl.envs import (
     make_serial_env,
     with_calibrated_bound,
 )
-from lazy_torchrl.objectives import alpha_init_or_default, check_on_nonfinite
+from lazy_torchrl.objectives import (
+    PRECISIONS,
+    PrecisionChoice,
+    alpha_init_or_default,
+    check_on_nonfinite,
+    choose_precision,
+)
 from lazy_torchrl.trainers import OffPolicyTrainer, TrainerConfig, close_logger, log_hparams, make_logger, run_name
 from lazy_torchrl.trainers.resume import check_resume, finished_run, resume_mode, resumes
 
@@ -70,6 +78,7 @@ __all__ = [
     "collector_kwargs",
     "finished",
     "lazy_kwargs",
+    "learner_precision",
     "learning_keys",
     "make_envs",
     "make_run_logger",
@@ -120,6 +129,7 @@ class CollectorSchema:
     frames_per_batch: int = MISSING
     num_workers: int = MISSING
     init_random_frames: int = MISSING
+    mode: str | None = MISSING  # sync | overlap | async, or null (from async)
     async_: bool = MISSING
     sync_every: int = MISSING
 
@@ -236,6 +246,7 @@ class RecipeConfig:
     seed: int = MISSING
     threads: int = MISSING
     compile: bool = MISSING
+    precision: str = MISSING  # fp32, bf16 or auto
     progress: bool = MISSING
     resume: bool | str = MISSING  # false, true or auto
     delay_tag: str = MISSING
@@ -365,6 +376,7 @@ _TRAINER_KEYS = {
     "keep_policies": "checkpoint.keep_policies",
     "asynchronous": "collector.async",
     "sync_every": "collector.sync_every",
+    "mode": "collector.mode",
 }
 
 
@@ -438,6 +450,7 @@ def _trainer_config(cfg) -> TrainerConfig:
         asynchronous=_asynchronous(cfg),
         sync_every=int(cfg.collector.sync_every),
         device=str(cfg.device),
+        mode=_mode(cfg),
     )
 
 
@@ -452,6 +465,12 @@ def _flag(cfg, section: str, key: str) -> bool:
 
 def _asynchronous(cfg) -> bool:
     return _flag(cfg, "collector", "async")
+
+
+def _mode(cfg) -> str:
+    """``collector.mode`` with ``collector.async`` (null, or a config saved before the key: from ``async``)."""
+    with _named_by_keys(_TRAINER_KEYS):
+        return collector_mode(cfg.collector.get("mode"), _asynchronous(cfg))
 
 
 def buffer_kwargs(cfg) -> dict:
@@ -484,20 +503,23 @@ def _storage(cfg) -> str:
 def collector_kwargs(cfg) -> dict:
     """The collector's settings of a recipe config, as keywords of
     :func:`~lazy_torchrl.collectors.make_collector`: ``frames_per_batch``, ``total_frames``,
-    ``init_random_frames`` (``collector.*``), ``asynchronous`` (``collector.async``: a collector
-    process beside the learner) and ``device``.
+    ``init_random_frames`` (``collector.*``), ``mode`` (``collector.mode`` with ``collector.async``:
+    ``"sync"``, ``"overlap"`` or ``"async"``) and ``device``.
 
     Examples:
         >>> from omegaconf import OmegaConf
         >>> from recipe_utils import collector_kwargs
-        >>> collector_kwargs(OmegaConf.load("recipes/config/common.yaml"))["init_random_frames"]
-        5000
+        >>> cfg = OmegaConf.load("recipes/config/common.yaml")
+        >>> collector_kwargs(cfg)["init_random_frames"], collector_kwargs(cfg)["mode"]
+        (5000, 'sync')
+        >>> collector_kwargs(OmegaConf.merge(cfg, {"collector": {"mode": "overlap"}}))["mode"]
+        'overlap'
     """
     return dict(
         frames_per_batch=int(cfg.collector.frames_per_batch),
         total_frames=int(cfg.collector.total_frames),
         init_random_frames=int(cfg.collector.init_random_frames),
-        asynchronous=_asynchronous(cfg),
+        mode=_mode(cfg),
         device=str(cfg.device),
     )
 
@@ -559,6 +581,7 @@ def setup(cfg: DictConfig) -> dict:
     """
     resolve_device(cfg.device)  # before any env is built
     resume_mode(cfg.resume)
+    _precision(cfg)
     trainer_config(cfg)  # the budgets and schedules, checked before anything is built
     if multiprocessing.get_start_method(allow_none=True) not in (None, *multiprocessing.get_all_start_methods()):
         multiprocessing.set_start_method("spawn", force=True)
@@ -618,9 +641,9 @@ def make_envs(
     its re-timer (``spec.retiming``), ``with_reward``, the ``lazy`` group as ``retiming_kwargs``
     (:func:`lazy_kwargs`, when ``spec.lazy_group``) and whether it supports action delays.
 
-    The collection env is a ``ParallelEnv`` of the workers (one worker: the env itself); with
-    ``collector.async=true`` it is a factory of them (:func:`make_serial_env`), which the
-    collector's own process builds and steps.
+    The collection env is a ``ParallelEnv`` of the workers (one worker: the env itself); in the
+    ``async`` and ``overlap`` modes (``collector.mode``, ``collector.async=true``) it is a factory of
+    them (:func:`make_serial_env`), which the collector's own process builds and steps.
 
     Args:
         cfg (DictConfig): the recipe config (``env``, ``delay``, ``action_delay``, ``collector``, ``threads``).
@@ -661,7 +684,7 @@ def make_envs(
     # delay.agent_o_max=auto: one bound estimate, before training, for every env (calibrate.py)
     retiming_kwargs = with_calibrated_bound(delay, retiming_kwargs or {}, seed=int(cfg.seed))
     extra = dict(with_reward=with_reward, retiming_kwargs=retiming_kwargs, action_delay=action_delay, **options)
-    if _asynchronous(cfg):  # built in the collector's own process: its factory, the envs stepped in turn there
+    if _mode(cfg) != "sync":  # built in the collector's own process: its factory, the envs stepped in turn there
         train_env = partial(make_serial_env, workers, cfg.env.name, env_kwargs, delay, retiming, **extra)
     else:
         train_env = make_parallel_env(
@@ -722,12 +745,57 @@ def make_run_logger(cfg: DictConfig, run_config: dict, *, delayed: bool = True):
     return logger
 
 
+def _precision(cfg) -> str:
+    value = cfg.get("precision", "fp32")  # a config saved before the key: fp32
+    if value not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got precision={value!r}")
+    return value
+
+
+def learner_precision(cfg, agent) -> PrecisionChoice:
+    """Resolve ``cfg.precision`` on ``cfg.device`` (:func:`~lazy_torchrl.objectives.choose_precision`;
+    ``auto``: a timed bf16 probe), set it on ``agent.updater`` and print the choice with its reason.
+
+    bf16 needs an updater with a bf16 path (:meth:`BPQLUpdater.set_precision
+    <lazy_torchrl.objectives.BPQLUpdater.set_precision>`: lazy_bpql, sac): ``precision=bf16`` with
+    another is a ``ValueError``, ``precision=auto`` falls back to fp32 and says so.
+
+    Examples:
+        >>> from omegaconf import OmegaConf
+        >>> from lazy_torchrl.agents import make_sac_agent
+        >>> from lazy_torchrl.envs import make_env
+        >>> from recipe_utils import learner_precision
+        >>> agent = make_sac_agent(make_env("InvertedPendulum-v5"), actor_key="observation", hidden=(8,))
+        >>> learner_precision(OmegaConf.create({"precision": "bf16", "device": "cpu"}), agent).precision
+        learner precision: bf16 (bf16: asked)
+        'bf16'
+        >>> agent.updater.precision, agent.updater.uses_fused
+        ('bf16', False)
+    """
+    requested = _precision(cfg)
+    choice = choose_precision(requested, str(cfg.device))
+    if choice.precision == "bf16":
+        if callable(getattr(agent.updater, "set_precision", None)):
+            agent.updater.set_precision("bf16")
+        elif requested == "bf16":
+            raise ValueError(
+                f"precision=bf16: this algorithm's updater ({type(agent.updater).__name__}) has no bf16 path "
+                "(lazy_bpql and sac have); use precision=fp32"
+            )
+        else:
+            name = type(agent.updater).__name__
+            choice = PrecisionChoice("fp32", f"{choice.reason}; but {name} has no bf16 path: fp32", choice.probe)
+    print(f"learner precision: {choice.precision} ({choice.reason})")
+    return choice
+
+
 def make_trainer(
     cfg: DictConfig, run_config: dict, spec: AgentSpec, *, agent, collector, replay_buffer, eval_env
 ) -> OffPolicyTrainer:
     """The run's :class:`~lazy_torchrl.trainers.OffPolicyTrainer` over the parts a recipe built.
 
-    Its settings are :func:`trainer_config`'s, its logger :func:`make_run_logger`'s (opened last,
+    Its settings are :func:`trainer_config`'s, with the learner's precision that :func:`learner_precision`
+    resolves and sets on ``agent.updater``; its logger :func:`make_run_logger`'s (opened last,
     once the settings are checked), its folder ``cfg.logger.dir``; the evaluated policy is
     ``agent.policy`` behind no-ops where ``spec.valid_key`` is False, as the collector's; the learning
     curve is titled :meth:`spec.title <lazy_torchrl.agents.AgentSpec.title>`.
@@ -743,7 +811,7 @@ def make_trainer(
         replay_buffer (DelayReplayBuffer): the buffer.
         eval_env (EnvBase): the evaluation env.
     """
-    config = trainer_config(cfg)
+    config = dataclasses.replace(trainer_config(cfg), precision=learner_precision(cfg, agent).precision)
     logger = make_run_logger(cfg, run_config, delayed=spec.retiming is not None)
     return OffPolicyTrainer(
         config,

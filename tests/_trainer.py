@@ -55,7 +55,7 @@ def build_trainer(
         total_frames=cfg.total_frames,
         init_random_frames=init_random_frames,
         valid_key=valid_key,
-        asynchronous=cfg.asynchronous,
+        mode=cfg.mode,
     )
     return OffPolicyTrainer(
         cfg,

@@ -8,7 +8,8 @@ also checks the policy's input: a frame whose state holds a NaN or inf acts with
 flagged (the replay buffer counts it) or, with ``on_nonfinite="error"``, stops the run before its
 action is sent to the env.
 
-Two modes, chosen by ``asynchronous`` (the recipe key ``collector.async``):
+Three modes, chosen by ``mode`` (the recipe key ``collector.mode``; ``asynchronous=True``, the
+recipe key ``collector.async=true``, is ``mode="async"``):
 
 * synchronous (default): a ``Collector`` in the learner's process over the env (usually a
   ``ParallelEnv``), writing every batch into the buffer itself (``Collector(replay_buffer=...)``;
@@ -20,7 +21,13 @@ Two modes, chosen by ``asynchronous`` (the recipe key ``collector.async``):
   and acts with its own copy of the policy. It collects the next batch while the learner
   stores the last one and makes the updates it owes, so env steps and policy calls run beside the
   updates (on another core, outside the learner's GIL); the trainer copies the learner's weights
-  to it every ``sync_every`` updates (``collector.update_policy_weights_``).
+  to it every ``sync_every`` updates (``collector.update_policy_weights_``), whenever the process
+  takes them: not bit-exact.
+* overlap: an :class:`~lazy_torchrl.collectors.OverlapCollector`, a process of its own (built, like
+  the asynchronous one, from an env factory) that collects batch ``k + 1`` during the updates on
+  batch ``k``, acting with the weights the learner had when batch ``k`` arrived: a policy one batch
+  older than the synchronous mode's, always, so the run stays a function of its seed (bit-exact
+  resume included).
 """
 
 from __future__ import annotations
@@ -32,8 +39,35 @@ from torchrl.collectors import Collector, MultiAsyncCollector
 from torchrl.envs import EnvBase
 
 from ..modules.warmup import WarmupPolicy
+from .overlap import OverlapCollector
 
-__all__ = ["make_collector"]
+__all__ = ["COLLECTOR_MODES", "make_collector"]
+
+#: the collection modes (``make_collector(mode=...)``, ``TrainerConfig.mode``, the recipe key ``collector.mode``)
+COLLECTOR_MODES = ("sync", "overlap", "async")
+
+
+def collector_mode(mode: str | None, asynchronous: bool) -> str:
+    """The mode that ``mode`` and the older flag ``asynchronous`` name together (``None``: from the flag).
+
+    Examples:
+        >>> from lazy_torchrl.collectors.collector import collector_mode
+        >>> collector_mode(None, True), collector_mode("overlap", False)
+        ('async', 'overlap')
+        >>> collector_mode("overlap", True)
+        Traceback (most recent call last):
+        ...
+        ValueError: asynchronous=True is mode='async', got mode='overlap' with it.
+    """
+    if not isinstance(asynchronous, bool):
+        raise ValueError(f"asynchronous must be True or False, got asynchronous={asynchronous!r}.")
+    if mode is None:
+        return "async" if asynchronous else "sync"
+    if mode not in COLLECTOR_MODES:
+        raise ValueError(f"mode must be one of {COLLECTOR_MODES} or None, got mode={mode!r}.")
+    if asynchronous and mode != "async":
+        raise ValueError(f"asynchronous=True is mode='async', got mode={mode!r} with it.")
+    return mode
 
 
 def make_collector(
@@ -48,12 +82,13 @@ def make_collector(
     asynchronous: bool = False,
     device="cpu",
     on_nonfinite: str | None = None,
+    mode: str | None = None,
 ):
     """A TorchRL collector over ``env`` acting with ``policy`` (masked), feeding ``replay_buffer``.
 
     Args:
-        env (EnvBase or callable): the delayed env (usually a ``ParallelEnv``); with
-            ``asynchronous=True`` a picklable factory of it, built in the collector's process.
+        env (EnvBase or callable): the delayed env (usually a ``ParallelEnv``); in the
+            asynchronous and overlap modes a picklable factory of it, built in the collector's process.
         policy (TensorDictModuleBase): the agent's stochastic acting policy.
         replay_buffer: where every collected batch goes (a :class:`~lazy_torchrl.data.DelayReplayBuffer`):
             written by the collector itself in the synchronous mode, by the trainer otherwise.
@@ -64,8 +99,9 @@ def make_collector(
         init_random_frames (int): first collected frames acted with uniform random actions.
         valid_key (nested key or None): the re-timer's ``valid`` flag, under which actions are
             no-ops; ``None`` for an undelayed env.
-        asynchronous (bool): a collector process beside the learner (see the module docstring).
-            Defaults to False.
+        asynchronous (bool): ``mode="async"`` (the older flag). Defaults to False.
+        mode (str, optional): ``"sync"``, ``"overlap"`` or ``"async"`` (see the module docstring);
+            ``None`` (default): ``"async"`` with ``asynchronous=True``, else ``"sync"``.
         device: where the policy runs in the synchronous mode (the agent's device); the envs and
             the collected batches stay on the CPU, and an asynchronous collector acts on the CPU.
             Defaults to ``"cpu"``.
@@ -106,7 +142,18 @@ def make_collector(
             )
     if on_nonfinite is None:
         on_nonfinite = getattr(replay_buffer, "on_nonfinite", "error")
-    if asynchronous:
+    mode = collector_mode(mode, asynchronous)
+    if mode == "overlap":
+        return OverlapCollector(
+            env,
+            policy,
+            frames_per_batch=frames_per_batch,
+            total_frames=total_frames,
+            init_random_frames=init_random_frames,
+            valid_key=valid_key,
+            on_nonfinite=on_nonfinite,
+        )
+    if mode == "async":
         if isinstance(env, EnvBase) or not callable(env):
             raise TypeError(
                 "asynchronous=True builds the env in the collector's own process: pass a picklable env factory "

@@ -6,6 +6,8 @@
   by hand) and :func:`make_bpql_optimizer` (``bpql_updater``);
 * DC/AC (``dcac``): :class:`DCACLoss` (state-value critic, multi-step targets on resampled
   sub-trajectories, :func:`multistep_length`, :func:`resample_trajectory`) and :class:`DCACUpdater`;
+* the learner's precision (``precision``): :func:`choose_precision` (``"auto"``: a timed bf16
+  probe, :func:`bf16_probe`) and :class:`PrecisionChoice`;
 * non-finite values (``nonfinite``): :class:`NonFiniteError`, what the updaters raise for a NaN or
   inf loss or gradient (``on_nonfinite="error"``), the modes :data:`NONFINITE_MODES` and the checks.
 
@@ -17,30 +19,39 @@ from .bpql import FIXED_ALPHA, TUNED_ALPHA_INIT, BPQLLoss, alpha_init_or_default
 from .bpql_updater import BPQLUpdater, make_bpql_optimizer
 from .dcac import DCACLoss, DCACUpdater, multistep_length, resample_trajectory
 from .nonfinite import (
+    GRAD_CHECK_EVERY,
     NONFINITE_MODES,
     NONFINITE_SKIPPED,
     NONFINITE_STATE,
     NonFiniteError,
     all_finite,
     check_on_nonfinite,
+    losses_finite,
     nonfinite_report,
     optimizer_grads,
 )
+from .precision import PRECISIONS, PrecisionChoice, bf16_probe, choose_precision
 
 __all__ = [
     "FIXED_ALPHA",
+    "GRAD_CHECK_EVERY",
     "NONFINITE_MODES",
     "NONFINITE_SKIPPED",
     "NONFINITE_STATE",
+    "PRECISIONS",
     "TUNED_ALPHA_INIT",
     "BPQLLoss",
     "BPQLUpdater",
     "DCACLoss",
     "DCACUpdater",
     "NonFiniteError",
+    "PrecisionChoice",
     "all_finite",
     "alpha_init_or_default",
+    "bf16_probe",
     "check_on_nonfinite",
+    "choose_precision",
+    "losses_finite",
     "make_bpql_optimizer",
     "multistep_length",
     "nonfinite_report",

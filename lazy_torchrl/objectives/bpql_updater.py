@@ -21,15 +21,28 @@ import math
 import torch
 from tensordict import TensorDictBase
 from torch import nn
+from torchrl.modules import MLP
 from torchrl.objectives import SoftUpdate
 
 from ._bpql_gradients import FusedGradients, fused_unsupported
 from ._checks import is_real as _is_real
 from ._state import UpdaterState, trainable
 from .bpql import BPQLLoss
-from .nonfinite import NONFINITE_SKIPPED
+from .nonfinite import GRAD_CHECK_EVERY, NONFINITE_SKIPPED
+from .precision import autocast
 
 __all__ = ["BPQLUpdater", "make_bpql_optimizer"]
+
+
+def _fp32_output(module, args, output):
+    """A forward hook: a floating output that is not fp32 (a bf16 one, under autocast) cast to fp32."""
+    if isinstance(output, torch.Tensor) and output.is_floating_point() and output.dtype != torch.float32:
+        return output.float()
+    return output
+
+
+#: why the bf16 updates do not use the hand-written gradients
+_BF16_UNFUSED = "precision='bf16' runs the autocast path with autograd (the hand-written gradients are fp32 only)"
 
 
 def make_bpql_optimizer(
@@ -125,9 +138,18 @@ class BPQLUpdater(UpdaterState):
             (default) raises :class:`~lazy_torchrl.objectives.NonFiniteError` naming the update,
             with the parameters, targets and optimizer state untouched; ``"skip"`` leaves them
             untouched too, counts the update in :attr:`nonfinite_updates` and returns its losses
-            with ``nonfinite_skipped=True``; ``"ignore"`` does not check. The check is one sum
-            per tensor, stacked (``benchmarks/update_speed.py``'s ``*_unchecked`` variants give
-            its cost); on a GPU it costs one device-to-host sync per update.
+            with ``nonfinite_skipped=True``; ``"ignore"`` does not check. The losses are checked
+            at every update (one sum), the gradients at every ``grad_check_every``-th
+            (:mod:`~lazy_torchrl.objectives.nonfinite` says what a gradient between two checks
+            does); ``benchmarks/update_speed.py``'s ``*_unchecked`` variants give the cost; on a
+            GPU it is one device-to-host sync per update.
+        grad_check_every (int, optional): every how many updates the gradients are checked too
+            (1: every update). Defaults to :data:`~lazy_torchrl.objectives.GRAD_CHECK_EVERY` (10).
+        precision (str, optional): ``"fp32"`` (default) or ``"bf16"`` (:meth:`set_precision`):
+            bf16 runs ``loss_module(batch)`` under :func:`torch.autocast` to bfloat16 and
+            back-propagates with autograd (the hand-written gradients are fp32 only, so bf16 never
+            uses them; with ``compile=True`` the loss's forward is ``torch.compile``-d instead);
+            the parameters, targets, optimizer state and losses stay fp32.
 
     Examples:
         >>> import torch
@@ -168,8 +190,10 @@ class BPQLUpdater(UpdaterState):
         fused: bool | str = "auto",
         compile: bool = False,
         on_nonfinite: str = "error",
+        grad_check_every: int = GRAD_CHECK_EVERY,
+        precision: str = "fp32",
     ):
-        self._init_nonfinite(on_nonfinite)
+        self._init_nonfinite(on_nonfinite, grad_check_every)
         if not isinstance(loss_module, BPQLLoss):
             raise TypeError(f"loss_module must be a BPQLLoss, got {type(loss_module).__name__}")
         if fused not in ("auto", True, False):
@@ -185,14 +209,48 @@ class BPQLUpdater(UpdaterState):
         self.target_updater = SoftUpdate(loss_module, eps=eps)
         self.eps = eps
         self._soft_pairs = None  # (target, online) critic tensors, read on the first update_targets
+        self._fused_arg, self._compile = fused, compile
+        if fused is True and precision == "bf16":
+            raise ValueError(f"fused=True but {_BF16_UNFUSED}")
         self.fused_reason = fused_unsupported(loss_module) if fused else "fused=False"
         if fused is True and self.fused_reason:
             raise ValueError(f"fused=True but {self.fused_reason}")
-        if compile and self.fused_reason:
+        if compile and self.fused_reason and precision != "bf16":
             raise ValueError(
                 f"compile=True compiles the fused gradients, which this loss cannot use: {self.fused_reason}"
             )
-        self._fused = None if self.fused_reason else FusedGradients(loss_module, compile=compile)
+        self._fp32_reason = self.fused_reason
+        self.set_precision(precision)
+
+    def set_precision(self, precision: str) -> None:
+        """Run the next updates in ``precision``: ``"fp32"`` (the fused gradients where the loss allows
+        them) or ``"bf16"`` (autocast, autograd; the loss's forward compiled with ``compile=True``).
+
+        The parameters and the optimizer's state are left as they are (fp32 either way).
+        """
+        if precision not in ("fp32", "bf16"):
+            raise ValueError(f"precision must be 'fp32' or 'bf16', got precision={precision!r}")
+        if precision == "bf16" and self._fused_arg is True:
+            raise ValueError(f"fused=True but {_BF16_UNFUSED}")
+        self.precision = precision
+        self._device = self.loss_module.log_alpha.device
+        self._compiled_loss = None
+        for handle in getattr(self, "_fp32_outputs", ()):
+            handle.remove()
+        self._fp32_outputs = []
+        if precision == "bf16":
+            # the networks' matrix products in bf16, their outputs back to fp32: the distribution, the
+            # targets and the losses are computed (and reduced) in fp32
+            nets = (self.loss_module.actor_network, self.loss_module.qvalue_network)
+            mlps = [m for net in nets for m in net.modules() if isinstance(m, MLP)]
+            layers = mlps or [m for net in nets for m in net.modules() if isinstance(m, nn.Linear)]
+            self._fp32_outputs = [m.register_forward_hook(_fp32_output) for m in layers]
+            self.fused_reason, self._fused = _BF16_UNFUSED, None
+            if self._compile:
+                self._compiled_loss = torch.compile(self.loss_module)
+        else:
+            self.fused_reason = self._fp32_reason
+            self._fused = None if self.fused_reason else FusedGradients(self.loss_module, compile=self._compile)
 
     @property
     def uses_fused(self) -> bool:
@@ -207,6 +265,12 @@ class BPQLUpdater(UpdaterState):
         self.optimizer.zero_grad(set_to_none=True)
         if self._fused is not None and self._fused.loss is self.loss_module:  # (not if loss_module was replaced)
             losses = self._fused(batch)  # computed without autograd: nothing to detach
+        elif self.precision == "bf16":  # the matrix products in bf16; parameters, losses, backward fp32
+            with autocast("bf16", self._device):
+                forward = self.loss_module if self._compiled_loss is None else self._compiled_loss
+                losses = forward(batch)
+            (losses.get("loss_actor") + losses.get("loss_qvalue") + losses.get("loss_alpha")).float().backward()
+            losses = losses.detach()
         else:
             losses = self.loss_module(batch)
             (losses.get("loss_actor") + losses.get("loss_qvalue") + losses.get("loss_alpha")).backward()
@@ -222,7 +286,7 @@ class BPQLUpdater(UpdaterState):
     __call__ = step
 
     def __getstate__(self):  # the cached tensors are the loss's, which a deep copy of the loss replaces
-        return {**self.__dict__, "_soft_pairs": None}
+        return {**self.__dict__, "_soft_pairs": None, "_compiled_loss": None}
 
     @torch.no_grad()
     def update_targets(self) -> None:

@@ -120,7 +120,7 @@ from torchrl.objectives import LossModule, SoftUpdate
 from ._checks import is_count as _is_count
 from ._checks import is_real as _is_real
 from ._state import UpdaterState, trainable
-from .nonfinite import NONFINITE_SKIPPED
+from .nonfinite import GRAD_CHECK_EVERY, NONFINITE_SKIPPED
 
 __all__ = [
     "DCACLoss",
@@ -626,7 +626,10 @@ class DCACUpdater(UpdaterState):
             (default) raises :class:`~lazy_torchrl.objectives.NonFiniteError` naming the update;
             ``"skip"`` drops the update (no optimizer step, no target update), counts it in
             :attr:`nonfinite_updates` and returns its losses with ``nonfinite_skipped=True``;
-            ``"ignore"`` does not check.
+            ``"ignore"`` does not check. The losses are checked at every update, the gradients
+            at every ``grad_check_every``-th (as :class:`BPQLUpdater`'s).
+        grad_check_every (int, optional): every how many updates the gradients are checked too
+            (1: every update). Defaults to :data:`~lazy_torchrl.objectives.GRAD_CHECK_EVERY` (10).
 
     Examples:
         >>> from lazy_torchrl.modules import make_dcac_modules
@@ -646,8 +649,9 @@ class DCACUpdater(UpdaterState):
         eps: float = 0.995,
         lr: float = 3e-4,
         on_nonfinite: str = "error",
+        grad_check_every: int = GRAD_CHECK_EVERY,
     ):
-        self._init_nonfinite(on_nonfinite)
+        self._init_nonfinite(on_nonfinite, grad_check_every)
         if not isinstance(loss_module, DCACLoss):
             raise TypeError(f"loss_module must be a DCACLoss, got {type(loss_module).__name__}")
         if not (_is_real(eps) and 0.0 <= eps <= 1.0):

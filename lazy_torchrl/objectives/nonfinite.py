@@ -2,10 +2,25 @@
 
 :data:`NONFINITE_MODES` are the choices of every ``on_nonfinite`` setting (``"error"``, ``"skip"``,
 ``"ignore"``; :func:`check_on_nonfinite` checks one); :class:`NonFiniteError` is what ``"error"``
-raises; :func:`all_finite` is the one check of many tensors at once, :func:`nonfinite_report` the
-message naming what is not finite, :func:`optimizer_grads` the gradients an optimizer step would apply;
+raises; :func:`all_finite` is the one check of many tensors at once, :func:`losses_finite` the
+cheaper one of a few loss scalars, :func:`nonfinite_report` the message naming what is not finite,
+:func:`optimizer_grads` the gradients an optimizer step would apply;
 a skipped update's logs carry :data:`NONFINITE_SKIPPED`, and a frame whose acting policy got a non-finite
 state (and acted with the no-op instead) carries :data:`NONFINITE_STATE`.
+
+**What an updater checks** (:class:`~lazy_torchrl.objectives.BPQLUpdater`,
+:class:`~lazy_torchrl.objectives.DCACUpdater`, before each optimizer step): the losses at every
+update, and every gradient too at every :data:`GRAD_CHECK_EVERY`-th update (the updaters'
+``grad_check_every``; update 0 is one). Reading every gradient costs a few percent of a CPU update
+(one pass over all the parameters' gradients), the loss sum a few scalar operations. A NaN or inf in
+a batch (an observation, a reward, a state the networks read) reaches the losses, so it is caught at
+its own update whatever the schedule: ``"error"`` raises with nothing stepped, ``"skip"`` drops the
+update with nothing changed. A non-finite gradient with finite losses (values near float's range:
+the critics' squared error overflows first, so a run diverging) is caught at its update when that
+update's gradients are checked; otherwise it is applied, which makes the parameters non-finite and
+so the next update's losses: that update raises :class:`NonFiniteError` in both modes, naming the
+updates since the last gradient check (nothing is left to skip; the last checkpoint is from before).
+``grad_check_every=1`` checks every update's gradients; ``"ignore"`` checks nothing.
 """
 
 from __future__ import annotations
@@ -13,12 +28,14 @@ from __future__ import annotations
 import torch
 
 __all__ = [
+    "GRAD_CHECK_EVERY",
     "NONFINITE_MODES",
     "NONFINITE_SKIPPED",
     "NONFINITE_STATE",
     "NonFiniteError",
     "all_finite",
     "check_on_nonfinite",
+    "losses_finite",
     "nonfinite_report",
     "optimizer_grads",
 ]
@@ -33,6 +50,9 @@ NONFINITE_SKIPPED = "nonfinite_skipped"
 #: writes: True where the state it acts on held a NaN or inf and it acted with the no-op instead
 #: (``on_nonfinite="skip"``); the replay buffer counts these frames (``counts.nonfinite_states``)
 NONFINITE_STATE = "nonfinite_state"
+#: the updaters' default ``grad_check_every``: their gradients are checked at every 10th update (their
+#: losses at every update); see the module docstring for what that leaves to the next update
+GRAD_CHECK_EVERY = 10
 
 
 class NonFiniteError(FloatingPointError):
@@ -84,6 +104,30 @@ def all_finite(tensors) -> bool:
     if not tensors or bool(torch.stack([t.sum() for t in tensors]).isfinite().all()):
         return True
     return all(bool(t.isfinite().all()) for t in tensors)
+
+
+def losses_finite(tensors) -> bool:
+    """Whether every entry of ``tensors`` (a few losses, usually scalars) is finite, from one sum of them all.
+
+    NaN and ±inf propagate through the sum (``inf - inf`` is NaN), so a finite sum means finite
+    tensors; a non-finite one (or an overflow of finite values) is checked tensor by tensor
+    (:func:`all_finite`), so the answer is exact. A few scalar operations on a CPU; on a GPU the
+    ``bool`` is one device-to-host sync.
+
+    Examples:
+        >>> import torch
+        >>> from lazy_torchrl.objectives.nonfinite import losses_finite
+        >>> losses_finite([torch.tensor(1.0), torch.tensor(-2.0)]), losses_finite([torch.tensor(float("inf"))] * 2)
+        (True, False)
+        >>> losses_finite([torch.tensor(3e38), torch.tensor(3e38)])  # the sum overflows, the losses are finite
+        True
+    """
+    total = None
+    tensors = list(tensors)
+    for t in tensors:
+        value = t if t.ndim == 0 else t.sum()
+        total = value if total is None else total + value
+    return total is None or bool(total.isfinite()) or all_finite(tensors)
 
 
 def nonfinite_report(losses: dict, optimizer: torch.optim.Optimizer) -> str:

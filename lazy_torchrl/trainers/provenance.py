@@ -8,7 +8,10 @@ step, and chaos does the rest), and torch's CPU kernels take the code path of th
 another run of the same kind. The trainer therefore records :func:`provenance` per *segment* of
 a run (``[{"from_frames": 0, "cpu": ..., "mujoco": "4.0.1", ...}, ...]``, a new segment when a
 resume finds another one, with a warning that names what changed) in its checkpoints and in
-``summary.json``; ``benchmarks/report.py`` lists each run's beside its results.
+``summary.json``; ``benchmarks/report.py`` lists each run's beside its results. The learner's
+precision is part of the record when it is not fp32 (``"precision": "bf16"``, what ``precision=bf16``
+or ``precision=auto`` chose; a record without it is fp32): a resume in another precision is a
+change of numerics too.
 """
 
 from __future__ import annotations
@@ -39,14 +42,21 @@ def _cpu() -> str:
     return f"{name} ({torch.backends.cpu.get_cpu_capability()})"
 
 
-def provenance(device: str | torch.device = "cpu", packages: Sequence[str] = PACKAGES) -> dict[str, str]:
-    """Python's version, the CPU (and the CUDA device a run on one uses) and each installed package's version.
+def provenance(
+    device: str | torch.device = "cpu", packages: Sequence[str] = PACKAGES, *, precision: str | None = None
+) -> dict[str, str]:
+    """Python's version, the CPU (and the CUDA device a run on one uses), the learner's precision and each
+    installed package's version.
 
     Args:
         device (str or torch.device): the run's device; a CUDA device adds its name and CUDA's
             version under ``"cuda"``. Defaults to ``"cpu"``.
         packages (sequence of str): distribution names (those not installed are left out).
             Defaults to :data:`PACKAGES`.
+
+    Keyword Args:
+        precision (str, optional): the learner's precision (``"fp32"``, ``"bf16"``), recorded as
+            ``"precision"``; left out when ``None`` (default).
 
     Examples:
         >>> import torch
@@ -56,11 +66,15 @@ def provenance(device: str | torch.device = "cpu", packages: Sequence[str] = PAC
         (True, ['python', 'cpu'])
         >>> list(provenance(packages=["no-such-package"]))
         ['python', 'cpu']
+        >>> provenance(packages=[], precision="bf16")["precision"]
+        'bf16'
     """
     found = {"python": platform.python_version(), "cpu": _cpu()}
     device = torch.device(device)
     if device.type == "cuda":
         found["cuda"] = f"{torch.cuda.get_device_name(device)} (CUDA {torch.version.cuda})"
+    if precision is not None:
+        found["precision"] = precision
     for name in packages:
         try:
             found[name] = importlib.metadata.version(name)
@@ -75,7 +89,8 @@ def provenance_changes(saved: Mapping[str, str], here: Mapping[str, str]) -> lis
     Args:
         saved (mapping): a record kept with a run (a segment of its ``"provenance"``; its
             ``"from_frames"`` is where the segment starts, not an entry, and is skipped).
-        here (mapping): this process's record (:func:`provenance`).
+        here (mapping): this process's record (:func:`provenance`). A ``"precision"`` missing from
+            either is ``"fp32"`` (a record written before the precision was kept).
 
     Examples:
         >>> from lazy_torchrl.trainers.provenance import provenance_changes
@@ -83,7 +98,11 @@ def provenance_changes(saved: Mapping[str, str], here: Mapping[str, str]) -> lis
         ['mujoco 4.0.1 there, 4.2.0 here']
     """
     names = sorted((saved.keys() | here.keys()) - {"from_frames"})
-    return [f"{n} {saved.get(n)} there, {here.get(n)} here" for n in names if saved.get(n) != here.get(n)]
+
+    def get(record, name):
+        return record.get(name, "fp32" if name == "precision" else None)
+
+    return [f"{n} {get(saved, n)} there, {get(here, n)} here" for n in names if get(saved, n) != get(here, n)]
 
 
 def provenance_text(record: Mapping[str, str]) -> str:

@@ -12,7 +12,7 @@ logging, the progress bar, checkpoints and resume (written and verified by
 policy of every checkpoint in ``policies/``, so that any point of a long run's curve can be
 re-played later, e.g. by ``recipes/evaluate.py``).
 
-Two modes (``TrainerConfig.asynchronous``):
+Three modes (``TrainerConfig.mode``; ``asynchronous=True`` is ``mode="async"``):
 
 * **synchronous** (default): collect a batch, store it, update, repeat. Reproducible resume: a
   checkpoint is written between collection batches, after which every worker env is re-seeded
@@ -29,6 +29,18 @@ Two modes (``TrainerConfig.asynchronous``):
   ``total_frames`` frames, stores each of them at most once, and makes ``utd_ratio`` updates per
   stored frame; the batch in flight at a checkpoint and everything after it are lost and
   collected again.
+* **overlap**: the collector has a process of its own
+  (:class:`~lazy_torchrl.collectors.OverlapCollector`, ``make_collector(..., mode="overlap")``),
+  and the schedule is fixed: when batch ``k`` arrives the trainer asks for batch ``k + 1``, acting
+  with the policy weights it has then (after batch ``k - 1``'s updates), and makes batch ``k``'s
+  updates while it is collected. Every batch but the first acts with the policy of one batch
+  earlier than in the synchronous mode (:attr:`OffPolicyTrainer.batch_policy_versions` records the
+  version of each batch: ``max(k - 1, 0)`` for batch ``k``, where the synchronous mode's is
+  ``k``), whatever the timing, so the run is a function of its seed and resume is bit-exact as in
+  the synchronous mode: when a checkpoint follows batch ``k``, the collector's envs are re-seeded
+  and reset before batch ``k + 1`` is asked for, and the checkpoint keeps the weights batch
+  ``k + 1`` acts with; a resumed run asks for that batch again, from the same seeded resets with
+  the same weights. Episodes are cut at checkpoints as in the synchronous mode.
 
 The end of a run is always saved: a final checkpoint after the last batch and the final
 evaluation (networks, targets, temperature, optimisers, counters, replay buffer), then
@@ -51,6 +63,8 @@ from tensordict import TensorDict
 from torchrl.checkpoint import GlobalRNGState
 from torchrl.envs import EnvBase
 
+from ..collectors.collector import collector_mode
+from ..collectors.overlap import OverlapCollector, policy_weights
 from ..data.replay import StoreCounts
 from ..modules.warmup import WarmupPolicy
 from ..objectives.nonfinite import NONFINITE_SKIPPED, NonFiniteError
@@ -92,17 +106,25 @@ class TrainerConfig:
             before its checkpoint, so a resume rewrites any it had not yet covered; the run is
             the same with or without them. Defaults to False.
         seed (int): seed of torch, of the train env (workers get ``seed + i``) and eval env.
-        asynchronous (bool): collect in a collector process beside the updates (see the module
-            docstring). Defaults to False.
+        asynchronous (bool): ``mode="async"`` (the older flag). Defaults to False.
         sync_every (int): in the asynchronous mode, updates between two copies of the learner's
             policy weights to the collector. Defaults to 50.
         device (str): where sampled batches go for the updates (the agent's device). Defaults to
             ``"cpu"``.
+        precision (str): the learner's precision, ``"fp32"`` (default) or ``"bf16"``, as the updater
+            runs it (:meth:`~lazy_torchrl.objectives.BPQLUpdater.set_precision`; ``precision=auto``
+            resolved by :func:`~lazy_torchrl.objectives.choose_precision`): recorded in the run's
+            provenance, so a resume in another precision warns.
+        mode (str, optional): ``"sync"``, ``"overlap"`` or ``"async"`` (see the module docstring);
+            ``None`` (default): ``"async"`` with ``asynchronous=True``, else ``"sync"``. After
+            construction it is one of the three, and ``asynchronous`` is ``mode == "async"``.
 
     Examples:
         >>> from lazy_torchrl.trainers import TrainerConfig
         >>> TrainerConfig(asynchronous=True).sync_every
         50
+        >>> TrainerConfig(asynchronous=True).mode, TrainerConfig(mode="overlap").asynchronous
+        ('async', False)
         >>> TrainerConfig(total_frames=1500, frames_per_batch=1000)
         Traceback (most recent call last):
         ...
@@ -122,6 +144,8 @@ class TrainerConfig:
     asynchronous: bool = False
     sync_every: int = 50
     device: str = "cpu"
+    mode: str | None = None
+    precision: str = "fp32"
 
     def __post_init__(self):
         positive = ("total_frames", "frames_per_batch", "eval_every", "eval_episodes", "eval_max_steps", "sync_every")
@@ -133,6 +157,10 @@ class TrainerConfig:
         for name in ("asynchronous", "keep_policies"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be True or False, got {name}={getattr(self, name)!r}.")
+        if self.precision not in ("fp32", "bf16"):
+            raise ValueError(f"precision must be 'fp32' or 'bf16', got precision={self.precision!r}.")
+        self.mode = collector_mode(self.mode, self.asynchronous)
+        self.asynchronous = self.mode == "async"
         if isinstance(self.utd_ratio, bool) or not (isinstance(self.utd_ratio, (int, float)) and self.utd_ratio > 0):
             raise ValueError(f"utd_ratio must be > 0, got utd_ratio={self.utd_ratio!r}.")
         for name in ("total_frames", "eval_every"):
@@ -254,6 +282,11 @@ class OffPolicyTrainer:
                 f"the collector collects {fpb} frames per batch, config.frames_per_batch={config.frames_per_batch}: "
                 "they must be equal (evaluations and checkpoints fall between batches)"
             )
+        if (config.mode == "overlap") != isinstance(collector, OverlapCollector):
+            raise ValueError(
+                f"config.mode={config.mode!r} with a {type(collector).__name__}: the overlap mode and the "
+                "OverlapCollector go together (make_collector(..., mode='overlap'))"
+            )
         if getattr(collector, "replay_buffer", None) not in (None, replay_buffer):
             raise ValueError(
                 "the collector writes into another replay buffer (make_collector(env, policy, replay_buffer, ...))"
@@ -282,7 +315,18 @@ class OffPolicyTrainer:
         self._on_cpu = torch.device(config.device).type == "cpu"
         #: (frames, updates, seconds) of every collection batch of this process: steady-state speed
         self.batch_times: list[tuple[int, int, float]] = []
-        self._here = provenance(config.device)  # what this process computes on (read once: resumes compare it)
+        #: overlap mode: the version of the policy each batch of this process acted with (batches whose
+        #: updates its weights held when it was asked for), with the sum of those weights as the
+        #: collector's process saw them: ``(batch, version, checksum)``
+        self.batch_policy_versions: list[tuple[int, int, float]] = []
+        self._acting: tuple[dict, int] | None = None  # overlap: the next batch's weights and version
+        # what this process computes on (read once: resumes compare it); fp32, the default, is recorded as no
+        # "precision" entry, as the records of the runs from before it was kept
+        self._here = (
+            provenance(config.device)
+            if config.precision == "fp32"
+            else provenance(config.device, precision=config.precision)
+        )
         #: the run's segments with what each was computed on (CPU, device, package versions:
         #: ``provenance``): a new one when a resume finds another than its checkpoint's
         self.provenance: list[dict] = [{"from_frames": 0, **self._here}]
@@ -308,6 +352,8 @@ class OffPolicyTrainer:
             "config": self.run_config,
             "provenance": self.provenance,
         }
+        if self._acting is not None:  # overlap: the weights of the batch in flight (or the next one)
+            state["collector"] = {"policy": self._acting[0], "policy_version": self._acting[1]}
         save_checkpoint(
             self.run_dir,
             state,
@@ -347,6 +393,8 @@ class OffPolicyTrainer:
         self.progress = _Progress(**state["progress"])
         self.buffer.counts = StoreCounts(**state["counts"])
         self._pending_rng = state["rng"]  # applied once the envs are reset (see train)
+        if "collector" in state:  # overlap: the batch in flight at the checkpoint is asked for again
+            self._acting = (state["collector"]["policy"], state["collector"]["policy_version"])
         self._checkpoint_frames = self.counts.frames
         self._resume_provenance(state.get("provenance"), self.counts.frames)
         rewind_logger(self.logger, self.counts.frames)  # the steps after the checkpoint are logged again
@@ -379,11 +427,18 @@ class OffPolicyTrainer:
         )
 
     # -- the loop -----------------------------------------------------------------------------
-    def _reseed(self) -> None:
-        """Seed both envs for the segment after the ``k``-th checkpoint (``k = 0``: the start)."""
+    def _reseed(self, *, collector: bool = True) -> None:
+        """Seed both envs (the eval env only, ``collector=False``) for the segment after the ``k``-th
+        checkpoint (``k = 0``: the start)."""
         k = self.progress.checkpoints
-        self.collector.set_seed(self.cfg.seed + 1000 * k)
+        if collector:
+            self.collector.set_seed(self.cfg.seed + 1000 * k)
         self.eval_env.set_seed(self.cfg.seed + 10_000 + 1000 * k)
+
+    def _checkpoint_due(self, frames: int, new: int) -> bool:
+        """Whether a checkpoint follows the batch of ``new`` frames that brings the run to ``frames``."""
+        every = self.cfg.checkpoint_every
+        return bool(every) and frames // every > (frames - new) // every and frames < self.cfg.total_frames
 
     def _log(self, values: dict) -> None:
         if self.logger is not None:
@@ -463,6 +518,7 @@ class OffPolicyTrainer:
         torch.manual_seed(cfg.seed)
         self._pending_rng = None
         self._checkpoint_frames = None
+        self._acting = None  # overlap: set from the checkpoint on resume, else from the initial weights
         remove_trash(self.run_dir)  # old checkpoints a kill during a swap's cleanup left behind
         if resume:
             if not self.load_checkpoint():
@@ -524,6 +580,9 @@ class OffPolicyTrainer:
 
     # -- the loop: collect (or receive) a batch, store it, update ------------------------------
     def _run(self, threads: int) -> None:
+        if self.cfg.mode == "overlap":
+            self._run_overlap(threads)
+            return
         cfg, p = self.cfg, self.progress
         asynchronous = cfg.asynchronous
         if asynchronous:  # the learner's weights, in the collector policy's structure (WarmupPolicy)
@@ -553,28 +612,71 @@ class OffPolicyTrainer:
             self._after_batch(new, reset=not asynchronous)
             before, stored_before, t_batch = self.counts.frames, self.counts.stored, time.perf_counter()
 
-    def _after_batch(self, new: int, *, reset: bool) -> None:
+    def _run_overlap(self, threads: int) -> None:
+        """The overlap mode's loop: receive batch ``k``, ask for batch ``k + 1`` with the weights of now,
+        store batch ``k`` and make its updates while ``k + 1`` is collected (see the module docstring)."""
+        cfg, collector = self.cfg, self.collector
+        fpb = cfg.frames_per_batch
+        collector.restart_budget()  # the budget and the warm-up, counted from the frames already collected
+        if self._acting is None:  # a new run: the first batch acts with the initial weights
+            self._acting = (policy_weights(self.policy.policy), self.counts.frames // fpb)
+        collector.request(self._acting[0], version=self._acting[1])
+        t_batch = time.perf_counter()
+        before, stored_before = self.counts.frames, self.counts.stored
+        while True:
+            batch = collector.receive()
+            _keep_threads(threads)
+            index = before // fpb
+            self.batch_policy_versions.append((index, collector.last_policy_version, collector.last_policy_checksum))
+            # the next batch acts with the weights of now: after the updates of every batch before this one
+            self._acting = (policy_weights(self.policy.policy), index)
+            frames = before + fpb
+            if frames < cfg.total_frames:
+                if self._checkpoint_due(frames, fpb):  # the next segment starts from seeded resets
+                    collector.set_seed(cfg.seed + 1000 * (self.progress.checkpoints + 1))
+                    collector.reset()
+                collector.request(self._acting[0], version=self._acting[1])
+            self.buffer.extend(batch)
+            new = self.counts.frames - before
+            n = self._owed_updates(self.counts.stored - stored_before)
+            t_upd = time.perf_counter()
+            out = None
+            for _ in range(n):
+                step = self._update()
+                out = out if step is None else step
+            now = time.perf_counter()
+            self.batch_times.append((new, n, now - t_batch))  # wait + store + update
+            logs = self._train_logs(out)
+            if logs:
+                logs.update(updates_per_s=n / max(now - t_upd, 1e-9), frames_per_s=new / (now - t_batch))
+                self._log({f"train/{k}": v for k, v in logs.items()})
+            self._after_batch(new, reset=False, overlap=True)
+            if self.counts.frames >= cfg.total_frames:
+                return
+            before, stored_before, t_batch = self.counts.frames, self.counts.stored, time.perf_counter()
+
+    def _after_batch(self, new: int, *, reset: bool, overlap: bool = False) -> None:
         """Evaluate and checkpoint where the frame count has reached their schedule.
 
         ``reset``: the synchronous mode, where the envs are re-seeded and reset after each
-        checkpoint (the asynchronous collector's process runs on).
+        checkpoint (the asynchronous collector's process runs on). ``overlap``: the overlap mode,
+        where the collector's envs were re-seeded and reset before the next batch was asked for,
+        and the eval env is re-seeded here.
         """
         cfg, p, frames = self.cfg, self.progress, self.counts.frames
         if frames // cfg.eval_every > (frames - new) // cfg.eval_every or frames >= cfg.total_frames:
             self._last_eval, _ = self._evaluate()
         p.wall_time_s = time.perf_counter() - self._start
-        if (
-            cfg.checkpoint_every
-            and frames // cfg.checkpoint_every > (frames - new) // cfg.checkpoint_every
-            and frames < cfg.total_frames
-        ):
+        if self._checkpoint_due(frames, new):
             p.checkpoints += 1
-            if reset:
-                self.buffer.new_episodes()  # the envs are reset below: new episodes
+            if reset or overlap:
+                self.buffer.new_episodes()  # the envs are (overlap: were) reset for the next batch: new episodes
             self.save_checkpoint()
             if reset:
                 self._reseed()  # the next segment starts from seeded resets, as a resumed run does
                 self.collector.reset()
+            elif overlap:
+                self._reseed(collector=False)
         if self._bar is not None:
             self._bar.update(new)
             self._bar.set_postfix(eval_return=f"{self._last_eval:.1f}", updates=p.updates, refresh=False)

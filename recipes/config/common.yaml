@@ -31,6 +31,11 @@ collector:
   frames_per_batch: 1000          # frames per collection batch; updates run between batches
   num_workers: 2                  # ParallelEnv workers collecting in parallel (1: in this process)
   init_random_frames: 5000        # first frames acted with uniform random actions (official BPQL: 10000); the collector's own warm-up
+  mode: null                      # sync: collect a batch, then update (bit-exact resume); overlap: a collector process
+                                  # of its own collects batch k+1 during batch k's updates, acting with the weights of
+                                  # after batch k-1's (always one batch behind sync, whatever the timing: a function of
+                                  # the seed, bit-exact resume; the env workers run in turn in that process); async: as
+                                  # async=true; null: async if async=true, else sync
   async: false                    # false: collect a batch, then update (bit-exact resume); true: a collector process of
                                   # its own collects the next batch during the updates (faster, with frames_per_batch
                                   # about sync_every, e.g. 100; resume keeps exact counts, not bit-exact numbers)
@@ -87,6 +92,12 @@ device: cpu                       # cpu | cuda | cuda:<index>: the networks, the
 seed: 0                           # seeds torch, the train env workers (seed + i) and the eval env
 threads: 1                        # torch threads of the learner (2 threads on this 2-core machine are slower)
 compile: false                    # torch.compile the update: BPQL/SAC its hand-written gradients (~10 s once, then ~10% faster), DC/AC its loss
+precision: fp32                   # the learner's updates: fp32 | bf16 (autocast to bfloat16: the matrix products in bf16,
+                                  # the weights, optimizer state, targets and losses fp32; BPQL/SAC through autograd, not
+                                  # the hand-written gradients; lazy_bpql and sac only) | auto (bf16 where a timed probe at
+                                  # start-up finds a bf16 256x256 matmul >= 1.3x faster than fp32: native bf16, e.g. CUDA,
+                                  # AVX512-BF16, AMX; else fp32). The choice and the probe's timings are printed; bf16 is
+                                  # recorded in summary.json's provenance
 progress: true                    # show the tqdm progress bar
 resume: false                     # false: start a new run in logger.dir (overwriting what is there); true: continue it
                                   # from its newest complete checkpoint (none: an error; a finished run: nothing to do);
