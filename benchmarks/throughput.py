@@ -13,9 +13,17 @@ alternation (A/B/C/... then again), ``--reps`` times each, and the medians are c
 phases of a shared machine hit every variant alike. The ratio is delayed fps / bare fps of the
 same batch: 1.0 means free.
 
+The ``goals`` section measures the delay core against its goals side by side, in one run: on
+``BatchedCountingEnv`` with ``B = 4096`` rows on the CPU (obs 17, act 6, ``o_max`` 10), the
+microseconds per env-step that ``RandomDelay(inbox=False) + LazyRetiming`` add to the bare env,
+beside those of :class:`MinimalLazyRing` (a minimal pure-torch ring buffer of the same lazy
+semantics: the floor); and the frames/s ratio of ``lazy o=10`` to the bare env for a single
+``GymEnv("HalfCheetah-v5")`` and for ``ParallelEnv(2)``.
+
 Usage::
 
     python benchmarks/throughput.py            # all sections, human-readable table
+    python benchmarks/throughput.py --section goals   # the delay core against its goals
     python benchmarks/throughput.py --json     # the ratios as one JSON object
     python benchmarks/throughput.py --section single --reps 7
     python benchmarks/throughput.py --section update      # BPQL update steps/s (update_speed.py)
@@ -79,6 +87,166 @@ def actuated(base, o: int, a: int):
             LazyRetiming(o + a, out_prefix=TOTAL_PREFIX),
         ),
     )
+
+
+#: the delay core's goals: B = 4096 CPU added us per env-step, x the minimal ring's; fps ratios to the bare env
+GOALS = {"batched_us": 0.5, "batched_vs_minimal": 1.5, "single_ratio": 0.7, "parallel_ratio": 0.85}
+
+
+def minimal_lazy_ring(o: int):
+    """A :class:`MinimalLazyRing` of bound ``o`` (imported lazily: the module needs torchrl)."""
+    from tensordict import TensorDict
+    from torchrl.envs.transforms import Transform
+
+    class MinimalLazyRing(Transform):
+        """The lazy agent as a minimal ring buffer: the floor the delay core is measured against.
+
+        The same semantics as ``RandomDelay(UniformDelay(o), inbox=False) + LazyRetiming()`` for
+        one float key with i.i.d. delays drawn in blocks: a ring of the last ``o + 1`` states and
+        their delays, a ring of the last ``o`` actions, ``s_{t-o}`` and ``[s_{t-o}, a_{t-o} ...
+        a_{t-1}]`` once ``t >= o``, a lost packet flagged on the device; a Python int for the ring's
+        head; no specs, no inbox, no state_dict support, no other delay model.
+        """
+
+        def __init__(self):
+            super().__init__(
+                in_keys=["observation"], out_keys=[("lazy", k) for k in ("observation", "augmented", "valid")]
+            )
+            self.o, self.w = o, o + 1
+
+        def transform_observation_spec(self, observation_spec):
+            from torchrl.data import Categorical, Unbounded
+
+            batch, d = observation_spec.shape, observation_spec["observation"].shape[-1]
+            a = self.parent.full_action_spec["action"].shape[-1]
+            observation_spec[("lazy", "observation")] = Unbounded(shape=batch + (d,))
+            observation_spec[("lazy", "augmented")] = Unbounded(shape=batch + (d + self.o * a,))
+            observation_spec[("lazy", "valid")] = Categorical(2, shape=batch + (1,), dtype=torch.bool)
+            return observation_spec
+
+        def _reset(self, tensordict, tensordict_reset):
+            obs = tensordict_reset["observation"]
+            n, d = obs.shape
+            reset = None if tensordict is None else tensordict.get("_reset", None)
+            if getattr(self, "ring", None) is None or self.ring.shape[0] != n:
+                a = self.parent.full_action_spec["action"].shape[-1]
+                self.ring = torch.zeros(n, self.w, d)
+                self.delays = torch.full((n, self.w), -1, dtype=torch.int64)
+                self.acts = torch.zeros(n, self.o, a)
+                self.steps = torch.zeros(n, dtype=torch.int64)
+                self.lost = torch.zeros(n, dtype=torch.bool)
+                self.head, self.block, self.pos = 0, None, 256
+                reset = None
+            rows = torch.ones(n, dtype=torch.bool) if reset is None else reset.reshape(n)
+            for t in (self.ring, self.delays, self.acts, self.steps):
+                t.masked_fill_(rows.reshape((-1,) + (1,) * (t.dim() - 1)), 0)
+            slot = self.head % self.w
+            self.ring[:, slot] = torch.where(rows[:, None], obs, self.ring[:, slot])
+            self.delays[:, slot] = torch.where(rows, self._delay(n), self.delays[:, slot])
+            return self._out(tensordict_reset)
+
+        def _delay(self, n):
+            if self.pos >= 256:
+                self.block, self.pos = torch.randint(0, self.o + 1, (256, n)), 0
+            self.pos += 1
+            return self.block[self.pos - 1]
+
+        def _step(self, tensordict, next_tensordict):
+            n = self.steps.shape[0]
+            self.head += 1
+            self.steps += 1
+            if self.o:
+                self.acts[:, self.head % self.o] = tensordict["action"]
+            slot = self.head % self.w
+            self.ring[:, slot] = next_tensordict["observation"]
+            self.delays[:, slot] = self._delay(n)
+            return self._out(next_tensordict)
+
+        def _out(self, td):
+            n = self.steps.shape[0]
+            slot = (self.head - self.o) % self.w
+            valid = self.steps >= self.o
+            self.lost |= valid & (self.delays[:, slot] > self.o)
+            order = [(self.head + 1 + k) % self.o for k in range(self.o)]
+            aug = torch.cat([self.ring[:, slot], self.acts[:, order].reshape(n, -1)], -1) * valid[:, None]
+            td.set(
+                "lazy",
+                TensorDict(
+                    {"observation": aug[:, : self.ring.shape[-1]], "augmented": aug, "valid": valid[:, None]},
+                    batch_size=[n],
+                ),
+            )
+            return td
+
+    return MinimalLazyRing()
+
+
+def goals_section(reps: int, rows: int = 4096, o: int = 10, steps: int = 100) -> dict:
+    """The delay core against its goals, measured side by side (see the module docstring)."""
+    from torchrl.envs import Compose, ParallelEnv, TransformedEnv
+
+    from lazy_torchrl import LazyRetiming, RandomDelay, UniformDelay
+    from lazy_torchrl.envs import BatchedCountingEnv
+
+    def batched():
+        return BatchedCountingEnv(max_steps=10**9, obs_dim=17, action_dim=6, batch_size=rows)
+
+    envs = {
+        "bare": batched(),
+        "core": TransformedEnv(batched(), Compose(RandomDelay(UniformDelay(o), inbox=False), LazyRetiming())),
+        "minimal": TransformedEnv(batched(), minimal_lazy_ring(o)),
+    }
+    for name in ("core", "minimal"):  # the same outputs: the floor does the same work
+        torch.manual_seed(0)
+        a = envs[name].rollout(30, break_when_any_done=False)
+        if name == "core":
+            core_out = a["next", "lazy", "augmented"]
+        elif not torch.equal(core_out, a["next", "lazy", "augmented"]):
+            raise RuntimeError("MinimalLazyRing's outputs differ from RandomDelay + LazyRetiming's on the same draws")
+    zero = torch.zeros(rows, 6)
+    samples = {name: [] for name in envs}
+    for env in envs.values():
+        env.rollout(20, break_when_any_done=False)
+    for _ in range(reps):
+        for name, env in envs.items():
+            td = env.reset()
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                td = env.step(td.set("action", zero))["next"]
+            samples[name].append((time.perf_counter() - t0) / steps)
+    t = {name: statistics.median(v) for name, v in samples.items()}
+    core_us = (t["core"] - t["bare"]) * 1e6 / rows
+    minimal_us = (t["minimal"] - t["bare"]) * 1e6 / rows
+    out = {
+        "batched": {
+            "rows": rows,
+            "o_max": o,
+            "bare_us_per_env_step": round(t["bare"] * 1e6 / rows, 3),
+            "core_us_added_per_env_step": round(core_us, 3),
+            "minimal_us_added_per_env_step": round(minimal_us, 3),
+            "core_vs_minimal": round(core_us / minimal_us, 2) if minimal_us > 0 else None,
+        }
+    }
+    for kind in ("single", "parallel"):
+        base = make_base() if kind == "single" else ParallelEnv(2, make_base)
+        try:
+            fps = time_variants(
+                {"bare": base, "lazy o=10": delayed(base, 10)},
+                1000 if kind == "single" else 500,
+                reps,
+                1 if kind == "single" else 2,
+            )
+        finally:
+            if kind != "single":
+                base.close()
+        out[kind] = {"bare_fps": round(fps["bare"], 1), "ratio": round(fps["lazy o=10"] / fps["bare"], 3)}
+    out["goals"] = {
+        "batched_us": (out["batched"]["core_us_added_per_env_step"], GOALS["batched_us"]),
+        "batched_vs_minimal": (out["batched"]["core_vs_minimal"], GOALS["batched_vs_minimal"]),
+        "single_ratio": (out["single"]["ratio"], GOALS["single_ratio"]),
+        "parallel_ratio": (out["parallel"]["ratio"], GOALS["parallel_ratio"]),
+    }
+    return out
 
 
 def variants(base):
@@ -206,7 +374,9 @@ def update_section(reps: int) -> dict:
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--section", choices=["single", "parallel", "update", "training", "all"], default="all")
+    parser.add_argument(
+        "--section", choices=["goals", "single", "parallel", "update", "training", "all"], default="all"
+    )
     parser.add_argument("--reps", type=int, default=7, help="timed rollouts per variant (median taken)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads in this process")
     parser.add_argument("--json", action="store_true", help="print the results as one JSON object")
@@ -215,9 +385,11 @@ def main(argv=None):
         parser.error(f"--reps must be >= 5 for a meaningful median, got {args.reps}")
     torch.set_num_threads(args.threads)
     results = {"machine": {"cpus": os.cpu_count(), "torch_threads": args.threads, "loadavg_before": os.getloadavg()}}
-    sections = ["single", "parallel", "update", "training"] if args.section == "all" else [args.section]
+    sections = ["goals", "single", "parallel", "update", "training"] if args.section == "all" else [args.section]
     for s in sections:
-        if s == "update":
+        if s == "goals":
+            results[s] = goals_section(args.reps)
+        elif s == "update":
             results[s] = update_section(args.reps)
         elif s == "training":
             results[s] = training_section()
@@ -232,6 +404,20 @@ def main(argv=None):
         f"{results['machine']['loadavg_before']}, after {results['machine']['loadavg_after']}"
     )
     for s in sections:
+        if s == "goals":
+            r = results[s]
+            b = r["batched"]
+            print(
+                f"\n## the delay core against its goals (other work may be running on this machine: "
+                f"load average above)\nB = {b['rows']} on the CPU, o_max {b['o_max']}: bare env "
+                f"{b['bare_us_per_env_step']} us/env-step; added by RandomDelay + LazyRetiming "
+                f"{b['core_us_added_per_env_step']} us, by the minimal ring {b['minimal_us_added_per_env_step']} us"
+            )
+            for name, (got, goal) in r["goals"].items():
+                better = got is not None and (got <= goal if name.startswith("batched") else got >= goal)
+                sign = "<=" if name.startswith("batched") else ">="
+                print(f"{name:<22}{got!s:>8}  goal {sign} {goal}  {'met' if better else 'NOT met'}")
+            continue
         if s == "update":
             r = results[s]
             print("\n## update steps/s (HalfCheetah sizes, batch 256, one thread)")

@@ -50,7 +50,7 @@ def timeline(steps: int = 10) -> str:
 
 
 def main() -> None:
-    print("Appendix E (0-based steps, o_max = 3): the state each agent uses\n")
+    print("The delays of Appendix E (0-based steps, o_max = 3): the state each agent uses\n")
     print(timeline())
     o = 5
     env = TransformedEnv(GymEnv("HalfCheetah-v5"), Compose(RandomDelay(UniformDelay(o)), LazyRetiming()))

@@ -19,7 +19,10 @@ matches; :meth:`TraceDelay.from_latencies` turns measured latencies (seconds) in
 All models expose ``o_max``, ``pmf()`` and ``sample(shape, generator=None)``; for a lossy model
 ``pmf()`` gives the probability of arriving with each delay and sums to one minus the loss rate.
 Randomness comes from torch's global RNG unless a :class:`torch.Generator` is given, as TorchRL's
-random transforms do.
+random transforms do. Draws take a ``device``: the values are drawn on the generator's device (on
+``device`` without one: torch's default generator of that device) and returned on ``device``, so
+that a CPU generator gives the same delays whatever the env's device, and a generator on the
+env's device draws there without a copy.
 
 :class:`~lazy_torchrl.RandomDelay` uses the per-row interface ``init_state`` / ``draw``, which lets
 a model depend on the step index within the episode (traces) or on a hidden per-row state
@@ -49,6 +52,20 @@ __all__ = [
 
 #: the delay of a lost packet: it never arrives (no step ``n + LOST`` is ever reached after ``n``)
 LOST = -1
+
+
+def _draw_device(generator: torch.Generator | None, device) -> torch.device:
+    """Where random values are drawn: on the generator's device, else on ``device`` (the CPU by default)."""
+    if generator is not None:
+        return generator.device
+    return torch.device("cpu") if device is None else torch.device(device)
+
+
+def _on(t: torch.Tensor, device) -> torch.Tensor:
+    """``t`` on ``device`` (``None``: where it is), copied without blocking the host."""
+    if device is None or t.device == torch.device(device):
+        return t
+    return t.to(device, non_blocking=True)
 
 
 def _check_int(name: str, value, minimum: int = 0) -> int:
@@ -109,26 +126,29 @@ class DelayDistribution:
         """Probability of each delay ``0..o_max`` (float64, sums to 1)."""
         raise NotImplementedError
 
-    def sample(self, shape: Sequence[int] = (), generator: torch.Generator | None = None) -> torch.Tensor:
-        """Independent delays of the given shape (int64)."""
-        probs = self.pmf()
+    def sample(self, shape: Sequence[int] = (), generator: torch.Generator | None = None, device=None) -> torch.Tensor:
+        """Independent delays of the given shape (int64), on ``device`` (drawn on the generator's device)."""
+        probs = _on(self.pmf(), _draw_device(generator, device))
         shape = torch.Size(shape)
         flat = torch.multinomial(probs, max(shape.numel(), 1), replacement=True, generator=generator)
-        return flat[: shape.numel()].reshape(shape)
+        return _on(flat[: shape.numel()].reshape(shape), device)
 
     # -- per-row interface used by RandomDelay ---------------------------------------------
-    def init_state(self, batch_shape: torch.Size, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Per-row state kept by :class:`~lazy_torchrl.RandomDelay` (an int64 tensor of ``batch_shape``)."""
-        return torch.zeros(batch_shape, dtype=torch.int64)
+    def init_state(
+        self, batch_shape: torch.Size, generator: torch.Generator | None = None, device=None
+    ) -> torch.Tensor:
+        """Per-row state kept by :class:`~lazy_torchrl.RandomDelay` (an int64 tensor of ``batch_shape`` on ``device``)."""
+        return torch.zeros(batch_shape, dtype=torch.int64, device=device)
 
     def draw(
         self, step: torch.Tensor, state: torch.Tensor, generator: torch.Generator | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Delays for the states generated at ``step`` (index within the episode, one per row).
 
-        Returns ``(delays, new_state)``, both shaped like ``step``.
+        Returns ``(delays, new_state)``, both shaped like ``step`` and on its device. Torch ops
+        only, with no value read back to the host (the transforms call it at every step).
         """
-        return self.sample(step.shape, generator=generator), state
+        return self.sample(step.shape, generator=generator, device=step.device), state
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(o_max={self.o_max})"
@@ -154,8 +174,8 @@ class ConstantDelay(DelayDistribution):
         p[-1] = 1.0
         return p
 
-    def sample(self, shape=(), generator=None) -> torch.Tensor:
-        return torch.full(torch.Size(shape), self.o_max, dtype=torch.int64)
+    def sample(self, shape=(), generator=None, device=None) -> torch.Tensor:
+        return torch.full(torch.Size(shape), self.o_max, dtype=torch.int64, device=device)
 
     def __repr__(self) -> str:
         return f"ConstantDelay(o={self.o_max})"
@@ -188,8 +208,11 @@ class UniformDelay(DelayDistribution):
         p[self.o_min :] = 1.0 / (self.o_max - self.o_min + 1)
         return p
 
-    def sample(self, shape=(), generator=None) -> torch.Tensor:
-        return torch.randint(self.o_min, self.o_max + 1, torch.Size(shape), generator=generator)
+    def sample(self, shape=(), generator=None, device=None) -> torch.Tensor:
+        d = torch.randint(
+            self.o_min, self.o_max + 1, torch.Size(shape), generator=generator, device=_draw_device(generator, device)
+        )
+        return _on(d, device)
 
     def __repr__(self) -> str:
         return f"UniformDelay(o_max={self.o_max}, o_min={self.o_min})"
@@ -377,27 +400,44 @@ class TraceDelay(DelayDistribution):
         counts = torch.bincount(arrived, minlength=self.o_max + 1).to(torch.float64)
         return counts / self.sequence.numel()
 
-    def sample(self, shape=(), generator=None) -> torch.Tensor:
+    def sample(self, shape=(), generator=None, device=None) -> torch.Tensor:
         """The first ``shape[-1]`` trace values (cycled) of row 0, broadcast to ``shape``."""
         shape = torch.Size(shape)
+        seq = self._sequence_on(device)
         if len(shape) == 0:
-            return self.sequence[0, 0].clone()
-        idx = torch.arange(shape[-1]) % self.sequence.shape[-1]
-        return self.sequence[0, idx].expand(shape).clone()
+            return seq[0, 0].clone()
+        idx = torch.arange(shape[-1], device=seq.device) % seq.shape[-1]
+        return seq[0, idx].expand(shape).clone()
 
-    def init_state(self, batch_shape, generator=None) -> torch.Tensor:
+    def _sequence_on(self, device) -> torch.Tensor:
+        """The trace on ``device`` (copied once per device, then cached)."""
+        if device is None or torch.device(device) == self.sequence.device:
+            return self.sequence
+        cache = self.__dict__.setdefault("_on_device", {})
+        key = str(torch.device(device))
+        if key not in cache:
+            cache[key] = self.sequence.to(device, non_blocking=True)  # from a tensor that lives on
+        return cache[key]
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state.pop("_on_device", None)  # device copies: rebuilt where used
+        return state
+
+    def init_state(self, batch_shape, generator=None, device=None) -> torch.Tensor:
         n = torch.Size(batch_shape).numel()
         if self.rows not in (1, n):
             raise ValueError(
                 f"sequence has {self.rows} rows but the env batch {tuple(batch_shape)} has {n}: "
                 "give one row per batch element or a single row."
             )
-        rows = torch.arange(n) if self.rows == n else torch.zeros(n, dtype=torch.int64)
+        rows = torch.arange(n, device=device) if self.rows == n else torch.zeros(n, dtype=torch.int64, device=device)
         return rows.reshape(batch_shape)
 
     def draw(self, step, state, generator=None):
-        idx = step % self.sequence.shape[-1]
-        return self.sequence[state, idx], state
+        seq = self._sequence_on(step.device)
+        idx = step % seq.shape[-1]
+        return seq[state, idx], state
 
     def __repr__(self) -> str:
         lost = int((self.sequence == LOST).sum())
@@ -468,24 +508,46 @@ class MarkovModulatedDelay(DelayDistribution):
     def _pick(self, rows: torch.Tensor, state: torch.Tensor, generator) -> torch.Tensor:
         # inverse-CDF sampling of one category per element from the rows' pmfs, vectorised
         cdf = rows.cumsum(-1)
-        u = torch.rand(state.shape + (1,), generator=generator, dtype=torch.float64)
-        return (u > cdf).sum(-1).clamp_max(rows.shape[-1] - 1)
+        u = torch.rand(
+            state.shape + (1,), generator=generator, dtype=torch.float64, device=_draw_device(generator, state.device)
+        )
+        return (_on(u, state.device) > cdf).sum(-1).clamp_max(rows.shape[-1] - 1)
 
-    def init_state(self, batch_shape, generator=None) -> torch.Tensor:
+    def _on_device(self, device) -> tuple[torch.Tensor, torch.Tensor]:
+        """``probs`` and ``transition`` on ``device`` (copied once per device, then cached)."""
+        device = torch.device(device)
+        if device == self.probs.device:
+            return self.probs, self.transition
+        cache = self.__dict__.setdefault("_device_copies", {})
+        if str(device) not in cache:
+            cache[str(device)] = (
+                self.probs.to(device, non_blocking=True),
+                self.transition.to(device, non_blocking=True),
+            )
+        return cache[str(device)]
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state.pop("_device_copies", None)  # device copies: rebuilt where used
+        return state
+
+    def init_state(self, batch_shape, generator=None, device=None) -> torch.Tensor:
         shape = torch.Size(batch_shape)
-        stat = self.stationary().expand(shape + (self.transition.shape[0],))
-        return self._pick(stat, torch.zeros(shape, dtype=torch.int64), generator)
+        device = torch.device("cpu") if device is None else torch.device(device)
+        stat = _on(self.stationary(), device).expand(shape + (self.transition.shape[0],))
+        return self._pick(stat, torch.zeros(shape, dtype=torch.int64, device=device), generator)
 
     def draw(self, step, state, generator=None):
-        state = self._pick(self.transition[state], state, generator)
-        return self._pick(self.probs[state], state, generator), state
+        probs, transition = self._on_device(state.device)
+        state = self._pick(transition[state], state, generator)
+        return self._pick(probs[state], state, generator), state
 
-    def sample(self, shape=(), generator=None) -> torch.Tensor:
+    def sample(self, shape=(), generator=None, device=None) -> torch.Tensor:
         """Chains along the last dimension of ``shape``, independent over the leading ones."""
         shape = torch.Size(shape)
         if len(shape) == 0:
-            return self.sample((1,), generator)[0]
-        state = self.init_state(shape[:-1], generator)
+            return self.sample((1,), generator, device)[0]
+        state = self.init_state(shape[:-1], generator, device)
         out = []
         for _ in range(shape[-1]):
             d, state = self.draw(None, state, generator)
@@ -603,14 +665,14 @@ class LossyDelay(DelayDistribution):
         return self.delay.pmf() * (1.0 - self.p_loss)
 
     def _lose(self, d: torch.Tensor, generator) -> torch.Tensor:
-        lost = torch.rand(d.shape, generator=generator, dtype=torch.float64) < self.p_loss
-        return d.masked_fill(lost, LOST)
+        u = torch.rand(d.shape, generator=generator, dtype=torch.float64, device=_draw_device(generator, d.device))
+        return d.masked_fill(_on(u, d.device) < self.p_loss, LOST)
 
-    def sample(self, shape=(), generator=None) -> torch.Tensor:
-        return self._lose(self.delay.sample(shape, generator=generator), generator)
+    def sample(self, shape=(), generator=None, device=None) -> torch.Tensor:
+        return self._lose(self.delay.sample(shape, generator=generator, device=device), generator)
 
-    def init_state(self, batch_shape, generator=None) -> torch.Tensor:
-        return self.delay.init_state(batch_shape, generator)
+    def init_state(self, batch_shape, generator=None, device=None) -> torch.Tensor:
+        return self.delay.init_state(batch_shape, generator, device)
 
     def draw(self, step, state, generator=None):
         d, state = self.delay.draw(step, state, generator)

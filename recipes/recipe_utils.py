@@ -55,8 +55,10 @@ from lazy_torchrl.envs import (
 )
 from lazy_torchrl.objectives import (
     PRECISIONS,
+    BPQLUpdater,
     PrecisionChoice,
     alpha_init_or_default,
+    bf16_update_probe,
     check_on_nonfinite,
     choose_precision,
 )
@@ -258,7 +260,7 @@ class RecipeConfig:
 class LazySchema:
     """``lazy`` (lazy_bpql.yaml): the lazy agent's ``LazyRetiming`` settings."""
 
-    on_missing: str = MISSING
+    on_missing: str | None = MISSING
     o_cap: int | None = MISSING
     warmup: int = MISSING
     quantile: float = MISSING
@@ -289,11 +291,19 @@ class ModelSchema:
 
 
 @dataclass
+class UnorderedSchema:
+    """``unordered`` (delayed_sac.yaml): the unordered agent's reading."""
+
+    informed: bool = MISSING
+
+
+@dataclass
 class DelayedSACConfig(RecipeConfig):
-    """recipes/delayed_sac.py's config: the shared keys, ``retiming`` and ``model``."""
+    """recipes/delayed_sac.py's config: the shared keys, ``retiming``, ``model`` and ``unordered``."""
 
     retiming: str = MISSING
     model: ModelSchema = field(default_factory=ModelSchema)
+    unordered: UnorderedSchema = field(default_factory=UnorderedSchema)
 
 
 @dataclass
@@ -754,7 +764,10 @@ def _precision(cfg) -> str:
 
 def learner_precision(cfg, agent) -> PrecisionChoice:
     """Resolve ``cfg.precision`` on ``cfg.device`` (:func:`~lazy_torchrl.objectives.choose_precision`;
-    ``auto``: a timed bf16 probe), set it on ``agent.updater`` and print the choice with its reason.
+    ``auto``: a timed bf16 matmul, then, where bf16 is native and ``agent.updater`` is a
+    :class:`~lazy_torchrl.objectives.BPQLUpdater`, a bf16 update timed against an fp32 one on
+    throw-away copies at ``optim.batch_size`` rows), set it on ``agent.updater`` and print the
+    choice with its reason.
 
     bf16 needs an updater with a bf16 path (:meth:`BPQLUpdater.set_precision
     <lazy_torchrl.objectives.BPQLUpdater.set_precision>`: lazy_bpql, sac): ``precision=bf16`` with
@@ -773,7 +786,11 @@ def learner_precision(cfg, agent) -> PrecisionChoice:
         ('bf16', False)
     """
     requested = _precision(cfg)
-    choice = choose_precision(requested, str(cfg.device))
+    updater = agent.updater if isinstance(agent.updater, BPQLUpdater) else None
+    rows = int(cfg.optim.batch_size) if "optim" in cfg and "batch_size" in cfg.optim else 256
+    choice = choose_precision(
+        requested, str(cfg.device), updater=updater, update_probe=partial(bf16_update_probe, rows=rows)
+    )
     if choice.precision == "bf16":
         if callable(getattr(agent.updater, "set_precision", None)):
             agent.updater.set_precision("bf16")

@@ -2,8 +2,18 @@
 
 from __future__ import annotations
 
+import multiprocessing
+
 import pytest
 import torch
+
+from tests._launcher import PRELOAD
+
+# Worker processes (ParallelEnv's, the collectors') start from a fork server that imported torch, TorchRL and
+# MuJoCo once, instead of a fresh interpreter each ("spawn", TorchRL's default): the same pickled env factories and
+# transforms reach them, without 3-5 s of imports per worker. TorchRL uses a start method set this way.
+multiprocessing.set_forkserver_preload(PRELOAD)
+multiprocessing.set_start_method("forkserver", force=True)
 
 
 class _OneThreadPerWorker:

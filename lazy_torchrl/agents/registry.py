@@ -256,6 +256,8 @@ def _registry() -> dict[str, AgentSpec]:
                     "model_normalize": "model.normalize",
                 },
                 policy_keys={"hidden": "network.hidden", **model},
+                # the unordered agent's reading (UnorderedRetiming(informed=...)); a run saved without the key: informed
+                env_keys={"informed": "unordered.informed"} if r == "unordered" else {},
             )
         )
     for r in DCAC_RETIMINGS:

@@ -56,6 +56,9 @@ class StoreCounts:
         episodes (list of int): per worker, the episodes begun (for :data:`EPISODE_KEY`).
         nonfinite_states (int): collected frames whose acting policy got a non-finite state and
             acted with the no-op (flagged :data:`~lazy_torchrl.objectives.NONFINITE_STATE`).
+        held_steps (int): collected frames whose re-timer held (or predicted) a state that had not
+            arrived: ``(prefix, "missing")`` and ``(prefix, "valid")`` both set
+            (``LazyRetiming(on_missing="hold"|"predict")``, the default under ``o_max="auto"``).
 
     Examples:
         >>> from lazy_torchrl.data import StoreCounts
@@ -68,6 +71,7 @@ class StoreCounts:
     nonfinite_frames: int = 0
     episodes: list = field(default_factory=list)
     nonfinite_states: int = 0
+    held_steps: int = 0
 
     def state(self) -> dict:
         return {
@@ -76,6 +80,7 @@ class StoreCounts:
             "nonfinite_frames": self.nonfinite_frames,
             "episodes": list(self.episodes),
             "nonfinite_states": self.nonfinite_states,
+            "held_steps": self.held_steps,
         }
 
 
@@ -178,7 +183,18 @@ class DelayReplayBuffer(TensorDictReplayBuffer):
         self.counts.stored += stored
         if flagged is not None:
             self.counts.nonfinite_states += int(flagged.sum())
+        self.counts.held_steps += self._held(batch)
         return written
+
+    def _held(self, batch: TensorDictBase) -> int:
+        """The frames of ``batch`` whose re-timer held or predicted a missing state (its ``missing`` and
+        ``valid`` flags, beside :attr:`valid_key`); 0 without such a flag."""
+        if not isinstance(self.valid_key, tuple) or len(self.valid_key) < 2:
+            return 0
+        missing = batch.get(self.valid_key[:-1] + ("missing",), None)
+        if missing is None:
+            return 0
+        return int((missing & batch.get(self.valid_key)).sum())
 
     def _flagged_error(self, flagged: torch.Tensor, shape: torch.Size, start: int) -> None:
         """``on_nonfinite="error"``: a :class:`NonFiniteError` naming the first frame whose acting policy got a

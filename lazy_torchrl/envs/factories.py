@@ -161,7 +161,8 @@ def lazy_kwargs_of(config: Mapping) -> dict:
     of the re-timer (:func:`make_env`'s ``retiming_kwargs``).
 
     ``lazy.on_missing`` (``error`` or ``hold``: ``predict`` needs a forward model, which a config
-    cannot give) and, when the bound is estimated (``delay.agent_o_max: auto``), ``o_cap``,
+    cannot give; ``null``: ``hold`` when the bound is estimated, else ``error``; an explicit ``error``
+    under an estimated bound is passed on) and, when the bound is estimated (``delay.agent_o_max: auto``), ``o_cap``,
     ``warmup``, ``quantile`` and ``margin``. The bound itself (``o_max``) comes from
     ``delay.agent_o_max`` through :func:`make_env`. A config without a ``lazy`` group gives ``{}``
     (the defaults).
@@ -179,19 +180,26 @@ def lazy_kwargs_of(config: Mapping) -> dict:
         {'on_missing': 'hold'}
         >>> lazy_kwargs_of({"lazy": lazy, "delay": {"agent_o_max": "auto"}})["o_cap"], lazy_kwargs_of({})
         (30, {})
+        >>> lazy_kwargs_of({"lazy": {**lazy, "on_missing": None}, "delay": {"agent_o_max": "auto"}})["on_missing"]
+        'hold'
+        >>> lazy_kwargs_of({"lazy": {**lazy, "on_missing": "error"}, "delay": {"agent_o_max": "auto"}})["on_missing"]
+        'error'
     """
     group = config.get("lazy")
     if group is None:
         return {}
-    on_missing = group.get("on_missing", "error")
+    delay = config.get("delay") or {}
+    auto = delay.get("agent_o_max", None) == "auto"
+    on_missing = group.get("on_missing", None)
+    if on_missing is None:  # an estimated bound survives the tail beyond it (held states, counted); a known one errs
+        on_missing = "hold" if auto else "error"
     if on_missing not in ("error", "hold"):
         raise ValueError(
-            f"lazy.on_missing must be error or hold (predict needs a forward model: build the env in Python), "
-            f"got lazy.on_missing={on_missing!r}"
+            f"lazy.on_missing must be error or hold (or null: hold with delay.agent_o_max=auto, else error; predict "
+            f"needs a forward model: build the env in Python), got lazy.on_missing={on_missing!r}"
         )
-    out = {} if on_missing == "error" else {"on_missing": on_missing}
-    delay = config.get("delay") or {}
-    if delay.get("agent_o_max", None) == "auto":
+    out = {} if on_missing == "error" and not auto else {"on_missing": on_missing}
+    if auto:
         out.update(
             o_cap=group.get("o_cap"),
             warmup=group.get("warmup"),
@@ -227,6 +235,7 @@ def make_env(
     action_delay: Mapping[str, Any] | None = None,
     sent_action_delay: Mapping[str, Any] | None = None,
     delayed_done: bool = False,
+    informed: bool | None = None,
 ) -> TransformedEnv:
     """One delayed Gymnasium env.
 
@@ -261,6 +270,9 @@ def make_env(
         delayed_done (bool): end the episode when the re-timed stream shows the terminal state
             (``HoldTerminal`` and ``DelayedDone``; needs ``with_reward=True`` and a re-timer other
             than the lazy one). Defaults to False: the env's own termination.
+        informed (bool, optional): the unordered re-timer's ``informed``
+            (:class:`~lazy_torchrl.UnorderedRetiming`: whether the agent knows each state's
+            generation index); ``retiming="unordered"`` only. Defaults to None: the re-timer's default.
 
     Examples:
         >>> from lazy_torchrl.envs import make_env
@@ -303,6 +315,12 @@ def make_env(
                 f"action_delay: the lazy agent under action delays needs the known bound o_max and no on_missing policy "
                 f"(its total-delay stream is o_max + a_max), got retiming_kwargs={dict(retiming_kwargs)!r}."
             )
+    if informed is not None:
+        if retiming != "unordered":
+            raise ValueError(
+                f"informed is the unordered re-timer's, got informed={informed!r} with retiming={retiming!r}"
+            )
+        retiming_kwargs = {**dict(retiming_kwargs or {}), "informed": informed}
     base = GymEnv(env_name, **dict(env_kwargs or {}))
     transforms = [DoubleToFloat()]
     if delay is not None:

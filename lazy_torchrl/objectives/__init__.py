@@ -6,8 +6,8 @@
   by hand) and :func:`make_bpql_optimizer` (``bpql_updater``);
 * DC/AC (``dcac``): :class:`DCACLoss` (state-value critic, multi-step targets on resampled
   sub-trajectories, :func:`multistep_length`, :func:`resample_trajectory`) and :class:`DCACUpdater`;
-* the learner's precision (``precision``): :func:`choose_precision` (``"auto"``: a timed bf16
-  probe, :func:`bf16_probe`) and :class:`PrecisionChoice`;
+* the learner's precision (``precision``): :func:`choose_precision` (``"auto"``: timed bf16
+  probes, :func:`bf16_probe` and :func:`bf16_update_probe`) and :class:`PrecisionChoice`;
 * non-finite values (``nonfinite``): :class:`NonFiniteError`, what the updaters raise for a NaN or
   inf loss or gradient (``on_nonfinite="error"``), the modes :data:`NONFINITE_MODES` and the checks.
 
@@ -30,7 +30,7 @@ from .nonfinite import (
     nonfinite_report,
     optimizer_grads,
 )
-from .precision import PRECISIONS, PrecisionChoice, bf16_probe, choose_precision
+from .precision import PRECISIONS, PrecisionChoice, bf16_probe, bf16_update_probe, choose_precision
 
 __all__ = [
     "FIXED_ALPHA",
@@ -49,6 +49,7 @@ __all__ = [
     "all_finite",
     "alpha_init_or_default",
     "bf16_probe",
+    "bf16_update_probe",
     "check_on_nonfinite",
     "choose_precision",
     "losses_finite",

@@ -496,6 +496,7 @@ class OffPolicyTrainer:
             "nonfinite_frames": self.counts.nonfinite_frames,
             "nonfinite_updates": self.progress.nonfinite_updates,
             "nonfinite_states": self.counts.nonfinite_states,
+            "held_steps": self.counts.held_steps,
         }
         if out is None:
             return counts if any(counts.values()) else {}
@@ -697,6 +698,7 @@ class OffPolicyTrainer:
             "nonfinite_updates": p.nonfinite_updates,  # skipped by the updater, counted in "updates"
             "nonfinite_states": c.nonfinite_states,  # collected frames acted with the no-op for a NaN/inf state
             "eval_nonfinite_states": p.eval_nonfinite_states,  # the same in the evaluations
+            "held_steps": c.held_steps,  # collected frames whose re-timer held or predicted a missing state
             "buffer_frames": len(self.buffer),
             "buffer_checksum": self.buffer_checksum(),
             "wall_time_s": round(p.wall_time_s, 2),

@@ -10,9 +10,13 @@
 * :class:`NewestRetiming` -- uses the newest-generated state that has arrived (rlrd, DC/AC).
 * :class:`RandomActionDelay` -- actions reach the actuator after random delays; it applies the newest.
 * :class:`LazyActuation` -- applies every action exactly ``a_max`` steps after it was sent.
+* :func:`check_delay_faults` -- raise the faults (lost packets) that the transforms deferred on an accelerator.
+
+The state of every transform lives in torch buffers on the env's device (``docs/device_core.md``).
 """
 
 from ._retiming import Retiming
+from ._state import check_delay_faults
 from .action_delay import RandomActionDelay
 from .lazy import ON_MISSING, LazyRetiming
 from .lazy_actuation import ACTUATOR_KEYS, LazyActuation
@@ -34,4 +38,5 @@ __all__ = [
     "RandomDelay",
     "Retiming",
     "UnorderedRetiming",
+    "check_delay_faults",
 ]

@@ -6,17 +6,21 @@ A re-timer reads only the packets of :class:`~lazy_torchrl.RandomDelay` (its inb
 (:mod:`._packets`) and written back as the keys. Its state, per batch row (the batch is
 flattened to ``N`` rows):
 
-* the packets received so far, **indexed by age**: slot ``k`` of ``obs``/``rew``/``term`` holds
-  ``s_{t-k}`` (with its reward and terminated flag) once it has arrived, and ``arrived[:, k]``
-  says whether it has; ``K`` ages are kept (the largest age the agent can use, plus one);
-* the last ``slots`` actions (newest last);
+* the packets received so far, in rings **indexed by age**: the slot of age ``k`` of
+  ``obs``/``rew``/``term`` (slot ``(head - k) % K``) holds ``s_{t-k}`` (with its reward and
+  terminated flag) once it has arrived, and ``arrived`` says whether it has; ``K`` ages are kept
+  (the largest age the agent can use, plus one). With ``RandomDelay(inbox=False)`` in the same
+  ``Compose`` every generated packet is kept at once and used only once ``arrived`` says so
+  (reads are masked by ``arrived``), so a step copies one packet, not the inbox;
+* the last ``slots`` actions (a ring, read oldest first);
 * the **age of the used state** (``age``), ``valid`` (some state is in use) and ``fresh`` (it was
   chosen at this step).
 
-Each step makes everything one step older (a ``roll`` of the by-age buffers, as
-``TimeMaxPool``/``CatFrames`` keep their history), records the action, writes the arriving
-packets into the slots of their ages, checks that nothing is overdue, and then asks the re-timer's
-one rule, :meth:`Retiming._choose`, which rows switch to which age. The five re-timers differ only
+Each step makes everything one step older (the rings' ``head`` moves on one slot, which is
+cleared), records the action, writes the arriving packets into the slots of their ages, checks
+that nothing is overdue, and then asks the re-timer's one rule, :meth:`Retiming._choose`, which
+rows switch to which age. Everything is torch ops on the env's device, vectorised over rows
+(``torch.where``, ``gather``), with no value read back to the host. The five re-timers differ only
 in that rule (and in their number of action slots):
 
 ==========================  ================================================================
@@ -34,51 +38,42 @@ lazy agent; ``augmented=False`` leaves it out), the action slots alone as ``acti
 rows it resets and absorbs their first inbox; the other rows keep their state.
 
 A state generated ``W - 1`` steps ago (``W`` the inbox width) that has not arrived is a lost
-packet: a ``RuntimeError``, never a silent zero (``LazyRetiming`` can instead hold or predict it,
-through the hooks ``_restart``, ``_extra_outputs`` / ``_extra_specs`` and its own ``_check``).
+packet: a ``RuntimeError`` naming the rows, never a silent zero (``LazyRetiming`` can instead
+hold or predict it, through the hooks ``_restart``, ``_extra_outputs`` / ``_extra_specs`` and its
+own ``_check``). It is raised at the step that finds it on the CPU and with ``strict=True``; on
+an accelerator by default at the next :meth:`~lazy_torchrl.transforms._state.StatefulTransform.check`
+(see :mod:`lazy_torchrl.transforms._state`).
 """
 
 from __future__ import annotations
 
 import numbers
 
-import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 
 from ._packets import Packing
-from ._state import (
-    StatefulTransform,
-    check_key,
-    fast_get,
-    fast_set,
-    in_order,
-    reset_rows,
-    sub_tensordict,
-    to_numpy,
-    to_torch,
-)
+from ._state import StatefulTransform, check_key, in_order, masked, reset_rows
 from .random_delay import INBOX_KEYS, RandomDelay, _path
 
 #: the re-timers' own output names, which a delayed key of a packet may not take ("observation" is the delayed "observation")
 _OUTPUT_NAMES = ("augmented", "actions", "valid", "age", "fresh", "reward", "terminated", "missing")
 
 
-def _nest(out: dict, values: dict, batch, device) -> None:
-    """Put ``{nested key: array [N, *shape]}`` into ``out``, nested keys as sub-tensordicts of ``batch``."""
-    nested: dict = {}
+def _nest(out: dict, values: dict, batch) -> None:
+    """Put ``{nested key: tensor [N, *shape]}`` into ``out``, nested keys as nested dicts."""
     for key, value in values.items():
         *head, leaf = _path(key)
-        node = nested
+        node = out
         for name in head:
             node = node.setdefault(name, {})
-        node[leaf] = to_torch(value, batch + value.shape[1:], device)
+        node[leaf] = value.reshape(batch + value.shape[1:])
 
-    def build(node):
-        return {k: sub_tensordict(build(v), batch, device) if isinstance(v, dict) else v for k, v in node.items()}
 
-    out.update(build(nested))
+def _both(rows: torch.Tensor | None, x: torch.Tensor) -> torch.Tensor:
+    """``rows & x`` (``rows`` None: every row)."""
+    return x if rows is None else rows & x
 
 
 __all__ = ["Retiming"]
@@ -117,8 +112,12 @@ class Retiming(StatefulTransform):
         action_history (bool, optional): also write ``(out_prefix, "actions")`` ``[*B, slots,
             |A|]`` (float32): the action part of the augmented vector as its own key, oldest
             first, for a network that reads the actions apart from the state. Defaults to False.
+        strict (bool, optional): raise a lost packet at the step that finds it. Defaults to
+            ``None``: at once on the CPU; on an accelerator at the next :meth:`check` (no
+            synchronisation per step; see :mod:`lazy_torchrl.transforms._state`).
 
     Examples:
+        >>> import torch
         >>> from torchrl.envs import Compose, TransformedEnv
         >>> from lazy_torchrl import RandomDelay, Retiming, TraceDelay
         >>> from lazy_torchrl.envs import StepCountingEnv
@@ -128,8 +127,9 @@ class Retiming(StatefulTransform):
         ...         return o
         ...     def _choose(self, rows, arriving):
         ...         o = self.layout["o"]
-        ...         arrived = self._np("arrived")[:, : o + 1]
-        ...         return rows & arrived.any(-1), o - arrived[:, ::-1].argmax(-1)
+        ...         arrived = self.by_age("arrived")[:, : o + 1]   # [N, o + 1]
+        ...         oldest = o - arrived.flip(-1).to(torch.uint8).argmax(-1)
+        ...         return arrived.any(-1) if rows is None else rows & arrived.any(-1), oldest
         >>> env = TransformedEnv(StepCountingEnv(), Compose(RandomDelay(TraceDelay([1, 0, 2])), Oldest()))
         >>> env.rollout(6)["oldest", "observation"].squeeze(-1).tolist()
         [0.0, 0.0, 0.0, 1.0, 2.0, 3.0]
@@ -142,8 +142,14 @@ class Retiming(StatefulTransform):
     #: buffers indexed by age (slot ``k``: the state generated ``k`` steps ago); rolled every step
     _by_age: tuple[str, ...] = ("obs", "rew", "term", "arrived")
     _state_names = ("steps", "actions", "age", "valid", "fresh") + _by_age
-    #: derived: the linked ``RandomDelay(inbox=False)`` (see :meth:`_link_source`), row caches
-    _caches = StatefulTransform._caches + ("_source", "_arange", "_ones")
+    _ring_names = ("actions",) + _by_age  # time-major rings [K, N, ...] (actions: [slots, N, |A|])
+    #: the rings whose newest slot is cleared at every step (the others' stale slots are never read:
+    #: a state is read only once its `arrived` flag is set, which the step clears)
+    _cleared: tuple[str, ...] = ("arrived",)
+    _extra_names = ("head",)
+    _fault_kinds = ("lost", "age", "recorded")
+    #: derived: the linked ``RandomDelay(inbox=False)`` (see :meth:`_link_source`)
+    _caches = StatefulTransform._caches + ("_source",)
 
     def __init__(
         self,
@@ -157,6 +163,7 @@ class Retiming(StatefulTransform):
         pending_key=None,
         augmented: bool = True,
         action_history: bool = False,
+        strict: bool | None = None,
     ):
         for name, value in (("augmented", augmented), ("action_history", action_history)):
             if not isinstance(value, bool):
@@ -167,7 +174,7 @@ class Retiming(StatefulTransform):
             )
         self.augmented, self.action_history = augmented, action_history
         if o_max is not None:
-            if isinstance(o_max, (bool, np.bool_)) or not isinstance(o_max, numbers.Integral):
+            if isinstance(o_max, bool) or not isinstance(o_max, numbers.Integral) or type(o_max).__name__ == "bool_":
                 raise TypeError(f"o_max must be an int or None, got o_max={o_max!r}.")
             o_max = int(o_max)  # a NumPy integer too
             if o_max < 0:
@@ -187,7 +194,9 @@ class Retiming(StatefulTransform):
         )
         names += ["age", "fresh"] if self.has_age else []
         names += ["reward", "terminated"] if with_reward else []
-        super().__init__(in_keys=[(in_prefix, k) for k in INBOX_KEYS], out_keys=[(self.out_prefix, n) for n in names])
+        super().__init__(
+            in_keys=[(in_prefix, k) for k in INBOX_KEYS], out_keys=[(self.out_prefix, n) for n in names], strict=strict
+        )
 
     # -- what a subclass defines ---------------------------------------------------------------
     def slots(self, o: int) -> int:
@@ -198,13 +207,13 @@ class Retiming(StatefulTransform):
         """The largest age of a used state."""
         raise NotImplementedError
 
-    def _choose(self, rows: np.ndarray, arriving: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _choose(self, rows: torch.Tensor | None, arriving: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Which rows start using a new state now, and its age.
 
         Called once per step and at reset, after the arriving packets are stored. ``rows``
-        (bool ``[N]``) are the rows being stepped or reset; ``arriving`` (bool ``[N, W]``) the
-        packets arriving now, by age. Returns ``(switch, age)``: bool ``[N]`` (only within
-        ``rows``) and int ``[N]`` (read where ``switch``).
+        (bool ``[N]``) are the rows being reset (None at a step: every row); ``arriving`` (bool
+        ``[N, W]``) the packets arriving now, by age. Returns ``(switch, age)``: bool ``[N]``
+        (only within ``rows``) and int64 ``[N]`` (read where ``switch``). Torch ops only.
         """
         raise NotImplementedError
 
@@ -216,7 +225,7 @@ class Retiming(StatefulTransform):
         """Whether ``o`` may be below the delay's ``o_max`` (states later than ``o`` then count as missing)."""
         return False
 
-    def _restart(self, rows: np.ndarray) -> None:
+    def _restart(self, rows: torch.Tensor) -> None:
         """Called at reset, after the reset rows' state is zeroed and before their first inbox is read."""
 
     @property
@@ -344,19 +353,45 @@ class Retiming(StatefulTransform):
     # -- state --------------------------------------------------------------------------------
     def _allocate(self, n: int) -> dict:
         """The state buffers, zeroed (a subclass adds its own)."""
-        L = self.layout
+        L, device = self.layout, self.device
         k = L["ages"]
         return dict(
-            steps=torch.zeros(n, dtype=torch.int64),
-            actions=torch.zeros((n, L["slots"], L["act_dim"]), dtype=torch.float32),
-            age=torch.zeros(n, dtype=torch.int64),
-            valid=torch.zeros(n, dtype=torch.bool),
-            fresh=torch.zeros(n, dtype=torch.bool),
-            obs=torch.zeros((n, k, L["d"]), dtype=L["obs_dtype"]),
-            rew=torch.zeros((n, k, L["r"]), dtype=L["rew_dtype"]),
-            term=torch.zeros((n, k), dtype=torch.bool),
-            arrived=torch.zeros((n, k), dtype=torch.bool),
+            steps=torch.zeros(n, dtype=torch.int64, device=device),
+            actions=torch.zeros((L["slots"], n, L["act_dim"]), dtype=torch.float32, device=device),
+            age=torch.zeros(n, dtype=torch.int64, device=device),
+            valid=torch.zeros(n, dtype=torch.bool, device=device),
+            fresh=torch.zeros(n, dtype=torch.bool, device=device),
+            obs=torch.zeros((k, n, L["d"]), dtype=L["obs_dtype"], device=device),
+            rew=torch.zeros((k, n, L["r"]), dtype=L["rew_dtype"], device=device),
+            term=torch.zeros((k, n), dtype=torch.bool, device=device),
+            arrived=torch.zeros((k, n), dtype=torch.bool, device=device),
+            head=torch.zeros((), dtype=torch.int64, device=device),
         )
+
+    # -- the rings ------------------------------------------------------------------------------
+    def _ring_length(self) -> int:
+        return self.layout["ages"]
+
+    def by_age(self, name: str, count: int | None = None) -> torch.Tensor:
+        """The ring ``name`` ordered by age, ``[N, count, ...]`` (age 0 first; all ``K`` ages by default)."""
+        return self._buffers[name].index_select(0, self._slots(count)).transpose(0, 1)
+
+    def _at(self, name: str, age) -> torch.Tensor:
+        """The ring ``name`` at each row's age (int64 ``[N]``, or one int for every row): ``[N, ...]``."""
+        if isinstance(age, int):
+            return self._buffers[name].index_select(0, self._slot(age))[0]
+        return self._ring_at(name, (self.head - age) % self.layout["ages"])
+
+    def _put(self, name: str, age: torch.Tensor, value: torch.Tensor) -> None:
+        """Write ``value`` ``[N, ...]`` into the ring ``name`` at each row's age (int64 ``[N]``)."""
+        self._ring_put(name, (self.head - age) % self.layout["ages"], value)
+
+    def _actions_in_order(self) -> torch.Tensor:
+        """The action slots, oldest first ``[N, slots, |A|]`` (the newest is at ``head % slots``)."""
+        s = self.layout["slots"]
+        if not s:
+            return self.actions.transpose(0, 1).clone()
+        return self.actions.index_select(0, (self.head - (s - 1) + self._ages(s)) % s).transpose(0, 1)
 
     def _link_source(self) -> None:
         """Find the ``RandomDelay(inbox=False)`` before this transform in its ``Compose`` whose packets
@@ -372,136 +407,187 @@ class Retiming(StatefulTransform):
         self.__dict__["_source"] = source if source is not None and not source.inbox else None
 
     def _read_inbox(self, td: TensorDictBase) -> dict:
-        """The arriving packets as NumPy arrays ``[N, W, ...]``: from the ``RandomDelay(inbox=False)``
-        of this ``Compose``, else from the inbox keys (removed if ``del_keys``)."""
+        """The packets of this step: from the ``RandomDelay(inbox=False)`` of this ``Compose`` (the
+        newest packet and the arrival mask, ``direct``), else from the inbox keys (removed if
+        ``del_keys``): ``obs`` ``[N, W, |S|]``, ``rew``, ``term`` and ``mask`` by age."""
         if "_source" not in self.__dict__:
             self._link_source()
         source = self.__dict__["_source"]
         if source is not None:
-            return source.packets()
+            return dict(source.packets(), direct=True)
         L, p = self.layout, self.in_prefix
         n, w = L["n"], L["width"]
-        sub = fast_get(td, p)
+        sub = td.get(p, None)
         if sub is None:
             raise KeyError(
                 f"{type(self).__name__}: no {p!r} inbox in the tensordict; is RandomDelay before it? (A "
                 "RandomDelay(inbox=False) passes its packets only to the re-timers after it in its own Compose.)"
             )
-        box = fast_get(sub, "inbox")
+        box = sub.get("inbox")
         packing = L["packing"]
         if packing is None:
-            obs = to_numpy(box, (n, w, L["d"]))
+            obs = box.reshape(n, w, L["d"])
         else:
-            obs = packing.pack({k: to_numpy(box.get(k), (n * w, -1)) for k in packing.keys}).reshape(n, w, -1)
+            obs = packing.pack({k: box.get(k).reshape(n * w, -1) for k in packing.keys}).reshape(n, w, -1)
         inbox = dict(
             obs=obs,
-            rew=to_numpy(fast_get(sub, "inbox_reward"), (n, w, L["r"])),
-            term=to_numpy(fast_get(sub, "inbox_terminated"), (n, w)),
-            mask=to_numpy(fast_get(sub, "inbox_mask"), (n, w)),
+            rew=sub.get("inbox_reward").reshape(n, w, L["r"]),
+            term=sub.get("inbox_terminated").reshape(n, w),
+            mask=sub.get("inbox_mask").reshape(n, w),
+            direct=False,
         )
         if self.del_keys:  # the sub-tensordict is RandomDelay's, which rewrites it whole every step
             del td[p]
         return inbox
 
-    def _advance(self, action: np.ndarray, td: TensorDictBase) -> None:
+    def _advance(self, action: torch.Tensor, **inputs) -> None:
         """Step ``t`` to ``t + 1``: every buffer one step older, the new action recorded."""
-        for name in ("steps", "age"):
-            a = self._np(name)
-            a += 1
-        self._np("fresh")[:] = False
-        acts = self._np("actions")
-        if acts.shape[1]:
-            acts[:, :-1] = acts[:, 1:]
-            acts[:, -1] = action
-        for name in self._by_age:
-            a = self._np(name)
-            a[:, 1:] = a[:, :-1]
-            a[:, 0] = 0
+        self.steps.add_(1)
+        self.age.add_(1)
+        self.fresh.zero_()
+        self.head.add_(1)
+        self._moved()
+        s = self.layout["slots"]
+        if s:
+            self.actions.index_copy_(0, (self.head % s).reshape(1), action.unsqueeze(0))
+        slot = self._slot()
+        for name in self._cleared:
+            self._buffers[name].index_fill_(0, slot, 0)
 
-    def _absorb(self, rows: np.ndarray, inbox: dict) -> np.ndarray:
-        """Store the packets arriving now (in ``rows``) in the slots of their ages; returns their mask."""
+    def _absorb(self, rows: torch.Tensor | None, inbox: dict) -> torch.Tensor:
+        """Store the packets arriving now (in ``rows``; None: every row) in the slots of their ages;
+        returns their mask ``[N, W]`` by age."""
         w = self.layout["width"]
-        arriving = inbox["mask"] & rows[:, None]
-        for name in ("obs", "rew", "term"):
-            where = arriving if name == "term" else arriving[..., None]
-            np.copyto(self._np(name)[:, :w], inbox[name], where=where)
-        self._np("arrived")[:, :w] |= arriving
+        arriving = inbox["mask"] if rows is None else inbox["mask"] & rows[:, None]
+        names = ("obs", "rew", "term") if self.with_reward else ("obs",)  # rewards and flags: read only then
+        if inbox["direct"]:  # keep the newest packet; it is read once `arrived` says so
+            slot = self._slot()
+            for name in names:
+                ring, value = self._buffers[name], inbox[name]
+                if rows is not None:
+                    old = ring.index_select(0, slot)[0]
+                    value = torch.where(rows.reshape((-1,) + (1,) * (value.dim() - 1)), value, old)
+                ring.index_copy_(0, slot, value.to(ring.dtype).unsqueeze(0))
+            slots = self._slots(w)
+        else:
+            slots = self._slots(w)
+            for name in names:
+                ring = self._buffers[name]
+                where = arriving if name == "term" else arriving.unsqueeze(-1)
+                new = torch.where(where, inbox[name].to(ring.dtype), ring.index_select(0, slots).transpose(0, 1))
+                ring.index_copy_(0, slots, new.transpose(0, 1))
+        self.arrived.index_copy_(0, slots, self.arrived.index_select(0, slots) | arriving.transpose(0, 1))
         return arriving
 
     def _check(self) -> None:
-        L = self.layout
-        w = L["width"]
-        arrived = self._np("arrived")[:, w - 1]
-        if not arrived.all():  # the common case is that nothing is overdue anywhere
-            late = (self._np("steps") >= w - 1) & ~arrived
-            if late.any():
-                raise RuntimeError(
-                    f"{type(self).__name__}: a state generated {w - 1} steps ago never arrived (lost packet) "
-                    f"in batch rows {np.nonzero(late)[0].tolist()}; delays must be bounded by the delay "
-                    f"model's o_max={w - 1}."
-                )
+        w = self.layout["width"]
+        arrived = self._at("arrived", w - 1)
+        self._fault("lost", (self.steps >= w - 1) & ~arrived)
 
-    def _use(self, rows: np.ndarray, arriving: np.ndarray) -> None:
+    def _fault_message(self, kind: str, rows: list) -> str:
+        w = self.layout["width"]
+        if kind == "lost":
+            return (
+                f"{type(self).__name__}: a state generated {w - 1} steps ago never arrived (lost packet) "
+                f"in batch rows {rows}; delays must be bounded by the delay model's o_max={w - 1}."
+            )
+        if kind == "age":
+            return f"{type(self).__name__}: a used state is older than max_age={self.layout['max_age']}."
+        if kind == "recorded":
+            return (
+                f"{type(self).__name__}: the action it records differs from the first of the pending actions "
+                f"{self.pending_key!r}, which the env applies at this step; with pending_key the re-timer must record "
+                "the applied actions: put it after the actuator (LazyActuation) in the same Compose (not in an outer "
+                "TransformedEnv with auto_unwrap=False, whose re-timers record the sent actions)."
+            )
+        raise KeyError(kind)
+
+    def _use(self, rows: torch.Tensor | None, arriving: torch.Tensor) -> None:
         """Apply the subclass's choice: rows that switch use the packet of the chosen age."""
         switch, age = self._choose(rows, arriving)
-        self._np("age")[switch] = age[switch]
-        self._np("valid")[switch] = True
-        self._np("fresh")[rows] = switch[rows]
-        if self._np("age").max() > self.layout["max_age"]:  # guards the age bound the layout relies on
-            raise RuntimeError(f"{type(self).__name__}: a used state is older than max_age={self.layout['max_age']}.")
+        self.age.copy_(torch.where(switch, age, self.age))
+        self.valid.logical_or_(switch)
+        if self.has_age:  # (the lazy agent's age is its bound: no fresh flag, nothing to guard)
+            self.fresh.copy_(switch if rows is None else torch.where(rows, switch, self.fresh))
+            self._fault("age", self.age > self.layout["max_age"])  # guards the age bound the layout relies on
 
     # -- outputs ------------------------------------------------------------------------------
-    def _reward(self, age: np.ndarray) -> np.ndarray:
-        """The ``(prefix, "reward")`` output: the reward carried by the used state (of age ``age``)."""
-        return self._np("rew")[self._rows(), age]
+    def _reward(self, age: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+        """The ``(prefix, "reward")`` output: the reward carried by the used state (of age ``age``),
+        zero where ``present`` (valid, and the packet arrived) is False."""
+        return masked(self._at("rew", age), present.unsqueeze(-1))
 
-    def _outputs(self, td: TensorDictBase) -> TensorDictBase:
-        L, p = self.layout, self.out_prefix
-        batch, device, n = L["batch"], L["device"], L["n"]
-        valid = self._np("valid")
-        v = valid[:, None]
-        age = np.where(valid, self._np("age"), 0)  # the used packet's slot (0 where none is used)
-        obs = self._np("obs")[self._rows(), age]
+    def _output_tensors(self, pending: torch.Tensor | None) -> dict:
+        """The outputs (fresh tensors of the batch shape, by leaf name; nested dicts for the keys of a
+        packet), from the state and the ``pending`` actions ``[N, P * |A|]`` (with ``pending_key``)."""
+        L = self.layout
+        batch, n = L["batch"], L["n"]
+        valid = self.valid
+        v = valid.unsqueeze(-1)
+        at = self._used_age()  # one int where every valid row uses the same age, else None
+        if at is None or self.has_age or self._masks_slots():
+            age = torch.where(valid, self.age, 0)  # the used packet's age (0 where none is used)
+            at = age if at is None else at
+        obs = masked(self._at("obs", at), v)
+        if self.has_age:
+            age = self._shown_age(age, valid)  # what the agent takes the used state's age to be
         slots = L["slots"]
-        actions = self._np("actions")
-        if self._masks_slots():  # keep the last `age` slots: the actions taken since the used state was generated
-            actions = actions * (np.arange(slots) >= (slots - age)[:, None])[..., None]
+        actions = self._actions_in_order() if self.augmented or self.action_history else None
+        if (
+            actions is not None and self._masks_slots()
+        ):  # keep the last `age` slots: the actions taken since the used state was generated
+            keep = self._ages(slots) >= (slots - age).unsqueeze(-1)
+            actions = actions * keep.unsqueeze(-1)
         # (the lazy agent's age is its slot count, every slot kept, unless it estimates its bound)
         packing = L["packing"]
         out = {}
         if packing is None:
-            out["observation"] = to_torch(obs * v, batch + L["obs_shape"], device)
+            out["observation"] = obs.reshape(batch + L["obs_shape"])
         else:
-            values = packing.unpack(obs * v)  # zero bytes where not valid: zero values
-            _nest(out, values, batch, device)
+            values = packing.unpack(obs)  # zero bytes where not valid: zero values
+            _nest(out, values, batch)
         if self.augmented:
-            parts = [obs.astype(np.float32) if packing is None else packing.floats(values), actions.reshape(n, -1)]
+            parts = [obs.to(torch.float32) if packing is None else packing.floats(values), actions.reshape(n, -1)]
             if self.has_age:
-                parts.append(age[:, None].astype(np.float32))
+                parts.append(age.unsqueeze(-1).to(torch.float32))
             if self.pending_key is not None:
-                parts.append(self._pending(td).astype(np.float32))
-            aug = np.concatenate(parts, -1) * v
-            out["augmented"] = to_torch(aug, batch + aug.shape[-1:], device)
+                parts.append(pending.to(torch.float32))
+            aug = masked(torch.cat(parts, -1), v)
+            out["augmented"] = aug.reshape(batch + aug.shape[-1:])
         if self.action_history:
-            out["actions"] = to_torch(actions * v[..., None], batch + actions.shape[1:], device)
-        out["valid"] = to_torch(v, batch + (1,), device)
+            out["actions"] = masked(actions, v.unsqueeze(-1)).reshape(batch + actions.shape[1:])
+        out["valid"] = v.clone().reshape(batch + (1,))
         if self.has_age:
-            out["age"] = to_torch(age[:, None], batch + (1,), device)
-            out["fresh"] = to_torch(self._np("fresh")[:, None], batch + (1,), device)
+            out["age"] = age.reshape(batch + (1,))
+            out["fresh"] = self.fresh.clone().reshape(batch + (1,))
         if self.with_reward:
-            out["reward"] = to_torch(self._reward(age) * v, batch + L["rew_shape"], device)
-            out["terminated"] = to_torch(self._np("term")[self._rows(), age][:, None] & v, batch + (1,), device)
+            present = valid & self._at("arrived", at)
+            out["reward"] = self._reward(at, present).reshape(batch + L["rew_shape"])
+            out["terminated"] = (self._at("term", at) & present).reshape(batch + (1,))
         out.update(self._extra_outputs())
+        return out
+
+    def _shown_age(self, age: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """The age the agent is told (its ``age`` output, the actions it keeps): the used packet's own
+        age ``age`` (0 where not ``valid``); a re-timer that does not know it overrides this."""
+        return age
+
+    def _write_outputs(self, td: TensorDictBase, out: dict) -> TensorDictBase:
         # one sub-tensordict set costs less than one nested-key set per output
-        fast_set(td, p, sub_tensordict(out, batch, td.device))
+        td.set(self.out_prefix, TensorDict(out, batch_size=self.layout["batch"], device=td.device))
         return td
+
+    def _used_age(self) -> int | None:
+        """The one age every valid row uses, if a subclass has one (a contiguous read instead of a
+        per-row gather); None: each row's own."""
+        return None
 
     def _masks_slots(self) -> bool:
         """Whether the age can be below the slot count (only the last ``age`` action slots are kept)."""
         return self.has_age
 
     def _extra_outputs(self) -> dict:
-        """More outputs of a subclass (tensors of the batch shape), written with the others."""
+        """More outputs of a subclass (fresh tensors of the batch shape), written with the others."""
         return {}
 
     # -- hooks --------------------------------------------------------------------------------
@@ -509,70 +595,65 @@ class Retiming(StatefulTransform):
         n = self.layout["n"]
         if not self.initialized or self.steps.shape[0] != n:
             self._set_state(**self._allocate(n))
-            rows = np.ones(n, dtype=bool)
+            rows = torch.ones(n, dtype=torch.bool, device=self.device)
         else:
-            rows = reset_rows(tensordict, n)
-            for name in self._state_names:
-                self._np(name)[rows] = 0
+            rows = reset_rows(tensordict, n, self.device)
+            self._zero_rows(rows, self._state_names)
         self.__dict__.pop("_source", None)  # linked again by the read below
+        self._init_faults(n)
         self._restart(rows)
         arriving = self._absorb(rows, self._read_inbox(tensordict_reset))
         self._check()
         self._use(rows, arriving)
-        return self._outputs(tensordict_reset)
+        pending = None if self.pending_key is None else self._pending(tensordict_reset)
+        return self._write_outputs(tensordict_reset, self._output_tensors(pending))
+
+    def _step_inputs(self, next_tensordict: TensorDictBase) -> dict:
+        """What a subclass's :meth:`_advance` reads from the step's data, as tensors (none here)."""
+        return {}
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         self._require_state()
-        action = fast_get(tensordict, self.action_key)
+        action = tensordict.get(self.action_key, None)
         if action is None:
             raise KeyError(f"{type(self).__name__}: no {self.action_key!r} in the step's tensordict.")
-        n = self.layout["n"]
-        action = to_numpy(action, (n, -1))
+        action = action.reshape(self.layout["n"], -1)
         if self.pending_key is not None:
             self._check_recorded(action, tensordict)
-        self._advance(action, next_tensordict)
-        rows = self._all_rows()
-        arriving = self._absorb(rows, self._read_inbox(next_tensordict))
-        self._check()
-        self._use(rows, arriving)
-        return self._outputs(next_tensordict)
+        inputs = self._step_inputs(next_tensordict)
+        inbox = self._read_inbox(next_tensordict)
+        pending = None if self.pending_key is None else self._pending(next_tensordict)
+        out = self._step_kernel(action.to(device=self.device, dtype=torch.float32), inbox, pending, **inputs)
+        return self._write_outputs(next_tensordict, out)
 
-    def _pending(self, td: TensorDictBase) -> np.ndarray:
+    def _step_kernel(self, action: torch.Tensor, inbox: dict, pending: torch.Tensor | None = None, **inputs) -> dict:
+        """One step of the state, in torch ops only, with no value read back to the host (what
+        ``torch.compile(fullgraph=True)`` compiles into one graph, with ``strict=False``): the
+        ``action`` ``[N, |A|]`` recorded, the ``inbox`` packets absorbed, the rule applied; returns
+        the outputs (see :meth:`_output_tensors`). The rings are written one slot per step, in place."""
+        self._advance(action, **inputs)
+        arriving = self._absorb(None, inbox)
+        self._check()
+        self._use(None, arriving)
+        return self._output_tensors(pending)
+
+    def _pending(self, td: TensorDictBase) -> torch.Tensor:
         """The pending actions of ``td`` (``[N, P * |A|]``), appended to the augmented vector."""
-        pending = fast_get(td, self.pending_key)
+        pending = td.get(self.pending_key, None)
         if pending is None:
             raise KeyError(
                 f"{type(self).__name__}: no {self.pending_key!r} (pending_key) in the tensordict; is the actuator before it?"
             )
-        return to_numpy(pending, (self.layout["n"], -1))
+        return pending.reshape(self.layout["n"], -1)
 
-    def _check_recorded(self, action: np.ndarray, tensordict: TensorDictBase) -> None:
+    def _check_recorded(self, action: torch.Tensor, tensordict: TensorDictBase) -> None:
         """With a ``pending_key``: the recorded action must be the first pending one (the applied action)."""
-        pending = fast_get(tensordict, self.pending_key)
+        pending = tensordict.get(self.pending_key, None)
         if pending is None:
             return
-        first = to_numpy(pending, (self.layout["n"], -1))[:, : action.shape[-1]]
-        if not np.array_equal(first, action, equal_nan=True):
-            raise RuntimeError(
-                f"{type(self).__name__}: the action it records differs from the first of the pending actions "
-                f"{self.pending_key!r}, which the env applies at this step; with pending_key the re-timer must record "
-                "the applied actions: put it after the actuator (LazyActuation) in the same Compose (not in an outer "
-                "TransformedEnv with auto_unwrap=False, whose re-timers record the sent actions)."
-            )
-
-    def _rows(self) -> np.ndarray:
-        """``arange(N)``, cached."""
-        rows = self.__dict__.get("_arange")
-        if rows is None or rows.shape[0] != self.layout["n"]:
-            rows = self.__dict__["_arange"] = np.arange(self.layout["n"])
-        return rows
-
-    def _all_rows(self) -> np.ndarray:
-        """All rows as a bool mask ``[N]``, cached."""
-        rows = self.__dict__.get("_ones")
-        if rows is None or rows.shape[0] != self.layout["n"]:
-            rows = self.__dict__["_ones"] = np.ones(self.layout["n"], dtype=bool)
-        return rows
+        first = pending.reshape(self.layout["n"], -1)[:, : action.shape[-1]]
+        same = (first == action) | (first.isnan() & action.isnan()) if first.is_floating_point() else first == action
+        self._fault("recorded", ~same.all(-1))
 
     def __repr__(self) -> str:
         return (

@@ -1,35 +1,44 @@
-"""Shared plumbing of the stateful delay transforms.
+"""Shared plumbing of the stateful delay transforms: their state in torch buffers on the env's device.
 
 :class:`StatefulTransform` keeps a transform's per-row state in registered buffers created at the
-first reset (their shapes depend on the env's batch). The buffers are CPU tensors with the batch
-flattened to one leading dimension ``N``; the per-step arithmetic runs on zero-copy NumPy views of
-them, because a NumPy operation on these small arrays costs about a fifth of a torch operation
-and a re-timer needs a few dozen of them per step (see ``benchmarks/throughput.py``). Every
-tensor handed to a tensordict is a fresh array, never a view of the state, so updating the state
-in place cannot alter data already collected.
+first reset (their shapes depend on the env's batch), on the env's device, with the batch
+flattened to one leading dimension ``N``. Histories are fixed-shape rings ``[N, K, ...]`` written
+one slot per step (the slot of age ``a`` is ``(head - a) % K``, ``head`` a step counter on the
+device), so a step costs the same whatever ``K``; per-row decisions are ``torch.where`` and
+``gather``: no value is read back to the host on the step path. Every tensor handed to a
+tensordict is a fresh tensor, never a view of the state, so updating the state in place cannot
+alter data already collected.
 
-The buffers are deep-copied by :meth:`clone`, saved by ``state_dict`` and adopted by
-``load_state_dict`` even in a fresh instance, and carried by pickling (which ``ParallelEnv``
-uses to ship transforms to its spawned workers).
+The buffers are deep-copied by :meth:`StatefulTransform.clone`, saved by ``state_dict`` and
+adopted by ``load_state_dict`` even in a fresh instance, carried by pickling (which
+``ParallelEnv`` uses to ship transforms to its spawned workers) and moved by ``.to(device)``,
+except the few host counters a subclass names in ``_host_names`` (which stay on the CPU, where
+reading them needs no synchronisation).
+
+**Faults** (a lost packet under ``on_missing="error"``, ...) are computed on the device as a
+per-row flag. In *strict* mode the transform raises at the step that finds them, naming the
+rows; that is the default on the CPU, where reading the flag costs nothing. On an accelerator the
+default defers them: the flags accumulate on the device, and :meth:`StatefulTransform.check` (or
+:func:`check_delay_faults` on an env, which a collector or trainer calls at its batch boundary)
+raises the first of them, naming the rows. ``strict=True`` checks at every step on any device
+(one synchronisation per step).
 """
 
 from __future__ import annotations
 
-import numpy as np
+from collections.abc import Callable
+
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.envs.transforms import Compose, Transform
 
 __all__ = [
     "StatefulTransform",
+    "check_delay_faults",
     "check_key",
-    "fast_get",
-    "fast_set",
     "in_order",
+    "masked",
     "reset_rows",
-    "sub_tensordict",
-    "to_numpy",
-    "to_torch",
 ]
 
 
@@ -51,81 +60,75 @@ def check_key(name: str, key):
     raise TypeError(f"{name} must be a string or a tuple of strings, got {name}={key!r}.")
 
 
-def to_numpy(t: torch.Tensor, shape) -> np.ndarray:
-    """A tensor reshaped to ``shape`` as a NumPy array (zero-copy for contiguous CPU tensors)."""
-    try:
-        a = t.numpy()
-    except (TypeError, RuntimeError):  # on an accelerator, or requires grad
-        a = t.detach().cpu().numpy()
-    return a.reshape(shape)
+def masked(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``x * mask`` (``mask`` bool, broadcast): ``x`` where ``mask``, zeros of ``x``'s dtype elsewhere
+    (a non-finite value times False stays non-finite), as a fresh tensor. A product, not
+    ``torch.where``, which costs several times more on the CPU."""
+    return x * mask
 
 
-def to_torch(a: np.ndarray, shape, device) -> torch.Tensor:
-    """A NumPy array as a tensor of ``shape`` on ``device``, never sharing memory with a view.
-
-    Arrays that own their data are fresh results and are wrapped without a copy; views (for
-    instance of a state buffer) are copied, so later in-place state updates cannot reach the
-    tensordict.
-    """
-    if a.base is not None or not a.flags.c_contiguous:
-        a = a.copy()
-    out = torch.from_numpy(a.reshape(shape))
-    return out if device is None or device.type == "cpu" else out.to(device)
-
-
-def fast_get(td: TensorDictBase, key):
-    """``td.get(key, None)`` for a string or a tuple key, through tensordict's unchecked lookup.
-
-    The public ``get`` re-parses the key on every call (~5 us here); the transforms look up a
-    handful of fixed keys per step. Falls back to the public API for tensordict types without
-    the private method.
-    """
-    for k in (key,) if isinstance(key, str) else key:
-        getter = getattr(td, "_get_str", None)
-        td = td.get(k, None) if getter is None else getter(k, None)
-        if td is None:
-            return None
-    return td
-
-
-def fast_set(td: TensorDictBase, key: str, value) -> None:
-    """``td.set(key, value)`` for a string key whose value the caller has just built and checked."""
-    setter = getattr(td, "_set_str", None)
-    if setter is None:
-        td.set(key, value)
-    else:
-        setter(key, value, validated=True, inplace=False, non_blocking=False)
-
-
-def sub_tensordict(entries: dict, batch_size, device) -> TensorDict:
-    """A tensordict of already validated tensors (``TensorDict._new_unsafe``: no per-entry checks).
-
-    The transforms build their outputs from arrays whose shapes they have just set, so the
-    per-entry validation of the public constructor (about half the cost of a step's writes) is
-    skipped; ``td.set`` still validates the sub-tensordict as a whole.
-    """
-    return TensorDict._new_unsafe(entries, batch_size=batch_size, device=device)
-
-
-def reset_rows(tensordict: TensorDictBase | None, n: int) -> np.ndarray:
-    """The rows a reset touches, as a bool array ``[N]`` (all rows if there is no ``"_reset"``)."""
+def reset_rows(tensordict: TensorDictBase | None, n: int, device) -> torch.Tensor:
+    """The rows a reset touches, as a bool tensor ``[N]`` on ``device`` (all rows without ``"_reset"``)."""
     reset = None if tensordict is None else tensordict.get("_reset", None)
     if reset is None:
-        return np.ones(n, dtype=bool)
-    return reset.detach().cpu().reshape(n, -1).any(-1).numpy()
+        return torch.ones(n, dtype=torch.bool, device=device)
+    return reset.to(device, non_blocking=True).reshape(n, -1).any(-1)
+
+
+def full_reset(tensordict: TensorDictBase | None, rows: torch.Tensor) -> bool:
+    """Whether a reset restarts every row: no ``"_reset"`` mask, or (on the CPU) one that sets every row.
+
+    On an accelerator a reset with a ``"_reset"`` mask counts as partial even when every row is
+    set, so that no value is read back to the host.
+    """
+    if tensordict is None or tensordict.get("_reset", None) is None:
+        return True
+    return rows.device.type == "cpu" and bool(rows.all())
+
+
+def check_delay_faults(env) -> None:
+    """Raise the first fault (a lost packet, ...) that the delay transforms of ``env`` deferred.
+
+    On an accelerator the transforms record faults on the device instead of raising at the step
+    that finds them (see :mod:`lazy_torchrl.transforms._state`); call this at a batch boundary
+    (one synchronisation). Does nothing on an env without delay transforms.
+
+    Args:
+        env: a ``TransformedEnv`` (or any env; its ``transform`` is searched, nested ones too).
+
+    Examples:
+        >>> from torchrl.envs import Compose, TransformedEnv
+        >>> from lazy_torchrl import LazyRetiming, RandomDelay, UniformDelay
+        >>> from lazy_torchrl.envs import StepCountingEnv
+        >>> from lazy_torchrl.transforms import check_delay_faults
+        >>> env = TransformedEnv(StepCountingEnv(), Compose(RandomDelay(UniformDelay(2)), LazyRetiming()))
+        >>> _ = env.rollout(5)
+        >>> check_delay_faults(env)   # nothing was lost
+    """
+    while env is not None:
+        transform = getattr(env, "transform", None)
+        if transform is not None:
+            for t in in_order(transform):
+                if isinstance(t, StatefulTransform):
+                    t.check()
+        env = getattr(env, "base_env", None)
 
 
 class StatefulTransform(Transform):
     """A :class:`~torchrl.envs.transforms.Transform` whose state lives in lazily created buffers.
 
-    Subclasses list their buffer names in ``_state_names``, create them with :meth:`_set_state`
-    and read them as NumPy arrays with :meth:`_np`. What is derived and kept between calls (the
-    ``__dict__`` entries named in ``_caches``: the buffers' views ``_views``, and a subclass's own, such
-    as a re-timer's link to its ``RandomDelay``) is dropped by pickling and :meth:`clone`: it is
-    rebuilt on use, and a copy must not read the original's.
+    Subclasses list their per-row buffers (first dimension ``N``) in ``_state_names`` and the
+    others (a ring's ``head``, counters) in ``_extra_names``, create them with :meth:`_set_state`
+    and read them as attributes. What is derived and kept between calls (the ``__dict__`` entries
+    named in ``_caches``) is dropped by pickling and :meth:`clone`: it is rebuilt on use, and a
+    copy must not read the original's.
 
     Args:
         in_keys, out_keys: as for :class:`~torchrl.envs.transforms.Transform`.
+
+    Keyword Args:
+        strict (bool, optional): raise faults (a lost packet, ...) at the step that finds them.
+            Defaults to ``None``: strict on the CPU, deferred to :meth:`check` on an accelerator.
 
     Examples:
         >>> import torch
@@ -136,25 +139,40 @@ class StatefulTransform(Transform):
         >>> t.initialized
         False
         >>> t._set_state(count=torch.zeros(3))
-        >>> t._np("count")[1] = 5.0       # in-place, through a zero-copy view
+        >>> t.count[1] = 5.0
         >>> c = t.clone()
         >>> c.count is t.count, c.count.tolist()
         (False, [0.0, 5.0, 0.0])
     """
 
+    #: per-row buffers (rows on the first dimension, or the second for the rings of ``_ring_names``):
+    #: zeroed for the rows a reset restarts
     _state_names: tuple[str, ...] = ()
+    #: the time-major rings among them, ``[K, N, ...]`` (one contiguous slot per step)
+    _ring_names: tuple[str, ...] = ()
+    #: other buffers created at the first reset (a ring's head, ...)
+    _extra_names: tuple[str, ...] = ()
+    #: buffers kept on the CPU (host counters read without synchronisation)
+    _host_names: tuple[str, ...] = ()
+    #: the faults a subclass can report, in the order :meth:`check` raises them
+    _fault_kinds: tuple[str, ...] = ()
     #: derived ``__dict__`` entries (rebuilt on use), never pickled or cloned
-    _caches: tuple[str, ...] = ("_views",)
+    _caches: tuple[str, ...] = ("_views", "_table")
 
-    def __init__(self, in_keys=None, out_keys=None):
+    def __init__(self, in_keys=None, out_keys=None, *, strict: bool | None = None):
+        if strict is not None and not isinstance(strict, bool):
+            raise TypeError(f"strict must be a bool or None, got strict={strict!r}.")
         super().__init__(in_keys=in_keys, out_keys=out_keys)
-        for name in self._state_names:
+        self.strict = strict
+        for name in self._state_names + self._extra_names:
             self.register_buffer(name, None)
+        if self._fault_kinds:
+            self.register_buffer("faults", None)  # [kinds, N] bool: the rows of each deferred fault
         self._layout = None  # shapes and dtypes, recorded by transform_output_spec
 
     @property
     def layout(self) -> dict:
-        """Shapes and dtypes of the data, recorded when the env's specs are built."""
+        """Shapes, dtypes and device of the data, recorded when the env's specs are built."""
         if self._layout is None:
             if self.parent is None:
                 raise NotImplementedError(f"{type(self).__name__} must be used inside a TransformedEnv.")
@@ -162,27 +180,145 @@ class StatefulTransform(Transform):
         return self._layout
 
     @property
+    def device(self) -> torch.device:
+        """The device the state lives on: its buffers' (after ``.to()``), else the env's (the CPU if none)."""
+        for name in self._state_names:
+            t = self._buffers.get(name)
+            if t is not None:
+                return t.device
+        device = self.layout.get("device")
+        return torch.device("cpu") if device is None else torch.device(device)
+
+    @property
     def initialized(self) -> bool:
-        return all(self._buffers.get(n) is not None for n in self._state_names)
+        return all(self._buffers.get(n) is not None for n in self._state_names + self._extra_names)
 
     def _set_state(self, **tensors: torch.Tensor) -> None:
         for name, value in tensors.items():
             self._buffers[name] = value
+        if "head" in tensors:
+            self._moved()
 
-    def _np(self, name: str) -> np.ndarray:
-        """Zero-copy NumPy view of a state buffer (cached: ``Tensor.numpy()`` costs ~1 us a call)."""
-        tensor = self._buffers[name]
-        views = self.__dict__.setdefault("_views", {})
-        hit = views.get(name)
-        if hit is None or hit[0] is not tensor:
-            hit = views[name] = (tensor, tensor.numpy())
-        return hit[1]
+    # -- rings ----------------------------------------------------------------------------------
+    def _ring_length(self) -> int:
+        """``K``, the slots of the subclass's rings (those ``head`` indexes)."""
+        raise NotImplementedError
+
+    def _moved(self) -> None:
+        """The rings' ``head`` moved: the slot table is computed again at its next use."""
+        self.__dict__["_table"] = None
+
+    def _slot_table(self) -> torch.Tensor:
+        """``(head - arange(K)) % K``: the ring slot of each age ``0 .. K - 1`` (computed once per step)."""
+        table = self.__dict__.get("_table")
+        if table is None:
+            k = self._ring_length()
+            table = self.__dict__["_table"] = (self.head - self._ages(k)) % k
+        return table
+
+    def _slot(self, age: int = 0) -> torch.Tensor:
+        """The ring slot of age ``age``, ``[1]``."""
+        return self._slot_table()[age : age + 1]
+
+    def _slots(self, count: int | None = None) -> torch.Tensor:
+        """The ring slots of ages ``0 .. count - 1`` (all ``K`` by default), ``[count]``."""
+        table = self._slot_table()
+        return table if count is None else table[:count]
+
+    def _zero_rows(self, rows: torch.Tensor, names) -> None:
+        """Zero the given per-row buffers in the rows ``rows`` (bool ``[N]``), in place."""
+        for name in names:
+            t = self._buffers[name]
+            lead = (1,) if name in self._ring_names else ()
+            t.masked_fill_(rows.reshape(lead + (-1,) + (1,) * (t.dim() - 1 - len(lead))), 0)
+
+    def _row_index(self, slot: torch.Tensor) -> torch.Tensor:
+        """The flat index ``slot * N + row`` of each row's slot (int64 ``[N]``) in a ring ``[K, N, ...]``
+        viewed as ``[K * N, ...]``."""
+        n = slot.shape[0]
+        return slot * n + self._cached(("rows", n), lambda: torch.arange(n, device=slot.device))
+
+    def _ring_at(self, name: str, slot: torch.Tensor) -> torch.Tensor:
+        """Each row's entry of the ring ``name`` ``[K, N, ...]`` at its slot (int64 ``[N]``): ``[N, ...]``."""
+        ring = self._buffers[name]
+        return ring.flatten(0, 1).index_select(0, self._row_index(slot))
+
+    def _ring_put(self, name: str, slot: torch.Tensor, value: torch.Tensor) -> None:
+        """Write ``value`` ``[N, ...]`` into the ring ``name`` ``[K, N, ...]`` at each row's slot, in place."""
+        ring = self._buffers[name]
+        ring.view((-1,) + ring.shape[2:]).index_copy_(0, self._row_index(slot), value.to(ring.dtype))
+
+    def _cached(self, key, build: Callable):
+        """A derived constant (e.g. an ``arange`` on the device), built once per key."""
+        cache = self.__dict__.setdefault("_views", {})
+        hit = cache.get(key)
+        if hit is None:
+            hit = cache[key] = build()
+        return hit
+
+    def _ages(self, count: int) -> torch.Tensor:
+        """``arange(count)`` on the state's device (int64), cached."""
+        return self._cached(("ages", count), lambda: torch.arange(count, device=self.device))
 
     def _require_state(self) -> None:
-        if self._buffers.get(self._state_names[0]) is None:
+        if not self.initialized:
             raise RuntimeError(
                 f"{type(self).__name__}: the env was stepped before it was reset; call env.reset() first."
             )
+
+    # -- faults ---------------------------------------------------------------------------------
+    @property
+    def strict_now(self) -> bool:
+        """Whether faults raise at the step that finds them (``strict``, by default: on the CPU)."""
+        return self.device.type == "cpu" if self.strict is None else self.strict
+
+    def _init_faults(self, n: int) -> None:
+        """Create the deferred faults' flags of ``n`` rows (at reset, so that a step only updates them)."""
+        if not self._fault_kinds or self.strict_now:
+            return
+        faults = self._buffers.get("faults")
+        if faults is None or faults.shape[1] != n or faults.device != self.device:
+            self.faults = torch.zeros((len(self._fault_kinds), n), dtype=torch.bool, device=self.device)
+
+    def _fault(self, kind: str, rows: torch.Tensor) -> None:
+        """Report the rows (bool ``[N]``) where fault ``kind`` happened: raise now (strict) or record them."""
+        if self.strict_now:
+            if bool(rows.any()):
+                raise RuntimeError(self._fault_message(kind, rows.nonzero().flatten().tolist()))
+            return
+        self._init_faults(rows.shape[0])
+        self.faults[self._fault_kinds.index(kind)] |= rows
+
+    def _fault_message(self, kind: str, rows: list) -> str:
+        """The error message of fault ``kind`` in the batch rows ``rows``."""
+        raise NotImplementedError
+
+    def check(self) -> None:
+        """Raise the first fault recorded since the last check (on an accelerator, where faults are
+        deferred), naming its rows; a no-op when nothing went wrong or faults raise at once.
+
+        Examples:
+            >>> from lazy_torchrl import LazyRetiming
+            >>> LazyRetiming().check()   # nothing recorded
+        """
+        faults = self._buffers.get("faults")
+        if faults is None:
+            return
+        found = faults.any(-1).tolist()  # one synchronisation
+        for i, kind in enumerate(self._fault_kinds):
+            if found[i]:
+                rows = faults[i].nonzero().flatten().tolist()
+                faults.zero_()
+                raise RuntimeError(self._fault_message(kind, rows))
+
+    # -- copies ---------------------------------------------------------------------------------
+    def _apply(self, fn, recurse=True):
+        host = {n: self._buffers[n] for n in self._host_names if self._buffers.get(n) is not None}
+        out = super()._apply(fn, recurse)
+        self._buffers.update(host)  # host counters stay on the CPU
+        self.__dict__.pop("_views", None)  # cached constants on the old device
+        self.__dict__.pop("_table", None)
+        return out
 
     def __getstate__(self):
         state = super().__getstate__()
@@ -201,15 +337,22 @@ class StatefulTransform(Transform):
         self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
     ):
         # buffers created at the first reset do not exist yet in a fresh instance: adopt them
-        for name in self._state_names:
+        names = self._state_names + self._extra_names + (("faults",) if self._fault_kinds else ())
+        for name in names:
             key = prefix + name
             if key in state_dict and (
                 self._buffers.get(name) is None or self._buffers[name].shape != state_dict[key].shape
             ):
-                self._buffers[name] = state_dict[key].detach().clone().cpu()
+                value = state_dict[key].detach().clone()
+                if name in self._host_names:
+                    value = value.cpu()
+                elif self._layout is not None:
+                    value = value.to(self.device)
+                self._buffers[name] = value
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
         )
+        self.__dict__.pop("_table", None)  # the loaded head
 
     def forward(self, tensordict):
         # NotImplementedError, as TorchRL's env-only transforms raise from forward()

@@ -25,13 +25,12 @@ applies every action exactly ``a_max`` steps after it was sent instead, which th
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 from tensordict import TensorDictBase
 
 from ..delays import DelayDistribution
 from ._draws import DelayDraws, check_delay
-from ._state import check_key, fast_get, to_numpy, to_torch
+from ._state import check_key
 
 __all__ = ["RandomActionDelay"]
 
@@ -41,7 +40,8 @@ class RandomActionDelay(DelayDraws):
 
     The action ``a_t`` sent at step ``t`` arrives at step ``t + d_t``; at every step the env applies
     the newest-sent action that has arrived and holds it until a newer one arrives (an older one
-    arriving later is discarded), zeros until the first arrival of the episode. Work is vectorised
+    arriving later is discarded), zeros until the first arrival of the episode. The state is a ring
+    of the last ``a_max + 1`` sent actions per row on the env's device; work is torch ops vectorised
     over the batch; memory is ``O(batch * (a_max + 1) * |A|)``. The transform writes no key: the
     env's own observations show the effect of the applied action.
 
@@ -51,8 +51,8 @@ class RandomActionDelay(DelayDraws):
     Keyword Args:
         action_key (nested key, optional): the action to delay. Defaults to ``"action"``.
         generator (torch.Generator, "fork" or None, optional): source of the delays, as for
-            :class:`~lazy_torchrl.RandomDelay`: ``None`` (default) torch's global RNG; a CPU
-            generator used as given; ``"fork"`` a private generator seeded from the global RNG at
+            :class:`~lazy_torchrl.RandomDelay`: ``None`` (default) torch's global RNG; a
+            generator used as given, on its device; ``"fork"`` a private generator seeded from the global RNG at
             every full reset (its state, the ``gen_state`` buffer, travels with ``clone()``,
             ``state_dict()`` and pickling).
 
@@ -72,14 +72,22 @@ class RandomActionDelay(DelayDraws):
     """
 
     _state_names = ("actions", "posted", "held", "held_age") + DelayDraws.draw_names
+    _ring_names = ("actions", "posted")  # [W, N, ...]: slot (head - a) % W holds the action sent a steps ago
+    _extra_names = DelayDraws.draw_extra
+    _host_names = DelayDraws.draw_host
 
     def __init__(
-        self, delay: DelayDistribution, *, action_key="action", generator: torch.Generator | str | None = None
+        self,
+        delay: DelayDistribution,
+        *,
+        action_key="action",
+        generator: torch.Generator | str | None = None,
+        strict: bool | None = None,
     ):
         check_delay(delay)  # before its o_max is read
         self.action_key = check_key("action_key", action_key)
         self.a_max = self._bound(delay)
-        super().__init__(delay, self.a_max + 1, generator=generator, out_keys=self._output_keys())
+        super().__init__(delay, self.a_max + 1, generator=generator, out_keys=self._output_keys(), strict=strict)
         self.in_keys_inv = [self.action_key]
         self.out_keys_inv = [self.action_key]
 
@@ -91,16 +99,19 @@ class RandomActionDelay(DelayDraws):
     def _output_keys(self) -> list:
         return []
 
-    def _actuate(self) -> np.ndarray:
+    def _by_age(self, name: str) -> torch.Tensor:
+        """The ring ``name`` by age ``[N, a_max + 1, ...]`` (age 0: sent at this step)."""
+        return self._buffers[name].index_select(0, self._slots()).transpose(0, 1)
+
+    def _actuate(self) -> torch.Tensor:
         """The action applied at this step, per row: the newest-sent one that has arrived (held)."""
-        arriving = (self._np("delays") == self._ages) & self._np("posted")  # sent k steps ago, delay k
-        age = arriving.argmax(1)  # the smallest age arriving: the newest-sent one
-        newer = arriving.any(1) & (age < self._np("held_age"))  # an older one arriving late is discarded
-        if newer.any():
-            rows = np.nonzero(newer)[0]
-            self._np("held")[rows] = self._np("actions")[rows, age[rows]]
-            self._np("held_age")[rows] = age[rows]
-        return self._np("held")
+        arriving = (self.delays == self._ages(self.width)) & self._by_age("posted")  # sent k steps ago, delay k
+        age = arriving.to(torch.uint8).argmax(1)  # the smallest age arriving: the newest-sent one
+        newer = arriving.any(1) & (age < self.held_age)  # an older one arriving late is discarded
+        arrived = self._ring_at("actions", (self.head - age) % self.width)
+        self.held.copy_(torch.where(newer.unsqueeze(-1), arrived, self.held))
+        self.held_age.copy_(torch.where(newer, age, self.held_age))
+        return self.held.clone()
 
     def _add_specs(self, obs_specs) -> None:
         """Add the specs of the keys :meth:`_write` writes (none)."""
@@ -133,28 +144,27 @@ class RandomActionDelay(DelayDraws):
 
     # -- state --------------------------------------------------------------------------------
     def _allocate(self, n: int) -> dict:
-        L, w = self.layout, self.width
+        L, w, device = self.layout, self.width, self.device
         dtype = L["act_dtype"]
         return dict(
-            actions=torch.zeros((n, w, L["act_dim"]), dtype=dtype),  # slot k: the action sent k steps ago
-            posted=torch.zeros((n, w), dtype=torch.bool),  # whether an action was sent k steps ago
-            held=torch.zeros((n, L["act_dim"]), dtype=dtype),  # the action the actuator applies
-            held_age=torch.full((n,), w, dtype=torch.int64),  # its age; w: none, or older than any in flight
+            actions=torch.zeros((w, n, L["act_dim"]), dtype=dtype, device=device),  # ring: the last w sent
+            posted=torch.zeros((w, n), dtype=torch.bool, device=device),  # whether an action was sent in that slot
+            held=torch.zeros((n, L["act_dim"]), dtype=dtype, device=device),  # the action the actuator applies
+            held_age=torch.full(
+                (n,), w, dtype=torch.int64, device=device
+            ),  # its age; w: none, or older than any in flight
             **self._draw_buffers(n),
         )
 
-    def _send(self, action: np.ndarray) -> None:
+    def _send(self, action: torch.Tensor) -> None:
         """Step ``t``: every action one step older, ``a_t`` sent with its delay."""
-        for name in ("actions", "posted", "delays"):
-            a = self._np(name)
-            a[:, 1:] = a[:, :-1]
-        self._np("actions")[:, 0] = action
-        self._np("posted")[:, 0] = True
-        self._draw(slice(None))  # every row sends one action, with one delay each
-        count = self._np("count")
-        count += 1
-        held_age = self._np("held_age")
-        np.minimum(held_age + 1, self.width, out=held_age)
+        self._advance_head()
+        slot = self._slot()
+        self.actions.index_copy_(0, slot, action.to(self.actions.dtype).unsqueeze(0))
+        self.posted.index_fill_(0, slot, True)
+        self._draw(None)  # every row sends one action, with one delay each
+        self.count.add_(1)
+        self.held_age.copy_((self.held_age + 1).clamp(max=self.width))
 
     # -- hooks --------------------------------------------------------------------------------
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -164,20 +174,19 @@ class RandomActionDelay(DelayDraws):
                 "(TransformedEnv step / reset), not on stored data."
             )
         self._require_state()
-        action = fast_get(tensordict, self.action_key)
+        action = tensordict.get(self.action_key, None)
         if action is None:
             raise KeyError(f"{type(self).__name__}: no {self.action_key!r} in the step's tensordict.")
         L = self.layout
-        self._send(to_numpy(action, (L["n"], -1)))
-        applied = to_torch(self._actuate(), L["batch"] + L["act_shape"], action.device)
+        self._send(action.reshape(L["n"], -1).to(self.device))
+        applied = self._actuate().reshape(L["batch"] + L["act_shape"]).to(action.device)
         tensordict.set(self.action_key, applied)
         return tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         rows = self._reset_rows(tensordict)
-        for name in ("actions", "posted", "held"):
-            self._np(name)[rows] = 0
-        self._np("held_age")[rows] = self.width
+        self._zero_rows(rows, ("actions", "posted", "held"))
+        self.held_age.masked_fill_(rows, self.width)
         return self._write(tensordict_reset)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:

@@ -15,19 +15,19 @@ Beyond the paper (its stated limitation is that the agent needs ``o_max``):
 * ``o_max="auto"`` estimates the bound from the delays seen during a warm-up
   (:func:`~lazy_torchrl.transforms.bound.estimate_bound`), then freezes it;
 * ``on_missing`` says what a state that has not arrived by its use (lost, or later than the
-  bound) becomes: an error (the default), the last used state, or a forward model's prediction.
+  bound) becomes: an error (the default with a fixed bound), the last used state (the default
+  with ``o_max="auto"``), or a forward model's prediction; :attr:`LazyRetiming.held_steps`
+  counts the substituted states.
 """
 
 from __future__ import annotations
 
 import numbers
 
-import numpy as np
 import torch
 from torchrl.data import Categorical
 
-from ._retiming import Retiming
-from ._state import to_torch
+from ._retiming import Retiming, _both
 from .bound import check_bound_args, estimate_bound
 
 __all__ = ["ON_MISSING", "LazyRetiming"]
@@ -60,8 +60,10 @@ class LazyRetiming(Retiming):
     **Missing states**: at step ``t >= o`` (``o`` the row's bound) the agent needs ``s_{t-o}``.
     When it has not arrived (lost, or later than ``o``; a later arrival is never used):
 
-    * ``"error"`` (default): a ``RuntimeError`` naming the rows;
-    * ``"hold"``: the state used at ``t - 1`` is used again, flagged in ``("lazy", "missing")``;
+    * ``"error"`` (the default with a fixed bound): a ``RuntimeError`` naming the rows (at the
+      step on the CPU; on an accelerator at the next :meth:`check`, see ``strict``);
+    * ``"hold"`` (the default with ``o_max="auto"``): the state used at ``t - 1`` is used again,
+      flagged in ``("lazy", "missing")``;
     * ``"predict"``: ``forward_model(u_{t-1}, a_{t-o-1})``, the model rolled one step from the
       state used at ``t - 1`` (real or predicted) through the action taken since, so a run of
       missing states is the model's rollout from the last state that arrived.
@@ -71,6 +73,12 @@ class LazyRetiming(Retiming):
     an episode is used there is nothing to hold or predict from: ``valid`` stays False (and
     ``missing`` True) until a due state arrives. With either policy ``o_max`` may be below the
     delay model's (packets later than it count as missing).
+
+    **The trade-off under an estimated bound**: a heavy-tailed delay eventually exceeds any
+    bound estimated from a warm-up, so ``o_max="auto"`` holds late states by default: the run
+    survives the tail, at the price of training on a few stale states (flagged per step in
+    ``("lazy", "missing")``, counted in :attr:`held_steps`, which a trainer reports). Pass
+    ``on_missing="error"`` to stop at the first late packet instead.
 
     Args:
         o_max (int or "auto", optional): the agent's delay. Defaults to the delay model's
@@ -88,10 +96,12 @@ class LazyRetiming(Retiming):
             the start: no warm-up. The recipes estimate once and give every env this, so that the
             collection workers and the evaluation env use the same bound
             (:func:`~lazy_torchrl.envs.calibrate_bound`).
-        on_missing (str, optional): ``"error"``, ``"hold"`` or ``"predict"``. Defaults to ``"error"``.
+        on_missing (str, optional): ``"error"``, ``"hold"`` or ``"predict"``. Defaults to ``"hold"``
+            with ``o_max="auto"``, ``"error"`` otherwise.
         forward_model (callable, optional): with ``"predict"``, ``f(state [B, |S|], action [B, |A|])
             -> [B, |S|]``, e.g. a :class:`~lazy_torchrl.modules.ForwardModel`, called under
-            ``torch.no_grad()`` on float32 CPU tensors. A module is registered as a submodule (its
+            ``torch.no_grad()`` on float32 tensors of every batch row, on the env's device, at
+            every step (its result is used in the rows whose due state is missing). A module is registered as a submodule (its
             weights are in ``state_dict``; ``clone()`` shares it). Inside ``ParallelEnv`` workers it
             is a pickled copy: train it in the main process only with the transforms outside the
             workers.
@@ -105,6 +115,8 @@ class LazyRetiming(Retiming):
             ``("actuator", "pending")``), appended to the augmented vector (see :class:`Retiming`).
         augmented (bool, optional): write ``("lazy", "augmented")``. Defaults to True (see :class:`Retiming`).
         action_history (bool, optional): also write ``("lazy", "actions")`` ``[*B, o, |A|]``. Defaults to False.
+        strict (bool, optional): raise a lost or missing state at the step that finds it.
+            Defaults to ``None``: at once on the CPU, at the next :meth:`check` on an accelerator.
 
     Examples:
         >>> from torchrl.envs import Compose, TransformedEnv
@@ -143,11 +155,13 @@ class LazyRetiming(Retiming):
         An estimated bound (here from a 2-step warm-up, which sees ``s_0`` arrive with delay 0 and
         ``s_1`` with delay 1: ``ô = 1 + margin 1``); episodes that start after the warm-up use it:
 
-        >>> lazy = LazyRetiming("auto", o_cap=4, warmup=2, on_missing="hold")
+        >>> lazy = LazyRetiming("auto", o_cap=4, warmup=2)   # on_missing="hold" by default
         >>> env = TransformedEnv(StepCountingEnv(max_steps=3), Compose(RandomDelay(TraceDelay([0, 1, 1, 1])), lazy))
         >>> td = env.rollout(8, break_when_any_done=False)
         >>> lazy.estimate, env.observation_spec["lazy", "augmented"].shape   # 1 + o_cap actions
         (2, torch.Size([5]))
+        >>> lazy.held_steps   # states substituted so far (none: every state arrived in time)
+        0
     """
 
     kind = "lazy"
@@ -162,7 +176,7 @@ class LazyRetiming(Retiming):
         quantile: float = 0.99,
         margin: int = 1,
         estimate: int | None = None,
-        on_missing: str = "error",
+        on_missing: str | None = None,
         forward_model=None,
         in_prefix: str = "delay",
         out_prefix: str | None = None,
@@ -172,10 +186,13 @@ class LazyRetiming(Retiming):
         pending_key=None,
         augmented: bool = True,
         action_history: bool = False,
+        strict: bool | None = None,
     ):
         auto = isinstance(o_max, str)
         if auto and o_max != "auto":
             raise ValueError(f'o_max must be an int, "auto" or None, got o_max={o_max!r}.')
+        if on_missing is None:  # an estimated bound must survive the delays beyond it
+            on_missing = "hold" if auto else "error"
         if on_missing not in ON_MISSING:
             raise ValueError(f"on_missing must be one of {ON_MISSING}, got on_missing={on_missing!r}.")
         if (on_missing == "predict") != (forward_model is not None):
@@ -212,6 +229,7 @@ class LazyRetiming(Retiming):
             pending_key=pending_key,
             augmented=augmented,
             action_history=action_history,
+            strict=strict,
         )
         self.auto = auto
         self.o_cap, self.warmup, self.quantile, self.margin = o_cap, warmup, quantile, margin
@@ -221,6 +239,7 @@ class LazyRetiming(Retiming):
         self._plain = not auto and on_missing == "error"
         if on_missing != "error":
             self.out_keys = self.out_keys + [(self.out_prefix, "missing")]
+            self.register_buffer("held", torch.zeros((), dtype=torch.int64))  # held_steps: the substituted states
         if auto:  # fixed shapes, so that a fresh instance loads them; counts of delays 0..o_cap and "> o_cap"
             self.register_buffer("delay_counts", torch.zeros(o_cap + 2, dtype=torch.int64))
             self.register_buffer("risk_counts", torch.zeros(o_cap + 2, dtype=torch.int64))  # Kaplan-Meier's at-risk
@@ -232,7 +251,9 @@ class LazyRetiming(Retiming):
     # per-row: the bound of the row's episode, the last used state, whether the due state is
     # missing, and the action that left the window at the last step (predict's input)
     _state_names = Retiming._state_names + ("bound", "last", "missing", "dropped")
-    _caches = Retiming._caches + ("_ages",)  # the constant ages of the plain lazy agent, by batch size
+    _fault_kinds = Retiming._fault_kinds + ("missing",)
+    #: the warm-up's step count and the frozen estimate: host counters (read at every step and reset)
+    _host_names = ("warmup_steps", "frozen_bound")
 
     # -- layout ---------------------------------------------------------------------------------
     def max_age(self, o):
@@ -249,11 +270,30 @@ class LazyRetiming(Retiming):
         return self._plain and super().rebuildable
 
     @property
+    def counting(self) -> bool:
+        """Whether the warm-up of ``o_max="auto"`` is under way (its arrivals are counted; a host read)."""
+        return self.auto and self.estimate is None
+
+    @property
     def estimate(self) -> int | None:
         """The frozen estimate ``ô`` of ``o_max="auto"`` (None before the warm-up ends, or without "auto")."""
         if not self.auto or int(self.frozen_bound) < 0:
             return None
         return int(self.frozen_bound)
+
+    @property
+    def held_steps(self) -> int:
+        """How many times a missing state was substituted (held or predicted), summed over batch rows
+        and steps since the transform was built (``on_missing="hold"`` or ``"predict"``; 0 otherwise).
+
+        The count is the ``held`` buffer (``state_dict``, ``clone()`` and pickling carry it); reading
+        it synchronises with the device. Inside ``ParallelEnv`` workers each worker counts its own:
+        count the collected steps where ``(out_prefix, "missing")`` and ``(out_prefix, "valid")``
+        are both set instead (``missing`` alone also flags the warm-up steps where nothing could
+        stand in yet).
+        """
+        held = self._buffers.get("held")
+        return 0 if held is None else int(held)
 
     @property
     def bounds(self) -> torch.Tensor:
@@ -285,110 +325,121 @@ class LazyRetiming(Retiming):
     # -- state ----------------------------------------------------------------------------------
     def _allocate(self, n):
         state = super()._allocate(n)
-        L = self.layout
+        L, device = self.layout, self.device
         state.update(
-            bound=torch.full((n,), L["o"], dtype=torch.int64),
-            last=torch.zeros((n, L["d"]), dtype=L["obs_dtype"]),
-            missing=torch.zeros(n, dtype=torch.bool),
-            dropped=torch.zeros((n, L["act_dim"]), dtype=torch.float32),
+            bound=torch.full((n,), L["o"], dtype=torch.int64, device=device),
+            last=torch.zeros((n, L["d"]), dtype=L["obs_dtype"], device=device),
+            missing=torch.zeros(n, dtype=torch.bool, device=device),
+            dropped=torch.zeros((n, L["act_dim"]), dtype=torch.float32, device=device),
         )
+        for name in ("delay_counts", "risk_counts", "held"):  # created in __init__, on the CPU
+            if self._buffers.get(name) is not None:
+                self._buffers[name] = self._buffers[name].to(device)
         return state
 
     def _restart(self, rows):
         if not self._plain:
-            self._np("bound")[rows] = self.layout["o"] if self.estimate is None else self.estimate
+            self.bound.masked_fill_(rows, self.layout["o"] if self.estimate is None else self.estimate)
 
-    def _advance(self, action, td):
+    def _advance(self, action, **inputs):
         if not self._plain:  # a_{t-slots-1} leaves the window now (with no slots: the action itself)
-            acts = self._np("actions")
-            self._np("dropped")[:] = acts[:, 0] if acts.shape[1] else action
-        super()._advance(action, td)
+            s = self.layout["slots"]
+            oldest = self.actions.index_select(0, ((self.head + 1) % s).reshape(1))[0] if s else action
+            self.dropped.copy_(oldest)
+        super()._advance(action, **inputs)
 
     def _absorb(self, rows, inbox):
-        counting = self.auto and self.estimate is None
+        counting = self.counting
         if counting:  # the packets of ages 0..K-1 that have not arrived before now are at risk of arriving now
             k = min(self.o_cap + 2, self.layout["width"])
-            at_risk = rows[:, None] & (self._np("steps")[:, None] >= np.arange(k)) & ~self._np("arrived")[:, :k]
-            self._np("risk_counts")[:k] += at_risk.sum(0)
+            at_risk = (self.steps.unsqueeze(-1) >= self._ages(k)) & ~self.by_age("arrived", k)
+            if rows is not None:
+                at_risk &= rows.unsqueeze(-1)
+            self.risk_counts[:k] += at_risk.sum(0)
         arriving = super()._absorb(rows, inbox)
         if counting:
             per_age = arriving.sum(0)
-            counts = self._np("delay_counts")
             cap = self.o_cap
-            counts[: min(per_age.shape[0], cap + 1)] += per_age[: cap + 1]
-            counts[cap + 1] += per_age[cap + 1 :].sum()
+            self.delay_counts[: min(per_age.shape[0], cap + 1)] += per_age[: cap + 1]
+            self.delay_counts[cap + 1] += per_age[cap + 1 :].sum()
         return arriving
 
     def _check(self):
         if self._plain:
             super()._check()
             return
-        bound, rows = self._np("bound"), self._rows()
-        missing = (self._np("steps") >= bound) & ~self._np("arrived")[rows, bound]
+        missing = (self.steps >= self.bound) & ~self._at("arrived", self.bound)
         if self.on_missing == "error":
             super()._check()
-            if missing.any():
-                raise RuntimeError(
-                    f"LazyRetiming: the state due now (generated {bound[missing].tolist()} steps ago) has not arrived "
-                    f"(lost packet, or later than the bound) in batch rows {np.nonzero(missing)[0].tolist()}; "
-                    'use on_missing="hold" or "predict" to substitute it.'
-                )
-        self._np("missing")[:] = missing
+            self._fault("missing", missing)
+        self.missing.copy_(missing)
+
+    def _fault_message(self, kind, rows):
+        if kind == "missing":
+            bound = self.bound[torch.tensor(rows, dtype=torch.int64, device=self.bound.device)].tolist()
+            return (
+                f"LazyRetiming: the state due now (generated {bound} steps ago) has not arrived "
+                f"(lost packet, or later than the bound) in batch rows {rows}; "
+                'use on_missing="hold" or "predict" to substitute it.'
+            )
+        return super()._fault_message(kind, rows)
+
+    def _used_age(self):
+        return self.layout["o"] if self._plain else None  # every valid row of the paper's agent uses age o
 
     def _choose(self, rows, arriving):
         if self._plain:
             o = self.layout["o"]
-            ages = self.__dict__.get("_ages")
-            if ages is None or ages.shape[0] != len(rows):
-                ages = self.__dict__["_ages"] = np.full(len(rows), o)  # the used state is always o steps old
-            return rows & (self._np("steps") >= o), ages
-        bound = self._np("bound")
+            ages = self._cached(("full", o), lambda: torch.full((self.layout["n"],), o, device=self.device))
+            return _both(rows, self.steps >= o), ages  # the used state is always o steps old
         # a missing state needs a previous one to stand in for it (valid is still the last step's)
-        usable = ~self._np("missing") | self._np("valid")
-        return rows & (self._np("steps") >= bound) & usable, bound
+        usable = ~self.missing | self.valid
+        return _both(rows, (self.steps >= self.bound) & usable), self.bound
 
     def _use(self, rows, arriving):
         if self._plain:
             super()._use(rows, arriving)
             return
         switch, bound = self._choose(rows, arriving)
-        self._np("age")[:] = bound  # read only where valid: the used state is always `bound` steps old
-        self._np("valid")[switch] = True
-        valid = self._np("valid") & rows
-        sub = valid & self._np("missing")
-        obs, last = self._np("obs"), self._np("last")
-        if sub.any():
-            idx = np.nonzero(sub)[0]
-            obs[idx, bound[idx]] = last[idx] if self.on_missing == "hold" else self._predict(idx)
-        used = np.nonzero(valid)[0]
-        last[used] = obs[used, bound[used]]
+        self.age.copy_(bound)  # read only where valid: the used state is always `bound` steps old
+        self.valid.logical_or_(switch)
+        valid = _both(rows, self.valid)
+        sub = valid & self.missing
+        due = self._at("obs", bound)
+        stand_in = self._predict() if self.on_missing == "predict" else self.last
+        used = torch.where(sub.unsqueeze(-1), stand_in, due)
+        self._put("obs", bound, used)  # the outputs read the used state from its slot
+        self.last.copy_(torch.where(valid.unsqueeze(-1), used, self.last))
+        if self.on_missing != "error":
+            self.held.add_(sub.sum())
 
-    def _predict(self, idx: np.ndarray) -> np.ndarray:
-        """``f(u_{t-1}, a_{t-o-1})`` for the rows ``idx``."""
-        acts, bound = self._np("actions"), self._np("bound")[idx]
-        window = np.concatenate([self._np("dropped")[idx, None], acts[idx]], 1)  # a_{t-slots-1} ... a_{t-1}
-        action = window[np.arange(len(idx)), acts.shape[1] - bound]  # a_{t-o-1}
-        state = torch.from_numpy(self._np("last")[idx]).to(torch.float32)
+    def _predict(self) -> torch.Tensor:
+        """``f(u_{t-1}, a_{t-o-1})`` for every row (used where the due state is missing)."""
+        acts, bound = self._actions_in_order(), self.bound
+        window = torch.cat([self.dropped.unsqueeze(1), acts], 1)  # a_{t-slots-1} ... a_{t-1}
+        index = (acts.shape[1] - bound).reshape(-1, 1, 1).expand(-1, 1, window.shape[-1])
+        action = window.gather(1, index).squeeze(1)  # a_{t-o-1}
+        state = self.last.to(torch.float32)
         with torch.no_grad():
-            pred = self.forward_model(state, torch.from_numpy(action))
+            pred = self.forward_model(state, action)
         if not torch.is_tensor(pred) or pred.shape != state.shape:
             raise RuntimeError(
                 f"LazyRetiming: forward_model returned {type(pred).__name__} of shape "
                 f"{tuple(getattr(pred, 'shape', ()))}, expected a tensor of shape {tuple(state.shape)}."
             )
-        return pred.detach().cpu().numpy()
+        return pred.detach().to(device=self.last.device, dtype=self.last.dtype)
 
     def _extra_outputs(self):
         if self.on_missing == "error":
             return {}
-        L = self.layout
-        return {"missing": to_torch(self._np("missing")[:, None], L["batch"] + (1,), L["device"])}
+        return {"missing": self.missing.clone().reshape(self.layout["batch"] + (1,))}
 
     def _step(self, tensordict, next_tensordict):
+        counting = self.counting
         out = super()._step(tensordict, next_tensordict)
-        if self.auto and self.estimate is None:
-            self.warmup_steps += 1
-            if int(self.warmup_steps) >= self.warmup:
+        if counting:
+            self.warmup_steps += 1  # a host counter
+            if int(self.warmup_steps) >= self.warmup:  # once per run: the counts are read back
                 self.frozen_bound.fill_(
                     estimate_bound(self.delay_counts, self.quantile, self.margin, self.o_cap, at_risk=self.risk_counts)
                 )

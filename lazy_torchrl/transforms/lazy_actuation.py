@@ -30,12 +30,11 @@ from __future__ import annotations
 
 import numbers
 
-import numpy as np
-from tensordict import TensorDictBase
+import torch
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Unbounded
 
 from ..delays import DelayDistribution
-from ._state import fast_set, sub_tensordict, to_torch
 from .action_delay import RandomActionDelay
 
 __all__ = ["ACTUATOR_KEYS", "LazyActuation"]
@@ -92,16 +91,17 @@ class LazyActuation(RandomActionDelay):
         action_key="action",
         out_prefix: str = "actuator",
         generator=None,
+        strict: bool | None = None,
     ):
         if a_max is not None:
-            if isinstance(a_max, (bool, np.bool_)) or not isinstance(a_max, numbers.Integral):
+            if isinstance(a_max, bool) or not isinstance(a_max, numbers.Integral) or type(a_max).__name__ == "bool_":
                 raise TypeError(f"a_max must be an int or None, got a_max={a_max!r}.")
             a_max = int(a_max)  # a NumPy integer too
         if not isinstance(out_prefix, str) or not out_prefix:
             raise ValueError(f"out_prefix must be a non-empty string, got out_prefix={out_prefix!r}.")
         self._requested_a_max = a_max
         self.out_prefix = out_prefix
-        super().__init__(delay, action_key=action_key, generator=generator)
+        super().__init__(delay, action_key=action_key, generator=generator, strict=strict)
 
     def _bound(self, delay: DelayDistribution) -> int:
         a_max = delay.o_max if self._requested_a_max is None else self._requested_a_max
@@ -120,17 +120,22 @@ class LazyActuation(RandomActionDelay):
     def _output_keys(self) -> list:
         return [(self.out_prefix, k) for k in ACTUATOR_KEYS]
 
-    def _actuate(self) -> np.ndarray:
+    _fault_kinds = ("lost",)
+
+    def _actuate(self) -> torch.Tensor:
         """``a_{t-a_max}`` in every row where it was sent (zeros before), checked to have arrived."""
         a = self.a_max
-        posted, delay = self._np("posted")[:, a], self._np("delays")[:, a]
-        lost = posted & ~((delay >= 0) & (delay <= a))
-        if lost.any():
-            raise RuntimeError(
-                f"{type(self).__name__}: an action sent {a} steps ago never arrived (lost packet) in batch rows "
-                f"{np.nonzero(lost)[0].tolist()}; action delays must be bounded by a_max={a}."
-            )
-        return self._np("actions")[:, a]
+        slot = self._slot(a)
+        posted = self.posted.index_select(0, slot)[0]
+        delay = self.delays[:, a]
+        self._fault("lost", posted & ~((delay >= 0) & (delay <= a)))
+        return self.actions.index_select(0, slot)[0]
+
+    def _fault_message(self, kind, rows):
+        return (
+            f"{type(self).__name__}: an action sent {self.a_max} steps ago never arrived (lost packet) in batch rows "
+            f"{rows}; action delays must be bounded by a_max={self.a_max}."
+        )
 
     def _add_specs(self, obs_specs) -> None:
         L, p = self._layout, self.out_prefix
@@ -142,14 +147,17 @@ class LazyActuation(RandomActionDelay):
 
     def _write(self, td: TensorDictBase) -> TensorDictBase:
         L = self.layout
-        batch, device = L["batch"], L["device"]
-        pending = self._np("actions")[:, self.a_max - 1 :: -1]  # ages a_max - 1 .. 0: oldest first
+        batch = L["batch"]
+        order = (
+            self.head - (self.a_max - 1) + self._ages(self.a_max)
+        ) % self.width  # ages a_max - 1 .. 0: oldest first
+        pending = self.actions.index_select(0, order).transpose(0, 1)
         out = {
             # the action of age a_max - 1 now is applied at the next step
-            "action": to_torch(pending[:, 0], batch + L["act_shape"], device),
-            "pending": to_torch(pending, batch + (self.a_max,) + L["act_shape"], device),
+            "action": pending[:, 0].clone().reshape(batch + L["act_shape"]),
+            "pending": pending.reshape(batch + (self.a_max,) + L["act_shape"]),
         }
-        fast_set(td, self.out_prefix, sub_tensordict(out, batch, td.device))
+        td.set(self.out_prefix, TensorDict(out, batch_size=batch, device=td.device))
         return td
 
     def __repr__(self) -> str:

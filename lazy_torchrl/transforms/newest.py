@@ -10,11 +10,10 @@ add up to the episode's return. Outputs are those of :class:`~lazy_torchrl.Order
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
-from ._retiming import Retiming
-from ._state import check_key, fast_get, to_numpy
+from ._retiming import Retiming, _both
+from ._state import check_key
 
 __all__ = ["NewestRetiming"]
 
@@ -66,6 +65,7 @@ class NewestRetiming(Retiming):
     # the running return of each generated state by age (sum of the rewards before it), and the reward output
     _by_age = Retiming._by_age + ("ret",)
     _state_names = Retiming._state_names + ("ret", "gain")
+    _ring_names = Retiming._ring_names + ("ret",)
 
     def __init__(self, o_max: int | None = None, *, reward_key="reward", **kwargs):
         self.reward_key = check_key("reward_key", reward_key)
@@ -81,29 +81,34 @@ class NewestRetiming(Retiming):
 
     def _allocate(self, n):
         state = super()._allocate(n)
-        L = self.layout
-        state["ret"] = torch.zeros((n, L["ages"], L["r"]), dtype=torch.float64)
-        state["gain"] = torch.zeros((n, L["r"]), dtype=torch.float64)
+        L, device = self.layout, self.device
+        state["ret"] = torch.zeros((L["ages"], n, L["r"]), dtype=torch.float64, device=device)
+        state["gain"] = torch.zeros((n, L["r"]), dtype=torch.float64, device=device)
         return state
 
-    def _advance(self, action, td):
-        super()._advance(action, td)
-        if self.with_reward:
-            reward = fast_get(td, self.reward_key)
-            if reward is None:
-                raise KeyError(f"NewestRetiming: no {self.reward_key!r} in the step's tensordict.")
-            ret = self._np("ret")
-            ret[:, 0] = ret[:, 1] + to_numpy(reward, (self.layout["n"], -1))  # the newest state's return
+    def _step_inputs(self, next_tensordict):
+        if not self.with_reward:
+            return {}
+        reward = next_tensordict.get(self.reward_key, None)
+        if reward is None:
+            raise KeyError(f"NewestRetiming: no {self.reward_key!r} in the step's tensordict.")
+        return {"reward": reward.reshape(self.layout["n"], -1).to(device=self.device, dtype=torch.float64)}
+
+    def _advance(self, action, reward=None):
+        super()._advance(action)
+        if reward is not None:  # the newest state's return
+            ret = self._at("ret", 1) + reward
+            self.ret.index_copy_(0, self._slot(), ret.unsqueeze(0))
 
     def _choose(self, rows, arriving):
-        young = arriving.argmax(-1)  # the first arriving slot is the youngest
-        valid, age = self._np("valid"), self._np("age")
-        switch = rows & arriving.any(-1) & (~valid | (young < age))
+        young = arriving.to(torch.uint8).argmax(-1)  # the first arriving slot is the youngest
+        valid, age = self.valid, self.age
+        switch = _both(rows, arriving.any(-1) & (~valid | (young < age)))
         if self.with_reward:
-            ret, idx = self._np("ret"), self._rows()
-            covered = ret[idx, young] - np.where(valid[:, None], ret[idx, age], 0)
-            self._np("gain")[rows] = np.where(switch[:, None], covered, 0)[rows]
+            covered = self._at("ret", young) - torch.where(valid.unsqueeze(-1), self._at("ret", age), 0.0)
+            gain = torch.where(switch.unsqueeze(-1), covered, 0.0)
+            self.gain.copy_(gain if rows is None else torch.where(rows.unsqueeze(-1), gain, self.gain))
         return switch, young
 
-    def _reward(self, age):
-        return self._np("gain").astype(self._np("rew").dtype)
+    def _reward(self, age, present):
+        return self.gain.to(self.rew.dtype) * self.valid.unsqueeze(-1)

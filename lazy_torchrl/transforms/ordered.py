@@ -14,9 +14,9 @@ decreases within an episode. Outputs:
 
 from __future__ import annotations
 
-import numpy as np
+import torch
 
-from ._retiming import Retiming
+from ._retiming import Retiming, _both
 
 __all__ = ["OrderedRetiming"]
 
@@ -64,7 +64,7 @@ class OrderedRetiming(Retiming):
         return o
 
     def _choose(self, rows, arriving):
-        age = self._np("age")  # before any state is used, age counts the steps: the age of s_0
-        nxt = np.where(self._np("valid"), age - 1, age)
-        arrived = self._np("arrived")[self._rows(), np.clip(nxt, 0, None)]
-        return rows & (nxt >= 0) & arrived, nxt
+        age = self.age  # before any state is used, age counts the steps: the age of s_0
+        nxt = torch.where(self.valid, age - 1, age)
+        arrived = self._at("arrived", nxt.clamp(min=0))
+        return _both(rows, (nxt >= 0) & arrived), nxt

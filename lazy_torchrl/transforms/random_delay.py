@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import warnings
 
-import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Unbounded
@@ -38,7 +37,7 @@ from torchrl.data import Categorical, Unbounded
 from ..delays import DelayDistribution
 from ._draws import DelayDraws, check_delay
 from ._packets import Packing
-from ._state import check_key, fast_get, fast_set, in_order, sub_tensordict, to_numpy, to_torch
+from ._state import check_key, in_order, masked
 
 __all__ = ["INBOX_KEYS", "RandomDelay"]
 
@@ -57,8 +56,10 @@ class RandomDelay(DelayDraws):
     The state ``s_n`` (with its reward ``r_{n-1}`` and terminated flag, a *packet*) gets a delay
     ``o_n`` from the delay model and arrives at step ``n + o_n``. The transform keeps the last
     ``o_max + 1`` packets of every batch row and writes, at each step, those that arrive then.
-    A reset drops the packets still in flight for the rows it resets. Work is vectorised over the
-    batch; memory is ``O(batch * (o_max + 1) * |S|)``.
+    A reset drops the packets still in flight for the rows it resets. The state is a ring of the
+    last ``o_max + 1`` packets per row on the env's device, written one slot per step; work is
+    torch ops vectorised over the batch, with no value read back to the host; memory is
+    ``O(batch * (o_max + 1) * |S|)``.
 
     A re-timer placed after this transform consumes the inbox and, by default (``del_keys=True``),
     removes it from the output, as TorchRL's ``CatTensors`` does with its inputs. With
@@ -82,7 +83,8 @@ class RandomDelay(DelayDraws):
             * ``None`` (default): torch's global RNG, which ``ParallelEnv.set_seed`` seeds per
               worker. The number of global draws then depends on the delay model (none for a
               ``ConstantDelay``).
-            * a CPU :class:`torch.Generator`: used as given (shared with whoever else holds it).
+            * a :class:`torch.Generator`: used as given (shared with whoever else holds it), on
+              its device (a CPU generator gives the same delays whatever the env's device).
             * ``"fork"``: a private generator, seeded at every full reset with one integer drawn
               from the global RNG; partial resets continue it. The global stream sees exactly one
               draw per full reset for every delay model, so actions drawn from it do not depend on
@@ -136,7 +138,10 @@ class RandomDelay(DelayDraws):
     """
 
     _state_names = ("obs_hist", "rew_hist", "term_hist") + DelayDraws.draw_names
-    _caches = DelayDraws._caches + ("_packets",)  # packets(): this step's views, rewritten every step
+    _ring_names = ("obs_hist", "rew_hist", "term_hist")  # [W, N, ...]: slot (head - a) % W holds age a
+    _extra_names = DelayDraws.draw_extra
+    _host_names = DelayDraws.draw_host
+    _caches = DelayDraws._caches + ("_packets",)  # packets(): this step's packets, rewritten every step
 
     def __init__(
         self,
@@ -265,90 +270,120 @@ class RandomDelay(DelayDraws):
 
     # -- state --------------------------------------------------------------------------------
     def _allocate(self, n: int) -> dict:
-        L, w = self.layout, self.width
+        L, w, device = self.layout, self.width, self.device
         return dict(
-            obs_hist=torch.zeros((n, w, L["obs_shape"].numel()), dtype=L["obs_dtype"]),
-            rew_hist=torch.zeros((n, w, max(L["rew_shape"].numel(), 1)), dtype=L["rew_dtype"]),
-            term_hist=torch.zeros((n, w), dtype=torch.bool),
+            obs_hist=torch.zeros((w, n, L["obs_shape"].numel()), dtype=L["obs_dtype"], device=device),
+            rew_hist=torch.zeros((w, n, max(L["rew_shape"].numel(), 1)), dtype=L["rew_dtype"], device=device),
+            term_hist=torch.zeros((w, n), dtype=torch.bool, device=device),
             **self._draw_buffers(n),
         )
 
-    def _store(self, td: TensorDictBase, rows, first: bool) -> None:
-        """Write the newest packet (from ``td``) into slot 0 of the given rows."""
-        n, packing = self.layout["n"], self.layout["packing"]
+    def _newest(self, td: TensorDictBase, first: bool) -> tuple:
+        """The newest packet (from ``td``): state ``[N, |S|]``, reward ``[N, R]``, terminated ``[N]``."""
+        L = self.layout
+        n, packing, device = L["n"], L["packing"], self.device
         if packing is None:
-            obs = to_numpy(fast_get(td, self.in_keys[0]), (n, -1))
+            obs = td.get(self.in_keys[0]).reshape(n, -1)
         else:
-            obs = packing.pack({k: to_numpy(fast_get(td, k), (n, -1)) for k in self.in_keys})
-        self._np("obs_hist")[rows, 0] = obs[rows]
-        rew = None if first else fast_get(td, self.reward_key)
-        self._np("rew_hist")[rows, 0] = 0 if rew is None else to_numpy(rew, (n, -1))[rows]
-        term = fast_get(td, self.terminated_key)
-        self._np("term_hist")[rows, 0] = False if term is None else to_numpy(term, (n, -1))[rows, 0]
+            obs = packing.pack({k: td.get(k).reshape(n, -1) for k in self.in_keys})
+        rew = None if first else td.get(self.reward_key, None)
+        r = self.rew_hist.shape[-1]
+        rew = torch.zeros((n, r), dtype=self.rew_hist.dtype, device=device) if rew is None else rew.reshape(n, r)
+        term = td.get(self.terminated_key, None)
+        term = torch.zeros(n, dtype=torch.bool, device=device) if term is None else term.reshape(n, -1)[:, 0]
+        return obs.to(device), rew.to(device), term.to(device)
+
+    def _store(self, values: tuple, rows) -> None:
+        """Write the newest packet (``_newest``'s values) into the newest slot of the given rows (None: all)."""
+        slot = self._slot()
+        for name, value in zip(("obs_hist", "rew_hist", "term_hist"), values):
+            ring = self._buffers[name]
+            value = value.to(ring.dtype).reshape(ring.shape[1:])
+            if rows is not None:
+                value = torch.where(
+                    rows.reshape((-1,) + (1,) * (value.dim() - 1)), value, ring.index_select(0, slot)[0]
+                )
+            ring.index_copy_(0, slot, value.unsqueeze(0))
 
     def packets(self) -> dict:
-        """The packets arriving now, as NumPy arrays over the flattened batch ``N`` and the inbox
-        slots ``W``: ``obs`` ``[N, W, |S|]``, ``rew`` ``[N, W, R]``, ``term`` and ``mask``
-        ``[N, W]``; slots where ``mask`` is False hold stale values. What a re-timer reads when
-        ``inbox=False`` (valid from this transform's reset or step until its next one)."""
+        """The packets of this step, over the flattened batch ``N`` and the inbox slots ``W`` (by age):
+        ``mask`` ``[N, W]`` (arriving now), and the newest packet ``obs`` ``[N, |S|]``, ``rew``
+        ``[N, R]``, ``term`` ``[N]`` (generated now, arrived or not). What a re-timer reads when
+        ``inbox=False``: it keeps each generated packet and uses it once ``mask`` says it arrived
+        (valid from this transform's reset or step until its next one)."""
         self._require_state()
         return self.__dict__["_packets"]
 
-    def _write(self, td: TensorDictBase) -> TensorDictBase:
-        mask = self._np("delays") == self._ages  # once per step, for every reader
-        obs, rew, term = self._np("obs_hist"), self._np("rew_hist"), self._np("term_hist")
-        self.__dict__["_packets"] = dict(obs=obs, rew=rew, term=term, mask=mask)
+    def _packets_now(self) -> dict:
+        """This step's packets: the arrival ``mask`` ``[N, W]`` by age and, without the inbox, the
+        newest packet (``obs``, ``rew``, ``term``); with it, the inbox tensors by age."""
+        mask = self.delays == self._ages(self.width)  # once per step, for every reader
         if not self.inbox:  # the re-timers read packets() directly
+            slot = self._slot()
+            return dict(
+                mask=mask,
+                obs=self.obs_hist.index_select(0, slot)[0],
+                rew=self.rew_hist.index_select(0, slot)[0],
+                term=self.term_hist.index_select(0, slot)[0],
+            )
+        slots = self._slots()
+        m = mask.unsqueeze(-1)
+        return dict(
+            mask=mask,
+            inbox=masked(self.obs_hist.index_select(0, slots).transpose(0, 1), m),
+            inbox_reward=masked(self.rew_hist.index_select(0, slots).transpose(0, 1), m),
+            inbox_terminated=self.term_hist.index_select(0, slots).transpose(0, 1) & mask,
+        )
+
+    def _write(self, td: TensorDictBase, packets: dict) -> TensorDictBase:
+        self.__dict__["_packets"] = packets
+        if not self.inbox:
             return td
         L, w, p = self.layout, (self.width,), self.out_prefix
-        batch, device = L["batch"], L["device"]
-        # zeros of the state's own dtype (a bare 0 would promote a bool state to int64)
-        packets = np.where(mask[..., None], obs, np.zeros((), obs.dtype))
+        batch = L["batch"]
+        packed = packets["inbox"]
         if L["packing"] is None:
-            box = to_torch(packets, batch + w + L["obs_shape"], device)
+            box = packed.reshape(batch + w + L["obs_shape"])
         else:  # one inbox entry per key, in its shape and dtype
-            box = TensorDict(
-                {
-                    k: torch.from_numpy(v).reshape(batch + w + v.shape[2:]).to(device)
-                    for k, v in L["packing"].unpack(packets).items()
-                },
-                batch_size=batch,
-                device=device,
-            )
+            box = {k: v.reshape(batch + w + v.shape[2:]) for k, v in L["packing"].unpack(packed).items()}
         inbox = {
             "inbox": box,
-            "inbox_mask": to_torch(mask, batch + w, device),
-            "inbox_reward": to_torch(np.where(mask[..., None], rew, 0), batch + w + L["rew_shape"], device),
-            "inbox_terminated": to_torch(term & mask, batch + w + (1,), device),
+            "inbox_mask": packets["mask"].reshape(batch + w),
+            "inbox_reward": packets["inbox_reward"].reshape(batch + w + L["rew_shape"]),
+            "inbox_terminated": packets["inbox_terminated"].reshape(batch + w + (1,)),
         }
         # one sub-tensordict set costs less than four nested-key sets
-        fast_set(td, p, sub_tensordict(inbox, batch, td.device))
+        td.set(p, TensorDict(inbox, batch_size=batch, device=td.device))
         return td
+
+    def _step_kernel(self, obs: torch.Tensor, rew: torch.Tensor, term: torch.Tensor, delay: torch.Tensor) -> dict:
+        """One step of the state, in torch ops only, with no value read back to the host (what
+        ``torch.compile(fullgraph=True)`` compiles into one graph): every packet one age older, the
+        newest (``obs`` ``[N, |S|]``, ``rew`` ``[N, R]``, ``term`` ``[N]``) sent with its ``delay``
+        ``[N]``; returns this step's packets (see :meth:`_packets_now`). The rings are written one
+        slot per step, in place."""
+        self._advance_head()
+        self.count.add_(1)
+        self._store((obs, rew, term), None)
+        self.delays[:, 0] = delay
+        return self._packets_now()
 
     # -- hooks --------------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         if not self.inbox:
             self._check_consumed()
-        rows = self._reset_rows(
-            tensordict
-        )  # a full reset draws new delays: torch.manual_seed before it reproduces them
-        for name in ("obs_hist", "rew_hist", "term_hist"):
-            self._np(name)[rows] = 0
-        self._store(tensordict_reset, rows, first=True)
+        # a full reset draws new delays: torch.manual_seed before it reproduces them
+        rows = self._reset_rows(tensordict)
+        self._zero_rows(rows, ("obs_hist", "rew_hist", "term_hist"))
+        self._store(self._newest(tensordict_reset, first=True), rows)
         self._draw(rows)
-        return self._write(tensordict_reset)
+        return self._write(tensordict_reset, self._packets_now())
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         self._require_state()
-        for name in ("obs_hist", "rew_hist", "term_hist", "delays"):
-            a = self._np(name)
-            a[:, 1:] = a[:, :-1]
-        count = self._np("count")
-        count += 1
-        rows = slice(None)
-        self._store(next_tensordict, rows, first=False)
-        self._draw(rows)
-        return self._write(next_tensordict)
+        obs, rew, term = self._newest(next_tensordict, first=False)
+        delay = self._next_delays(self.count + 1)  # the packet's index in its episode
+        return self._write(next_tensordict, self._step_kernel(obs, rew, term, delay))
 
     def __repr__(self) -> str:
         gen = f", generator={self.generator!r}" if self.forks else ""

@@ -5,16 +5,23 @@ is used exactly once, one per step, in arrival order (states arriving at the sam
 generation order); when none is waiting it keeps the last used state. It can go back to an older
 state. ``order="latest"`` is a second variant: the most recently arrived state (ties: the newest
 generation), skipping the others. With either order the age is at most ``2 * o_max - 1`` (a held
-state is replaced by ``s_{m+o_max}`` at the latest when that one arrives). Outputs are those of :class:`~lazy_torchrl.OrderedRetiming` under ``"unordered"``,
-with ``2 * o_max`` action slots.
+state is replaced by ``s_{m+o_max}`` at the latest when that one arrives). Outputs are those of
+:class:`~lazy_torchrl.OrderedRetiming` under ``"unordered"``, with ``2 * o_max`` action slots.
+
+The paper does not say what this agent knows of a state besides its content. ``informed=True``
+(the default) is given each state's generation index: its ``age`` is the state's true age and its
+actions are exactly those taken since the state was generated, so cause and effect stay intact.
+``informed=False`` (the uninformed reading) is not: it takes the ``k``-th distinct state it uses
+to be ``s_{k-1}``, as the ordered agent rightly may, so at step ``t`` it reports the age
+``t - (k - 1)`` and keeps the actions ``a_{k-1} ... a_{t-1}``. That is exact when the states
+arrive in order and wrong whenever arrivals are scrambled (``docs/concepts.md``).
 """
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
-from ._retiming import Retiming
+from ._retiming import Retiming, _both
 
 __all__ = ["UNORDERED_ORDERS", "UnorderedRetiming"]
 
@@ -44,6 +51,9 @@ class UnorderedRetiming(Retiming):
         del_keys (bool, optional): remove the consumed inbox keys. Defaults to True.
         pending_key (nested key, optional): actions sent and not applied yet (``LazyActuation``'s
             ``("actuator", "pending")``), appended to the augmented vector (see :class:`Retiming`).
+        informed (bool, optional): whether the agent knows each state's generation index (its true
+            age); False: the ``k``-th distinct state used is taken to be ``s_{k-1}`` (the module
+            docstring). ``informed=False`` needs ``order="arrival"``. Defaults to True.
 
     Examples:
         >>> from torchrl.envs import Compose, TransformedEnv
@@ -53,21 +63,41 @@ class UnorderedRetiming(Retiming):
         ...     env = TransformedEnv(StepCountingEnv(), Compose(
         ...         RandomDelay(TraceDelay([2, 1, 2, 3, 1, 0, 3])), UnorderedRetiming(order=order)))
         ...     return env.rollout(10)["unordered", "observation"].squeeze(-1).long().tolist()
-        >>> used("arrival")   # the paper's Appendix E: s0 s1 s2 s4 s5 s3 s3 s6 from step 2 on
+        >>> used("arrival")   # s0 s1 s2 s4 s5 s3 s3 s6 from step 2 on (the delays of Appendix E)
         [0, 0, 0, 1, 2, 4, 5, 3, 3, 6]
         >>> used("latest")    # s1 (newest of s0, s1) at 2, s5 at 5, back to s3 at 6, s8 at 9
         [0, 0, 1, 1, 2, 5, 3, 3, 3, 8]
+
+        The uninformed reading uses the same states, and takes the k-th one to be ``s_{k-1}``:
+
+        >>> env = TransformedEnv(StepCountingEnv(), Compose(
+        ...     RandomDelay(TraceDelay([2, 1, 2, 3, 1, 0, 3])), UnorderedRetiming(informed=False)))
+        >>> td = env.rollout(10)
+        >>> td["unordered", "observation"].squeeze(-1).long().tolist()
+        [0, 0, 0, 1, 2, 4, 5, 3, 3, 6]
+        >>> td["unordered", "age"].squeeze(-1).tolist()   # t - (k - 1); the true ages from step 2: 2 2 2 1 1 4 5 3
+        [0, 0, 2, 2, 2, 2, 2, 2, 3, 3]
     """
 
     kind = "unordered"
     # the queue (order="arrival"), by age: the step (+ 1) at which a waiting packet arrived, 0 if none
     _by_age = Retiming._by_age + ("queued",)
-    _state_names = Retiming._state_names + ("queued",)
+    _state_names = Retiming._state_names + ("queued", "used")  # used: distinct states used since the reset
+    _ring_names = Retiming._ring_names + ("queued",)
+    _cleared = Retiming._cleared + ("queued",)
+    _fault_kinds = Retiming._fault_kinds + ("believed",)
 
-    def __init__(self, o_max: int | None = None, *, order: str = "arrival", **kwargs):
+    def __init__(self, o_max: int | None = None, *, order: str = "arrival", informed: bool = True, **kwargs):
         if order not in UNORDERED_ORDERS:
             raise ValueError(f"order must be one of {UNORDERED_ORDERS}, got order={order!r}.")
+        if not isinstance(informed, bool):
+            raise TypeError(f"informed must be a bool, got informed={informed!r}.")
+        if not informed and order != "arrival":
+            raise ValueError(
+                f"informed=False (the k-th state used taken to be s_(k-1)) needs order='arrival', got order={order!r}."
+            )
         self.order = order
+        self.informed = informed
         super().__init__(o_max, **kwargs)
 
     def slots(self, o):
@@ -78,23 +108,45 @@ class UnorderedRetiming(Retiming):
 
     def _allocate(self, n):
         state = super()._allocate(n)
-        state["queued"] = torch.zeros((n, self.layout["ages"]), dtype=torch.int64)
+        state["queued"] = torch.zeros((self.layout["ages"], n), dtype=torch.int64, device=self.device)
+        state["used"] = torch.zeros((n,), dtype=torch.int64, device=self.device)
         return state
 
     def _choose(self, rows, arriving):
-        if self.order == "latest":
-            return rows & arriving.any(-1), arriving.argmax(-1)  # the first arriving slot is the youngest
-        queued = self._np("queued")
-        w = arriving.shape[1]
-        np.copyto(queued[:, :w], (self._np("steps") + 1)[:, None], where=arriving)
+        if self.order == "latest":  # the first arriving slot is the youngest
+            return _both(rows, arriving.any(-1)), arriving.to(torch.uint8).argmax(-1)
+        k = self.layout["ages"]
+        slots = self._slots(arriving.shape[1])
+        stamp = (self.steps + 1).unsqueeze(-1)
+        new = torch.where(arriving, stamp, self.queued.index_select(0, slots).transpose(0, 1))
+        self.queued.index_copy_(0, slots, new.transpose(0, 1))
+        queued = self.by_age("queued")
         waiting = queued > 0
-        ages = np.arange(queued.shape[1])
         # earliest arrival first; among packets of one step, the largest age (oldest generation)
-        order = np.where(waiting, queued * queued.shape[1] - ages, np.iinfo(np.int64).max)
+        order = torch.where(waiting, queued * k - self._ages(k), torch.iinfo(torch.int64).max)
         head = order.argmin(-1)
-        switch = rows & waiting.any(-1)
-        queued[self._rows()[switch], head[switch]] = 0
+        switch = _both(rows, waiting.any(-1))
+        self._put("queued", head, torch.where(switch, 0, self._at("queued", head)))
+        self.used.add_(switch.to(torch.int64))
         return switch, head
 
+    def _shown_age(self, age, valid):
+        if self.informed:
+            return age
+        shown = torch.where(valid, self.steps - (self.used - 1), 0)
+        # the actions it keeps must be in its slots: a believed age above them is an error, never a truncation
+        self._fault("believed", shown > self.layout["max_age"])
+        return shown
+
+    def _fault_message(self, kind, rows):
+        if kind == "believed":
+            return (
+                f"{type(self).__name__}(informed=False): in batch rows {rows} the age it takes its state to have, "
+                f"t - (k - 1) for the k-th state used, is above its max_age={self.layout['max_age']} (the actions "
+                "since then are not in its slots)."
+            )
+        return super()._fault_message(kind, rows)
+
     def __repr__(self) -> str:
-        return f"{super().__repr__()[:-1]}, order={self.order!r})"
+        informed = "" if self.informed else ", informed=False"
+        return f"{super().__repr__()[:-1]}, order={self.order!r}{informed})"

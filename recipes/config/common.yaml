@@ -94,9 +94,10 @@ threads: 1                        # torch threads of the learner (2 threads on t
 compile: false                    # torch.compile the update: BPQL/SAC its hand-written gradients (~10 s once, then ~10% faster), DC/AC its loss
 precision: fp32                   # the learner's updates: fp32 | bf16 (autocast to bfloat16: the matrix products in bf16,
                                   # the weights, optimizer state, targets and losses fp32; BPQL/SAC through autograd, not
-                                  # the hand-written gradients; lazy_bpql and sac only) | auto (bf16 where a timed probe at
-                                  # start-up finds a bf16 256x256 matmul >= 1.3x faster than fp32: native bf16, e.g. CUDA,
-                                  # AVX512-BF16, AMX; else fp32). The choice and the probe's timings are printed; bf16 is
+                                  # the hand-written gradients; lazy_bpql and sac only) | auto (bf16 where timed probes at
+                                  # start-up find a bf16 256x256 matmul >= 1.3x faster than fp32 (native bf16, e.g. CUDA,
+                                  # AVX512-BF16, AMX) and then a whole bf16 update >= 1.05x faster than an fp32 one, on
+                                  # throw-away copies; else fp32). The choice and the probes' timings are printed; bf16 is
                                   # recorded in summary.json's provenance
 progress: true                    # show the tqdm progress bar
 resume: false                     # false: start a new run in logger.dir (overwriting what is there); true: continue it

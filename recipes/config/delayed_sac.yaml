@@ -15,6 +15,11 @@ algorithm: delayed_sac_${retiming}  # names the run (logger.exp_name): delayed_s
 
 retiming: ordered                 # ordered | unordered | lazy: which re-timed state the model rolls forward from
 
+unordered:                        # retiming=unordered only: what the agent knows of a state (the paper leaves it open)
+  informed: false                 # false: the k-th state used is taken to be s_(k-1) (the age t-(k-1) and the
+                                  # actions since then; wrong when arrivals are scrambled: cause and effect break);
+                                  # true: each state's generation index is known (its true age, the exact actions)
+
 model:
   hidden: ${network.hidden}       # hidden sizes of the forward model f(s, a) -> s' (default: the SAC networks', 256-256)
   lr: 3.0e-4                      # Adam learning rate of the model (one model step per SAC step, same batch)

@@ -18,8 +18,10 @@ algorithm: lazy_bpql              # names the run (logger.exp_name); BPQL under 
 lazy:                             # the lazy agent (LazyRetiming); its bound is delay.agent_o_max (null: delay.o_max; a
                                   # number: >= delay.o_max unless on_missing=hold; auto: estimated from the delays of a
                                   # `warmup`-step calibration rollout, needs o_cap)
-  on_missing: error               # a state not arrived by its use (lost, or later than the bound): error | hold (reuse the
-                                  # last used state, flagged in (lazy, missing)); predict needs a forward model (Python API)
+  on_missing: null                # a state not arrived by its use (lost, or later than the bound): error | hold (reuse the
+                                  # last used state, flagged in (lazy, missing), counted in summary.json's held_steps) |
+                                  # null: hold with agent_o_max=auto (an estimated bound survives the tail), else error;
+                                  # predict needs a forward model (Python API)
   o_cap: null                     # with delay.agent_o_max=auto: the largest bound, which sizes the augmented vector (required)
   warmup: 1000                    # with agent_o_max=auto: the steps of random actions, on one env before training (not
                                   # counted in the frames), whose delays the estimate counts; every env then uses it

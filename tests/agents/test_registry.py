@@ -59,3 +59,24 @@ def test_unknown_algorithm_names_the_known_ones():
         agent_spec("ppo", where="run/policy.pt")
     with pytest.raises(ValueError, match=r"the run config has no 'algorithm'"):
         spec_of({})
+
+
+def test_the_unordered_agents_reading_comes_from_its_config_and_old_runs_stay_informed():
+    from lazy_torchrl import UnorderedRetiming
+    from lazy_torchrl.envs import make_env
+
+    spec = spec_of({"algorithm": "delayed_sac_unordered"})
+    delay = {"kind": "uniform", "o_max": 2}
+    for config, informed in (({"unordered": {"informed": False}}, False), ({}, True)):
+        kwargs = spec.env_kwargs(config)
+        assert kwargs.get("informed", True) is informed
+        env = make_env("InvertedPendulum-v5", delay=delay, **kwargs)
+        (retimer,) = [t for t in env.transform if isinstance(t, UnorderedRetiming)]
+        assert retimer.informed is informed
+    assert "informed" not in spec_of({"algorithm": "delayed_sac_ordered"}).env_kwargs(
+        {"unordered": {"informed": False}}
+    )
+    with pytest.raises(
+        ValueError, match="informed is the unordered re-timer's, got informed=False with retiming='ordered'"
+    ):
+        make_env("InvertedPendulum-v5", delay=delay, retiming="ordered", informed=False)

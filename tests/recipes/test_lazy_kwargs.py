@@ -121,3 +121,12 @@ def test_tiny_recipe_run_with_an_estimated_bound(tmp_path):
     assert f"calibration steps: {lazy.estimate} (o_cap 4)" in out.stdout  # the bound the run trained with
     episodes = run_episodes(env, trained.acting_policy(env), 2, max_steps=20, seed=0)
     assert len(episodes.returns) == 2
+
+
+def test_an_estimated_bound_holds_late_states_by_default_and_error_stays_available():
+    assert CFG.lazy.on_missing is None  # the recipe's default: decided by the bound
+    assert lazy_kwargs(_with("auto", o_cap=12))["on_missing"] == "hold"
+    assert lazy_kwargs(_with("auto", o_cap=12, on_missing="error"))["on_missing"] == "error"
+    assert lazy_kwargs(_with(7)) == {} and lazy_kwargs(_with(7, on_missing="error")) == {}
+    with pytest.raises(ValueError, match=r"lazy.on_missing must be error or hold \(or null"):
+        lazy_kwargs(_with("auto", o_cap=12, on_missing="drop"))

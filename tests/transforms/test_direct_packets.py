@@ -147,7 +147,8 @@ def test_no_retimer_after_it_in_its_env_is_an_error(capfd):
         TransformedEnv(
             StepCountingEnv(), Compose(RandomDelay(UniformDelay(2), inbox=False), LazyRetiming(del_keys=False))
         ).reset()
-    base = ParallelEnv(2, inner)
+    # spawned workers: they write to this test's captured stderr (a fork server's children write to the server's)
+    base = ParallelEnv(2, inner, mp_start_method="spawn")
     try:  # the workers fail at their first reset, with the message in their log
         with pytest.raises(RuntimeError, match=r"worker \d dead"):
             TransformedEnv(base, LazyRetiming()).reset()

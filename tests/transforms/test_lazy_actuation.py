@@ -290,7 +290,7 @@ def test_pending_key_errors():
         LazyRetiming(pending_key=3)
     # the total delay must be constant: no estimated bound, no held or predicted states
     with pytest.raises(ValueError, match=r"pending_key .* got o_max='auto', on_missing='error'"):
-        LazyRetiming("auto", o_cap=5, pending_key=PENDING)
+        LazyRetiming("auto", o_cap=5, on_missing="error", pending_key=PENDING)
     with pytest.raises(ValueError, match=r"pending_key .* got o_max=None, on_missing='hold'"):
         LazyRetiming(on_missing="hold", pending_key=PENDING)
     # an outer env (auto_unwrap=False) records the sent actions, which pending_key cannot use

@@ -14,7 +14,9 @@ next global draws.
 
 The scenarios replay on ``StepCountingEnv`` (what was recorded), on ``BatchedCountingEnv`` on the
 CPU (a few scenarios covering every transform: the twin env gives the same data) and on
-``BatchedCountingEnv`` on CUDA (all of them, where a GPU is present).
+``BatchedCountingEnv`` on CUDA (where a GPU is present: all of them but the two whose delays come
+from a generator of the env's device, torch's default one or ``"fork"``'s private one, which on
+CUDA is CUDA's generator, not the CPU one the references were recorded with).
 """
 
 from __future__ import annotations
@@ -36,6 +38,10 @@ ON_BATCHED_CPU = (
     "action_lazy",
     "model_markov",
 )
+
+
+#: the scenarios whose delays come from a generator of the env's device (on CUDA: CUDA's, other draws)
+DEVICE_DRAWN = ("model_uniform_global", "model_uniform_fork")
 
 
 def _same(a, b) -> bool:
@@ -80,7 +86,7 @@ def test_parity_on_batched_env(name):
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
-@pytest.mark.parametrize("name", list(SCENARIOS))
+@pytest.mark.parametrize("name", [n for n in SCENARIOS if n not in DEVICE_DRAWN])
 def test_parity_on_cuda(name):
     device = torch.device("cuda", torch.cuda.current_device())
     assert_parity(run(SCENARIOS[name], "batched", device), load(name), device)
@@ -92,7 +98,7 @@ def test_every_scenario_has_one_reference():
     assert files == set(SCENARIOS), (
         f"references without a scenario {files - set(SCENARIOS)}, missing {set(SCENARIOS) - files}"
     )
-    assert set(ON_BATCHED_CPU) <= set(SCENARIOS)
+    assert set(ON_BATCHED_CPU) <= set(SCENARIOS) and set(DEVICE_DRAWN) <= set(SCENARIOS)
     total = sum(path_of(n).stat().st_size for n in SCENARIOS)
     assert total < 1_000_000, f"the references take {total} bytes"
 

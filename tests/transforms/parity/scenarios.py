@@ -433,7 +433,11 @@ def rollout(env, steps: int = STEPS, resets: dict = RESETS) -> tuple[list, dict 
             mask = td.get("done").clone()
             if t in resets:
                 mask |= torch.tensor(resets[t], device=mask.device).reshape(mask.shape)
-            if mask.any():
+            if mask.all() and mask.device.type != "cpu":
+                # on an accelerator a "_reset" mask is a partial reset even when it sets every row (no
+                # value is read back): the reset that restarts every row is one without a mask
+                td = env.reset()
+            elif mask.any():
                 td.set("_reset", mask)
                 td = env.reset(td).exclude("_reset")
     except RuntimeError as err:

@@ -1,0 +1,98 @@
+"""The step kernels compile: ``torch.compile(fullgraph=True)``, one graph, no recompiles, equal to eager.
+
+Each transform's step is host glue (reading and writing the tensordict, drawing the delays) around
+a kernel of torch ops on its state (``RandomDelay._step_kernel``, ``Retiming._step_kernel``). Here
+the kernels of ``RandomDelay`` and a re-timer are replaced by their compiled versions (with
+``strict=False``: faults flagged on the device) and stepped 1000 times through partial resets
+beside an eager twin: the outputs are equal at every step, dynamo compiles each kernel once
+(``error_on_recompile``), and a step of the compiled kernel costs about the same whatever the
+ring's length (the rings are written one slot per step, not copied back whole).
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+import torch
+from torchrl.envs import Compose, TransformedEnv
+
+from lazy_torchrl import LazyRetiming, NewestRetiming, OrderedRetiming, RandomDelay, UniformDelay, UnorderedRetiming
+from lazy_torchrl.envs import BatchedCountingEnv
+
+pytestmark = pytest.mark.slow  # compiling takes tens of seconds on a shared CPU
+
+ROWS = 16
+RETIMERS = {
+    "lazy": lambda: LazyRetiming(strict=False),
+    "ordered": lambda: OrderedRetiming(with_reward=True, strict=False),
+    "unordered": lambda: UnorderedRetiming(strict=False),
+    "newest": lambda: NewestRetiming(with_reward=True, strict=False),
+}
+
+
+def _env(retimer, o=3, rows=ROWS, obs_dim=3, inbox=False):
+    lengths = [7 + (i % 5) for i in range(rows)]  # rows end, and are reset, at different steps
+    base = BatchedCountingEnv(max_steps=lengths, obs_dim=obs_dim, action_dim=2)
+    delay = RandomDelay(UniformDelay(o), generator=torch.Generator().manual_seed(1), inbox=inbox)
+    return TransformedEnv(base, Compose(delay, RETIMERS[retimer]() if isinstance(retimer, str) else retimer))
+
+
+def _compile(env):
+    for t in env.transform:
+        t._step_kernel = torch.compile(t._step_kernel, fullgraph=True)
+
+
+def _steps(env, steps):
+    """Step ``env`` ``steps`` times (actions naming the step), resetting the done rows."""
+    td = env.reset()
+    out = []
+    for t in range(steps):
+        td.set("action", torch.full((env.batch_size[0], 2), t / steps))
+        td = env.step(td)
+        out.append(td["next"].exclude("observation", "reward", "done", "terminated", "truncated"))
+        td = td["next"]
+        done = td["done"]
+        if done.any():
+            td = env.reset(td.set("_reset", done.clone())).exclude("_reset")
+    return out
+
+
+@pytest.mark.parametrize("retimer", list(RETIMERS))
+@pytest.mark.parametrize("inbox", [False, True])
+def test_compiled_kernels_equal_eager_with_no_recompile(retimer, inbox):
+    torch._dynamo.reset()
+    eager, compiled = _env(retimer, inbox=inbox), _env(retimer, inbox=inbox)
+    _compile(compiled)
+    with torch._dynamo.config.patch(error_on_recompile=True):
+        a, b = _steps(eager, 1000), _steps(compiled, 1000)
+    for t, (x, y) in enumerate(zip(a, b)):
+        for key in x.keys(True, True):
+            assert torch.equal(x[key], y[key]), (retimer, t, key)
+    assert any(y[(retimer, "valid")].all() for y in b)
+    for transform in compiled.transform:
+        transform.check()  # nothing lost: the deferred flags are clear
+
+
+def _time_per_step(env, steps=200):
+    td = env.reset()
+    td.set("action", torch.zeros(env.batch_size[0], 2))
+    for _ in range(20):  # warm-up (compiles)
+        td = env.step(td)["next"].set("action", td["action"])
+    start = time.perf_counter()
+    for _ in range(steps):
+        td = env.step(td)["next"].set("action", td["action"])
+    return (time.perf_counter() - start) / steps
+
+
+def test_compiled_step_time_is_flat_in_the_ring_length():
+    """Rings 8 times longer cost far less than 8 times more (one slot written per step; the ring is
+    not copied back whole). Timed side by side on a shared machine: a loose bound."""
+    torch._dynamo.reset()
+    short = _env(LazyRetiming(augmented=False, strict=False), o=4, rows=4096, obs_dim=64)
+    long = _env(LazyRetiming(augmented=False, strict=False), o=32, rows=4096, obs_dim=64)
+    _compile(short)
+    _compile(long)
+    t_short = min(_time_per_step(short) for _ in range(3))
+    t_long = min(_time_per_step(long) for _ in range(3))
+    assert t_long < 3.0 * t_short, (t_short, t_long)
