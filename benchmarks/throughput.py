@@ -24,6 +24,7 @@ Usage::
 
     python benchmarks/throughput.py            # all sections, human-readable table
     python benchmarks/throughput.py --section goals   # the delay core against its goals
+    python benchmarks/throughput.py --section ring    # a compiled step's time against the ring's length
     python benchmarks/throughput.py --json     # the ratios as one JSON object
     python benchmarks/throughput.py --section single --reps 7
     python benchmarks/throughput.py --section update      # BPQL update steps/s (update_speed.py)
@@ -285,6 +286,44 @@ def time_variants(envs: dict, steps: int, reps: int, frames_per_step: int) -> di
     return {name: statistics.median(v) for name, v in samples.items()}
 
 
+def ring_section(reps: int, rows: int = 4096, obs_dim: int = 64, short: int = 4, long: int = 32, steps: int = 50):
+    """A compiled lazy re-timer's step time with a ring of ``short + 1`` and of ``long + 1`` slots, timed in
+    alternation (median of ``reps``): flat in the ring's length when one slot is written per step."""
+    from torchrl.envs import Compose, TransformedEnv
+
+    from lazy_torchrl import LazyRetiming, RandomDelay, UniformDelay
+    from lazy_torchrl.envs import BatchedCountingEnv
+
+    def build(o):
+        base = BatchedCountingEnv(max_steps=[1000] * rows, obs_dim=obs_dim, action_dim=2)
+        delay = RandomDelay(UniformDelay(o), generator=torch.Generator().manual_seed(1), inbox=False)
+        env = TransformedEnv(base, Compose(delay, LazyRetiming(augmented=False, strict=False)))
+        for t in env.transform:
+            t._step_kernel = torch.compile(t._step_kernel, fullgraph=True)
+        td = env.reset().set("action", torch.zeros(rows, 2))
+        for _ in range(20):  # compiles, and fills the ring
+            td = env.step(td)["next"].set("action", td["action"])
+        return env, td
+
+    envs = {o: build(o) for o in (short, long)}
+    times = {o: [] for o in envs}
+    for _ in range(reps):
+        for o, (env, td) in envs.items():
+            start = time.perf_counter()
+            for _ in range(steps):
+                td = env.step(td)["next"].set("action", td["action"])
+            times[o].append((time.perf_counter() - start) / steps)
+            envs[o] = (env, td)
+    med = {o: statistics.median(v) for o, v in times.items()}
+    return {
+        "rows": rows,
+        "obs_dim": obs_dim,
+        "ring_slots": [short + 1, long + 1],
+        "ms_per_step": [round(1e3 * med[short], 3), round(1e3 * med[long], 3)],
+        "ratio": round(med[long] / med[short], 2),
+    }
+
+
 def env_section(kind: str, reps: int) -> dict:
     from torchrl.envs import ParallelEnv
 
@@ -375,7 +414,7 @@ def update_section(reps: int) -> dict:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
-        "--section", choices=["goals", "single", "parallel", "update", "training", "all"], default="all"
+        "--section", choices=["goals", "ring", "single", "parallel", "update", "training", "all"], default="all"
     )
     parser.add_argument("--reps", type=int, default=7, help="timed rollouts per variant (median taken)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads in this process")
@@ -389,6 +428,8 @@ def main(argv=None):
     for s in sections:
         if s == "goals":
             results[s] = goals_section(args.reps)
+        elif s == "ring":
+            results[s] = ring_section(args.reps)
         elif s == "update":
             results[s] = update_section(args.reps)
         elif s == "training":
@@ -404,6 +445,14 @@ def main(argv=None):
         f"{results['machine']['loadavg_before']}, after {results['machine']['loadavg_after']}"
     )
     for s in sections:
+        if s == "ring":
+            r = results[s]
+            print(
+                f"\n## a compiled LazyRetiming step against its ring's length (B = {r['rows']}, |S| = {r['obs_dim']}): "
+                f"{r['ring_slots'][0]} slots {r['ms_per_step'][0]} ms, {r['ring_slots'][1]} slots "
+                f"{r['ms_per_step'][1]} ms per step: {r['ratio']}x for {r['ring_slots'][1] / r['ring_slots'][0]:.1f}x the ring"
+            )
+            continue
         if s == "goals":
             r = results[s]
             b = r["batched"]

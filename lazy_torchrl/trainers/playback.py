@@ -451,7 +451,7 @@ def recording_env(env: TransformedEnv, logger, *, tag: str = "episode", fps: int
         >>> env.base_env.render = lambda: frames  # a stand-in for MuJoCo's headless renderer
         >>> with tempfile.TemporaryDirectory() as out:
         ...     wrapper, recorder = recording_env(env, CSVLogger("video", log_dir=out, video_format="pt"), fps=25)
-        ...     steps = wrapper.rollout(5).shape[0]
+        ...     steps = wrapper.rollout(5, lambda td: td.set("action", torch.zeros(1))).shape[0]  # upright 5 steps
         ...     recorder.dump()
         ...     video = torch.load(Path(out, "video", "videos", "episode_0.pt"))
         >>> video.shape  # [1, reset + steps, 3, H, W]

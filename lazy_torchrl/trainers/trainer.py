@@ -586,30 +586,22 @@ class OffPolicyTrainer:
             return
         cfg, p = self.cfg, self.progress
         asynchronous = cfg.asynchronous
+        sync = None  # after each update: the asynchronous collector gets the weights every sync_every updates
         if asynchronous:  # the learner's weights, in the collector policy's structure (WarmupPolicy)
             weights = TensorDict.from_module(self.policy)
             self.collector.update_policy_weights_(weights)
+
+            def sync():
+                if p.updates % cfg.sync_every == 0:
+                    self.collector.update_policy_weights_(weights)
+
         t_batch = time.perf_counter()
         before, stored_before = self.counts.frames, self.counts.stored
         for batch in self.collector:
             _keep_threads(threads)
             if batch is not None:  # an asynchronous collector hands the batch over; a synchronous one stored it
                 self.buffer.extend(batch)
-            new = self.counts.frames - before
-            n = self._owed_updates(self.counts.stored - stored_before)
-            t_upd = time.perf_counter()
-            out = None
-            for _ in range(n):
-                step = self._update()
-                out = out if step is None else step
-                if asynchronous and p.updates % cfg.sync_every == 0:
-                    self.collector.update_policy_weights_(weights)
-            now = time.perf_counter()
-            self.batch_times.append((new, n, now - t_batch))  # collect (or wait) + store + update
-            logs = self._train_logs(out)
-            if logs:
-                logs.update(updates_per_s=n / max(now - t_upd, 1e-9), frames_per_s=new / (now - t_batch))
-                self._log({f"train/{k}": v for k, v in logs.items()})
+            new = self._updates_of_batch(before, stored_before, t_batch, after_update=sync)
             self._after_batch(new, reset=not asynchronous)
             before, stored_before, t_batch = self.counts.frames, self.counts.stored, time.perf_counter()
 
@@ -638,23 +630,31 @@ class OffPolicyTrainer:
                     collector.reset()
                 collector.request(self._acting[0], version=self._acting[1])
             self.buffer.extend(batch)
-            new = self.counts.frames - before
-            n = self._owed_updates(self.counts.stored - stored_before)
-            t_upd = time.perf_counter()
-            out = None
-            for _ in range(n):
-                step = self._update()
-                out = out if step is None else step
-            now = time.perf_counter()
-            self.batch_times.append((new, n, now - t_batch))  # wait + store + update
-            logs = self._train_logs(out)
-            if logs:
-                logs.update(updates_per_s=n / max(now - t_upd, 1e-9), frames_per_s=new / (now - t_batch))
-                self._log({f"train/{k}": v for k, v in logs.items()})
+            new = self._updates_of_batch(before, stored_before, t_batch)
             self._after_batch(new, reset=False, overlap=True)
             if self.counts.frames >= cfg.total_frames:
                 return
             before, stored_before, t_batch = self.counts.frames, self.counts.stored, time.perf_counter()
+
+    def _updates_of_batch(self, before: int, stored_before: int, t_batch: float, after_update=None) -> int:
+        """The updates owed for a stored batch (``after_update`` called after each), its timing and its logs;
+        returns the batch's frames (the frame and stored counts were ``before`` and ``stored_before``)."""
+        new = self.counts.frames - before
+        n = self._owed_updates(self.counts.stored - stored_before)
+        t_upd = time.perf_counter()
+        out = None
+        for _ in range(n):
+            step = self._update()
+            out = out if step is None else step
+            if after_update is not None:
+                after_update()
+        now = time.perf_counter()
+        self.batch_times.append((new, n, now - t_batch))  # collect (or wait) + store + update
+        logs = self._train_logs(out)
+        if logs:
+            logs.update(updates_per_s=n / max(now - t_upd, 1e-9), frames_per_s=new / (now - t_batch))
+            self._log({f"train/{k}": v for k, v in logs.items()})
+        return new
 
     def _after_batch(self, new: int, *, reset: bool, overlap: bool = False) -> None:
         """Evaluate and checkpoint where the frame count has reached their schedule.

@@ -5,13 +5,11 @@ a kernel of torch ops on its state (``RandomDelay._step_kernel``, ``Retiming._st
 the kernels of ``RandomDelay`` and a re-timer are replaced by their compiled versions (with
 ``strict=False``: faults flagged on the device) and stepped 1000 times through partial resets
 beside an eager twin: the outputs are equal at every step, dynamo compiles each kernel once
-(``error_on_recompile``), and a step of the compiled kernel costs about the same whatever the
-ring's length (the rings are written one slot per step, not copied back whole).
+(``error_on_recompile``). How a compiled step's time grows with the ring's length is measured by
+``python benchmarks/throughput.py --section ring`` (timings live in the benchmarks, not in tests).
 """
 
 from __future__ import annotations
-
-import time
 
 import pytest
 import torch
@@ -72,27 +70,3 @@ def test_compiled_kernels_equal_eager_with_no_recompile(retimer, inbox):
     assert any(y[(retimer, "valid")].all() for y in b)
     for transform in compiled.transform:
         transform.check()  # nothing lost: the deferred flags are clear
-
-
-def _time_per_step(env, steps=200):
-    td = env.reset()
-    td.set("action", torch.zeros(env.batch_size[0], 2))
-    for _ in range(20):  # warm-up (compiles)
-        td = env.step(td)["next"].set("action", td["action"])
-    start = time.perf_counter()
-    for _ in range(steps):
-        td = env.step(td)["next"].set("action", td["action"])
-    return (time.perf_counter() - start) / steps
-
-
-def test_compiled_step_time_is_flat_in_the_ring_length():
-    """Rings 8 times longer cost far less than 8 times more (one slot written per step; the ring is
-    not copied back whole). Timed side by side on a shared machine: a loose bound."""
-    torch._dynamo.reset()
-    short = _env(LazyRetiming(augmented=False, strict=False), o=4, rows=4096, obs_dim=64)
-    long = _env(LazyRetiming(augmented=False, strict=False), o=32, rows=4096, obs_dim=64)
-    _compile(short)
-    _compile(long)
-    t_short = min(_time_per_step(short) for _ in range(3))
-    t_long = min(_time_per_step(long) for _ in range(3))
-    assert t_long < 3.0 * t_short, (t_short, t_long)
