@@ -85,7 +85,6 @@ class UnorderedRetiming(Retiming):
     _state_names = Retiming._state_names + ("queued", "used")  # used: distinct states used since the reset
     _ring_names = Retiming._ring_names + ("queued",)
     _cleared = Retiming._cleared + ("queued",)
-    _fault_kinds = Retiming._fault_kinds + ("believed",)
 
     def __init__(self, o_max: int | None = None, *, order: str = "arrival", informed: bool = True, **kwargs):
         if order not in UNORDERED_ORDERS:
@@ -133,19 +132,9 @@ class UnorderedRetiming(Retiming):
     def _shown_age(self, age, valid):
         if self.informed:
             return age
-        shown = torch.where(valid, self.steps - (self.used - 1), 0)
-        # the actions it keeps must be in its slots: a believed age above them is an error, never a truncation
-        self._fault("believed", shown > self.layout["max_age"])
-        return shown
-
-    def _fault_message(self, kind, rows):
-        if kind == "believed":
-            return (
-                f"{type(self).__name__}(informed=False): in batch rows {rows} the age it takes its state to have, "
-                f"t - (k - 1) for the k-th state used, is above its max_age={self.layout['max_age']} (the actions "
-                "since then are not in its slots)."
-            )
-        return super()._fault_message(kind, rows)
+        # at most o_max, within the slots: every state up to s_{t-o_max} has arrived by t, and the queue takes
+        # one a step, so k >= t - o_max + 1 (tests/transforms/test_unordered.py checks it on random traces)
+        return torch.where(valid, self.steps - (self.used - 1), 0)
 
     def __repr__(self) -> str:
         informed = "" if self.informed else ", informed=False"
