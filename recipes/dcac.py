@@ -43,7 +43,7 @@ def main(cfg: DictConfig) -> dict:
     # 1. Envs: GymEnv -> RandomDelay -> the dcac.retiming re-timer (which also passes on the reward
     #    of the used state), in ParallelEnv workers for collection and once for evaluation; with
     #    action_delay a RandomActionDelay, with dcac.delayed_done the episode ending when the stream
-    #    shows the terminal state (lazy_torchrl.envs.delayed_done).
+    #    shows the terminal state (lazy_torchrl.transforms.delayed_done).
     train_env, eval_env = make_envs(cfg, spec)
 
     # 2. Agent: actor pi(a | x) and twin state-value critics V(x) on the augmented state only,

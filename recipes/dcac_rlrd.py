@@ -9,7 +9,7 @@ model) with three more of rlrd's settings, each one override away from our DC/AC
   action is applied one or two steps after it was sent, the newest arrived one (rlrd's default);
   the augmented state holds the ``o_max + a_max`` actions sent since its state;
 * a delayed ``done`` (``dcac.delayed_done=true``): the episode ends when the stream shows the
-  terminal state (``lazy_torchrl.envs.delayed_done``).
+  terminal state (``lazy_torchrl.transforms.delayed_done``).
 
     python recipes/dcac_rlrd.py delay.o_max=10                          # InvertedPendulum-v5
     python recipes/dcac_rlrd.py delay.o_max=10 dcac.full_windows=false  # one setting back to ours

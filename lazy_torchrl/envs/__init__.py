@@ -1,21 +1,18 @@
 """Envs and env factories: small envs that make delay semantics visible, and the recipes' delayed envs.
 
-* :class:`StepCountingEnv` (``counting``): observation = step index, to read delays off the data;
+* :class:`StepCountingEnv` (``counting``): observation = step index, to read delays off the data.
 * :class:`BatchedCountingEnv` (``batched``): a batch of such counters with their own episode lengths,
-  in torch ops on any device;
+  in torch ops on any device.
 * ``factories``: :func:`make_delay` and :func:`make_action_delay` (delay models from config values),
   :func:`make_env` (one delayed env: ``GymEnv`` → ``RandomDelay`` → a re-timer of :data:`RETIMERS`),
   :func:`make_parallel_env` and :func:`make_serial_env` (workers of it); :func:`action_delay_of` and
-  :func:`lazy_kwargs_of` read a run config's ``action_delay`` and ``lazy`` groups;
-* ``calibrate``: :func:`calibrate_bound`, the one bound estimate of an ``agent_o_max=auto`` run;
-* ``delayed_done``: :class:`HoldTerminal` and :class:`DelayedDone`, rlrd's delayed ``done`` (the
-  episode ends when the agent's stream shows the terminal state).
+  :func:`lazy_kwargs_of` read a run config's ``action_delay`` and ``lazy`` groups.
+* ``calibrate``: :func:`calibrate_bound`, the one bound estimate of an ``agent_o_max=auto`` run.
 """
 
 from .batched import BatchedCountingEnv
 from .calibrate import calibrate_bound, with_calibrated_bound
 from .counting import StepCountingEnv
-from .delayed_done import DelayedDone, HoldTerminal
 from .factories import (
     APPLIED_ACTION_KEY,
     DELAY_KINDS,
@@ -38,8 +35,6 @@ __all__ = [
     "RETIMERS",
     "TOTAL_PREFIX",
     "BatchedCountingEnv",
-    "DelayedDone",
-    "HoldTerminal",
     "StepCountingEnv",
     "action_delay_of",
     "calibrate_bound",

@@ -6,7 +6,7 @@ env (``GymEnv`` → ``DoubleToFloat`` → ``RandomDelay`` → re-timer → ``Rew
 with the transforms inside the workers. The factories are module-level functions so that
 ``ParallelEnv``'s spawned workers can import them.
 
-With ``delayed_done=True`` (rlrd's semantics, :mod:`lazy_torchrl.envs.delayed_done`) a
+With ``delayed_done=True`` (rlrd's semantics, :mod:`lazy_torchrl.transforms.delayed_done`) a
 ``HoldTerminal`` follows ``DoubleToFloat`` and a ``DelayedDone`` the re-timer: the episode ends when
 the agent's stream shows the terminal state. With ``sent_action_delay=`` (a re-timer other than
 the lazy one: DC/AC in rlrd's setting) a ``RandomActionDelay`` follows ``DoubleToFloat`` (the
@@ -49,6 +49,8 @@ from torchrl.envs import (
 
 from .. import delays as D
 from ..transforms import (
+    DelayedDone,
+    HoldTerminal,
     LazyActuation,
     LazyRetiming,
     NewestRetiming,
@@ -57,7 +59,6 @@ from ..transforms import (
     RandomDelay,
     UnorderedRetiming,
 )
-from .delayed_done import DelayedDone, HoldTerminal
 
 __all__ = [
     "APPLIED_ACTION_KEY",

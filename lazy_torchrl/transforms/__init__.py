@@ -10,6 +10,8 @@
 * :class:`NewestRetiming` -- uses the newest-generated state that has arrived (rlrd, DC/AC).
 * :class:`RandomActionDelay` -- actions reach the actuator after random delays; it applies the newest.
 * :class:`LazyActuation` -- applies every action exactly ``a_max`` steps after it was sent.
+* :class:`HoldTerminal`, :class:`DelayedDone` -- rlrd's delayed ``done``: the episode ends when the
+  re-timed stream shows the terminal state.
 * :func:`check_delay_faults` -- raise the faults (lost packets) that the transforms deferred on an accelerator.
 
 The state of every transform lives in torch buffers on the env's device (``docs/device_core.md``).
@@ -18,6 +20,7 @@ The state of every transform lives in torch buffers on the env's device (``docs/
 from ._retiming import Retiming
 from ._state import check_delay_faults
 from .action_delay import RandomActionDelay
+from .delayed_done import DelayedDone, HoldTerminal
 from .lazy import ON_MISSING, LazyRetiming
 from .lazy_actuation import ACTUATOR_KEYS, LazyActuation
 from .newest import NewestRetiming
@@ -30,6 +33,8 @@ __all__ = [
     "INBOX_KEYS",
     "ON_MISSING",
     "UNORDERED_ORDERS",
+    "DelayedDone",
+    "HoldTerminal",
     "LazyActuation",
     "LazyRetiming",
     "NewestRetiming",

@@ -9,7 +9,8 @@ import torch
 from torchrl.envs import Compose, TransformedEnv
 
 from lazy_torchrl import ConstantDelay, NewestRetiming, OrderedRetiming, RandomDelay, TraceDelay
-from lazy_torchrl.envs import DelayedDone, HoldTerminal, StepCountingEnv, make_env
+from lazy_torchrl.envs import StepCountingEnv, make_env
+from lazy_torchrl.transforms import DelayedDone, HoldTerminal
 
 MAX_STEPS = 4  # the env terminates at its 4th step (s_4 is terminal)
 

@@ -53,7 +53,8 @@ class HoldTerminal(Transform):
     Examples:
         >>> import torch
         >>> from torchrl.envs import TransformedEnv
-        >>> from lazy_torchrl.envs import HoldTerminal, StepCountingEnv
+        >>> from lazy_torchrl.envs import StepCountingEnv
+        >>> from lazy_torchrl.transforms import HoldTerminal
         >>> env = TransformedEnv(StepCountingEnv(max_steps=3), HoldTerminal())
         >>> td = env.reset()
         >>> obs, rewards = [], []
@@ -133,7 +134,8 @@ class DelayedDone(Transform):
     Examples:
         >>> from torchrl.envs import Compose, TransformedEnv
         >>> from lazy_torchrl import ConstantDelay, NewestRetiming, RandomDelay
-        >>> from lazy_torchrl.envs import DelayedDone, HoldTerminal, StepCountingEnv
+        >>> from lazy_torchrl.envs import StepCountingEnv
+        >>> from lazy_torchrl.transforms import DelayedDone, HoldTerminal
         >>> env = TransformedEnv(StepCountingEnv(max_steps=3), Compose(
         ...     HoldTerminal(), RandomDelay(ConstantDelay(2)), NewestRetiming(with_reward=True), DelayedDone("newest")))
         >>> td = env.rollout(10)   # the env terminates at step 3; its stream shows s_3 two steps later
