@@ -24,7 +24,7 @@ Usage::
 
     python benchmarks/throughput.py            # all sections, human-readable table
     python benchmarks/throughput.py --section goals   # the delay core against its goals
-    python benchmarks/throughput.py --section ring    # a compiled step's time against the ring's length
+    python benchmarks/throughput.py --section ring    # a LazyRetiming step against its ring length and the delay width
     python benchmarks/throughput.py --json     # the ratios as one JSON object
     python benchmarks/throughput.py --section single --reps 7
     python benchmarks/throughput.py --section update      # BPQL update steps/s (update_speed.py)
@@ -232,7 +232,14 @@ def goals_section(reps: int, rows: int = 4096, o: int = 10, steps: int = 100) ->
         base = make_base() if kind == "single" else ParallelEnv(2, make_base)
         try:
             fps = time_variants(
-                {"bare": base, "lazy o=10": delayed(base, 10)},
+                dict(
+                    {"bare": base, "lazy o=10": delayed(base, 10)},
+                    **(
+                        {"TransformedEnv()": TransformedEnv(base), "outputs only": outputs_only(base)}
+                        if kind == "single"
+                        else {}
+                    ),
+                ),
                 1000 if kind == "single" else 500,
                 reps,
                 1 if kind == "single" else 2,
@@ -241,6 +248,9 @@ def goals_section(reps: int, rows: int = 4096, o: int = 10, steps: int = 100) ->
             if kind != "single":
                 base.close()
         out[kind] = {"bare_fps": round(fps["bare"], 1), "ratio": round(fps["lazy o=10"] / fps["bare"], 3)}
+        if kind == "single":  # TorchRL's floors: its wrapper alone, and the wrapper writing the lazy outputs
+            out[kind]["wrapper_ratio"] = round(fps["TransformedEnv()"] / fps["bare"], 3)
+            out[kind]["outputs_only_ratio"] = round(fps["outputs only"] / fps["bare"], 3)
     out["goals"] = {
         "batched_us": (out["batched"]["core_us_added_per_env_step"], GOALS["batched_us"]),
         "batched_vs_minimal": (out["batched"]["core_vs_minimal"], GOALS["batched_vs_minimal"]),
@@ -248,6 +258,36 @@ def goals_section(reps: int, rows: int = 4096, o: int = 10, steps: int = 100) ->
         "parallel_ratio": (out["parallel"]["ratio"], GOALS["parallel_ratio"]),
     }
     return out
+
+
+def outputs_only(base, o: int = 10):
+    """``base`` with a transform that does no delay work and only writes what ``LazyRetiming`` writes
+    (``("lazy", "observation" | "augmented" | "valid")``, the same shapes, the same specs): the floor
+    of any transform with these outputs in TorchRL's key layout."""
+    from torchrl.envs import Compose, Transform, TransformedEnv
+
+    from lazy_torchrl import LazyRetiming, RandomDelay, UniformDelay
+
+    class OutputsOnly(Transform):
+        def __init__(self, template):
+            super().__init__()
+            self.template = template
+
+        def _step(self, tensordict, next_tensordict):
+            return next_tensordict.set("lazy", self.template.clone())
+
+        def _reset(self, tensordict, tensordict_reset):
+            return self._step(tensordict, tensordict_reset)
+
+        def transform_observation_spec(self, observation_spec):
+            observation_spec["lazy"] = self.spec.clone()
+            return observation_spec
+
+    real = TransformedEnv(base, Compose(RandomDelay(UniformDelay(o), inbox=False), LazyRetiming()))
+    template = real.reset()["lazy"].clone()
+    floor = OutputsOnly(template)
+    floor.spec = real.observation_spec["lazy"]
+    return TransformedEnv(base, floor)
 
 
 def variants(base):
@@ -286,42 +326,54 @@ def time_variants(envs: dict, steps: int, reps: int, frames_per_step: int) -> di
     return {name: statistics.median(v) for name, v in samples.items()}
 
 
-def ring_section(reps: int, rows: int = 4096, obs_dim: int = 64, short: int = 4, long: int = 32, steps: int = 50):
-    """A compiled lazy re-timer's step time with a ring of ``short + 1`` and of ``long + 1`` slots, timed in
-    alternation (median of ``reps``): flat in the ring's length when one slot is written per step."""
+def ring_section(reps: int, rows: int = 4096, obs_dim: int = 64, short: int = 4, long: int = 32, steps: int = 30):
+    """A ``LazyRetiming`` step's time against its ring's length and against the delay's width, eager and
+    compiled, timed in alternation (median of ``reps``).
+
+    Three settings: the re-timer's bound and the delay's both ``short`` (ring ``short + 1`` slots, ``short + 1``
+    packets in flight); the re-timer's bound ``long`` over the same delays (a ring of ``long + 1`` slots, the
+    same packets in flight: flat when one slot is written per step); both ``long`` (the packets in flight
+    grow too: each step checks every in-flight packet's arrival, ``O(B * (o_max + 1))`` small integers).
+    """
     from torchrl.envs import Compose, TransformedEnv
 
     from lazy_torchrl import LazyRetiming, RandomDelay, UniformDelay
     from lazy_torchrl.envs import BatchedCountingEnv
 
-    def build(o):
+    def build(o, d, compiled):
         base = BatchedCountingEnv(max_steps=[1000] * rows, obs_dim=obs_dim, action_dim=2)
-        delay = RandomDelay(UniformDelay(o), generator=torch.Generator().manual_seed(1), inbox=False)
-        env = TransformedEnv(base, Compose(delay, LazyRetiming(augmented=False, strict=False)))
-        for t in env.transform:
-            t._step_kernel = torch.compile(t._step_kernel, fullgraph=True)
+        delay = RandomDelay(UniformDelay(d), generator=torch.Generator().manual_seed(1), inbox=False)
+        env = TransformedEnv(base, Compose(delay, LazyRetiming(o, augmented=False, strict=False)))
+        if compiled:
+            for t in env.transform:
+                t._step_kernel = torch.compile(t._step_kernel, fullgraph=True)
         td = env.reset().set("action", torch.zeros(rows, 2))
-        for _ in range(20):  # compiles, and fills the ring
+        for _ in range(2 * long + 2):  # compiles, and fills the rings
             td = env.step(td)["next"].set("action", td["action"])
         return env, td
 
-    envs = {o: build(o) for o in (short, long)}
-    times = {o: [] for o in envs}
+    settings = [(short, short), (long, short), (long, long)]
+    envs = {(o, d, c): build(o, d, c) for c in (False, True) for o, d in settings}
+    times = {k: [] for k in envs}
     for _ in range(reps):
-        for o, (env, td) in envs.items():
+        for k, (env, td) in envs.items():
             start = time.perf_counter()
             for _ in range(steps):
                 td = env.step(td)["next"].set("action", td["action"])
-            times[o].append((time.perf_counter() - start) / steps)
-            envs[o] = (env, td)
-    med = {o: statistics.median(v) for o, v in times.items()}
-    return {
-        "rows": rows,
-        "obs_dim": obs_dim,
-        "ring_slots": [short + 1, long + 1],
-        "ms_per_step": [round(1e3 * med[short], 3), round(1e3 * med[long], 3)],
-        "ratio": round(med[long] / med[short], 2),
-    }
+            times[k].append((time.perf_counter() - start) / steps)
+            envs[k] = (env, td)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    out = {"rows": rows, "obs_dim": obs_dim, "settings": []}
+    for o, d in settings:
+        out["settings"].append(
+            {
+                "ring_slots": o + 1,
+                "in_flight": d + 1,
+                "eager_ms": round(1e3 * med[(o, d, False)], 3),
+                "compiled_ms": round(1e3 * med[(o, d, True)], 3),
+            }
+        )
+    return out
 
 
 def env_section(kind: str, reps: int) -> dict:
@@ -448,10 +500,11 @@ def main(argv=None):
         if s == "ring":
             r = results[s]
             print(
-                f"\n## a compiled LazyRetiming step against its ring's length (B = {r['rows']}, |S| = {r['obs_dim']}): "
-                f"{r['ring_slots'][0]} slots {r['ms_per_step'][0]} ms, {r['ring_slots'][1]} slots "
-                f"{r['ms_per_step'][1]} ms per step: {r['ratio']}x for {r['ring_slots'][1] / r['ring_slots'][0]:.1f}x the ring"
+                f"\n## a LazyRetiming step against its ring's length (B = {r['rows']}, |S| = {r['obs_dim']}), ms per step"
             )
+            print(f"{'ring slots':>11}{'in flight':>11}{'eager':>9}{'compiled':>10}")
+            for row in r["settings"]:
+                print(f"{row['ring_slots']:>11}{row['in_flight']:>11}{row['eager_ms']:>9}{row['compiled_ms']:>10}")
             continue
         if s == "goals":
             r = results[s]
@@ -466,6 +519,11 @@ def main(argv=None):
                 better = got is not None and (got <= goal if name.startswith("batched") else got >= goal)
                 sign = "<=" if name.startswith("batched") else ">="
                 print(f"{name:<22}{got!s:>8}  goal {sign} {goal}  {'met' if better else 'NOT met'}")
+            one = r["single"]
+            print(
+                f"single env, TorchRL's floors: its wrapper alone {one['wrapper_ratio']}, the wrapper writing the "
+                f"lazy outputs and doing nothing else {one['outputs_only_ratio']}"
+            )
             continue
         if s == "update":
             r = results[s]
