@@ -30,7 +30,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-import recipe_utils  # noqa: F401  (registers evaluate.yaml's schema)
+import config_schema  # noqa: F401  (registers evaluate.yaml's schema)
 
 
 def _video_setup(cfg: DictConfig) -> tuple[str | None, str | None]:

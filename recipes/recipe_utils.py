@@ -1,44 +1,29 @@
-"""The one module that reads a Hydra config: the recipes' config schema, and config → plain keyword values.
+"""The one module that reads a Hydra config: a recipe config turned into the library's plain keyword values.
 
-**The schema.** Dataclasses registered in Hydra's ConfigStore (:data:`SCHEMAS`) give the type of
-every key of ``recipes/config/common.yaml`` (:class:`RecipeConfig`) and of each recipe's own keys
-(:class:`LazyBPQLConfig`, :class:`SACConfig`, :class:`DelayedSACConfig`, :class:`DCACConfig`,
-:class:`EvaluateConfig`); each recipe's YAML lists its schema first in its defaults
-(``- lazy_bpql_schema``), so that a misspelt key (``optim.bach_size=1``) or a value of the wrong
-type (``collector.total_frames=abc``) fails when the config is composed, naming the key, before
-anything runs. The schema holds types only (every field is ``MISSING``): the default values are
-the YAML's, written once. Importing this module registers the schema (a recipe imports it before
-its ``@hydra.main`` composes).
-
-**Config → plain values.** A recipe (``recipes/*.py``) reads top to bottom, as TorchRL's
-``sota-implementations`` do: :func:`setup` (threads, seed, the resolved config); :func:`finished`
-(a finished run asked to resume: its summary, and nothing built); :func:`make_envs` (parallel
-collection envs and an evaluation env with the same delay model, seen through the algorithm's
-re-timer or none); its agent (:meth:`AgentSpec.build <lazy_torchrl.agents.AgentSpec.build>` with
+A recipe (``recipes/*.py``) reads top to bottom, as TorchRL's ``sota-implementations`` do:
+:func:`setup` (the config checked, the process's threads and seed, the resolved config);
+:func:`finished` (a finished run asked to resume: its summary, and nothing built); :func:`make_envs`
+(:func:`~lazy_torchrl.envs.make_run_envs`: the collection and evaluation envs of the algorithm's
+stream); its agent (:meth:`AgentSpec.build <lazy_torchrl.agents.AgentSpec.build>` with
 :func:`sac_kwargs`); the replay buffer (:func:`~lazy_torchrl.data.make_replay_buffer` with
 :func:`buffer_kwargs`); the collector (:func:`~lazy_torchrl.collectors.make_collector` with
-:func:`collector_kwargs`); the :class:`~lazy_torchrl.trainers.OffPolicyTrainer` with
-:func:`trainer_config` and the logger (:func:`make_run_logger`); then :func:`run`. The ``*_kwargs``
-helpers turn the config's ``collector``, ``optim``, ``network``, ``loss`` keys into the
-library's keywords, so that a recipe's calls are one line each and what differs between
-recipes stands out. Nothing in :mod:`lazy_torchrl` reads a Hydra config.
+:func:`collector_kwargs`); the :class:`~lazy_torchrl.trainers.OffPolicyTrainer` (:func:`make_trainer`:
+:func:`trainer_config`, :func:`learner_precision`, :func:`make_run_logger`); then :func:`run`. Each
+helper translates config keys into the library's keywords, and names a bad value by its dotted key
+(``delay.o_max``); what it computes is the library's. The keys' types are checked when Hydra
+composes the config (the schema, ``config_schema``, imported here so that a recipe has it
+registered). Nothing in :mod:`lazy_torchrl` reads a Hydra config.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
-import multiprocessing
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from functools import partial
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
-import torch
-from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING
-
+import config_schema  # noqa: F401  (registers the schema that the recipe configs list first)
 from lazy_torchrl.agents import AgentSpec, resolve_device
 from lazy_torchrl.collectors.collector import collector_mode
 from lazy_torchrl.envs import (
@@ -48,34 +33,24 @@ from lazy_torchrl.envs import (
     lazy_kwargs_of,
     make_action_delay,
     make_delay,
-    make_env,
-    make_parallel_env,
-    make_serial_env,
-    with_calibrated_bound,
+    make_run_envs,
 )
-from lazy_torchrl.objectives import (
-    PRECISIONS,
-    BPQLUpdater,
-    PrecisionChoice,
-    alpha_init_or_default,
-    bf16_update_probe,
-    check_on_nonfinite,
-    choose_precision,
+from lazy_torchrl.objectives import PRECISIONS, PrecisionChoice, alpha_init_or_default, check_on_nonfinite
+from lazy_torchrl.trainers import (
+    OffPolicyTrainer,
+    TrainerConfig,
+    make_logger,
+    prepare_process,
+    run_name,
+    set_learner_precision,
+    train_and_close,
 )
-from lazy_torchrl.trainers import OffPolicyTrainer, TrainerConfig, close_logger, log_hparams, make_logger, run_name
-from lazy_torchrl.trainers.resume import check_resume, finished_run, resume_mode, resumes
+from lazy_torchrl.trainers.resume import finished_summary, resume_mode
 
 if TYPE_CHECKING:
     from omegaconf import DictConfig
 
 __all__ = [
-    "SCHEMAS",
-    "DCACConfig",
-    "DelayedSACConfig",
-    "EvaluateConfig",
-    "LazyBPQLConfig",
-    "RecipeConfig",
-    "SACConfig",
     "buffer_kwargs",
     "collector_kwargs",
     "finished",
@@ -90,268 +65,6 @@ __all__ = [
     "setup",
     "trainer_config",
 ]
-
-
-# The schema: one dataclass per config section, its fields in the YAML's order (so that a resolved
-# config, and summary.json, keeps the YAML's key order); types only, every default MISSING.
-
-
-@dataclass
-class DelaySchema:
-    """``delay``: the observation delay model (common.yaml)."""
-
-    kind: str = MISSING
-    o_max: int = MISSING
-    o_min: int = MISSING
-    probs: Any = MISSING  # a pmf, or [K, o_max + 1] regime pmfs
-    p: float = MISSING
-    sequence: list[int] | None = MISSING
-    transition: Any = MISSING  # a [K, K] matrix
-    agent_o_max: int | str | None = MISSING  # a bound, auto, or null
-
-
-@dataclass
-class ActionDelaySchema:
-    """``action_delay``: the action delay model (common.yaml; lazy-BPQL and DC/AC)."""
-
-    kind: str = MISSING
-    a_max: int = MISSING
-    a_min: int = MISSING
-    probs: Any = MISSING
-    p: float = MISSING
-    sequence: list[int] | None = MISSING
-    transition: Any = MISSING
-
-
-@dataclass
-class CollectorSchema:
-    """``collector`` (common.yaml); its ``async`` key is a Python keyword, named so below."""
-
-    total_frames: int = MISSING
-    frames_per_batch: int = MISSING
-    num_workers: int = MISSING
-    init_random_frames: int = MISSING
-    mode: str | None = MISSING  # sync | overlap | async, or null (from async)
-    async_: bool = MISSING
-    sync_every: int = MISSING
-
-
-def _rename_field(cls, old: str, new: str):
-    """Name the dataclass field ``old`` of ``cls`` ``new`` (a name no class body can hold: ``async``).
-
-    OmegaConf reads a schema class's fields (:func:`dataclasses.fields`) and their type hints; the
-    class is never instantiated: its section is ``MISSING``, typed, and OmegaConf builds the node from
-    the class when the YAML fills it (the other sections are default instances, all fields ``MISSING``)."""
-    cls.__dataclass_fields__[old].name = new
-    cls.__dataclass_fields__ = {(new if k == old else k): v for k, v in cls.__dataclass_fields__.items()}
-    cls.__annotations__ = {(new if k == old else k): v for k, v in cls.__annotations__.items()}
-
-
-_rename_field(CollectorSchema, "async_", "async")
-
-
-@dataclass
-class OptimSchema:
-    """``optim`` (common.yaml)."""
-
-    batch_size: int = MISSING
-    utd_ratio: float = MISSING
-    lr: float = MISSING
-    update_after: int = MISSING
-    gamma: float = MISSING
-    target_eps: float = MISSING
-    buffer_size: int = MISSING
-    buffer_storage: str = MISSING
-    on_nonfinite: str = MISSING
-
-
-@dataclass
-class NetworkSchema:
-    """``network`` (common.yaml)."""
-
-    hidden: list[int] = MISSING
-
-
-@dataclass
-class LossSchema:
-    """``loss`` (common.yaml; dcac.yaml sets its own values)."""
-
-    alpha_init: float | None = MISSING
-    fixed_alpha: bool = MISSING
-    target_entropy: float | int | str = MISSING  # auto, or a number
-
-
-@dataclass
-class EvalSchema:
-    """``eval`` (common.yaml)."""
-
-    every: int = MISSING
-    episodes: int = MISSING
-    max_steps: int = MISSING
-
-
-@dataclass
-class LoggerSchema:
-    """``logger`` (common.yaml)."""
-
-    backend: str = MISSING
-    dir: str = MISSING
-    exp_name: str | None = MISSING
-    project: str = MISSING
-
-
-@dataclass
-class CheckpointSchema:
-    """``checkpoint`` (common.yaml)."""
-
-    every: int = MISSING
-    keep_policies: bool = MISSING
-
-
-@dataclass
-class EnvSchema:
-    """``env`` (recipes/config/env/*.yaml): the Gymnasium id and its ``gymnasium.make`` keywords."""
-
-    name: str = MISSING
-    kwargs: dict[str, Any] = MISSING
-
-
-@dataclass
-class RecipeConfig:
-    """The keys every recipe shares: common.yaml's, the ``env`` group and the recipe's ``algorithm``.
-
-    Examples:
-        >>> from hydra import compose, initialize_config_dir
-        >>> from pathlib import Path
-        >>> import recipe_utils  # registers the schema
-        >>> with initialize_config_dir(str(Path("recipes/config").resolve()), version_base="1.3"):
-        ...     cfg = compose("sac", ["optim.batch_size=64"])
-        >>> cfg.optim.batch_size, type(cfg.optim.utd_ratio).__name__
-        (64, 'float')
-        >>> with initialize_config_dir(str(Path("recipes/config").resolve()), version_base="1.3"):
-        ...     compose("sac", ["optim.bach_size=64"])
-        Traceback (most recent call last):
-        ...
-        hydra.errors.ConfigCompositionException: Could not override 'optim.bach_size'...
-    """
-
-    delay: DelaySchema = field(default_factory=DelaySchema)
-    action_delay: ActionDelaySchema = field(default_factory=ActionDelaySchema)
-    collector: CollectorSchema = MISSING
-    optim: OptimSchema = field(default_factory=OptimSchema)
-    network: NetworkSchema = field(default_factory=NetworkSchema)
-    loss: LossSchema = field(default_factory=LossSchema)
-    eval: EvalSchema = field(default_factory=EvalSchema)
-    logger: LoggerSchema = field(default_factory=LoggerSchema)
-    checkpoint: CheckpointSchema = field(default_factory=CheckpointSchema)
-    device: str = MISSING
-    seed: int = MISSING
-    threads: int = MISSING
-    compile: bool = MISSING
-    precision: str = MISSING  # fp32, bf16 or auto
-    progress: bool = MISSING
-    resume: bool | str = MISSING  # false, true or auto
-    delay_tag: str = MISSING
-    env: EnvSchema = field(default_factory=EnvSchema)
-    algorithm: str = MISSING
-
-
-@dataclass
-class LazySchema:
-    """``lazy`` (lazy_bpql.yaml): the lazy agent's ``LazyRetiming`` settings."""
-
-    on_missing: str | None = MISSING
-    o_cap: int | None = MISSING
-    warmup: int = MISSING
-    quantile: float = MISSING
-    margin: int = MISSING
-
-
-@dataclass
-class LazyBPQLConfig(RecipeConfig):
-    """recipes/lazy_bpql.py's config: the shared keys and ``lazy``."""
-
-    lazy: LazySchema = field(default_factory=LazySchema)
-
-
-@dataclass
-class SACConfig(RecipeConfig):
-    """recipes/sac.py's config: the shared keys and ``variant``."""
-
-    variant: str = MISSING
-
-
-@dataclass
-class ModelSchema:
-    """``model`` (delayed_sac.yaml): the forward model."""
-
-    hidden: list[int] = MISSING
-    lr: float = MISSING
-    normalize: bool = MISSING
-
-
-@dataclass
-class UnorderedSchema:
-    """``unordered`` (delayed_sac.yaml): the unordered agent's reading."""
-
-    informed: bool = MISSING
-
-
-@dataclass
-class DelayedSACConfig(RecipeConfig):
-    """recipes/delayed_sac.py's config: the shared keys, ``retiming``, ``model`` and ``unordered``."""
-
-    retiming: str = MISSING
-    model: ModelSchema = field(default_factory=ModelSchema)
-    unordered: UnorderedSchema = field(default_factory=UnorderedSchema)
-
-
-@dataclass
-class DCACSchema:
-    """``dcac`` (dcac.yaml): DC/AC's own settings."""
-
-    retiming: str = MISSING
-    actor_weight: float = MISSING
-    reward_scale: float = MISSING
-    age_one_hot: bool = MISSING
-    full_windows: bool = MISSING
-    delayed_done: bool = MISSING
-
-
-@dataclass
-class DCACConfig(RecipeConfig):
-    """recipes/dcac.py's config: the shared keys and ``dcac``."""
-
-    dcac: DCACSchema = field(default_factory=DCACSchema)
-
-
-@dataclass
-class EvaluateConfig:
-    """recipes/evaluate.py's config (evaluate.yaml). ``true_state`` is checked by the script itself."""
-
-    run: str | None = MISSING
-    episodes: int = MISSING
-    seed: int = MISSING
-    max_steps: int | None = MISSING
-    out: str | None = MISSING
-    true_state: Any = MISSING
-    threads: int = MISSING
-    video: bool = MISSING
-    video_format: str = MISSING
-    video_size: list[int] = MISSING
-
-
-#: the schema of each recipe config, by its name in Hydra's ConfigStore (the first entry of the
-#: YAML's defaults list)
-SCHEMAS = {
-    "lazy_bpql_schema": LazyBPQLConfig,
-    "sac_schema": SACConfig,
-    "delayed_sac_schema": DelayedSACConfig,
-    "dcac_schema": DCACConfig,
-    "evaluate_schema": EvaluateConfig,
-}
-for _name, _schema in SCHEMAS.items():
-    ConfigStore.instance().store(name=_name, node=_schema)
 
 
 # A library call's error names its keyword (``o_max``, ``total_frames``); a config's value is named by
@@ -581,49 +294,28 @@ def sac_kwargs(cfg) -> dict:
 
 
 def setup(cfg: DictConfig) -> dict:
-    """Check ``cfg.device``, ``cfg.resume`` and the trainer's settings (:func:`trainer_config`: a bad
-    value named by its key), set the learner's torch threads and seed; return the resolved config as
-    a plain dict. Nothing is built.
-
-    In a process whose default start method is none of Python's (a joblib launcher's worker:
-    ``"loky"``), it becomes ``"spawn"``: the workers a run spawns (``ParallelEnv``, the async
-    collector) read it when they start, and would not know ``"loky"``.
-    """
+    """Check ``cfg.device``, ``cfg.resume``, ``cfg.precision`` and the trainer's settings
+    (:func:`trainer_config`: a bad value named by its key), make the process ready
+    (:func:`~lazy_torchrl.trainers.prepare_process`: ``cfg.threads``, ``cfg.seed``); return the
+    resolved config as a plain dict. Nothing is built."""
     resolve_device(cfg.device)  # before any env is built
     resume_mode(cfg.resume)
     _precision(cfg)
     trainer_config(cfg)  # the budgets and schedules, checked before anything is built
-    if multiprocessing.get_start_method(allow_none=True) not in (None, *multiprocessing.get_all_start_methods()):
-        multiprocessing.set_start_method("spawn", force=True)
-    torch.set_num_threads(int(cfg.threads))
-    torch.manual_seed(int(cfg.seed))  # network initialisation and the in-process eval env's delays
+    prepare_process(threads=int(cfg.threads), seed=int(cfg.seed))
     return _resolved(cfg)
 
 
 def finished(cfg: DictConfig, run_config: dict) -> dict | None:
-    """With ``resume=true`` or ``resume=auto``: the summary of the finished run already in
-    ``cfg.logger.dir``, read before anything is built (:func:`~lazy_torchrl.trainers.resume.finished_run`);
-    ``None`` when there is a run to do. A recipe returns it at once: a sweep relaunched over its
-    run folders skips the finished ones in a moment. With ``resume=true`` a run to do needs a
-    checkpoint to continue from, and a folder without one stops here, before anything is built
-    (:func:`~lazy_torchrl.trainers.resume.check_resume`).
-
-    Raises:
-        ValueError: the folder holds a finished run of another config.
-        CheckpointError: ``resume=true`` and the folder holds no checkpoint (the message names it).
-    """
-    summary = finished_run(cfg.logger.dir, run_config, resume=cfg.resume)
-    if summary is None:
-        check_resume(cfg.logger.dir, resume=cfg.resume)
-    return summary
+    """The summary of the finished run in ``cfg.logger.dir`` that ``cfg.resume`` skips, or ``None``
+    (:func:`~lazy_torchrl.trainers.finished_summary`: with ``resume=true`` a folder without a
+    checkpoint stops here, before anything is built)."""
+    return finished_summary(cfg.logger.dir, run_config, resume=cfg.resume)
 
 
 def lazy_kwargs(cfg) -> dict:
-    """The ``LazyRetiming`` settings of a recipe config (its ``lazy`` group), as keyword arguments.
-
-    ``lazy.on_missing`` and, when the bound is estimated (``delay.agent_o_max: auto``), ``o_cap``,
-    ``warmup``, ``quantile`` and ``margin``: :func:`~lazy_torchrl.envs.lazy_kwargs_of` of the config.
-    A config without a ``lazy`` group gives ``{}`` (the defaults).
+    """The ``LazyRetiming`` settings of a recipe config (its ``lazy`` group), as keyword arguments
+    (:func:`~lazy_torchrl.envs.lazy_kwargs_of`). A config without a ``lazy`` group gives ``{}``.
 
     Examples:
         >>> from omegaconf import OmegaConf
@@ -645,27 +337,21 @@ def make_envs(
     retiming_kwargs=None,
     action_delays: bool = False,
 ):
-    """The collection env (``cfg.collector.num_workers`` workers) and an evaluation env.
-
-    A recipe passes its algorithm's :class:`~lazy_torchrl.agents.AgentSpec`, which says the rest:
-    its re-timer (``spec.retiming``), ``with_reward``, the ``lazy`` group as ``retiming_kwargs``
-    (:func:`lazy_kwargs`, when ``spec.lazy_group``) and whether it supports action delays.
-
-    The collection env is a ``ParallelEnv`` of the workers (one worker: the env itself); in the
-    ``async`` and ``overlap`` modes (``collector.mode``, ``collector.async=true``) it is a factory of
-    them (:func:`make_serial_env`), which the collector's own process builds and steps.
+    """The collection env (``cfg.collector.num_workers`` workers; in the ``async`` and ``overlap``
+    modes a factory of them, built in the collector's own process) and an evaluation env:
+    :func:`~lazy_torchrl.envs.make_run_envs`.
 
     Args:
-        cfg (DictConfig): the recipe config (``env``, ``delay``, ``action_delay``, ``collector``, ``threads``).
-        retiming (AgentSpec, str or None): the algorithm (the keywords below then come from it),
-            or ``"lazy"``, ``"ordered"``, ``"unordered"``, ``"newest"``: which re-timed stream the
-            agent sees; ``None`` builds the delay-free env (no delay transforms, the config's
-            ``delay`` unused).
+        cfg (DictConfig): the recipe config (``env``, ``delay``, ``action_delay``, ``collector``,
+            ``threads``, ``seed``).
+        retiming (AgentSpec, str or None): the algorithm, whose
+            :meth:`~lazy_torchrl.agents.AgentSpec.env_kwargs` give the env's settings; or the re-timed
+            stream the agent sees (``"lazy"``, ``"ordered"``, ``"unordered"``, ``"newest"``; ``None``:
+            the delay-free env) with the keywords below.
 
     Keyword Args:
         with_reward (bool): the re-timer also writes the reward and terminated flag of the used state.
-        retiming_kwargs (mapping, optional): more keyword arguments of the re-timer (the lazy
-            recipe's :func:`lazy_kwargs`).
+        retiming_kwargs (mapping, optional): more keyword arguments of the re-timer (:func:`lazy_kwargs`).
         action_delays (bool): whether the recipe supports ``action_delay`` (lazy-BPQL and DC/AC
             do); a config with ``action_delay.kind`` other than ``none`` is otherwise a ``ValueError``.
 
@@ -673,46 +359,38 @@ def make_envs(
         ``(train_env, eval_env)``: both with the same delay models (each draws its own delays).
     """
     run_config = _resolved(cfg)
-    options = {}  # the algorithm's own env settings (DC/AC's delayed_done)
-    if isinstance(retiming, AgentSpec):
-        spec = retiming
-        retiming, with_reward, action_delays = spec.retiming, spec.with_reward, spec.action_delays
-        retiming_kwargs = lazy_kwargs(cfg) if spec.lazy_group else None
-        options = spec.env_options(run_config)
-    delay = None if retiming is None else run_config["delay"]
     action_delay = action_delay_of(run_config)
-    if options.pop("sent_action_delay", None) is not None:  # DC/AC: rlrd's actuator (make_env(sent_action_delay=))
-        options["sent_action_delay"], action_delay, action_delays = action_delay, None, True
+    if isinstance(retiming, AgentSpec):  # its stream, `lazy` group, action delays and own env settings
+        kwargs, action_delays = retiming.env_kwargs(run_config), retiming.action_delays
+    else:
+        kwargs = dict(retiming=retiming, with_reward=with_reward, retiming_kwargs=retiming_kwargs)
+        kwargs["action_delay"] = action_delay if action_delays else None
     if action_delay is not None and not action_delays:
         raise ValueError(
             f"action_delay.kind={action_delay['kind']!r}: action delays are supported by recipes/lazy_bpql.py only "
             "among the SAC-based recipes, and by recipes/dcac.py (set action_delay.kind=none)"
         )
-    _check_delays(delay, action_delay or options.get("sent_action_delay"))  # a bad value named by its key
-    env_kwargs = run_config["env"]["kwargs"]
-    workers = int(cfg.collector.num_workers)
-    # delay.agent_o_max=auto: one bound estimate, before training, for every env (calibrate.py)
-    retiming_kwargs = with_calibrated_bound(delay, retiming_kwargs or {}, seed=int(cfg.seed))
-    extra = dict(with_reward=with_reward, retiming_kwargs=retiming_kwargs, action_delay=action_delay, **options)
-    if _mode(cfg) != "sync":  # built in the collector's own process: its factory, the envs stepped in turn there
-        train_env = partial(make_serial_env, workers, cfg.env.name, env_kwargs, delay, retiming, **extra)
-    else:
-        train_env = make_parallel_env(
-            workers, cfg.env.name, env_kwargs, delay, retiming, num_threads=int(cfg.threads), **extra
-        )
-    eval_env = make_env(cfg.env.name, env_kwargs, delay, retiming, **extra)
-    return train_env, eval_env
+    delay = None if kwargs["retiming"] is None else run_config["delay"]
+    _check_delays(delay, action_delay)  # a bad value named by its key
+    return make_run_envs(
+        cfg.env.name,
+        run_config["env"]["kwargs"],
+        delay,
+        num_workers=int(cfg.collector.num_workers),
+        seed=int(cfg.seed),
+        env_factory=_mode(cfg) != "sync",
+        num_threads=int(cfg.threads),
+        **kwargs,
+    )
 
 
 def learning_keys(cfg) -> dict:
     """Where lazy-BPQL's loss reads the actor's input, its ``valid`` flag and the critic's action.
 
-    Without action delays: the lazy stream and the sent action (``("lazy", "augmented")``,
-    ``("lazy", "valid")``, ``"action"``). Under action delays (``action_delay.kind`` not ``none``):
-    the stream of the constant total delay ``o_max + a_max`` and the applied action
-    (``("total", "augmented")``, ``("total", "valid")``, ``("actuator", "action")``), which pair
-    every action with the state it is applied at (``docs/action_delays.md``); the agent still acts
-    on ``("lazy", ...)``.
+    Without action delays: the lazy stream and the sent action. Under action delays
+    (``action_delay.kind`` not ``none``): the stream of the constant total delay ``o_max + a_max``
+    and the applied action, which pair every action with the state it is applied at
+    (``docs/action_delays.md``); the agent still acts on ``("lazy", ...)``.
 
     Examples:
         >>> from omegaconf import OmegaConf
@@ -726,52 +404,32 @@ def learning_keys(cfg) -> dict:
 
 
 def make_run_logger(cfg: DictConfig, run_config: dict, *, delayed: bool = True):
-    """The run's logger (``cfg.logger.backend``, :func:`~lazy_torchrl.trainers.make_logger`), its
-    hyperparameters logged.
+    """The run's logger (``cfg.logger.backend``, :func:`~lazy_torchrl.trainers.make_logger`), the
+    resolved config logged as its hyperparameters.
 
-    The run is named ``cfg.logger.exp_name`` or, when that is null,
-    :func:`~lazy_torchrl.trainers.run_name`'s ``<cfg.algorithm>_<task>_<delay kind><o_max>_s<seed>``
-    (``nodelay`` when ``delayed`` is False: an undelayed env). The name is written into
-    ``run_config`` (so into ``summary.json``) before the resolved config is logged as the run's
-    hyperparameters. Close it with :func:`run` (or :func:`~lazy_torchrl.trainers.close_logger`).
+    The run is named ``cfg.logger.exp_name`` or, when that is null, :func:`~lazy_torchrl.trainers.run_name`'s
+    name of ``cfg.algorithm``, the task, the delay (none when ``delayed`` is False) and the seed; the
+    name is written into ``run_config`` (so into ``summary.json``) before it is logged.
     """
     exp_name = cfg.logger.exp_name
     if exp_name is None:
-        exp_name = run_name(
-            cfg.algorithm,
-            cfg.env.name,
-            run_config["delay"] if delayed else None,
-            cfg.seed,
-            action_delay=action_delay_of(run_config),
-        )
+        delay = run_config["delay"] if delayed else None
+        exp_name = run_name(cfg.algorithm, cfg.env.name, delay, cfg.seed, action_delay=action_delay_of(run_config))
     run_config.setdefault("logger", {})["exp_name"] = exp_name
     trainer_config(cfg)  # checked before a logger (a W&B or MLflow run) is opened
-    logger = make_logger(cfg.logger.backend, cfg.logger.dir, exp_name, project=cfg.logger.project)
-    try:
-        log_hparams(logger, run_config)
-    except BaseException:
-        close_logger(logger)
-        raise
-    return logger
+    return make_logger(cfg.logger.backend, cfg.logger.dir, exp_name, project=cfg.logger.project, config=run_config)
 
 
 def _precision(cfg) -> str:
-    value = cfg.get("precision", "fp32")  # a config saved before the key: fp32
-    if value not in PRECISIONS:
-        raise ValueError(f"precision must be one of {PRECISIONS}, got precision={value!r}")
-    return value
+    if cfg.precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got precision={cfg.precision!r}")
+    return cfg.precision
 
 
 def learner_precision(cfg, agent) -> PrecisionChoice:
-    """Resolve ``cfg.precision`` on ``cfg.device`` (:func:`~lazy_torchrl.objectives.choose_precision`;
-    ``auto``: a timed bf16 matmul, then, where bf16 is native and ``agent.updater`` is a
-    :class:`~lazy_torchrl.objectives.BPQLUpdater`, a bf16 update timed against an fp32 one on
-    throw-away copies at ``optim.batch_size`` rows), set it on ``agent.updater`` and print the
-    choice with its reason.
-
-    bf16 needs an updater with a bf16 path (:meth:`BPQLUpdater.set_precision
-    <lazy_torchrl.objectives.BPQLUpdater.set_precision>`: lazy_bpql, sac): ``precision=bf16`` with
-    another is a ``ValueError``, ``precision=auto`` falls back to fp32 and says so.
+    """``cfg.precision`` resolved on ``cfg.device`` and set on ``agent.updater``
+    (:func:`~lazy_torchrl.trainers.set_learner_precision`; ``auto`` probes updates of
+    ``optim.batch_size`` rows).
 
     Examples:
         >>> from omegaconf import OmegaConf
@@ -779,31 +437,12 @@ def learner_precision(cfg, agent) -> PrecisionChoice:
         >>> from lazy_torchrl.envs import make_env
         >>> from recipe_utils import learner_precision
         >>> agent = make_sac_agent(make_env("InvertedPendulum-v5"), actor_key="observation", hidden=(8,))
-        >>> learner_precision(OmegaConf.create({"precision": "bf16", "device": "cpu"}), agent).precision
-        learner precision: bf16 (bf16: asked)
-        'bf16'
-        >>> agent.updater.precision, agent.updater.uses_fused
-        ('bf16', False)
+        >>> cfg = OmegaConf.create({"precision": "fp32", "device": "cpu", "optim": {"batch_size": 256}})
+        >>> learner_precision(cfg, agent).precision
+        learner precision: fp32 (fp32: asked)
+        'fp32'
     """
-    requested = _precision(cfg)
-    updater = agent.updater if isinstance(agent.updater, BPQLUpdater) else None
-    rows = int(cfg.optim.batch_size) if "optim" in cfg and "batch_size" in cfg.optim else 256
-    choice = choose_precision(
-        requested, str(cfg.device), updater=updater, update_probe=partial(bf16_update_probe, rows=rows)
-    )
-    if choice.precision == "bf16":
-        if callable(getattr(agent.updater, "set_precision", None)):
-            agent.updater.set_precision("bf16")
-        elif requested == "bf16":
-            raise ValueError(
-                f"precision=bf16: this algorithm's updater ({type(agent.updater).__name__}) has no bf16 path "
-                "(lazy_bpql and sac have); use precision=fp32"
-            )
-        else:
-            name = type(agent.updater).__name__
-            choice = PrecisionChoice("fp32", f"{choice.reason}; but {name} has no bf16 path: fp32", choice.probe)
-    print(f"learner precision: {choice.precision} ({choice.reason})")
-    return choice
+    return set_learner_precision(agent.updater, _precision(cfg), str(cfg.device), rows=int(cfg.optim.batch_size))
 
 
 def make_trainer(
@@ -811,11 +450,10 @@ def make_trainer(
 ) -> OffPolicyTrainer:
     """The run's :class:`~lazy_torchrl.trainers.OffPolicyTrainer` over the parts a recipe built.
 
-    Its settings are :func:`trainer_config`'s, with the learner's precision that :func:`learner_precision`
-    resolves and sets on ``agent.updater``; its logger :func:`make_run_logger`'s (opened last,
-    once the settings are checked), its folder ``cfg.logger.dir``; the evaluated policy is
-    ``agent.policy`` behind no-ops where ``spec.valid_key`` is False, as the collector's; the learning
-    curve is titled :meth:`spec.title <lazy_torchrl.agents.AgentSpec.title>`.
+    Its settings are :func:`trainer_config`'s with the precision that :func:`learner_precision` sets
+    on ``agent.updater``; its logger :func:`make_run_logger`'s (opened last, once the settings are
+    checked); its folder ``cfg.logger.dir``; it evaluates ``agent.policy`` where ``spec.valid_key``
+    (as the collector acts) and titles the learning curve :meth:`spec.title <lazy_torchrl.agents.AgentSpec.title>`.
 
     Args:
         cfg (DictConfig): the recipe config.
@@ -847,17 +485,6 @@ def make_trainer(
 
 
 def run(trainer: OffPolicyTrainer, cfg: DictConfig) -> dict:
-    """Train, resuming as ``cfg.resume`` says (``auto``: when the run folder holds a complete
-    checkpoint, see :func:`~lazy_torchrl.trainers.resume.resumes`); then close the eval env and the
-    logger, print the summary, return it."""
-    try:
-        summary = trainer.train(resume=resumes(cfg.resume, trainer.run_dir))
-    finally:
-        trainer.eval_env.close()
-        close_logger(trainer.logger)
-    print(
-        f"final evaluation return {summary['final_eval_return']:.1f} ± {summary['final_eval_return_std']:.1f} "
-        f"after {summary['frames']} frames, {summary['updates']} updates, {summary['wall_time_s']:.0f} s "
-        f"-> {cfg.logger.dir}"
-    )
-    return summary
+    """Train, resuming as ``cfg.resume`` says; close the eval env and the logger; print the summary and
+    return it (:func:`~lazy_torchrl.trainers.train_and_close`)."""
+    return train_and_close(trainer, resume=cfg.resume)

@@ -25,7 +25,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-import recipe_utils  # noqa: F401  (registers the config schema that train.yaml's algo configs list first)
+import config_schema  # noqa: F401  (registers the config schema that train.yaml's algo configs list first)
 from lazy_torchrl.agents import recipe_of
 
 RECIPES_DIR = Path(__file__).resolve().parent

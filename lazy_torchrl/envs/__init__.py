@@ -8,6 +8,7 @@
   :func:`make_parallel_env` and :func:`make_serial_env` (workers of it); :func:`action_delay_of` and
   :func:`lazy_kwargs_of` read a run config's ``action_delay`` and ``lazy`` groups.
 * ``calibrate``: :func:`calibrate_bound`, the one bound estimate of an ``agent_o_max=auto`` run.
+* ``run_envs``: :func:`make_run_envs`, a training run's collection and evaluation envs.
 """
 
 from .batched import BatchedCountingEnv
@@ -27,6 +28,7 @@ from .factories import (
     make_parallel_env,
     make_serial_env,
 )
+from .run_envs import make_run_envs
 
 __all__ = [
     "APPLIED_ACTION_KEY",
@@ -43,6 +45,7 @@ __all__ = [
     "make_delay",
     "make_env",
     "make_parallel_env",
+    "make_run_envs",
     "make_serial_env",
     "with_calibrated_bound",
 ]

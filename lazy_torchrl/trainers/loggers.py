@@ -105,7 +105,9 @@ def _wandb_run_id(log_dir: Path) -> str:
     return run_id
 
 
-def make_logger(backend: str, run_dir, exp_name: str, *, project: str = "lazy_torchrl") -> Logger | None:
+def make_logger(
+    backend: str, run_dir, exp_name: str, *, project: str = "lazy_torchrl", config: Mapping | None = None
+) -> Logger | None:
     """A TorchRL logger whose files go under ``run_dir/logs``, or ``None`` for ``backend="none"``.
 
     Args:
@@ -120,6 +122,8 @@ def make_logger(backend: str, run_dir, exp_name: str, *, project: str = "lazy_to
     Keyword Args:
         project (str): the W&B project and the MLflow experiment (unused by ``csv`` and
             ``tensorboard``). Defaults to ``"lazy_torchrl"``.
+        config (mapping, optional): the run's resolved config, logged as its hyperparameters
+            (:func:`log_hparams`); the logger is closed again if that fails. Defaults to None: none logged.
 
     Examples:
         >>> import tempfile
@@ -130,6 +134,9 @@ def make_logger(backend: str, run_dir, exp_name: str, *, project: str = "lazy_to
         >>> logger.log_scalar("x", 1.0, step=0)
         >>> (Path(run_dir) / "logs" / "demo_run" / "scalars" / "x.csv").read_text()
         '0,1.0\\n'
+        >>> logger = make_logger("csv", run_dir, "demo_config", config={"seed": 0})
+        >>> (Path(run_dir) / "logs" / "demo_config" / "texts" / "hparams0.txt").read_text()
+        'seed: 0'
         >>> make_logger("none", run_dir, "demo_run") is None
         True
     """
@@ -139,6 +146,17 @@ def make_logger(backend: str, run_dir, exp_name: str, *, project: str = "lazy_to
         raise ValueError(f"logger.exp_name must be a non-empty string, got exp_name={exp_name!r}")
     if backend == "none":
         return None
+    logger = _open_logger(backend, run_dir, exp_name, project)
+    if config is not None:
+        try:
+            log_hparams(logger, config)
+        except BaseException:
+            close_logger(logger)
+            raise
+    return logger
+
+
+def _open_logger(backend: str, run_dir, exp_name: str, project: str) -> Logger:
     _require(backend)
     log_dir = Path(run_dir) / "logs"
     log_dir.mkdir(parents=True, exist_ok=True)

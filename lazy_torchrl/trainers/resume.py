@@ -9,7 +9,7 @@ The recipes' ``resume`` key is one of:
 
 A run is *finished* when its folder holds ``summary.json`` (the trainer writes it last, after the
 final checkpoint and ``policy.pt``) for ``collector.total_frames`` frames. :func:`finished_run`
-reads that file alone, before any env, network or buffer is built, and checks that the run saved
+(with :func:`check_resume`: :func:`finished_summary`, what a recipe checks first) reads that file alone, before any env, network or buffer is built, and checks that the run saved
 there is the one asked for (:func:`config_differences`): a sweep that sends two different runs
 into one folder stops with the keys that differ instead of reporting one run as the other. A
 ``summary.json`` that is cut short or does not parse (:func:`read_summary`) is a run that has not
@@ -31,6 +31,7 @@ __all__ = [
     "config_differences",
     "finished_note",
     "finished_run",
+    "finished_summary",
     "no_checkpoint_error",
     "read_summary",
     "resume_mode",
@@ -260,6 +261,49 @@ def check_resume(run_dir, *, resume) -> None:
     """
     if resume_mode(resume) is True and not has_checkpoint(run_dir):
         raise no_checkpoint_error(run_dir)
+
+
+def finished_summary(run_dir, run_config: Mapping, *, resume) -> dict | None:
+    """What a recipe checks first: the summary of a finished run that ``resume`` skips, else ``None``
+    once a run to do is checked to have what it needs.
+
+    With ``resume=true`` or ``"auto"``, the finished run already in ``run_dir`` (:func:`finished_run`,
+    which reads ``summary.json`` alone, before anything is built): a sweep relaunched over its run
+    folders skips the finished ones in a moment. With ``resume=true`` a run to do needs a checkpoint
+    to continue from, and a folder without one stops here (:func:`check_resume`).
+
+    Args:
+        run_dir (path): the run folder (``logger.dir``).
+        run_config (mapping): the resolved config of the run asked for.
+
+    Keyword Args:
+        resume: the ``resume`` key (:func:`resume_mode`).
+
+    Raises:
+        ValueError: the folder holds a finished run of another config.
+        CheckpointError: ``resume=true`` and the folder holds no checkpoint (the message names it).
+
+    Examples:
+        >>> import json, tempfile
+        >>> from pathlib import Path
+        >>> from lazy_torchrl.trainers.resume import finished_summary
+        >>> config = {"seed": 0, "collector": {"total_frames": 1000}}
+        >>> run = Path(tempfile.mkdtemp())
+        >>> print(finished_summary(run, config, resume="auto"))  # a run to do
+        None
+        >>> finished_summary(run, config, resume=True)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        lazy_torchrl.trainers.checkpoint.CheckpointError: resume=true, but run folder ... holds no checkpoint ...
+        >>> _ = (run / "summary.json").write_text(json.dumps({"frames": 1000, "config": config}))
+        >>> finished_summary(run, config, resume=True)["frames"]  # doctest: +ELLIPSIS
+        run folder ... holds a finished run (1000 of collector.total_frames=1000 frames): nothing to do, ...
+        1000
+    """
+    summary = finished_run(run_dir, run_config, resume=resume)
+    if summary is None:
+        check_resume(run_dir, resume=resume)
+    return summary
 
 
 def resumes(resume, run_dir) -> bool:

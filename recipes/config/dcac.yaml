@@ -4,7 +4,7 @@
 # Paper settings: `python recipes/dcac.py env=halfcheetah delay.o_max=10 preset=paper seed=1`.
 # Every shared key is described in common.yaml.
 defaults:
-  - dcac_schema                 # the types of every key (recipes/recipe_utils.py): a typo or a wrong type fails at once
+  - dcac_schema                 # the types of every key (recipes/config_schema.py): a typo or a wrong type fails at once
   - common                        # the shared keys (common.yaml)
   - env: inverted_pendulum        # which task (recipes/config/env/*.yaml)
   - _self_

@@ -5,7 +5,7 @@
 # The Appendix C.3 ablation: `retiming=ordered` vs `retiming=unordered` (InvertedPendulum, o_max 10, 20).
 # Every shared key is described in common.yaml.
 defaults:
-  - delayed_sac_schema          # the types of every key (recipes/recipe_utils.py): a typo or a wrong type fails at once
+  - delayed_sac_schema          # the types of every key (recipes/config_schema.py): a typo or a wrong type fails at once
   - common                        # the shared keys (common.yaml)
   - env: inverted_pendulum        # which task (recipes/config/env/*.yaml)
   - _self_

@@ -23,7 +23,7 @@ hydra:
     dir: .                        # writes nothing of Hydra's own: no outputs/ folder, and the run's .hydra/ is left as it is
   output_subdir: null             # no .hydra/ folder
 defaults:
-  - evaluate_schema               # the types of every key (recipes/recipe_utils.py)
+  - evaluate_schema               # the types of every key (recipes/config_schema.py)
   - _self_
   - override hydra/job_logging: none   # no evaluate.log
   - override hydra/hydra_logging: none

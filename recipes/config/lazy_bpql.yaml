@@ -7,7 +7,7 @@
 # with lost states held: `delay.o_max=30 delay.agent_o_max=10 lazy.on_missing=hold` (benchmarks/unknown_bound.py).
 # Every shared key is described in common.yaml.
 defaults:
-  - lazy_bpql_schema            # the types of every key (recipes/recipe_utils.py): a typo or a wrong type fails at once
+  - lazy_bpql_schema            # the types of every key (recipes/config_schema.py): a typo or a wrong type fails at once
   - common                        # the shared keys (common.yaml)
   - env: inverted_pendulum        # which task (recipes/config/env/*.yaml)
   - _self_

@@ -1,7 +1,7 @@
 # SAC baselines (recipes/sac.py): `variant=delay_free | normal | lazy_augmented`.
 # Every shared key is described in common.yaml; `delay` is unused by `variant=delay_free`.
 defaults:
-  - sac_schema                  # the types of every key (recipes/recipe_utils.py): a typo or a wrong type fails at once
+  - sac_schema                  # the types of every key (recipes/config_schema.py): a typo or a wrong type fails at once
   - common                        # the shared keys (common.yaml)
   - env: inverted_pendulum        # which task (recipes/config/env/*.yaml)
   - _self_

@@ -1,4 +1,4 @@
-"""The recipe configs' schema (``recipes/recipe_utils.py``): a misspelt key or a value of the wrong type
+"""The recipe configs' schema (``recipes/config_schema.py``): a misspelt key or a value of the wrong type
 fails when the config is composed, naming the key, before anything is built; every recipe config is
 typed by it and composes to the YAML's values."""
 
@@ -13,16 +13,16 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
-import recipe_utils
+import config_schema
 from tests import _launcher
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG_DIR = str(ROOT / "recipes" / "config")
 RECIPES = {
-    "lazy_bpql": recipe_utils.LazyBPQLConfig,
-    "sac": recipe_utils.SACConfig,
-    "delayed_sac": recipe_utils.DelayedSACConfig,
-    "dcac": recipe_utils.DCACConfig,
+    "lazy_bpql": config_schema.LazyBPQLConfig,
+    "sac": config_schema.SACConfig,
+    "delayed_sac": config_schema.DelayedSACConfig,
+    "dcac": config_schema.DCACConfig,
 }
 
 
@@ -79,12 +79,12 @@ def test_evaluate_config_is_typed():
 @pytest.mark.parametrize("recipe", RECIPES)
 def test_every_recipe_config_is_typed_by_its_schema_and_keeps_the_yaml_values(recipe):
     cfg = _compose(recipe, "logger.dir=run")
-    assert OmegaConf.get_type(cfg.collector) is recipe_utils.CollectorSchema
-    assert OmegaConf.get_type(cfg.optim) is recipe_utils.OptimSchema
+    assert OmegaConf.get_type(cfg.collector) is config_schema.CollectorSchema
+    assert OmegaConf.get_type(cfg.optim) is config_schema.OptimSchema
     own = {
-        "lazy_bpql": ("lazy", recipe_utils.LazySchema),
-        "delayed_sac": ("model", recipe_utils.ModelSchema),
-        "dcac": ("dcac", recipe_utils.DCACSchema),
+        "lazy_bpql": ("lazy", config_schema.LazySchema),
+        "delayed_sac": ("model", config_schema.ModelSchema),
+        "dcac": ("dcac", config_schema.DCACSchema),
     }
     if recipe in own:
         section, schema = own[recipe]

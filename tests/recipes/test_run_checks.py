@@ -25,13 +25,13 @@ RECIPES = ("lazy_bpql", "sac", "delayed_sac", "dcac")
 @pytest.fixture
 def no_env(monkeypatch):
     """The recipes' env factories fail the test: nothing may be built."""
-    import recipe_utils
+    from lazy_torchrl.envs import run_envs  # what recipe_utils.make_envs builds the envs with
 
     def built(*args, **kwargs):
         raise AssertionError("an env was built")
 
     for name in ("make_env", "make_parallel_env", "make_serial_env", "with_calibrated_bound"):
-        monkeypatch.setattr(recipe_utils, name, built)
+        monkeypatch.setattr(run_envs, name, built)
     threads = torch.get_num_threads()  # setup() sets the learner's threads
     yield
     torch.set_num_threads(threads)

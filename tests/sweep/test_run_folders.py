@@ -112,6 +112,7 @@ def test_a_finished_run_is_skipped_before_any_env_is_built(tmp_path, monkeypatch
     buffer or logger is built and no file written."""
     import lazy_torchrl.data as data
     import recipe_utils
+    from lazy_torchrl.envs import run_envs
 
     run = tmp_path / "run"
     run.mkdir()
@@ -125,8 +126,8 @@ def test_a_finished_run_is_skipped_before_any_env_is_built(tmp_path, monkeypatch
 
     for module, name in (
         (recipe_utils, "make_envs"),
-        (recipe_utils, "make_env"),
-        (recipe_utils, "make_parallel_env"),
+        (run_envs, "make_env"),
+        (run_envs, "make_parallel_env"),
         (recipe_utils, "make_run_logger"),
         (data, "make_replay_buffer"),
     ):
