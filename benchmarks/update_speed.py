@@ -30,6 +30,11 @@ batch 256) and timed on the same fixed batch (replay-buffer sampling is not time
   augmented key, Q on ``["observation", "action"]``) updated as TorchRL's SAC recipe does: one
   backward of the summed losses, three default Adams grouped, ``SoftUpdate(eps=0.995)``.
 
+``--seeds K`` times instead the updates of ``K`` seeds of one config (:class:`~lazy_torchrl.objectives.MultiSeedBPQLUpdater`,
+every layer of every seed one batched product) against ``K`` single-seed ``BPQLUpdater`` stepped one
+after another (what ``K`` single runs spend on updates), each seed on its own batch, in alternation
+(:func:`run_seeds`); ``--hidden`` and ``--batch`` set the sizes.
+
 Variants run in alternation in one process (``reps`` rounds of ``updates`` updates each) and the
 medians are compared, so slow phases of a shared machine hit all alike; ratios are against
 ``plain``. The run sets torch's thread count (default 1: with torch's default of 2 threads on a
@@ -41,6 +46,7 @@ Usage::
     python benchmarks/update_speed.py            # table
     python benchmarks/update_speed.py --json     # one JSON object
     python benchmarks/update_speed.py --reps 9 --updates 100
+    python benchmarks/update_speed.py --seeds 3 --hidden 64,64   # 3 seeds stacked against 3 single updaters
 """
 
 from __future__ import annotations
@@ -319,6 +325,100 @@ def run(
     return out
 
 
+def run_seeds(
+    seeds: int = 3,
+    reps: int = 7,
+    threads: int = 1,
+    *,
+    updates: int = 50,
+    batch: int = BATCH,
+    obs_dim: int = OBS_DIM,
+    action_dim: int = ACTION_DIM,
+    o_max: int = O_MAX,
+    hidden: tuple = HIDDEN,
+    device: str = "cpu",
+) -> dict:
+    """Updates/s of ``seeds`` seeds stacked (one ``MultiSeedBPQLUpdater.step``) and of as many single
+    ``BPQLUpdater`` stepped one after another, each seed on its own batch, timed in alternation.
+
+    Both rates count one update of every seed (``seeds`` seed-updates) as one; ``ratio`` is stacked
+    over singles (medians of ``reps`` rounds of ``updates`` updates). The stacked step's time includes
+    stacking the ``seeds`` batches' tensors. On a ``device`` other than the CPU the networks, batches
+    and noise generators are there and each round ends with a synchronisation. Returns ``{"updates_per_s": {"singles", "stacked"},
+    "ratio", "ratios" (per round), "samples", "loadavg_before", "loadavg_after", "threads", "config"}``;
+    restores torch's thread count and RNG state.
+    """
+    from lazy_torchrl.modules import make_bpql_modules
+    from lazy_torchrl.objectives import BPQLLoss, BPQLUpdater, MultiSeedBPQLUpdater
+
+    if seeds < 1 or reps < 1 or updates < 1:
+        raise ValueError(f"seeds, reps and updates must be >= 1, got seeds={seeds}, reps={reps}, updates={updates}")
+    previous_threads, rng_state = torch.get_num_threads(), torch.get_rng_state()
+    torch.set_num_threads(threads)
+    try:
+        load_before = os.getloadavg()
+        aug_dim = obs_dim + o_max * action_dim
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            losses = []
+            for seed in range(seeds):
+                torch.manual_seed(seed)
+                loss = BPQLLoss(*make_bpql_modules(obs_dim, aug_dim, action_dim, hidden=tuple(hidden), device=device))
+                loss.make_value_estimator(gamma=0.99)
+                losses.append(loss)
+            singles = [BPQLUpdater(loss) for loss in losses]
+            stacked = MultiSeedBPQLUpdater(
+                [copy.deepcopy(loss) for loss in losses],
+                generators=[torch.Generator(device).manual_seed(seed) for seed in range(seeds)],
+            )
+            batches = [make_batch(batch, obs_dim, action_dim, o_max).to(device) for _ in range(seeds)]
+            sync = torch.cuda.synchronize if torch.device(device).type == "cuda" else (lambda: None)
+
+            def step_singles():
+                for updater, b in zip(singles, batches):
+                    updater.step(b)
+
+            fns = {"singles": step_singles, "stacked": lambda: stacked.step(batches)}
+            for fn in fns.values():  # warm-up: caches, lazy buffers, optimizer state
+                for _ in range(5):
+                    fn()
+            sync()
+            samples = {name: [] for name in fns}
+            for _ in range(reps):
+                for name, fn in fns.items():
+                    t0 = time.perf_counter()
+                    for _ in range(updates):
+                        fn()
+                    sync()
+                    samples[name].append(updates / (time.perf_counter() - t0))
+        load_after = os.getloadavg()
+    finally:
+        torch.set_num_threads(previous_threads)
+        torch.set_rng_state(rng_state)
+    ratios = [b / a for a, b in zip(samples["singles"], samples["stacked"])]
+    return {
+        "updates_per_s": {name: statistics.median(v) for name, v in samples.items()},
+        "ratio": statistics.median(ratios),
+        "ratios": ratios,
+        "samples": samples,
+        "loadavg_before": load_before,
+        "loadavg_after": load_after,
+        "threads": threads,
+        "config": {
+            "seeds": seeds,
+            "obs_dim": obs_dim,
+            "action_dim": action_dim,
+            "o_max": o_max,
+            "batch": batch,
+            "hidden": list(hidden),
+            "updates": updates,
+            "reps": reps,
+            "cpu_count": os.cpu_count(),
+            "device": str(device),
+        },
+    }
+
+
 def check_time(reps: int = 5, calls: int = 2000, threads: int = 1, updates: int = 100) -> dict:
     """The non-finite check alone, against a ``BPQLUpdater``'s own step at HalfCheetah sizes.
 
@@ -390,7 +490,16 @@ def main(argv=None):
     parser.add_argument(
         "--no-bf16", dest="bf16", action="store_false", help="leave out bpql_bf16, bpql_bf16_compiled and their probe"
     )
+    parser.add_argument(
+        "--seeds", type=int, default=0, help="time K seeds stacked against K single updaters instead (run_seeds)"
+    )
+    parser.add_argument("--hidden", default=",".join(map(str, HIDDEN)), help="hidden sizes, e.g. 256,256")
+    parser.add_argument("--device", default="cpu", help="where --seeds runs (cpu, cuda)")
     args = parser.parse_args(argv)
+    hidden = tuple(int(h) for h in args.hidden.split(","))
+    if args.seeds:
+        _main_seeds(args, hidden)
+        return
     result = run(args.reps, args.threads, updates=args.updates, batch=args.batch, bf16=args.bf16)
     if args.json:
         print(json.dumps(result))
@@ -420,6 +529,28 @@ def main(argv=None):
         "load average (1, 5, 15 min) before: {:.2f} {:.2f} {:.2f}".format(*result["loadavg_before"]),
         " after: {:.2f} {:.2f} {:.2f}".format(*result["loadavg_after"]),
         f" on {os.cpu_count()} CPUs",
+    )
+
+
+def _main_seeds(args, hidden: tuple) -> None:
+    r = run_seeds(
+        args.seeds, args.reps, args.threads, updates=args.updates, batch=args.batch, hidden=hidden, device=args.device
+    )
+    if args.json:
+        print(json.dumps(r))
+        return
+    print(
+        f"{args.seeds} seeds: one stacked update against {args.seeds} single BPQLUpdater one after another; batch "
+        f"{args.batch}, hidden {hidden}, on {args.device}, |S|={OBS_DIM} |A|={ACTION_DIM} o_max={O_MAX}, {args.threads} thread(s), "
+        f"median of {args.reps} x {args.updates} updates (of every seed)"
+    )
+    for name, ups in r["updates_per_s"].items():
+        print(f"{name:<10}{ups:>10.1f} updates of every seed/s{1e3 / ups:>9.2f} ms")
+    print(f"stacked / singles: {r['ratio']:.2f}x (rounds: {', '.join(f'{x:.2f}' for x in r['ratios'])})")
+    print(
+        "load average (1, 5, 15 min) before: {:.2f} {:.2f} {:.2f}".format(*r["loadavg_before"]),
+        " after: {:.2f} {:.2f} {:.2f}".format(*r["loadavg_after"]),
+        f" on {os.cpu_count()} CPUs (other work was running on this machine)",
     )
 
 

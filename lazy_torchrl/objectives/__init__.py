@@ -3,7 +3,8 @@
 * BPQL: :class:`BPQLLoss` (beta critic on the undelayed state, actor on the augmented state;
   ``bpql``, with :func:`alpha_init_or_default`, the temperature when none is given);
   :class:`BPQLUpdater` (one full update step, with the fast path: stacked critics, gradients written
-  by hand) and :func:`make_bpql_optimizer` (``bpql_updater``);
+  by hand) and :func:`make_bpql_optimizer` (``bpql_updater``); :class:`MultiSeedBPQLUpdater`, the updates
+  of several seeds of one config stacked into one (``multi_seed``);
 * DC/AC (``dcac``): :class:`DCACLoss` (state-value critic, multi-step targets on resampled
   sub-trajectories, :func:`multistep_length`, :func:`resample_trajectory`) and :class:`DCACUpdater`;
 * the learner's precision (``precision``): :func:`choose_precision` (``"auto"``: timed bf16
@@ -18,6 +19,7 @@ The networks the losses train are built by :mod:`lazy_torchrl.modules` (:func:`~
 from .bpql import FIXED_ALPHA, TUNED_ALPHA_INIT, BPQLLoss, alpha_init_or_default
 from .bpql_updater import BPQLUpdater, make_bpql_optimizer
 from .dcac import DCACLoss, DCACUpdater, multistep_length, resample_trajectory
+from .multi_seed import MultiSeedBPQLUpdater
 from .nonfinite import (
     GRAD_CHECK_EVERY,
     NONFINITE_MODES,
@@ -44,6 +46,7 @@ __all__ = [
     "BPQLUpdater",
     "DCACLoss",
     "DCACUpdater",
+    "MultiSeedBPQLUpdater",
     "NonFiniteError",
     "PrecisionChoice",
     "all_finite",

@@ -75,3 +75,15 @@ def test_bad_arguments(kwargs):
 def test_check_time_measures_the_nonfinite_check_against_an_update():
     c = update_speed.check_time(reps=1, calls=20)
     assert c["tensors"] == 3 + 13 and c["check_us"] > 0 and 0 < c["fraction"] < 1
+
+
+def test_the_seeds_comparison_runs_and_restores_the_thread_count_and_rng():
+    threads, rng = torch.get_num_threads(), torch.get_rng_state()
+    result = update_speed.run_seeds(3, reps=2, updates=2, batch=8, hidden=(8, 8))
+    assert set(result["updates_per_s"]) == {"singles", "stacked"}
+    assert all(v > 0 for v in result["updates_per_s"].values())
+    assert len(result["ratios"]) == 2 and result["ratio"] > 0
+    assert result["config"]["seeds"] == 3 and result["threads"] == 1
+    assert torch.get_num_threads() == threads and torch.equal(torch.get_rng_state(), rng)
+    with pytest.raises(ValueError, match="seeds"):
+        update_speed.run_seeds(0)
