@@ -7,7 +7,9 @@ model) with three more of rlrd's settings, each one override away from our DC/AC
   episode (rlrd's trajectory memory clears its window at every episode end);
 * an action delay (``action_delay.kind=uniform action_delay.a_min=1 action_delay.a_max=2``): every
   action is applied one or two steps after it was sent, the newest arrived one (rlrd's default);
-  the augmented state holds the ``o_max + a_max`` actions sent since its state;
+  each state carries the action age ``β`` of the action that produced it, the augmented state
+  ``[s, o_max + a_max slots, age, β]`` keeps the actions sent after that one, and DC/AC reads the
+  total delay ``age + β`` (rlrd's ``obs_del + act_del``);
 * a delayed ``done`` (``dcac.delayed_done=true``): the episode ends when the stream shows the
   terminal state (``lazy_torchrl.transforms.delayed_done``).
 

@@ -15,10 +15,12 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.utils import unravel_key
 from torchrl.envs import EnvBase
 
 from ..data.replay import EPISODE_KEY
 from ..data.samplers import WindowSampler
+from ..envs.factories import ACTION_AGE_KEY
 from ..modules.actors import make_dcac_modules
 from ..objectives import DCACLoss, DCACUpdater
 from .agent import Agent, resolve_device
@@ -87,7 +89,10 @@ def make_dcac_agent(
 
     ``K`` is the number of action slots of the stream (``o_max`` for ``"newest"`` and ``"ordered"``,
     ``2·o_max`` for ``"unordered"``), at least its largest age. The networks read only
-    ``(retiming, "augmented")``.
+    ``(retiming, "augmented")``. When the stream carries each state's action age
+    (``(retiming, *ACTION_AGE_KEY)``: :func:`~lazy_torchrl.envs.make_env`'s ``sent_action_delay``,
+    rlrd's setting), the loss uses the total delay ``age + β`` (``DCACLoss``'s ``action_age`` key)
+    and the networks one-hot encode both delay columns.
 
     Args:
         env (EnvBase): an unbatched env with the re-timer's keys, built with ``with_reward=True``
@@ -124,6 +129,11 @@ def make_dcac_agent(
         ([('ordered', 'augmented')], 3, True)
         >>> make_dcac_agent(env, hidden=(16, 16), full_windows=True).sampler.partial  # rlrd's full windows only
         False
+        >>> rlrd = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 3}, retiming="newest",
+        ...                 with_reward=True, sent_action_delay={"kind": "uniform", "a_min": 1, "a_max": 2})
+        >>> agent = make_dcac_agent(rlrd, retiming="newest", hidden=(16, 16))
+        >>> agent.slice_len, agent.loss.tensor_keys.action_age   # K = o_max + a_max; the total delay age + β
+        (5, ('newest', 'actuator', 'age'))
     """
     if not isinstance(full_windows, bool):
         raise TypeError(f"full_windows must be a bool, got full_windows={full_windows!r}")
@@ -140,9 +150,13 @@ def make_dcac_agent(
             f"env: missing {missing}; build it with retiming={retiming!r} and with_reward=True "
             "(DC/AC needs the reward carried by the used state)"
         )
-    # the action slots of the augmented vector [state, slots x |A|, age]: o_max (2 o_max unordered)
+    # under action delays (rlrd's setting) each state carries its action age: the total delay is age + β
+    action_age = unravel_key((retiming, *ACTION_AGE_KEY))
+    action_age = action_age if action_age in have else None
+    # the action slots of the augmented vector [state, slots x |A|, age (, β)]: o_max (2 o_max unordered)
     state_dim = specs[(retiming, "observation")].shape[-1]
-    num_slots = (specs[keys["augmented"]].shape[-1] - state_dim - 1) // env.action_spec.shape[-1]
+    delay_columns = 1 if action_age is None else 2
+    num_slots = (specs[keys["augmented"]].shape[-1] - state_dim - delay_columns) // env.action_spec.shape[-1]
     if num_slots < 1:
         raise ValueError(
             "env: DC/AC needs o_max >= 1 here (with o_max = 0 the undelayed action shapes every next reward, "
@@ -155,6 +169,7 @@ def make_dcac_agent(
         hidden=tuple(hidden),
         augmented_key=keys["augmented"],
         age_one_hot=age_one_hot,
+        action_age=action_age is not None,
     )
     loss = DCACLoss(
         actor,
@@ -167,7 +182,7 @@ def make_dcac_agent(
         actor_weight=actor_weight,
         reward_scale=reward_scale,
     )
-    loss.set_keys(**keys)
+    loss.set_keys(**keys, action_age=action_age)
     loss.to(resolve_device(device))  # before the updater builds its optimizer
     updater = DCACUpdater(loss, eps=target_eps, lr=lr, on_nonfinite=on_nonfinite)
     if compile:

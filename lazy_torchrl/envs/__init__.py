@@ -15,6 +15,7 @@ from .batched import BatchedCountingEnv
 from .calibrate import calibrate_bound, with_calibrated_bound
 from .counting import StepCountingEnv
 from .factories import (
+    ACTION_AGE_KEY,
     APPLIED_ACTION_KEY,
     DELAY_KINDS,
     PENDING_KEY,
@@ -31,6 +32,7 @@ from .factories import (
 from .run_envs import make_run_envs
 
 __all__ = [
+    "ACTION_AGE_KEY",
     "APPLIED_ACTION_KEY",
     "DELAY_KINDS",
     "PENDING_KEY",

@@ -12,7 +12,10 @@ the agent's stream shows the terminal state. With ``sent_action_delay=`` (a re-t
 the lazy one: DC/AC in rlrd's setting) a ``RandomActionDelay`` follows ``DoubleToFloat`` (the
 actuator applies the newest arrived action, as rlrd's does), in an inner ``TransformedEnv`` so that
 the re-timer records the actions sent, and the re-timer keeps ``o_max + a_max`` action slots
-(rlrd's action buffer covers both delays).
+(rlrd's action buffer covers both delays). The actuator writes the action age ``β`` of every state
+(:data:`ACTION_AGE_KEY`), which ``RandomDelay`` delays with the state (one packet), so that the
+re-timer's used state carries both its delays, as rlrd's observation does: its augmented vector is
+``[s_m, slots (the last age + β kept), age, β]`` and ``(retiming, *ACTION_AGE_KEY)`` is ``β``.
 
 With an action delay (``action_delay=``, the lazy agent only) the env is ``GymEnv`` →
 ``DoubleToFloat`` → ``LazyActuation`` → ``RandomDelay`` → ``LazyRetiming(pending_key=...)`` (the
@@ -61,6 +64,7 @@ from ..transforms import (
 )
 
 __all__ = [
+    "ACTION_AGE_KEY",
     "APPLIED_ACTION_KEY",
     "DELAY_KINDS",
     "PENDING_KEY",
@@ -88,6 +92,9 @@ TOTAL_PREFIX = "total"
 APPLIED_ACTION_KEY = ("actuator", "action")
 #: the actions sent and not applied yet (``LazyActuation``'s), in the lazy agent's augmented state
 PENDING_KEY = ("actuator", "pending")
+#: under ``sent_action_delay``, the action age ``β`` of each state (``RandomActionDelay(age_key=...)``),
+#: delayed with it; the re-timer writes the used state's under its prefix, ``(retiming, *ACTION_AGE_KEY)``
+ACTION_AGE_KEY = ("actuator", "age")
 
 
 def make_delay(
@@ -267,7 +274,10 @@ def make_env(
         sent_action_delay (mapping, optional): keyword arguments of :func:`make_action_delay`: a
             ``RandomActionDelay`` (with ``delay_generator``) applies the newest arrived action, and
             the re-timer, which records the actions sent, keeps ``o_max + a_max`` action slots
-            (rlrd's actuator and action buffer; a re-timer other than the lazy one). Defaults to none.
+            (rlrd's actuator and action buffer; a re-timer other than the lazy one). Every state
+            travels with its action age ``β`` (:data:`ACTION_AGE_KEY`): the re-timer's augmented
+            vector is ``[s_m, slots, age, β]`` and it writes ``(retiming, *ACTION_AGE_KEY)``.
+            Defaults to none.
         delayed_done (bool): end the episode when the re-timed stream shows the terminal state
             (``HoldTerminal`` and ``DelayedDone``; needs ``with_reward=True`` and a re-timer other
             than the lazy one). Defaults to False: the env's own termination.
@@ -290,8 +300,8 @@ def make_env(
         torch.Size([14])
         >>> rlrd = make_env("InvertedPendulum-v5", delay={"kind": "uniform", "o_max": 5}, retiming="newest", with_reward=True,
         ...                 sent_action_delay={"kind": "uniform", "a_min": 1, "a_max": 2}, delayed_done=True)
-        >>> rlrd.observation_spec["newest", "augmented"].shape  # |S| + (o_max + a_max) |A| + the age
-        torch.Size([12])
+        >>> rlrd.observation_spec["newest", "augmented"].shape  # |S| + (o_max + a_max) |A| + the age and β
+        torch.Size([13])
     """
     if not isinstance(delayed_done, bool):
         raise TypeError(f"delayed_done must be a bool, got delayed_done={delayed_done!r}")
@@ -334,16 +344,21 @@ def make_env(
         if delayed_done:
             transforms.append(HoldTerminal())
         if action_delay is None:
+            state_keys, extra = ["observation"], {}
             if sent_action_delay is not None:  # rlrd's actuator: the newest arrived action; the slots cover both delays
-                actuator = RandomActionDelay(make_action_delay(**dict(sent_action_delay)), generator=delay_generator)
+                actuator = RandomActionDelay(
+                    make_action_delay(**dict(sent_action_delay)), generator=delay_generator, age_key=ACTION_AGE_KEY
+                )
                 told = {"o_max": told.get("o_max", model.o_max) + actuator.a_max}
                 # in an env of its own below the re-timer, which then records the sent actions (as rlrd's
                 # buffer holds them), not the applied ones the actuator writes into its own step's copy
                 base = TransformedEnv(base, Compose(*transforms, actuator))
                 transforms = []
+                # each state's action age travels with it (rlrd's observation carries both delays)
+                state_keys, extra = ["observation", ACTION_AGE_KEY], {"action_age_key": ACTION_AGE_KEY}
             transforms += [
-                RandomDelay(model, generator=delay_generator, inbox=False),
-                RETIMERS[retiming](with_reward=with_reward, **told, **dict(retiming_kwargs or {})),
+                RandomDelay(model, state_keys, generator=delay_generator, inbox=False),
+                RETIMERS[retiming](with_reward=with_reward, **told, **extra, **dict(retiming_kwargs or {})),
             ]
             if delayed_done:
                 transforms.append(DelayedDone(retiming))

@@ -3,7 +3,8 @@
 * :func:`make_bpql_modules`: BPQL's TanhNormal actor ``π(a|x)`` on the augmented state and beta critic
   ``Q_β(s, a)`` on the undelayed state (plain SAC when both read the same key);
 * :func:`make_dcac_modules`: DC/AC's actor ``π(a|x)`` and state-value critic ``V(x)``, both on the
-  augmented state, with :class:`AgeOneHot` (the age as a one-hot vector, as rlrd encodes its delays).
+  augmented state, with :class:`AgeOneHot` (the age, and under action delays the action age, as
+  one-hot vectors, as rlrd encodes its delays).
 
 ``action_bounds``, ``hidden_sizes`` and ``tanh_normal_actor`` are the argument checks and the
 TanhNormal actor both factories share.
@@ -127,30 +128,42 @@ class AgeOneHot(nn.Module):
     """Replaces the last column of ``x`` (the age) by its one-hot encoding over ``0 … max_age``.
 
     rlrd feeds its delays one-hot encoded; an age near ``o_max`` (e.g. 20) fed as a number would
-    also dominate the first layer's input scale.
+    also dominate the first layer's input scale. With ``columns=2`` the last two columns (the age,
+    then the action age ``β`` of a stream with action delays) are each replaced by their one-hot
+    encoding over ``0 … max_age``, in that order, as rlrd encodes its observation and action delays
+    over the same classes (its action-buffer length).
 
     Args:
         max_age (int): the largest age (``o_max`` for the ordered stream); larger ages are clamped.
+        columns (int, optional): how many trailing delay columns to encode: 1 (the age, default)
+            or 2 (the age and the action age).
 
     Examples:
         >>> import torch
         >>> from lazy_torchrl.modules import AgeOneHot
         >>> AgeOneHot(3)(torch.tensor([[0.5, 2.0], [0.25, 0.0]])).tolist()
         [[0.5, 0.0, 0.0, 1.0, 0.0], [0.25, 1.0, 0.0, 0.0, 0.0]]
+        >>> AgeOneHot(2, columns=2)(torch.tensor([[0.5, 2.0, 1.0]])).tolist()   # [s, age, β]
+        [[0.5, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0]]
     """
 
-    def __init__(self, max_age: int):
+    def __init__(self, max_age: int, columns: int = 1):
         super().__init__()
         if not is_count(max_age, 0):
             raise ValueError(f"max_age must be an integer >= 0, got {max_age!r}")
+        if columns not in (1, 2) or isinstance(columns, bool):
+            raise ValueError(f"columns must be 1 (the age) or 2 (the age and the action age), got {columns!r}")
         self.max_age = max_age
+        self.columns = columns
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        age = x[..., -1].round().clamp(0, self.max_age).long()
-        return torch.cat([x[..., :-1], nn.functional.one_hot(age, self.max_age + 1).to(x.dtype)], -1)
+        c = self.columns
+        delays = x[..., -c:].round().clamp(0, self.max_age).long()
+        one_hot = nn.functional.one_hot(delays, self.max_age + 1).to(x.dtype)  # [..., c, max_age + 1]
+        return torch.cat([x[..., :-c], one_hot.flatten(-2)], -1)
 
     def extra_repr(self) -> str:
-        return f"max_age={self.max_age}"
+        return f"max_age={self.max_age}" + (f", columns={self.columns}" if self.columns != 1 else "")
 
 
 def make_dcac_modules(
@@ -164,6 +177,7 @@ def make_dcac_modules(
     action_key: NestedKey = "action",
     value_key: NestedKey = "state_value",
     age_one_hot: bool = True,
+    action_age: bool = False,
     device: torch.device | str | None = None,
 ) -> tuple[ProbabilisticActor, TensorDictModule]:
     """The DC/AC actor ``π(a|x)`` and state-value critic ``V(x)``, both on the augmented state only.
@@ -174,7 +188,8 @@ def make_dcac_modules(
     writing ``value_key``. Neither reads anything but ``augmented_key``.
 
     Args:
-        aug_dim (int): size of the augmented vector (``|S| + num_slots·|A| + 1``, the age last).
+        aug_dim (int): size of the augmented vector (``|S| + num_slots·|A| + 1``, the age last;
+            ``+ 2`` with ``action_age``).
         action_spec (TensorSpec or int): a 1-D ``Bounded`` action spec, or ``|A|`` for ``[-1, 1]^|A|``.
         num_slots (int): action slots of the augmented vector (``o_max`` for the ordered stream),
             also the largest age.
@@ -186,6 +201,10 @@ def make_dcac_modules(
         action_key (NestedKey, optional): the actor's output. Defaults to ``"action"``.
         value_key (NestedKey, optional): the critic's output. Defaults to ``"state_value"``.
         age_one_hot (bool, optional): one-hot encode the age column. Defaults to ``True``.
+        action_age (bool, optional): the augmented vector ends with the action age ``β`` after the
+            age (a stream under action delays: ``Retiming(action_age_key=...)``); both delay columns
+            are then one-hot encoded with ``age_one_hot`` (``num_slots + 1`` classes each). Defaults
+            to ``False``.
         device (torch.device, optional): where the parameters live.
 
     Examples:
@@ -193,23 +212,29 @@ def make_dcac_modules(
         >>> actor, value = make_dcac_modules(4 + 3 * 1 + 1, 1, 3, hidden=(8,))
         >>> actor.in_keys, value.in_keys, value.out_keys
         ([('ordered', 'augmented')], [('ordered', 'augmented')], ['state_value'])
+        >>> _, value = make_dcac_modules(4 + 3 * 1 + 2, 1, 3, hidden=(8,), action_age=True)
+        >>> value.module[0], value.module[1][0].in_features   # |S| + 3 slots + 2 x 4 one-hot classes
+        (AgeOneHot(max_age=3, columns=2), 15)
     """
     if not is_count(num_slots, 1):
         raise ValueError(f"num_slots must be an integer >= 1, got {num_slots!r}")
     action_spec = action_bounds(action_spec, device)
     action_dim = action_spec.shape[-1]
-    if not is_count(aug_dim, num_slots * action_dim + 2):
+    if not isinstance(action_age, bool):
+        raise TypeError(f"action_age must be a bool, got {action_age!r}")
+    c = 1 + action_age  # the delay columns: the age (and the action age)
+    if not is_count(aug_dim, num_slots * action_dim + 1 + c):
         raise ValueError(
-            f"aug_dim must be an integer >= num_slots * |A| + 2 = {num_slots * action_dim + 2} "
-            f"(a state, the action slots, the age), got {aug_dim!r}"
+            f"aug_dim must be an integer >= num_slots * |A| + {1 + c} = {num_slots * action_dim + 1 + c} "
+            f"(a state, the action slots, the age{' and the action age' if action_age else ''}), got {aug_dim!r}"
         )
     hidden = hidden_sizes(hidden)
     if not isinstance(age_one_hot, bool):
         raise TypeError(f"age_one_hot must be a bool, got {age_one_hot!r}")
-    in_dim = aug_dim - 1 + (num_slots + 1) if age_one_hot else aug_dim
+    in_dim = aug_dim - c + c * (num_slots + 1) if age_one_hot else aug_dim
 
     def net(out_features, *tail):
-        layers = [AgeOneHot(num_slots)] if age_one_hot else []
+        layers = [AgeOneHot(num_slots, columns=c)] if age_one_hot else []
         layers.append(
             MLP(
                 in_features=in_dim,

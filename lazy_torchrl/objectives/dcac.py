@@ -16,8 +16,8 @@ estimate below is an on-policy one built from off-policy data.
 - :class:`DCACLoss`: the losses (a TorchRL ``LossModule``); :class:`DCACUpdater`: one update step.
 
 The actor and the state-value critic are :func:`~lazy_torchrl.modules.make_dcac_modules`'s, with
-:class:`~lazy_torchrl.modules.AgeOneHot` as their input encoding (the age as a one-hot vector, as rlrd
-encodes its delays).
+:class:`~lazy_torchrl.modules.AgeOneHot` as their input encoding (the age, and under action delays the
+action age, as one-hot vectors, as rlrd encodes its delays).
 
 **Our setting and its mapping to rlrd** (``rmst/rlrd``, ``rlrd/dcac.py``, ``rlrd/wrappers_rd.py``,
 ``rlrd/memory.py``), as read from that code:
@@ -35,26 +35,39 @@ encodes its delays).
   re-timer repeats the held reward on the steps that are not fresh: they count 0 here). The
   unordered stream can go back to an older state, which this reward convention cannot express
   (its rewards do not add up to the return); it is supported for the comparison.
-* *Delays.* rlrd's ``α + β`` is the index, in the action buffer (newest first, index 0 = the last
-  action sent), of the last action that influenced the observation; rlrd's wrapper adds one step
-  of action delay, so ``α + β ≥ 1``. Here the action acts at once: ``s_m`` was produced by
-  ``a_{m-1}``, at index ``t − m = age`` of ``x_t``'s buffer. So ``α + β`` maps to the age, and our
-  age can be 0.
+* *Delays.* rlrd's ``α + β`` (its observation's ``obs_del`` and ``act_del``, ``rlrd/wrappers_rd.py``)
+  is the index, in the action buffer (newest first, index 0 = the last action sent), of the last
+  action that influenced the observation: ``s_m`` was produced by the action applied at step
+  ``m − 1``, ``u_{m-1} = a_{m-1-β}``, sent ``β`` steps before it was applied; it sits at index
+  ``t − m + β = age + β`` of ``x_t``'s buffer. The *total delay* of ``x_t`` is therefore
+  ``age + β``. Without an action delay (our default env) the action acts at once: ``β = 0``, the
+  total delay is the age, and it can be 0. rlrd's wrapper adds one step of action delay, so its
+  ``α + β ≥ 1``: rlrd's setting is ours with a ``RandomActionDelay`` of ``a_min = 1``
+  (``make_env(sent_action_delay=...)``, the preset ``algo=dcac_rlrd``), whose states carry their
+  ``β`` (``RandomActionDelay(age_key=...)``, delayed with the state by ``RandomDelay``, the
+  re-timer's ``(prefix, "actuator", "age")``; :class:`DCACLoss` reads it as its ``action_age``
+  key). rlrd counts the first state of an episode as produced by an initial action sent one step
+  earlier (``beta = 1``); so does ``RandomActionDelay``.
 * *Which actions are replaced.* In window time (``x_0`` first), the state and the reward that
-  arrive at ``x_j`` were produced by ``a_{j-1-age_j}``. The window's actions ``a_0 … a_{j-1}`` sit
-  in the last ``min(j, age_j)`` slots of ``x_j``; those slots are overwritten by ``ã_0 … ã_{j-1}``.
-* *n.* ``x_j`` is the first state influenced by a resampled action when ``age_j < j`` (rlrd's
+  arrive at ``x_j`` were produced by ``a_{j-1-D_j}``, ``D_j = age_j + β_j`` the total delay of
+  ``x_j``. The window's actions ``a_0 … a_{j-1}`` sit in the last ``min(j, D_j)`` slots of ``x_j``
+  (the re-timer keeps the last ``D_j`` slots: the actions sent after the one that produced its
+  state); those slots are overwritten by ``ã_0 … ã_{j-1}``. rlrd keeps every slot and overwrites
+  the window's ``j`` actions: for the states the estimate uses (``j ≤ L``, where ``D_j ≥ j``) the
+  same ``j`` slots.
+* *n.* ``x_j`` is the first state influenced by a resampled action when ``D_j < j`` (rlrd's
   test ``obs_del + act_del <= i`` with ``j = i + 1``). ``L`` is that ``j`` minus 1 (``K`` if there
   is none), capped after a terminated transition: the rewards ``ρ_0 … ρ_{L-1}`` are kept and the
   bootstrap is ``V̄(x̃_L)``. rlrd's ``nstep_len`` is ``L − 1``: rlrd always has ``L ≥ 1``; here
-  ``L = 0`` when ``x_1`` has age 0 (the undelayed ``a_0`` already shaped ``ρ_0``). Such samples
-  carry nothing a state-value critic can learn from and are left out of the losses (masked
-  means). On the ordered stream the age never decreases within an episode, so this only happens
-  at the start of an episode whose first states arrive undelayed; with ``o_max = 0`` it is every
-  sample (DC/AC then needs an action delay that our env does not have).
+  ``L = 0`` when ``x_1`` has total delay 0 (the undelayed ``a_0`` already shaped ``ρ_0``). Such
+  samples carry nothing a state-value critic can learn from and are left out of the losses
+  (masked means). On the ordered stream the age never decreases within an episode, so without an
+  action delay this only happens at the start of an episode whose first states arrive undelayed;
+  with ``o_max = 0`` and no action delay it is every sample.
 * *Window.* rlrd samples ``K + 1`` consecutive augmented states with ``K`` its action-buffer
   length (the largest total delay); here a window is ``K`` consecutive frames of one episode,
-  ``K = num_slots`` (``o_max`` on the ordered stream, its largest age), each frame holding
+  ``K = num_slots`` (``o_max`` on the ordered stream, its largest age; ``o_max + a_max`` under
+  action delays, the largest total delay), each frame holding
   ``x_i`` and ``x_{i+1}``: the same ``K + 1`` states. A window may be cut at the end of its
   episode (the ``mask`` key, written by :class:`~lazy_torchrl.data.WindowSampler`):
   ``L`` is then at most the number of frames before the cut.
@@ -97,8 +110,15 @@ Where this differs from rlrd's code, on purpose:
 * Episodes end when the base env ends (docs/concepts.md, section "Data flow": no drain phase): the
   last ``age`` rewards of a terminated episode never reach the stream, and termination is read from
   the env's ``("next", "terminated")``, since the terminal state itself is not used before the end.
-* rlrd one-hot encodes its two delays; here the age column is one-hot encoded
-  (:class:`~lazy_torchrl.modules.AgeOneHot`, ``num_slots + 1`` classes), the rest of ``x`` is fed as it is.
+* rlrd's networks one-hot encode two delays of the observation, ``obs_del`` and the action delay it
+  names ``kappa`` (``alpha + kappa`` indexes the action applied *on* the state, at the step after
+  the one that produced it; ``rlrd/dcac_models.py`` reads the observation's third and fourth
+  entries), each over its ``K`` buffer slots, while its n-step test reads ``beta`` (``alpha + beta``
+  indexes the action that *produced* the state).
+  Here the age column is one-hot encoded (:class:`~lazy_torchrl.modules.AgeOneHot`,
+  ``num_slots + 1`` classes) and, with an action delay, the ``β`` column too (the same classes:
+  the networks see both delays DC/AC reads, ``β`` for rlrd's ``kappa``); the rest of ``x`` is fed
+  as it is.
 """
 
 from __future__ import annotations
@@ -145,14 +165,16 @@ def multistep_length(
     """``L``: how many rewards of each sub-trajectory the resampled actions did not influence.
 
     Frame ``i`` of a sub-trajectory holds the transition ``x_i → x_{i+1}``; ``next_age[:, i]`` is
-    the age of ``x_{i+1}``. The state and reward arriving at ``x_j`` were produced by the action of
+    the total delay of ``x_{i+1}``: its age, plus its action age ``β`` under action delays (see the
+    module docstring). The state and reward arriving at ``x_j`` were produced by the action of
     window step ``j − 1 − age_j``, so ``x_j`` is the first state shaped by a resampled action when
     ``age_j < j``; ``L`` is that ``j`` minus 1, or the window length ``K`` if there is none, at
     most one past the first terminated transition, and at most the number of leading frames that
     belong to the sub-trajectory (``mask``). rlrd's ``nstep_len`` is ``L − 1``.
 
     Args:
-        next_age (Tensor): ``[B, K]`` (or ``[B, K, 1]``) integer ages of ``x_1 … x_K``.
+        next_age (Tensor): ``[B, K]`` (or ``[B, K, 1]``) integer total delays of ``x_1 … x_K``
+            (their ages without action delays).
         terminated (Tensor, optional): ``[B, K]`` (or ``[B, K, 1]``) bool, transition ``i`` ended
             the episode. Defaults to no termination.
         mask (Tensor, optional): ``[B, K]`` (or ``[B, K, 1]``) bool, frame ``i`` belongs to the
@@ -169,6 +191,12 @@ def multistep_length(
         >>> terminated = torch.tensor([[False] * 3, [False] * 3, [False] * 3, [False, True, False]])
         >>> multistep_length(ages, terminated).tolist()
         [3, 1, 0, 2]
+
+        Under action delays the test reads the total delay, age + β (rlrd's ``obs_del + act_del``):
+
+        >>> age, beta = torch.tensor([[0, 1, 1]]), torch.tensor([[1, 1, 1]])
+        >>> multistep_length(age, None).tolist(), multistep_length(age + beta, None).tolist()
+        ([0], [2])
     """
     if not torch.is_tensor(next_age) or next_age.is_floating_point() or next_age.dtype == torch.bool:
         raise TypeError(f"next_age must be an integer tensor, got {next_age!r}")
@@ -205,25 +233,31 @@ def resample_trajectory(
     num_slots: int,
     action_dim: int,
     horizon: int | None = None,
+    delay_columns: int = 1,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Resample the actions of sub-trajectories from ``actor`` and rebuild their augmented states.
 
     ``x̃_0 = x_0``; for ``i = 0 … H − 1``: ``ã_i, log π(ã_i|x̃_i) = actor(x̃_i)``, and ``x̃_{i+1}`` is
-    ``x_{i+1}`` whose last ``min(i + 1, age_{i+1})`` action slots (the window's actions
-    ``a_{i+1-m} … a_i`` still in its buffer) hold ``ã_{i+1-m} … ã_i`` instead. The augmented layout
-    is ``[state (d), num_slots × action_dim slots (newest last), age]``; the state part and the
-    age are kept.
+    ``x_{i+1}`` whose last ``min(i + 1, D_{i+1})`` action slots (the window's actions
+    ``a_{i+1-m} … a_i`` still in its buffer; ``D`` the total delay, the age without action delays)
+    hold ``ã_{i+1-m} … ã_i`` instead. The augmented layout is ``[state (d), num_slots × action_dim
+    slots (newest last), delays]`` with ``delay_columns`` delay columns (the age; the age and the
+    action age under action delays); the state part and the delays are kept.
 
     Args:
         actor (callable): ``x [B, D] -> (action [B, A], log_prob [B])``, e.g. a reparametrised draw.
         x0 (Tensor): ``[B, D]``, the first augmented state.
         next_augmented (Tensor): ``[B, K, D]``, ``x_1 … x_K`` as stored.
-        next_age (Tensor): ``[B, K]`` (or ``[B, K, 1]``), their ages.
+        next_age (Tensor): ``[B, K]`` (or ``[B, K, 1]``), their total delays (their ages without
+            action delays): how many of their last slots hold actions sent after the one that
+            produced their state.
 
     Keyword Args:
         num_slots (int): action slots of the augmented vector.
         action_dim (int): ``|A|``.
         horizon (int, optional): ``H``, how many actions to draw (``1 … K``). Defaults to ``K``.
+        delay_columns (int, optional): the delay columns that end the augmented vector: 1 (the
+            age, default) or 2 (the age and the action age ``β``).
 
     Returns:
         ``(states [B, H + 1, D], actions [B, H, A], log_probs [B, H])``: ``x̃_0 … x̃_H``, ``ã_0 …
@@ -240,11 +274,23 @@ def resample_trajectory(
         >>> states, actions, _ = resample_trajectory(actor, x0, x_next, age, num_slots=2, action_dim=1)
         >>> actions.squeeze(-1).tolist(), states[0, 1].tolist(), states[0, 2].tolist()
         ([[50.0, 60.0]], [6.0, 2.0, 50.0, 2.0], [7.0, 50.0, 60.0, 2.0])
+
+        With the action age as a second delay column, x = [s, slot0, slot1, age, β]; the slots
+        replaced follow the total delay age + β (here 0 + 1: only the newest slot of x_1):
+
+        >>> x0 = torch.tensor([[5.0, 0.0, 0.0, 0.0, 1.0]])
+        >>> x_next = torch.tensor([[[6.0, 0.0, 3.0, 0.0, 1.0]]])
+        >>> states, _, _ = resample_trajectory(actor, x0, x_next, torch.tensor([[1]]), num_slots=2, action_dim=1,
+        ...                                    delay_columns=2)
+        >>> states[0, 1].tolist()
+        [6.0, 0.0, 50.0, 0.0, 1.0]
     """
     if not _is_count(num_slots, 1):
         raise ValueError(f"num_slots must be an integer >= 1, got {num_slots!r}")
     if not _is_count(action_dim, 1):
         raise ValueError(f"action_dim must be an integer >= 1, got {action_dim!r}")
+    if delay_columns not in (1, 2) or isinstance(delay_columns, bool):
+        raise ValueError(f"delay_columns must be 1 (the age) or 2 (the age and the action age), got {delay_columns!r}")
     if (
         x0.ndim != 2
         or next_augmented.ndim != 3
@@ -261,9 +307,11 @@ def resample_trajectory(
     horizon = K if horizon is None else horizon
     if not _is_count(horizon, 1) or horizon > K:
         raise ValueError(f"horizon must be an integer in 1 … {K}, got {horizon!r}")
-    d = D - num_slots * action_dim - 1
+    d = D - num_slots * action_dim - delay_columns
     if d < 0:
-        raise ValueError(f"augmented size {D} is below num_slots * action_dim + 1 = {num_slots * action_dim + 1}")
+        raise ValueError(
+            f"augmented size {D} is below num_slots * action_dim + delay_columns = {num_slots * action_dim + delay_columns}"
+        )
     slot = torch.arange(num_slots, device=x0.device)
     recent = x0.new_zeros(B, num_slots, action_dim)  # the resampled actions, right-aligned, newest last
     states, actions, log_probs = [x0], [], []
@@ -274,7 +322,7 @@ def resample_trajectory(
         log_probs.append(lp)
         recent = torch.cat([recent[:, 1:], a.unsqueeze(1)], 1)
         nxt = next_augmented[:, i]
-        replaced = torch.clamp(age[:, i], max=i + 1)  # the window's actions still in x_{i+1}'s buffer
+        replaced = torch.clamp(age[:, i], max=i + 1)  # the window's actions still in x_{i+1}'s kept slots
         mask = (slot >= num_slots - replaced.unsqueeze(-1)).unsqueeze(-1)  # [B, slots, 1]
         old = nxt[:, d : d + num_slots * action_dim].reshape(B, num_slots, action_dim)
         new_slots = torch.where(mask, recent, old).reshape(B, num_slots * action_dim)
@@ -290,9 +338,12 @@ class DCACLoss(LossModule):
     episode (more leading dims are flattened); frame ``i`` holds ``x_i`` (``augmented``), and under
     ``"next"``: ``x_{i+1}``, its ``age``, the stream's ``reward`` and ``fresh`` flag (the reward
     counts only on fresh steps) and the env's ``terminated`` flag; an optional per-frame ``mask``
-    (False after the end of the window's episode) cuts a window. Per window, :func:`multistep_length`
-    gives ``L``, :func:`resample_trajectory` the resampled actions ``ã_i`` and states ``x̃_i``, and
-    (see the module docstring for the mapping to rlrd)
+    (False after the end of the window's episode) cuts a window. Under action delays
+    (``set_keys(action_age=...)``) it also holds ``x_{i+1}``'s action age ``β`` under ``"next"``;
+    the total delay ``age + β`` then replaces the age below (rlrd's ``obs_del + act_del``) and the
+    augmented layout ends with ``β`` after the age. Per window, :func:`multistep_length` gives
+    ``L``, :func:`resample_trajectory` the resampled actions ``ã_i`` and states ``x̃_i``, and (see
+    the module docstring for the mapping to rlrd)
 
     - ``G = Σ_{i<L} γ^i (c ρ_i − α log π(ã_i|x̃_i)) + γ^L (1 − term_{L-1}) min_k V̄_k(x̃_L)``;
     - ``loss_value = (1 − w) Σ_k mean((V_k(x_0) − G)²)``;
@@ -314,7 +365,8 @@ class DCACLoss(LossModule):
 
     Keyword Args:
         num_slots (int): action slots of the augmented vector (``o_max`` on the ordered stream);
-            the augmented layout is ``[state, num_slots·|A| slots, age]``.
+            the augmented layout is ``[state, num_slots·|A| slots, age]`` (``[state, slots, age, β]``
+            with the ``action_age`` key).
         num_value_nets (int, optional): critics whose minimum is used. Defaults to ``2``.
         gamma (float, optional): discount in ``[0, 1]``. Defaults to ``0.99``.
         alpha_init (float, optional): the (initial) temperature, ``> 0``. Defaults to ``0.2``.
@@ -367,6 +419,12 @@ class DCACLoss(LossModule):
                 (written by :class:`~lazy_torchrl.data.WindowSampler` for windows cut at
                 the end of an episode; TorchRL's ``SliceSampler`` uses the same key for padding).
                 Absent: every frame. Defaults to ``("collector", "mask")``.
+            action_age (NestedKey or None): the action age ``β`` of ``x`` (read under ``"next"``),
+                with action delays: the re-timer's ``(prefix, "actuator", "age")`` in
+                :func:`~lazy_torchrl.envs.make_env`'s ``sent_action_delay`` env. When set, the loss
+                uses the total delay ``age + β`` (:func:`multistep_length`, the slots
+                :func:`resample_trajectory` replaces) and the augmented vector ends with ``[age, β]``.
+                Defaults to ``None``: no action delay (the total delay is the age).
         """
 
         augmented: NestedKey = ("ordered", "augmented")
@@ -376,6 +434,7 @@ class DCACLoss(LossModule):
         terminated: NestedKey = "terminated"
         value: NestedKey = "state_value"
         mask: NestedKey = ("collector", "mask")
+        action_age: NestedKey | None = None
 
     default_keys = _AcceptedKeys
     actor_network: TensorDictModule
@@ -466,6 +525,8 @@ class DCACLoss(LossModule):
     def _set_in_keys(self) -> None:
         tk = self.tensor_keys
         keys = [tk.augmented] + [("next", k) for k in (tk.augmented, tk.age, tk.reward, tk.fresh, tk.terminated)]
+        if tk.action_age is not None:
+            keys.append(("next", tk.action_age))
         self._in_keys = list(dict.fromkeys(unravel_key(k) for k in keys))
 
     @property
@@ -547,10 +608,16 @@ class DCACLoss(LossModule):
         fresh = self._get(td, flat(tk.fresh), "whether the next state is new").reshape(B, K)
         reward = self._get(td, flat(tk.reward), "the stream's reward").reshape(B, K)
         terminated = self._get(td, flat(tk.terminated), "the env's termination").reshape(B, K)
-        expected = x.shape[-1] - self.num_slots * self.action_dim - 1
+        delay_columns = 1
+        if tk.action_age is not None:  # the total delay age + β; the augmented vector ends with [age, β]
+            beta = self._get(td, flat(tk.action_age), "the action age of the next state").reshape(B, K)
+            age = age + beta.to(age.dtype)
+            delay_columns = 2
+        expected = x.shape[-1] - self.num_slots * self.action_dim - delay_columns
         if expected < 0:
             raise ValueError(
-                f"the augmented state has size {x.shape[-1]}, below num_slots * |A| + 1 = {self.num_slots * self.action_dim + 1}"
+                f"the augmented state has size {x.shape[-1]}, below num_slots * |A| + {delay_columns} = "
+                f"{self.num_slots * self.action_dim + delay_columns}"
             )
         reward = reward.to(x.dtype) * fresh.to(x.dtype)
         mask = td.get(tk.mask, None)
@@ -573,6 +640,7 @@ class DCACLoss(LossModule):
                 num_slots=self.num_slots,
                 action_dim=self.action_dim,
                 horizon=horizon,
+                delay_columns=delay_columns,
             )
         steps = torch.arange(horizon, device=x.device)
         kept = (steps < length.unsqueeze(-1)).to(x.dtype)  # [B, H]

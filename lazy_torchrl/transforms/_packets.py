@@ -70,9 +70,10 @@ class Packing:
             for key, shape, dtype, start, size in zip(self.keys, self.shapes, self.dtypes, self.offsets, self.sizes)
         }
 
-    def floats(self, values: dict) -> torch.Tensor:
-        """:meth:`unpack`'s ``{key: [..., *shape]}`` -> every key's values as ``float32``, flattened and
-        side by side in key order ``[..., numel]``."""
+    def floats(self, values: dict, keys=None) -> torch.Tensor:
+        """:meth:`unpack`'s ``{key: [..., *shape]}`` -> every key's values (or those of ``keys``, a
+        list of the packet's keys) as ``float32``, flattened and side by side in key order ``[..., numel]``."""
         k0 = values[self.keys[0]]
         lead = tuple(k0.shape[: k0.dim() - len(self.shapes[0])])
-        return torch.cat([values[k].reshape(lead + (-1,)).to(torch.float32) for k in self.keys], -1)
+        keys = self.keys if keys is None else [k for k in self.keys if k in keys]
+        return torch.cat([values[k].reshape(lead + (-1,)).to(torch.float32) for k in keys], -1)

@@ -34,7 +34,11 @@ newest                      the youngest state arriving now, if younger than the
 Outputs (under the re-timer's prefix) are functions of the state: the used packet's state,
 ``augmented = [s_m, action slots right-aligned (the last `age` kept), age]`` (no age column for the
 lazy agent; ``augmented=False`` leaves it out), the action slots alone as ``actions`` (with
-``action_history=True``), ``valid``, and ``age``/``fresh``; zeros where ``valid`` is False. A reset zeroes the
+``action_history=True``), ``valid``, and ``age``/``fresh``; zeros where ``valid`` is False. With
+``action_age_key`` (a key of the packet: the action age ``β`` that
+:class:`~lazy_torchrl.RandomActionDelay` writes with each state) the last ``age + β`` slots are kept
+(the actions sent after the one that produced ``s_m``) and ``β`` is the last column:
+``augmented = [s_m, slots, age, β]``. A reset zeroes the
 rows it resets and absorbs their first inbox; the other rows keep their state.
 
 A state generated ``W - 1`` steps ago (``W`` the inbox width) that has not arrived is a lost
@@ -47,6 +51,7 @@ an accelerator by default at the next :meth:`~lazy_torchrl.transforms._state.Sta
 
 from __future__ import annotations
 
+import math
 import numbers
 
 import torch
@@ -100,6 +105,14 @@ class Retiming(StatefulTransform):
         del_keys (bool, optional): remove the inbox keys once consumed, as TorchRL's
             ``CatTensors`` does with its inputs. Pass ``False`` to keep them (to inspect them, or
             to feed a second re-timer placed after this one). Defaults to ``True``.
+        action_age_key (nested key, optional): one of the packet's keys (``RandomDelay(in_keys=[...,
+            action_age_key])``), an integer ``[*B, 1]``: the action age ``β`` of each state, the
+            number of steps between the sending and the applying of the action that produced it
+            (``RandomActionDelay(age_key=...)``). The augmented vector then keeps the last
+            ``age + β`` action slots (the actions sent after the one that produced the used state)
+            and ends with ``β`` after the age: ``[s_m, slots, age, β]``; the key is written under
+            the prefix as the packet's other keys are. Needs a re-timer with an age (not the lazy
+            one) and ``augmented=True``. Defaults to ``None``.
         pending_key (nested key, optional): an observation ``[*B, P, *A]`` of actions the agent
             has sent and the env has not applied yet (``LazyActuation``'s ``("actuator",
             "pending")``), appended, flattened, at the end of the augmented vector. The re-timer
@@ -164,10 +177,19 @@ class Retiming(StatefulTransform):
         augmented: bool = True,
         action_history: bool = False,
         strict: bool | None = None,
+        action_age_key=None,
     ):
         for name, value in (("augmented", augmented), ("action_history", action_history)):
             if not isinstance(value, bool):
                 raise TypeError(f"{name} must be a bool, got {name}={value!r}.")
+        if action_age_key is not None:
+            action_age_key = check_key("action_age_key", action_age_key)
+            if not self.has_age or not augmented:
+                raise ValueError(
+                    f"action_age_key={action_age_key!r} appends the action age after the age in the augmented vector: "
+                    f"it needs a re-timer with an age (not {type(self).__name__}) and augmented=True."
+                )
+        self.action_age_key = action_age_key
         if pending_key is not None and not augmented:
             raise ValueError(
                 "pending_key appends the pending actions to the augmented vector: it needs augmented=True."
@@ -232,8 +254,8 @@ class Retiming(StatefulTransform):
     def rebuildable(self) -> bool:
         """Whether the outputs are functions of the states and actions alone (a fixed rule of the
         delays), which :class:`~lazy_torchrl.data.HistoryStorage` then rebuilds instead of storing
-        (one delayed key with its augmented vector: not a packet of several keys)."""
-        return self.augmented and not self.packed
+        (one delayed key with its augmented vector: not a packet of several keys, no action age)."""
+        return self.augmented and not self.packed and self.action_age_key is None
 
     @property
     def packed(self) -> bool:
@@ -270,6 +292,25 @@ class Retiming(StatefulTransform):
                 raise ValueError(
                     f"in_keys {clash} of RandomDelay would overwrite the re-timer's outputs {_OUTPUT_NAMES}: rename them."
                 )
+        action_age = 0  # the action age's position among the packet's keys, plus one (0: none)
+        if self.action_age_key is not None:
+            paths = [] if packing is None else [_path(k) for k in packing.keys]
+            if _path(self.action_age_key) not in paths:
+                raise ValueError(
+                    f"action_age_key: {self.action_age_key!r} is not a key of the packets; delay it with the state: "
+                    f"RandomDelay(in_keys=[..., {self.action_age_key!r}]) (packet keys: {packing and packing.keys})."
+                )
+            i = paths.index(_path(self.action_age_key))
+            if (
+                math.prod(packing.shapes[i]) != 1
+                or packing.dtypes[i].is_floating_point
+                or packing.dtypes[i] == torch.bool
+            ):
+                raise ValueError(
+                    f"action_age_key: {self.action_age_key!r} must be one integer per row, got shape "
+                    f"{packing.shapes[i]} and dtype {packing.dtypes[i]}."
+                )
+            action_age = i + 1
         o = self._agent_o(width)
         if o < width - 1 and not self._bound_below_delay_ok():
             raise ValueError(
@@ -306,7 +347,8 @@ class Retiming(StatefulTransform):
             obs_dtype=obs_dtype,
             packing=packing,
             d=obs_shape.numel(),
-            features=obs_shape.numel() if packing is None else packing.numel,
+            features=obs_shape.numel() if packing is None else packing.numel - bool(action_age),
+            action_age=action_age,
             rew_shape=rew_shape,
             rew_dtype=rew.dtype,
             r=max(rew_shape.numel(), 1),
@@ -321,7 +363,7 @@ class Retiming(StatefulTransform):
                 del obs_specs[self.in_prefix]
         L, p = self._layout, self.out_prefix
         device = inbox.device
-        aug = L["features"] + L["slots"] * L["act_dim"] + int(self.has_age) + L["pending"]
+        aug = L["features"] + L["slots"] * L["act_dim"] + int(self.has_age) + bool(action_age) + L["pending"]
         if packing is None:
             obs_specs[(p, "observation")] = Unbounded(shape=batch + obs_shape, dtype=inbox.dtype, device=device)
         else:  # each delayed key under the prefix, in its shape and dtype
@@ -531,25 +573,34 @@ class Retiming(StatefulTransform):
         obs = masked(self._at("obs", at), v)
         if self.has_age:
             age = self._shown_age(age, valid)  # what the agent takes the used state's age to be
+        packing = L["packing"]
+        values = None if packing is None else packing.unpack(obs)  # zero bytes where not valid: zero values
+        state_keys, action_age = None, None
+        if L["action_age"]:  # the used state's action age, a key of its packet
+            age_key = packing.keys[L["action_age"] - 1]
+            state_keys = [k for k in packing.keys if k is not age_key]
+            action_age = values[age_key].reshape(n).to(torch.int64)
         slots = L["slots"]
         actions = self._actions_in_order() if self.augmented or self.action_history else None
-        if (
-            actions is not None and self._masks_slots()
-        ):  # keep the last `age` slots: the actions taken since the used state was generated
-            keep = self._ages(slots) >= (slots - age).unsqueeze(-1)
+        if actions is not None and self._masks_slots():
+            # keep the last `age` slots: the actions taken since the used state was generated (`age + β`
+            # with an action age: the actions sent after the one that produced it)
+            kept = age if action_age is None else age + action_age
+            keep = self._ages(slots) >= (slots - kept).unsqueeze(-1)
             actions = actions * keep.unsqueeze(-1)
         # (the lazy agent's age is its slot count, every slot kept, unless it estimates its bound)
-        packing = L["packing"]
         out = {}
         if packing is None:
             out["observation"] = obs.reshape(batch + L["obs_shape"])
         else:
-            values = packing.unpack(obs)  # zero bytes where not valid: zero values
             _nest(out, values, batch)
         if self.augmented:
-            parts = [obs.to(torch.float32) if packing is None else packing.floats(values), actions.reshape(n, -1)]
+            state = obs.to(torch.float32) if packing is None else packing.floats(values, state_keys)
+            parts = [state, actions.reshape(n, -1)]
             if self.has_age:
                 parts.append(age.unsqueeze(-1).to(torch.float32))
+            if action_age is not None:
+                parts.append(action_age.unsqueeze(-1).to(torch.float32))
             if self.pending_key is not None:
                 parts.append(pending.to(torch.float32))
             aug = masked(torch.cat(parts, -1), v)

@@ -13,6 +13,16 @@ indexing"):
   action ``u_t``; the rollout keeps the sent ``a_t`` under its action key;
 * a reset drops the actions still in flight for the rows it resets.
 
+With ``age_key`` the transform also writes, with every state, the **action age** ``β`` of the
+action the actuator applied at the step that produced it: ``u_t = a_{t-β_t}`` (how many steps ago
+the applied action was sent). The no-op of an episode's start counts as an action sent at step
+``-1``, so ``β_t = t + 1`` until the first action arrives; the first state of an episode carries
+``β = 1``. This is what rlrd's random-delay wrapper (``rmst/rlrd``, ``rlrd/wrappers_rd.py``) reports
+as ``beta``: its initial actions are sent before the episode, the last at ``t = -1``, each applied
+one step after it, and its first observation carries ``beta = 1``. At a step ``β`` is at most
+``a_max``, or ``a_max + 1`` standing for any older age (only when actions are lost, e.g. under a
+:class:`~lazy_torchrl.LossyDelay`).
+
 The transform is an inverse (action) transform: TorchRL runs it before the base env's step. A
 re-timer in the same ``Compose`` records the action its ``_step`` sees, which is the applied
 ``u_t`` (TorchRL runs every inverse before the forward ``_step`` hooks, and unwraps nested
@@ -27,6 +37,7 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.data import Bounded
 
 from ..delays import DelayDistribution
 from ._draws import DelayDraws, check_delay
@@ -42,8 +53,8 @@ class RandomActionDelay(DelayDraws):
     the newest-sent action that has arrived and holds it until a newer one arrives (an older one
     arriving later is discarded), zeros until the first arrival of the episode. The state is a ring
     of the last ``a_max + 1`` sent actions per row on the env's device; work is torch ops vectorised
-    over the batch; memory is ``O(batch * (a_max + 1) * |A|)``. The transform writes no key: the
-    env's own observations show the effect of the applied action.
+    over the batch; memory is ``O(batch * (a_max + 1) * |A|)``. By default the transform writes no
+    key: the env's own observations show the effect of the applied action.
 
     Args:
         delay (DelayDistribution): the action delay model; its ``o_max`` is the actions' ``a_max``.
@@ -55,6 +66,14 @@ class RandomActionDelay(DelayDraws):
             generator used as given, on its device; ``"fork"`` a private generator seeded from the global RNG at
             every full reset (its state, the ``gen_state`` buffer, travels with ``clone()``,
             ``state_dict()`` and pickling).
+        age_key (nested key, optional): where to write the action age ``β`` (int64 ``[*B, 1]``)
+            with every state: at each step, how many steps ago the action applied at that step
+            was sent (``t + 1`` while the episode's no-op is applied); at a reset, ``1`` (see the
+            module docstring). Put it in ``RandomDelay(in_keys=[..., age_key])`` to delay it with
+            the state it describes. Defaults to ``None``: no key.
+        strict (bool, optional): raise faults at the step that finds them (this transform has none;
+            :class:`~lazy_torchrl.LazyActuation`'s lost actions). Defaults to ``None``: at once on the
+            CPU, at the next ``check()`` on an accelerator.
 
     Examples:
         >>> import torch
@@ -69,6 +88,14 @@ class RandomActionDelay(DelayDraws):
         [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
         >>> td["next", "last_action"].squeeze(-1).tolist()         # applied: a_1 (delay 0) beats a_0 (due at 2)
         [0.0, 2.0, 2.0, 4.0, 5.0, 5.0]
+
+        With ``age_key``, the age of each applied action (the no-op counts as sent at step -1):
+
+        >>> env = TransformedEnv(StepCountingEnv(echo_action=True),
+        ...                      RandomActionDelay(TraceDelay([2, 0, 3, 0, 0]), age_key=("actuator", "age")))
+        >>> td = env.rollout(6, send_step_index)
+        >>> td["actuator", "age"].squeeze(-1).tolist(), td["next", "actuator", "age"].squeeze(-1).tolist()
+        ([1, 1, 0, 1, 0, 0], [1, 0, 1, 0, 0, 1])
     """
 
     _state_names = ("actions", "posted", "held", "held_age") + DelayDraws.draw_names
@@ -83,9 +110,11 @@ class RandomActionDelay(DelayDraws):
         action_key="action",
         generator: torch.Generator | str | None = None,
         strict: bool | None = None,
+        age_key=None,
     ):
         check_delay(delay)  # before its o_max is read
         self.action_key = check_key("action_key", action_key)
+        self.age_key = None if age_key is None else check_key("age_key", age_key)
         self.a_max = self._bound(delay)
         super().__init__(delay, self.a_max + 1, generator=generator, out_keys=self._output_keys(), strict=strict)
         self.in_keys_inv = [self.action_key]
@@ -97,7 +126,7 @@ class RandomActionDelay(DelayDraws):
         return delay.o_max
 
     def _output_keys(self) -> list:
-        return []
+        return [] if self.age_key is None else [self.age_key]
 
     def _by_age(self, name: str) -> torch.Tensor:
         """The ring ``name`` by age ``[N, a_max + 1, ...]`` (age 0: sent at this step)."""
@@ -114,10 +143,23 @@ class RandomActionDelay(DelayDraws):
         return self.held.clone()
 
     def _add_specs(self, obs_specs) -> None:
-        """Add the specs of the keys :meth:`_write` writes (none)."""
+        """Add the specs of the keys :meth:`_write` writes (the action age, with ``age_key``)."""
+        if self.age_key is None:
+            return
+        L = self._layout
+        if self.age_key in obs_specs.keys(True, True):
+            raise ValueError(f"age_key: {self.age_key!r} is already an observation of the env.")
+        obs_specs[self.age_key] = Bounded(
+            low=0, high=self.width, shape=L["batch"] + (1,), dtype=torch.int64, device=L["device"]
+        )
 
-    def _write(self, td: TensorDictBase) -> TensorDictBase:
-        """Write the outputs into the step's (or reset's) tensordict (none)."""
+    def _write(self, td: TensorDictBase, age: torch.Tensor | None = None) -> TensorDictBase:
+        """Write the outputs into the step's (or reset's) tensordict: with ``age_key``, ``age``
+        (int64 ``[N]``; by default the age of the action applied at this step)."""
+        if self.age_key is None:
+            return td
+        age = self.held_age if age is None else age
+        td.set(self.age_key, age.reshape(self.layout["batch"] + (1,)).clone().to(td.device))
         return td
 
     # -- specs --------------------------------------------------------------------------------
@@ -150,9 +192,8 @@ class RandomActionDelay(DelayDraws):
             actions=torch.zeros((w, n, L["act_dim"]), dtype=dtype, device=device),  # ring: the last w sent
             posted=torch.zeros((w, n), dtype=torch.bool, device=device),  # whether an action was sent in that slot
             held=torch.zeros((n, L["act_dim"]), dtype=dtype, device=device),  # the action the actuator applies
-            held_age=torch.full(
-                (n,), w, dtype=torch.int64, device=device
-            ),  # its age; w: none, or older than any in flight
+            # its age (the no-op's: 0 at the reset, sent at step -1); w: older than any in flight
+            held_age=torch.zeros((n,), dtype=torch.int64, device=device),
             **self._draw_buffers(n),
         )
 
@@ -185,13 +226,19 @@ class RandomActionDelay(DelayDraws):
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         rows = self._reset_rows(tensordict)
-        self._zero_rows(rows, ("actions", "posted", "held"))
-        self.held_age.masked_fill_(rows, self.width)
-        return self._write(tensordict_reset)
+        self._zero_rows(rows, ("actions", "posted", "held", "held_age"))  # the no-op, "sent at step -1"
+        if self.age_key is None:
+            return self._write(tensordict_reset)
+        # the first state of an episode carries age 1 (rlrd's first observation: beta = 1); the other rows
+        # keep the age of the action applied at their last step
+        return self._write(tensordict_reset, torch.where(rows, 1, self.held_age))
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         return self._write(next_tensordict)
 
     def __repr__(self) -> str:
         gen = f", generator={self.generator!r}" if self.forks else ""
-        return f"{type(self).__name__}(delay={self.delay!r}, a_max={self.a_max}, action_key={self.action_key!r}{gen})"
+        age = "" if self.age_key is None else f", age_key={self.age_key!r}"
+        return (
+            f"{type(self).__name__}(delay={self.delay!r}, a_max={self.a_max}, action_key={self.action_key!r}{gen}{age})"
+        )

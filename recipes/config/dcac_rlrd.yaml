@@ -18,3 +18,5 @@ action_delay:                     # rlrd's default action delay: an action sent 
   kind: uniform                   # uniform on a_min..a_max (rlrd: act_delay_range=range(0, 2), applied one step later)
   a_min: 1                        # at least one step: rlrd steps the env before the brain's new action can arrive
   a_max: 2                        # at most two; the re-timer's action slots cover delay.o_max + a_max actions (rlrd's buffer)
+  # each state carries the action age beta of the action that produced it (rlrd's act_delay): the augmented
+  # state is [s, slots, age, beta] and DC/AC reads the total delay age + beta (rlrd's obs_del + act_del)

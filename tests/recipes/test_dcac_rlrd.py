@@ -58,7 +58,8 @@ def test_the_preset_sets_rlrds_setting():
     agent, names, size = _built(cfg)
     assert agent.sampler.partial is False
     assert {"HoldTerminal", "RandomActionDelay", "DelayedDone"} <= set(names) and "LazyActuation" not in names
-    assert size == 4 + (3 + 2) + 1 and agent.slice_len == 3 + 2  # |S| + (o_max + a_max) |A| + age; K = o_max + a_max
+    # |S| + (o_max + a_max) |A| + the age and the action age; K = o_max + a_max
+    assert size == 4 + (3 + 2) + 2 and agent.slice_len == 3 + 2
     assert (sac_kwargs(cfg)["alpha_init"], sac_kwargs(cfg)["fixed_alpha"]) == (0.2, True)  # DC/AC's own
 
 
@@ -71,7 +72,7 @@ def test_each_ablation_changes_exactly_its_setting(override):
     assert agent.sampler.partial is (override == "dcac.full_windows=false")
     assert ("RandomActionDelay" in names) is (override != "action_delay.kind=none")
     assert ("DelayedDone" in names and "HoldTerminal" in names) is (override != "dcac.delayed_done=false")
-    assert size == 4 + 3 + (0 if override == "action_delay.kind=none" else 2) + 1
+    assert size == 4 + 3 + (0 + 1 if override == "action_delay.kind=none" else 2 + 2)  # the action age too
 
 
 def test_our_dcac_has_none_of_them():
@@ -109,3 +110,48 @@ def test_tiny_run(tmp_path):
     assert summary["frames"] == 400 and summary["updates"] > 0
     config = summary["config"]
     assert config["algorithm"] == "dcac_rlrd" and config["dcac"]["full_windows"] and config["dcac"]["delayed_done"]
+
+
+def _tiny_command(run_dir: Path) -> list[str]:
+    return [
+        sys.executable,
+        str(ROOT / "recipes" / "train.py"),
+        "algo=dcac_rlrd",
+        "delay.o_max=3",
+        "collector.num_workers=1",
+        "collector.total_frames=400",
+        "collector.frames_per_batch=100",
+        "collector.init_random_frames=200",
+        "optim.batch_size=8",
+        "optim.update_after=100",
+        "network.hidden=[16]",
+        "eval.every=200",
+        "eval.episodes=1",
+        "eval.max_steps=50",
+        "checkpoint.every=200",
+        "progress=false",
+        f"hydra.run.dir={run_dir}",
+    ]
+
+
+@pytest.mark.slow
+def test_tiny_run_learns_from_the_total_delay_and_is_deterministic(tmp_path):
+    """Two runs of the same config: the same frames, buffer, updates, evaluation and policy weights; the
+    policy reads [s, (o_max + a_max) slots, age, β] with both delays one-hot encoded."""
+    import torch
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    runs = []
+    for name in ("a", "b"):
+        run_dir = tmp_path / name
+        out = subprocess.run(_tiny_command(run_dir), cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
+        assert out.returncode == 0, out.stderr[-3000:]
+        summary = json.loads((run_dir / "summary.json").read_text())
+        runs.append((summary, torch.load(run_dir / "policy.pt", weights_only=True)["state_dict"]))
+    (first, weights), (second, again) = runs
+    assert first["updates"] > 0
+    for key in ("frames", "stored_frames", "buffer_frames", "updates", "buffer_checksum", "final_eval_return"):
+        assert first[key] == second[key], key
+    assert weights.keys() == again.keys() and all(torch.equal(weights[k], again[k]) for k in weights)
+    layer = next(v for k, v in weights.items() if k.endswith("weight"))
+    assert layer.shape[-1] == 4 + (3 + 2) + 2 * (3 + 2 + 1)  # |S| + the slots + one-hot age and β

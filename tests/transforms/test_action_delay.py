@@ -32,10 +32,13 @@ from lazy_torchrl import (
     ConstantDelay,
     LazyRetiming,
     MarkovModulatedDelay,
+    NewestRetiming,
+    OrderedRetiming,
     RandomActionDelay,
     RandomDelay,
     TraceDelay,
     UniformDelay,
+    UnorderedRetiming,
 )
 from lazy_torchrl.envs import StepCountingEnv
 from tests._factories import actuated_counting_env
@@ -336,3 +339,246 @@ def test_numpy_delay_bound_and_dtype_of_the_applied_action():
     assert t.a_max == 2 and type(t.a_max) is int
     td = actuated_env(t).rollout(4, StepPolicy(1))
     assert applied(td).dtype == td["action"].dtype
+
+
+# -- the action age (age_key) -------------------------------------------------------------------
+AGE = ("actuator", "age")
+
+
+def ages_of(schedule, a_max: int) -> list[int]:
+    """The reference action age of every step of a ``newest_schedule``: ``t - m`` for the applied ``a_m``,
+    ``t + 1`` for the episode's no-op (sent at step -1), at most ``a_max + 1``."""
+    return [min(t + 1 if m is None else t - m, a_max + 1) for t, m in enumerate(schedule)]
+
+
+def test_action_age_exact_sequence_and_the_applied_action_it_names():
+    env = actuated_env(RandomActionDelay(TraceDelay([2, 0, 3, 0, 0]), age_key=AGE))
+    policy = StepPolicy(1)
+    td = env.rollout(9, policy)
+    # t=0: the no-op (sent at -1); t=1: a_1; t=2: a_1 again (a_0 arrives late); t=5: a_4 (a_2 late); t=7: a_6
+    assert td[("next", *AGE)].squeeze(-1).tolist() == [1, 0, 1, 0, 0, 1, 0, 1, 0]
+    assert td[AGE].squeeze(-1).tolist() == [1, 1, 0, 1, 0, 0, 1, 0, 1]  # the first state carries 1 (rlrd's beta)
+    sent = [0.0] + [row[0] for row in policy.actions]  # index k + 1: a_k; index 0: the no-op a_{-1}
+    named = [sent[t - b + 1] for t, b in enumerate(td[("next", *AGE)].squeeze(-1).tolist())]
+    assert applied(td).squeeze(-1).tolist() == torch.tensor(named).tolist()  # u_t = a_{t - β_t}
+    assert td[("next", *AGE)].dtype == torch.int64
+
+
+@settings(max_examples=40, deadline=None, database=None)
+@given(data=st.data())
+def test_action_age_on_random_traces_matches_the_reference(data):
+    a_max = data.draw(st.integers(0, 5), label="a_max")
+    trace = data.draw(st.lists(st.integers(0, a_max), min_size=1, max_size=12), label="trace")
+    max_steps = data.draw(st.integers(1, 12), label="max_steps")
+    env = actuated_env(RandomActionDelay(TraceDelay(trace, o_max=a_max), age_key=AGE), max_steps)
+    frames = 3 * max_steps + 1
+    td = env.rollout(frames, StepPolicy(1), break_when_any_done=False)
+    episode = ages_of(newest_schedule(episode_delays(trace, max_steps), a_max), a_max)
+    want = [episode[k % max_steps] for k in range(frames)]
+    assert td[("next", *AGE)].squeeze(-1).tolist() == want
+    first = [k for k in range(frames) if k % max_steps == 0]  # every episode's first state carries 1
+    assert td[AGE].squeeze(-1)[first].tolist() == [1] * len(first)
+    assert int(td[("next", *AGE)].max()) <= max(a_max, 1)
+
+
+def test_action_age_saturates_at_a_max_plus_one_when_actions_are_lost():
+    class Late(UniformDelay):  # every action is later than o_max: never applied
+        def sample(self, shape=(), generator=None):
+            return torch.full(torch.Size(shape), self.o_max + 1)
+
+    td = actuated_env(RandomActionDelay(Late(2), age_key=AGE)).rollout(6, StepPolicy(1))
+    assert td[("next", *AGE)].squeeze(-1).tolist() == [1, 2, 3, 3, 3, 3]  # a_max + 1: older than any kept
+
+
+def test_action_age_partial_reset_restarts_its_row_only():
+    env = actuated_env(RandomActionDelay(TraceDelay([[1, 0, 2], [2, 2, 0]]), age_key=AGE), batch_size=[2])
+    policy = StepPolicy(1, batch=2)
+    td = env.reset()
+    assert td[AGE].squeeze(-1).tolist() == [1, 1]
+    out, at_reset = [], None
+    for k in range(9):
+        if k == 4:  # reset row 0 only
+            td.set("_reset", torch.tensor([[True], [False]]))
+            td = env.reset(td)
+            at_reset = td[AGE].squeeze(-1).tolist()
+        td = env.step(policy(td))
+        out.append(td[("next", *AGE)].squeeze(-1).clone())
+        td = step_mdp(td, keep_other=True)
+    got = torch.stack(out, 1)
+    row1 = ages_of(newest_schedule(episode_delays([2, 2, 0], 9), 2), 2)
+    row0 = ages_of(newest_schedule(episode_delays([1, 0, 2], 4), 2), 2)
+    row0 += ages_of(newest_schedule(episode_delays([1, 0, 2], 5), 2), 2)
+    assert got[1].tolist() == row1  # row 1 continues as if nothing happened
+    assert got[0].tolist() == row0  # row 0 restarts: the no-op again, sent at -1
+    assert at_reset == [1, row1[3]]  # the reset row's first state carries 1, the other row its last age
+
+
+@pytest.mark.parametrize("batch_size", [(), (3,)])
+def test_action_age_specs(batch_size):
+    env = actuated_env(
+        RandomActionDelay(UniformDelay(2), age_key=AGE), max_steps=6, action_dim=2, batch_size=batch_size
+    )
+    check_env_specs(env)
+    spec = env.observation_spec[AGE]
+    assert spec.shape == torch.Size(batch_size) + (1,) and spec.dtype == torch.int64
+    assert (spec.space.low.max().item(), spec.space.high.min().item()) == (0, 3)  # 0 .. a_max + 1
+    td = env.rollout(20, StepPolicy(2, batch=batch_size[0] if batch_size else None), break_when_any_done=False)
+    assert spec.is_in(td[..., -1][("next", *AGE)])
+
+
+def test_action_age_batched_rows_equal_their_own_trace():
+    seq = [[2, 0, 1, 2], [0, 2, 2, 1]]
+    env = actuated_env(RandomActionDelay(TraceDelay(seq), age_key=AGE), max_steps=5, batch_size=[2])
+    td = env.rollout(12, StepPolicy(1, batch=2), break_when_any_done=False)
+    for r in range(2):
+        episode = ages_of(newest_schedule(episode_delays(seq[r], 5), 2), 2)
+        assert td[("next", *AGE)][r].squeeze(-1).tolist() == [episode[k % 5] for k in range(12)], r
+
+
+@pytest.mark.parametrize("how", ["clone", "state_dict_fresh_instance", "pickle"])
+def test_action_age_survives_clone_state_dict_and_pickle(how):
+    env = actuated_env(RandomActionDelay(UniformDelay(3), generator="fork", age_key=AGE), max_steps=10**6)
+    torch.manual_seed(0)
+    td = env.reset()
+    policy = StepPolicy(1)
+    for _ in range(30):
+        td = step_mdp(env.step(policy(td)), keep_other=True)
+    t = env.transform[0]
+    if how == "pickle":
+        copy = pickle.loads(pickle.dumps(env))
+    else:
+        fresh = t.clone() if how == "clone" else RandomActionDelay(UniformDelay(3), generator="fork", age_key=AGE)
+        if how != "clone":
+            fresh.load_state_dict(t.state_dict())
+        copy = actuated_env(fresh, max_steps=10**6)
+        copy.base_env.load_state_dict(env.base_env.state_dict())
+
+    def ages(e, seed):
+        torch.manual_seed(seed)
+        x, out = td.clone(), []
+        for _ in range(40):
+            nxt = e.step(StepPolicy(1)(x))
+            out.append(nxt[("next", *AGE)].clone())
+            x = step_mdp(nxt, keep_other=True)
+        return torch.cat(out)
+
+    assert torch.equal(ages(copy, 99), ages(env, 1))
+
+
+def test_action_age_arguments_and_repr():
+    with pytest.raises(TypeError, match="age_key"):
+        RandomActionDelay(UniformDelay(2), age_key=3)
+    with pytest.raises(ValueError, match=r"age_key: 'last_action' is already an observation"):
+        actuated_env(RandomActionDelay(UniformDelay(2), age_key="last_action")).reset()
+    assert repr(RandomActionDelay(UniformDelay(2), age_key=AGE)) == (
+        "RandomActionDelay(delay=UniformDelay(o_max=2, o_min=0), a_max=2, action_key='action', "
+        "age_key=('actuator', 'age'))"
+    )
+    # without age_key the transform writes nothing (its outputs are unchanged)
+    assert set(actuated_env(RandomActionDelay(UniformDelay(2))).observation_spec.keys()) == {
+        "observation",
+        "last_action",
+    }
+
+
+# -- the action age travels with its state to a re-timer -----------------------------------------
+def rlrd_counting_env(obs_trace, act_trace, retimer=NewestRetiming, **kwargs):
+    """``StepCountingEnv`` → ``RandomActionDelay(age_key=AGE)`` in an inner env; outside it, ``RandomDelay``
+    of the state with its action age and a re-timer on ``o_max + a_max`` slots that records the sent actions."""
+    inner = TransformedEnv(StepCountingEnv(), RandomActionDelay(TraceDelay(act_trace), age_key=AGE))
+    o, a = max(obs_trace), max(act_trace)
+    outer = Compose(
+        RandomDelay(TraceDelay(obs_trace), in_keys=["observation", AGE]),
+        retimer(o + a, with_reward=True, action_age_key=AGE, **kwargs),
+    )
+    return TransformedEnv(inner, outer, auto_unwrap=False)
+
+
+def send_step_index(td):
+    """``a_t = t + 1``: every recorded action names its step."""
+    return td.set("action", td["observation"][..., :1] + 1)
+
+
+def test_the_used_state_carries_its_action_age_exact_sequence():
+    env = rlrd_counting_env([2, 1, 2, 3, 1, 0, 3], [2, 0, 3, 0, 0])
+    check_env_specs(env)
+    td = env.rollout(10, send_step_index)
+    used = td["newest", "observation"].squeeze(-1).long().tolist()
+    age = td["newest", "age"].squeeze(-1).tolist()
+    beta = td[("newest", *AGE)].squeeze(-1).tolist()
+    assert used == [0, 0, 1, 1, 2, 5, 5, 5, 5, 8] and age == [0, 0, 1, 2, 2, 0, 1, 2, 3, 1]  # none valid at 0, 1
+    # the action age of s_m is the one written at the step that produced it (s_0: 1; s_1: the no-op at age 1;
+    # s_2: a_1 applied at once; s_5: a_4 at once; s_8: a_6 held one step)
+    assert beta == [0, 0, 1, 1, 0, 0, 0, 0, 0, 1]
+    root = [1] + td[("next", *AGE)].squeeze(-1).tolist()  # the actuator's age of s_0, s_1, ...
+    assert all(b == root[m] for b, m, v in zip(beta, used, td["newest", "valid"].squeeze(-1).tolist()) if v)
+    total = [x + b for x, b in zip(age, beta)]
+    assert total == [0, 0, 2, 3, 2, 0, 1, 2, 3, 2]
+    aug = td["newest", "augmented"]  # [s_m, 6 slots (a_{t-6} ... a_{t-1}), age, β]
+    assert aug.shape[-1] == 1 + 6 + 2
+    assert aug[:, -2:].long().tolist() == [[x, b] for x, b in zip(age, beta)]
+    for t in range(10):  # the last age + β slots are the actions sent since the one that produced s_m
+        want = [
+            float(k + 1) if k >= 0 and 6 - s >= 6 - total[t] else 0.0 for s, k in zip(range(6, 0, -1), range(t - 6, t))
+        ]
+        assert aug[t, 1:7].tolist() == want, t
+
+
+@pytest.mark.parametrize("retimer", [NewestRetiming, OrderedRetiming, UnorderedRetiming])
+def test_every_retimer_with_an_age_carries_the_action_age(retimer):
+    env = rlrd_counting_env([2, 1, 2, 3, 1, 0, 3], [1, 2, 1, 1], retimer)
+    check_env_specs(env)
+    td = env.rollout(25, send_step_index)
+    prefix = retimer.kind
+    valid = td[prefix, "valid"].squeeze(-1)
+    used = td[prefix, "observation"].squeeze(-1).long()
+    root = torch.cat([td[AGE][:1], td[("next", *AGE)]]).squeeze(-1)  # the action age of s_0, s_1, ...
+    assert torch.equal(td[(prefix, *AGE)].squeeze(-1)[valid], root[used[valid]])
+    assert torch.equal(td[prefix, "augmented"][:, -1].long(), td[(prefix, *AGE)].squeeze(-1))
+
+
+def test_action_age_key_errors():
+    with pytest.raises(ValueError, match="needs a re-timer with an age"):
+        NewestRetiming(action_age_key=AGE, augmented=False)
+    with pytest.raises(TypeError, match="action_age_key"):
+        LazyRetiming(action_age_key=AGE)
+    with pytest.raises(TypeError, match="action_age_key"):
+        NewestRetiming(action_age_key=7)
+    inner = TransformedEnv(StepCountingEnv(), RandomActionDelay(UniformDelay(1), age_key=AGE))
+    lone = Compose(RandomDelay(UniformDelay(1)), NewestRetiming(action_age_key=AGE))  # β not in the packet
+    with pytest.raises(ValueError, match="is not a key of the packets"), pytest.warns(UserWarning, match="not delayed"):
+        TransformedEnv(inner, lone, auto_unwrap=False).reset()
+    float_key = Compose(
+        RandomDelay(UniformDelay(1), in_keys=["observation", "pixels"]), NewestRetiming(action_age_key="pixels")
+    )
+    with pytest.raises(ValueError, match="must be one integer per row"):
+        TransformedEnv(StepCountingEnv(pixels=(2, 2)), float_key).reset()
+
+
+@pytest.mark.slow  # compiling takes tens of seconds on a shared CPU
+def test_the_action_age_retimer_kernel_compiles_and_equals_eager():
+    from lazy_torchrl.envs import BatchedCountingEnv
+
+    from .test_compile import _compile, _steps
+
+    def env():
+        lengths = [7 + (i % 5) for i in range(8)]  # rows end, and are reset, at different steps
+        inner = TransformedEnv(
+            BatchedCountingEnv(max_steps=lengths, obs_dim=3, action_dim=2),
+            RandomActionDelay(UniformDelay(2), generator=torch.Generator().manual_seed(2), age_key=AGE),
+        )
+        outer = Compose(
+            RandomDelay(UniformDelay(3), ["observation", AGE], generator=torch.Generator().manual_seed(1), inbox=False),
+            NewestRetiming(5, with_reward=True, action_age_key=AGE, strict=False),
+        )
+        return TransformedEnv(inner, outer, auto_unwrap=False)
+
+    torch._dynamo.reset()
+    eager, compiled = env(), env()
+    _compile(compiled)
+    with torch._dynamo.config.patch(error_on_recompile=True):
+        a, b = _steps(eager, 300), _steps(compiled, 300)
+    for t, (x, y) in enumerate(zip(a, b)):
+        for key in x.keys(True, True):
+            assert torch.equal(x[key], y[key]), (t, key)
+    assert any(y[("newest", *AGE)].any() for y in b)

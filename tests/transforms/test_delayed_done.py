@@ -111,8 +111,8 @@ def test_rlrd_action_delay_applies_actions_one_or_two_steps_late():
     )
     names = [type(t).__name__ for t in (*env.base_env.transform, *env.transform)]
     assert "RandomActionDelay" in names and "LazyActuation" not in names
-    # the augmented state: |S| = 4, (o_max + a_max) = 5 action slots of |A| = 1, the age
-    assert env.observation_spec["newest", "augmented"].shape == torch.Size([4 + 5 + 1])
+    # the augmented state: |S| = 4, (o_max + a_max) = 5 action slots of |A| = 1, the age and the action age
+    assert env.observation_spec["newest", "augmented"].shape == torch.Size([4 + 5 + 2])
     with pytest.raises(ValueError, match="sent_action_delay needs"):
         make_env(
             "InvertedPendulum-v5",
@@ -122,8 +122,9 @@ def test_rlrd_action_delay_applies_actions_one_or_two_steps_late():
 
 
 def test_the_stream_records_the_actions_sent_not_those_applied():
-    """Under a constant observation delay the action slots are those of the same stream without the
-    action delay (told the same 5 slots): the actions the agent sent; the states differ (applied later)."""
+    """Under a constant observation delay the last `age` action slots are those of the same stream without
+    the action delay (told the same 5 slots): the actions the agent sent; the states differ (applied later).
+    The delayed stream keeps `age + β` slots: the sent actions after the one that produced its state."""
 
     def rollout(action_delay, agent_o_max):
         env = make_env(
@@ -140,5 +141,13 @@ def test_the_stream_records_the_actions_sent_not_those_applied():
     delayed = rollout({"kind": "constant", "a_max": 2}, None)
     plain = rollout(None, 5)
     assert torch.equal(delayed["action"], plain["action"])
-    assert torch.equal(delayed["next", "newest", "augmented"][:, 4:9], plain["next", "newest", "augmented"][:, 4:9])
+    age = plain["next", "newest", "age"].squeeze(-1)
+    keep = torch.arange(5) >= 5 - age.unsqueeze(-1)  # the last `age` of the 5 slots
+    aug, plain_aug = delayed["next", "newest", "augmented"], plain["next", "newest", "augmented"]
+    assert torch.equal(aug[:, 4:9] * keep, plain_aug[:, 4:9])
+    # and the last age + β slots are the actions sent at frames t - 4 ... t (zeros before the first)
+    total = age + delayed["next", "newest", "actuator", "age"].squeeze(-1)
+    sent = torch.cat([torch.zeros(4), delayed["action"].squeeze(-1)])
+    want = torch.stack([sent[t : t + 5] for t in range(6)]) * (torch.arange(5) >= 5 - total.unsqueeze(-1))
+    assert torch.equal(aug[:, 4:9], want) and (total > age).any()
     assert not torch.equal(delayed["next", "observation"], plain["next", "observation"])
