@@ -19,9 +19,14 @@ cluster: ``RAY_ADDRESS``); ``slurm`` submits them with submitit.
     RAY_ADDRESS=<head>:6379 python benchmarks/learning.py paper --launcher ray
     python benchmarks/learning.py paper --launcher slurm hydra.launcher.partition=<partition> hydra.launcher.timeout_min=4320
     python benchmarks/learning.py sanity --dry-run                       # print the sweep commands only
+    python benchmarks/learning.py sanity --pack-seeds                    # lazy-BPQL's seeds of each job in one process
 
 Extra arguments are Hydra overrides given to every run (``collector.num_workers=1``, ``device=cuda``)
 or to the launcher (``hydra.launcher.*``).
+
+``--pack-seeds`` trains the seeds of the lazy-BPQL runs (``lazy_bpql``, ``bpql_constant``) of each job
+in one process (the recipe's ``seeds=[...]``: their updates stacked, each seed in the folder the seed
+sweep gives it, each equal to its own run up to float rounding); the other algorithms sweep the seed.
 """
 
 from __future__ import annotations
@@ -61,6 +66,9 @@ _LOCO = ("eval.every=10000", "eval.episodes=10")
 #: the o_max sensitivity runs' folders name the bound the agent is told: uniform10_agent15
 TOLD = "delay_tag=${delay.kind}${delay.o_max}_agent${delay.agent_o_max}"
 
+#: the algorithms whose seeds one process can train together (``recipes/lazy_bpql.py``'s ``seeds``)
+PACKABLE = ("lazy_bpql", "bpql_constant")
+
 #: the launchers (--launcher) as Hydra overrides; joblib's n_jobs comes from --jobs
 LAUNCHERS = {
     "local": [],
@@ -85,6 +93,9 @@ class Block:
             empty: the true bound. Their run folders are named ``<kind><o_max>_agent<agent_o_max>``.
         folder (str): the sweep folder below ``--out``; empty: ``frames_<frames>``. A grid whose runs are
             extended (a larger ``--frames`` later) names one, so that every run continues in its folder.
+        packed (bool): every job trains all ``seeds`` in one process (``seeds=[...]``, ``seed`` the first
+            of them, the job's own folder that seed's), in the folders the seed sweep gives them; the
+            algorithms must be :data:`PACKABLE`. Defaults to False (the seed is swept).
     """
 
     algos: tuple
@@ -95,6 +106,7 @@ class Block:
     overrides: tuple = ()
     agent_o_max: tuple = ()
     folder: str = ""
+    packed: bool = False
 
     @property
     def runs(self) -> int:
@@ -120,7 +132,11 @@ class Block:
             f"algo={values(self.algos)}",
             f"env={values(self.tasks)}",
             *delay,
-            f"seed={values(self.seeds)}",
+            *(
+                [f"seeds=[{values(self.seeds)}]", f"seed={self.seeds[0]}"]
+                if self.packed
+                else [f"seed={values(self.seeds)}"]
+            ),
             f"collector.total_frames={self.frames}",
             *self.overrides,
             f"hydra.sweep.dir={out / (self.folder or f'frames_{self.frames}')}",
@@ -177,8 +193,28 @@ GRIDS: dict[str, list[Block]] = {
 }
 
 
-def commands(grid: str, out: Path, launcher: str = "local", jobs: int = 2, extra=(), *, seeds=None, frames=None):
-    """The sweep command (argv) of each block of ``grid``; ``seeds`` and ``frames`` replace the grid's."""
+def pack_seeds(block: Block) -> list[Block]:
+    """``block`` split into its :data:`PACKABLE` algorithms, their seeds packed (``Block.packed``), and the others."""
+    packable = tuple(a for a in block.algos if a in PACKABLE)
+    if not packable or len(block.seeds) < 2:
+        return [block]
+    rest = tuple(a for a in block.algos if a not in PACKABLE)
+    return [replace(block, algos=packable, packed=True), *([replace(block, algos=rest)] if rest else [])]
+
+
+def commands(
+    grid: str,
+    out: Path,
+    launcher: str = "local",
+    jobs: int = 2,
+    extra=(),
+    *,
+    seeds=None,
+    frames=None,
+    pack: bool = False,
+):
+    """The sweep command (argv) of each block of ``grid``; ``seeds`` and ``frames`` replace the grid's; with
+    ``pack``, the lazy-BPQL runs of each job train their seeds in one process (:func:`pack_seeds`)."""
     if grid not in GRIDS:
         raise ValueError(f"grid must be one of {sorted(GRIDS)}, got grid={grid!r}")
     if launcher not in LAUNCHERS:
@@ -187,7 +223,8 @@ def commands(grid: str, out: Path, launcher: str = "local", jobs: int = 2, extra
     cmds = []
     for block in GRIDS[grid]:
         block = replace(block, seeds=tuple(seeds) if seeds else block.seeds, frames=frames or block.frames)
-        cmds.append([sys.executable, str(TRAIN), "-m", *block.overrides_for(out), *launch, *extra])
+        for part in pack_seeds(block) if pack else [block]:
+            cmds.append([sys.executable, str(TRAIN), "-m", *part.overrides_for(out), *launch, *extra])
     return cmds
 
 
@@ -203,6 +240,11 @@ def parse_args(argv=None):
     p.add_argument("--seeds", nargs="+", type=int, help="replace the grid's seeds")
     p.add_argument("--frames", type=int, help="replace the grid's frame budgets (collector.total_frames)")
     p.add_argument("--dry-run", action="store_true", help="print the sweep commands, run nothing")
+    p.add_argument(
+        "--pack-seeds",
+        action="store_true",
+        help="train the seeds of each lazy_bpql/bpql_constant job in one process (seeds=[...]), same folders",
+    )
     p.add_argument("--no-report", action="store_true", help="do not run benchmarks/report.py afterwards")
     p.add_argument("overrides", nargs="*", help="more Hydra overrides for every run, e.g. collector.num_workers=1")
     args = p.parse_intermixed_args(argv)
@@ -230,7 +272,16 @@ def main(argv=None) -> int:
     if args.list:
         print(describe())
         return 0
-    cmds = commands(args.grid, args.out, args.launcher, args.jobs, args.overrides, seeds=args.seeds, frames=args.frames)
+    cmds = commands(
+        args.grid,
+        args.out,
+        args.launcher,
+        args.jobs,
+        args.overrides,
+        seeds=args.seeds,
+        frames=args.frames,
+        pack=args.pack_seeds,
+    )
     failed = []
     for cmd in cmds:
         print(shlex.join(cmd), flush=True)

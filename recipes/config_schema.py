@@ -184,6 +184,7 @@ class RecipeConfig:
     checkpoint: CheckpointSchema = field(default_factory=CheckpointSchema)
     device: str = MISSING
     seed: int = MISSING
+    seeds: list[int] | None = MISSING  # null, or the seeds of one process
     threads: int = MISSING
     compile: bool = MISSING
     precision: str = MISSING  # fp32, bf16 or auto

@@ -11,6 +11,7 @@ critics on the true state ``s_t``.
     python recipes/lazy_bpql.py delay.agent_o_max=auto lazy.o_cap=10 lazy.on_missing=hold   # the bound estimated
     python recipes/lazy_bpql.py resume=true hydra.run.dir=<run folder>   # continue a killed run
     python recipes/lazy_bpql.py action_delay.kind=uniform action_delay.a_max=3   # also random action delays <= 3
+    python recipes/lazy_bpql.py seeds=[0,1,2]      # three seeds in one process, in multirun/lazy_bpql/<task>/<delay>/s<seed>
 
 Under action delays ``LazyActuation`` applies every action exactly ``a_max`` steps after it was
 sent; the agent acts on ``x_t = (s_{t-o_max}, a_{t-o_max-a_max}, ..., a_{t-1})`` and BPQL learns
@@ -36,16 +37,26 @@ from recipe_utils import (
     make_envs,
     make_trainer,
     run,
+    run_seeds,
     sac_kwargs,
+    seeds_of,
     setup,
 )
 
 
 @hydra.main(config_path="config", config_name="lazy_bpql", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
+    if seeds_of(cfg) is not None:  # seeds=[...]: each seed's run built below, trained together in this process
+        return run_seeds(cfg, build)
     run_config = setup(cfg)
     if (summary := finished(cfg, run_config)) is not None:  # resume=true|auto on a finished run: nothing to build
         return summary
+    trainer, _ = build(cfg, run_config)
+    return run(trainer, cfg)
+
+
+def build(cfg: DictConfig, run_config: dict):
+    """One run's envs, agent, replay buffer, collector and trainer; ``(trainer, agent)``."""
     spec = spec_of(run_config)  # lazy_bpql: acts on ("lazy", ...), reads the `lazy` group, action delays
 
     # 1. Envs: GymEnv -> RandomDelay -> LazyRetiming, in ParallelEnv workers for collection and once
@@ -77,7 +88,7 @@ def main(cfg: DictConfig) -> dict:
     trainer = make_trainer(
         cfg, run_config, spec, agent=agent, collector=collector, replay_buffer=replay_buffer, eval_env=eval_env
     )
-    return run(trainer, cfg)
+    return trainer, agent
 
 
 if __name__ == "__main__":

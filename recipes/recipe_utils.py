@@ -8,7 +8,9 @@ stream); its agent (:meth:`AgentSpec.build <lazy_torchrl.agents.AgentSpec.build>
 :func:`sac_kwargs`); the replay buffer (:func:`~lazy_torchrl.data.make_replay_buffer` with
 :func:`buffer_kwargs`); the collector (:func:`~lazy_torchrl.collectors.make_collector` with
 :func:`collector_kwargs`); the :class:`~lazy_torchrl.trainers.OffPolicyTrainer` (:func:`make_trainer`:
-:func:`trainer_config`, :func:`learner_precision`, :func:`make_run_logger`); then :func:`run`. Each
+:func:`trainer_config`, :func:`learner_precision`, :func:`make_run_logger`); then :func:`run`. With
+``seeds`` a list, :func:`run_seeds` builds that pipeline once per seed (:func:`seed_config`, its folder
+:func:`seed_run_dir`) and trains them in one process (:class:`~lazy_torchrl.trainers.MultiSeedTrainer`). Each
 helper translates config keys into the library's keywords, and names a bad value by its dotted key
 (``delay.o_max``); what it computes is the library's. The keys' types are checked when Hydra
 composes the config (the schema, ``config_schema``, imported here so that a recipe has it
@@ -20,7 +22,8 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import config_schema  # noqa: F401  (registers the schema that the recipe configs list first)
@@ -35,15 +38,22 @@ from lazy_torchrl.envs import (
     make_delay,
     make_run_envs,
 )
-from lazy_torchrl.objectives import PRECISIONS, PrecisionChoice, alpha_init_or_default, check_on_nonfinite
+from lazy_torchrl.objectives import (
+    PRECISIONS,
+    PrecisionChoice,
+    alpha_init_or_default,
+    check_on_nonfinite,
+)
 from lazy_torchrl.trainers import (
     OffPolicyTrainer,
     TrainerConfig,
     make_logger,
     prepare_process,
+    resumes,
     run_name,
     set_learner_precision,
     train_and_close,
+    train_seeds,
 )
 from lazy_torchrl.trainers.resume import finished_summary, resume_mode
 
@@ -61,7 +71,11 @@ __all__ = [
     "make_run_logger",
     "make_trainer",
     "run",
+    "run_seeds",
     "sac_kwargs",
+    "seed_config",
+    "seed_run_dir",
+    "seeds_of",
     "setup",
     "trainer_config",
 ]
@@ -301,6 +315,7 @@ def setup(cfg: DictConfig) -> dict:
     resolve_device(cfg.device)  # before any env is built
     resume_mode(cfg.resume)
     _precision(cfg)
+    seeds_of(cfg)
     trainer_config(cfg)  # the budgets and schedules, checked before anything is built
     prepare_process(threads=int(cfg.threads), seed=int(cfg.seed))
     return _resolved(cfg)
@@ -488,3 +503,150 @@ def run(trainer: OffPolicyTrainer, cfg: DictConfig) -> dict:
     """Train, resuming as ``cfg.resume`` says; close the eval env and the logger; print the summary and
     return it (:func:`~lazy_torchrl.trainers.train_and_close`)."""
     return train_and_close(trainer, resume=cfg.resume)
+
+
+# -- several seeds in one process (``seeds: [0, 1, 2]``) ------------------------------------------------
+def seeds_of(cfg) -> list[int] | None:
+    """``cfg.seeds`` checked: ``None`` (the one run of ``cfg.seed``), or the distinct seeds to train in one
+    process, which lazy-BPQL offers in the synchronous collection mode, in fp32, without ``compile`` and
+    without ``optim.on_nonfinite=skip`` (``ValueError`` naming the key otherwise).
+
+    Examples:
+        >>> from omegaconf import OmegaConf
+        >>> from recipe_utils import seeds_of
+        >>> cfg = OmegaConf.load("recipes/config/lazy_bpql.yaml")
+        >>> cfg = OmegaConf.merge(OmegaConf.load("recipes/config/common.yaml"), cfg)
+        >>> seeds_of(cfg) is None, seeds_of(OmegaConf.merge(cfg, {"seeds": [0, 1, 2]}))
+        (True, [0, 1, 2])
+        >>> seeds_of(OmegaConf.merge(cfg, {"seeds": [0, 1], "collector": {"mode": "overlap"}}))
+        Traceback (most recent call last):
+        ...
+        ValueError: seeds=[0, 1] trains the seeds in lock-step in the synchronous collection mode only, got collector.mode='overlap'
+    """
+    seeds = cfg.get("seeds")
+    if seeds is None:
+        return None
+    seeds = list(seeds)
+    if not seeds or len(set(seeds)) != len(seeds) or any(isinstance(s, bool) or not isinstance(s, int) for s in seeds):
+        raise ValueError(f"seeds must be null or a non-empty list of distinct ints, got seeds={seeds!r}")
+    if cfg.algorithm != "lazy_bpql":
+        raise ValueError(
+            f"seeds={seeds}: several seeds in one process are offered for lazy_bpql only, got "
+            f"algorithm={cfg.algorithm!r}: sweep the seed instead (-m seed={','.join(map(str, seeds))})"
+        )
+    checks = {
+        "collector.mode": (_mode(cfg), "sync", "trains the seeds in lock-step in the synchronous collection mode only"),
+        "precision": (cfg.precision, "fp32", "stacks the hand-written fp32 gradients"),
+        "compile": (bool(cfg.compile), False, "runs the stacked update uncompiled"),
+    }
+    for key, (value, wanted, why) in checks.items():
+        if value != wanted:
+            raise ValueError(f"seeds={seeds} {why}, got {key}={value!r}")
+    if cfg.optim.on_nonfinite == "skip":
+        raise ValueError(
+            f"seeds={seeds}: one update covers every seed, so one seed cannot skip an update alone, got "
+            "optim.on_nonfinite='skip' (error or ignore)"
+        )
+    return seeds
+
+
+def seed_run_dir(cfg, seed: int) -> Path:
+    """The folder a sweep over ``seed`` gives the run of ``seed``: ``hydra.sweep.dir`` /
+    ``hydra.sweep.subdir`` resolved with ``seed=seed`` (``multirun/lazy_bpql/<task>/<delay>/s<seed>`` by
+    default), a relative ``hydra.sweep.dir`` from the directory the run was launched in. Needs Hydra's
+    config (inside a ``hydra.main``).
+
+    Args:
+        cfg (DictConfig): the recipe config.
+        seed (int): the seed.
+    """
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import OmegaConf
+
+    hydra_cfg = HydraConfig.get()
+    template = OmegaConf.to_container(hydra_cfg.sweep, resolve=False)["subdir"]
+    values = OmegaConf.to_container(cfg, resolve=False)
+    values["seed"] = seed
+    values["_seed_subdir"] = template
+    subdir = str(OmegaConf.create(values)["_seed_subdir"])
+    root = Path(str(hydra_cfg.sweep.dir))
+    if not root.is_absolute():
+        root = Path(str(hydra_cfg.runtime.cwd)) / root
+    return root / subdir
+
+
+def seed_config(cfg, seed: int, run_dir) -> DictConfig:
+    """The config of seed ``seed``'s own run: ``cfg`` with ``seed=seed``, ``seeds=null`` and ``logger.dir=run_dir``,
+    the config a single run of that seed in that folder has.
+
+    Examples:
+        >>> from omegaconf import OmegaConf
+        >>> from recipe_utils import seed_config
+        >>> cfg = OmegaConf.merge(OmegaConf.load("recipes/config/common.yaml"), {"seeds": [0, 1]})
+        >>> one = seed_config(cfg, 1, "/tmp/s1")
+        >>> one.seed, one.seeds, one.logger.dir
+        (1, None, '/tmp/s1')
+    """
+    one = cfg.copy()
+    one.seed = seed
+    one.seeds = None
+    one.logger.dir = str(run_dir)
+    return one
+
+
+def run_seeds(cfg: DictConfig, build: Callable) -> dict:
+    """Train the seeds of ``cfg.seeds`` in one process; each seed's summary, by seed.
+
+    Each seed's run is built as the recipe builds a single run, in its own folder (:func:`seed_run_dir`),
+    from :func:`seed_config`'s config: :func:`setup` (which seeds torch with the seed), :func:`finished`
+    (``resume=auto`` skips a finished seed before building it), Hydra's ``.hydra/config.yaml`` of the
+    seed written into its folder (what ``benchmarks/report.py`` reads), then ``build(cfg, run_config)``,
+    which returns the seed's trainer (:func:`make_trainer`'s) and its agent. The agents' losses are
+    stacked into one :class:`~lazy_torchrl.objectives.MultiSeedBPQLUpdater` (``optimizers="per_seed"``)
+    and trained by :func:`~lazy_torchrl.trainers.train_seeds`, each seed resuming as
+    ``cfg.resume`` says for its folder.
+
+    Args:
+        cfg (DictConfig): the recipe config, ``seeds`` a list (:func:`seeds_of`).
+        build (callable): ``build(cfg, run_config) -> (trainer, agent)``, the recipe's pipeline of one seed.
+    """
+    from omegaconf import OmegaConf
+
+    seeds = seeds_of(cfg)
+    if seeds is None:
+        raise ValueError("run_seeds needs seeds: a list of seeds, got seeds=None")
+    trainer_config(cfg)
+    summaries, todo, built = {}, [], []
+    for seed in seeds:  # every seed checked (resume=true without a checkpoint stops here) before any is built
+        run_dir = seed_run_dir(cfg, seed)
+        one = seed_config(cfg, seed, run_dir)
+        if (summary := finished(one, setup(one))) is not None:
+            summaries[seed] = summary
+        else:
+            todo.append((seed, run_dir, one))
+    for seed, run_dir, one in todo:
+        run_config = setup(one)  # torch seeded with the seed, as the single run's is before it builds
+        (run_dir / ".hydra").mkdir(parents=True, exist_ok=True)
+        OmegaConf.save(one, run_dir / ".hydra" / "config.yaml")
+        trainer, agent = build(one, run_config)
+        built.append((seed, trainer, agent))
+    if not built:
+        return summaries
+    kwargs = sac_kwargs(cfg)
+    trainers = [trainer for _, trainer, _ in built]
+    done = train_seeds(
+        trainers,
+        [agent for _, _, agent in built],
+        eps=kwargs["target_eps"],
+        lr=kwargs["lr"],
+        on_nonfinite=kwargs["on_nonfinite"],
+        resume=[resumes(cfg.resume, t.run_dir) for t in trainers],
+    )
+    for (seed, trainer, _), summary in zip(built, done):
+        summaries[seed] = summary
+        print(
+            f"seed {seed}: final evaluation return {summary['final_eval_return']:.1f} ± "
+            f"{summary['final_eval_return_std']:.1f} after {summary['frames']} frames, {summary['updates']} updates, "
+            f"{summary['wall_time_s']:.0f} s -> {trainer.run_dir}"
+        )
+    return {seed: summaries[seed] for seed in seeds}

@@ -10,6 +10,7 @@ continues its killed ones (``recipes/config/common.yaml``).
     python recipes/train.py algo=sac_normal delay.o_max=10        # as python recipes/sac.py variant=normal delay.o_max=10
     python recipes/train.py -m algo=lazy_bpql,bpql_constant,sac_normal seed=0,1,2   # multirun/<algorithm>/<task>/<delay>/s<seed>
     python recipes/train.py -m algo=sac_delay_free seed=0,1,2    # its folders: sac_delay_free/<task>/nodelay/s<seed>
+    python recipes/train.py algo=lazy_bpql seeds=[0,1,2]         # the same folders as seed=0,1,2, trained in one process
     python recipes/train.py -m hydra/launcher=joblib hydra.launcher.n_jobs=2 ...    # local processes ([sweep] extra)
     python recipes/train.py -m hydra/launcher=ray_tasks ...                          # a Ray cluster ([ray] extra)
     python recipes/train.py -m hydra/launcher=submitit_slurm ...                     # SLURM ([slurm] extra)

@@ -15,6 +15,14 @@ of entry ``k`` of its stack (the same ``nn.Parameter`` objects, so the actor a c
 ``losses[k].state_dict()`` follow every update). ``torch.save`` writes a view's whole storage, so
 clone a seed's tensors before saving them alone (:meth:`MultiSeedBPQLUpdater.seed_state_dict` does,
 for the optimizer's state).
+
+Seeds owed different numbers of updates (a trainer's schedule follows each seed's stored frames):
+with ``optimizers="per_seed"`` every seed has an Adam of its own, over the views of its entries (the
+optimizer ``BPQLUpdater(losses[k])`` builds, on the same ``nn.Parameter`` objects), and
+``step(batches, active=...)`` updates only the seeds named: the gradients are still computed for all
+``K`` seeds in one batched pass (the inactive seeds' results are dropped), and only the active seeds'
+Adams and targets step. ``draw_noise`` draws a seed's noise where a trainer's single-seed update would
+(from torch's global generator, in the order ``BPQLUpdater`` draws it), for :meth:`step`'s ``noise``.
 """
 
 from __future__ import annotations
@@ -95,8 +103,8 @@ class MultiSeedBPQLUpdater:
     Every seed's losses must be those :class:`~lazy_torchrl.objectives.BPQLUpdater` computes by hand
     (ReLU MLPs from :func:`~lazy_torchrl.modules.make_bpql_modules`, ``loss_function="l2"``), with the
     same shapes, keys, action bounds, discount and temperature settings, on one device
-    (``ValueError`` naming what differs). ``on_nonfinite="skip"`` is not offered: one Adam step
-    covers every seed, so one seed cannot skip an update alone.
+    (``ValueError`` naming what differs). ``on_nonfinite="skip"`` is not offered: one update covers
+    every active seed, so one seed cannot skip an update alone.
 
     Args:
         losses (sequence of BPQLLoss): one loss per seed (``K >= 1``), with their own parameters.
@@ -114,6 +122,10 @@ class MultiSeedBPQLUpdater:
             is not finite, before any optimizer step; ``"ignore"`` does not check.
         grad_check_every (int, optional): every how many updates the gradients are checked too (the
             losses at every update). Defaults to :data:`~lazy_torchrl.objectives.GRAD_CHECK_EVERY`.
+        optimizers (str, optional): ``"stacked"`` (default): one Adam over the stacks, every seed
+            stepped by every :meth:`step`; ``"per_seed"``: one Adam per seed over the views of its
+            entries (:attr:`seed_optimizers`), so that :meth:`step` can leave seeds out (``active``)
+            and the seeds' Adam states may be at different steps.
 
     Examples:
         >>> import torch
@@ -137,6 +149,16 @@ class MultiSeedBPQLUpdater:
         [-0.0003, -0.0003, -0.0003]
         >>> sorted(updater.seed_state_dict(1))  # the format of BPQLUpdater(losses[1]).state_dict()
         ['optimizer', 'target_updater']
+
+        Seeds owed different numbers of updates (one Adam per seed), the noise drawn by the caller:
+
+        >>> per_seed = MultiSeedBPQLUpdater([BPQLLoss(*make_bpql_modules(3, 5, 1, hidden=(8,))) for _ in range(3)],
+        ...                                 optimizers="per_seed")
+        >>> noise = torch.stack([per_seed.draw_noise(4) for _ in range(2)])  # seeds 0 and 2
+        >>> per_seed.step([batch(), batch()], active=[0, 2], noise=noise).batch_size
+        torch.Size([2])
+        >>> per_seed.seed_updates
+        [1, 0, 1]
     """
 
     def __init__(
@@ -152,7 +174,10 @@ class MultiSeedBPQLUpdater:
         generators: Sequence[torch.Generator] | None = None,
         on_nonfinite: str = "error",
         grad_check_every: int = GRAD_CHECK_EVERY,
+        optimizers: str = "stacked",
     ):
+        if optimizers not in ("stacked", "per_seed"):
+            raise ValueError(f"optimizers must be 'stacked' or 'per_seed', got optimizers={optimizers!r}")
         if isinstance(losses, BPQLLoss) or not isinstance(losses, Sequence) or len(losses) == 0:
             raise TypeError(f"losses must be a non-empty sequence of BPQLLoss, got {type(losses).__name__}")
         for k, loss in enumerate(losses):
@@ -193,6 +218,9 @@ class MultiSeedBPQLUpdater:
         self.on_nonfinite, self.grad_check_every = on_nonfinite, grad_check_every
         #: calls of :meth:`step` so far
         self.updates = 0
+        #: the updates of each seed so far (a seed left out of a step's ``active`` is not counted)
+        self.seed_updates = [0] * len(losses)
+        self.optimizers = optimizers
         #: one ``SoftUpdate(losses[k], eps=eps)`` per seed (built first: it copies the critics into the targets)
         self.target_updaters = [SoftUpdate(loss, eps=eps) for loss in self.losses]
         self._rates = {"lr": lr, "actor_lr": actor_lr, "critic_lr": critic_lr, "alpha_lr": alpha_lr}
@@ -243,7 +271,23 @@ class MultiSeedBPQLUpdater:
         self._flat_grads = [g.view(-1, *g.shape[2:]) for g in self._grads[: len(online)]] + self._grads[len(online) :]
         if self._alpha_trained:
             self.log_alpha.grad = torch.zeros_like(self.log_alpha)
-        self.optimizer = self._stacked_optimizer()
+        #: the one Adam over the stacks (``optimizers="stacked"``), else None
+        self.optimizer = None
+        #: ``optimizers="per_seed"``: seed ``k``'s Adam (``make_bpql_optimizer(losses[k], ...)``), over the
+        #: views of its entries, whose gradients are views of the stacked gradients; else None
+        self.seed_optimizers = None
+        if optimizers == "stacked":
+            self.optimizer = self._stacked_optimizer()
+        else:
+            self.seed_optimizers = [self._seed_optimizer(k) for k in range(self.seeds)]
+            grad_of = {id(s): g for s, g in zip((*online, *actor), self._grads)}
+            if self._alpha_trained:
+                grad_of[id(self.log_alpha)] = self.log_alpha.grad
+            for optimizer in self.seed_optimizers:
+                for group in optimizer.param_groups:
+                    for p in group["params"]:
+                        stack, k = self._views[id(p)]
+                        p.grad = grad_of[id(stack)][k]
         self._workspace = Workspace()
 
     def _stack(self, tensors: list) -> torch.Tensor:
@@ -295,14 +339,73 @@ class MultiSeedBPQLUpdater:
             return data.get(key)
         return torch.stack([d.get(key) for d in data])
 
+    def _active(self, active) -> list[int]:
+        if active is None:
+            return list(range(self.seeds))
+        if isinstance(active, (str, bytes)) or not isinstance(active, Sequence):
+            raise ValueError(f"active must be a sequence of seed indices, got active={active!r}")
+        active = list(active)
+        if (
+            not active
+            or any(isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < self.seeds for k in active)
+            or active != sorted(set(active))
+        ):
+            raise ValueError(
+                f"active must be increasing distinct seed indices in [0, {self.seeds}), at least one, got active={active!r}"
+            )
+        if len(active) < self.seeds and self.seed_optimizers is None:
+            raise ValueError(
+                f"active={active!r} leaves seeds out, which one Adam over the stacks cannot: build the updater with "
+                "optimizers='per_seed'"
+            )
+        return active
+
     @torch.no_grad()
-    def step(self, batches) -> TensorDict:
-        """One update of every seed: ``batches[k]`` for seed ``k`` (``K`` tensordicts with as many
-        rows each, or one ``[K, B]`` tensordict); returns the losses, each ``[K]``.
+    def draw_noise(self, rows: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """The noise of one seed's update on ``rows`` rows, ``[2·rows, |A|]``: the ``a'`` draws, then the
+        ``a~`` ones, from ``generator`` (default: torch's global generator), as ``BPQLUpdater`` draws them.
+
+        Args:
+            rows (int): the rows of the seed's batch.
+            generator (torch.Generator, optional): where the numbers come from. Defaults to ``None``.
+        """
+        if isinstance(rows, bool) or not isinstance(rows, int) or rows < 1:
+            raise ValueError(f"rows must be a positive int, got rows={rows!r}")
+        actor = self._stacks["actor"][-1]
+        noise = torch.empty(2 * rows, actor.shape[1] // 2, device=self.device, dtype=actor.dtype)
+        noise[:rows].normal_(generator=generator)
+        noise[rows:].normal_(generator=generator)
+        return noise
+
+    @torch.no_grad()
+    def step(self, batches, active=None, noise=None) -> TensorDict:
+        """One update of every seed (or of the ``active`` ones): ``batches[i]`` for the ``i``-th of them
+        (tensordicts with as many rows each, or, with every seed, one ``[K, B]`` tensordict); returns the
+        losses, each ``[len(active)]``.
 
         Each batch gets its seed's critic errors under the loss's priority key, as ``BPQLUpdater`` writes them.
+
+        Args:
+            batches: one batch per updated seed.
+            active (sequence of int, optional): the seeds updated, increasing (``optimizers="per_seed"``
+                for a strict subset). Defaults to ``None``: every seed. The gradients are computed for
+                every seed in one pass; the others' are dropped, and their parameters, targets,
+                optimizer states and generators are left as they were.
+            noise (torch.Tensor, optional): the noise of each updated seed's draws,
+                ``[len(active), 2·B, |A|]`` (:meth:`draw_noise`). Defaults to ``None``: drawn from
+                each active seed's generator.
         """
         loss, plan = self.losses[0], self.plan
+        active = self._active(active)
+        everyone = len(active) == self.seeds
+        if not everyone:
+            if isinstance(batches, TensorDictBase):
+                raise ValueError("with active seeds left out, batches must be a list (one tensordict per active seed)")
+            batches = list(batches)
+            if len(batches) != len(active):
+                raise ValueError(f"batches must be {len(active)} tensordicts (one per active seed), got {len(batches)}")
+            slot = {k: i for i, k in enumerate(active)}
+            batches = [batches[slot.get(k, 0)] for k in range(self.seeds)]  # the others' rows: dropped
         data, originals = self._gather(batches)
         x = self._read(data, loss._actor_keys[0])
         if x.device != self.device:
@@ -314,11 +417,21 @@ class MultiSeedBPQLUpdater:
         reward = self._read(data, unravel_key(("next", loss.tensor_keys.reward)))
         terminated = self._read(data, unravel_key(("next", loss.tensor_keys.terminated)))
         n, n_act = x.shape[1], self._stacks["actor"][-1].shape[1] // 2
-        noise = self._workspace.get("noise", (self.seeds, 2 * n, n_act), x)
-        for k in range(self.seeds):  # a' first, then a~, as BPQLUpdater draws them
-            g = None if self.generators is None else self.generators[k]
-            noise[k, :n].normal_(generator=g)
-            noise[k, n:].normal_(generator=g)
+        eps = self._workspace.get("noise", (self.seeds, 2 * n, n_act), x)
+        if noise is not None:
+            if not isinstance(noise, torch.Tensor) or tuple(noise.shape) != (len(active), 2 * n, n_act):
+                shape = tuple(noise.shape) if isinstance(noise, torch.Tensor) else type(noise).__name__
+                raise ValueError(f"noise must be a [{len(active)}, {2 * n}, {n_act}] tensor, got {shape}")
+            if not everyone:
+                eps.zero_()
+            eps[active] = noise.to(eps)
+        else:
+            if not everyone:
+                eps.zero_()
+            for k in active:  # a' first, then a~, as BPQLUpdater draws them
+                g = None if self.generators is None else self.generators[k]
+                eps[k, :n].normal_(generator=g)
+                eps[k, n:].normal_(generator=g)
         alpha = self.alpha
         target_entropy = None if (loss.fixed_alpha or loss.target_entropy is None) else loss.target_entropy
         losses, error, alpha_grad = seeds_core(
@@ -330,7 +443,7 @@ class MultiSeedBPQLUpdater:
             loss._action_pos,
             reward,
             terminated,
-            noise,
+            eps,
             alpha,
             self.log_alpha.detach(),
             target_entropy,
@@ -347,41 +460,66 @@ class MultiSeedBPQLUpdater:
         if originals is None:
             batches.set(key, priority.reshape(batches.batch_size))
         else:
-            for k, b in enumerate(originals):
-                b.set(key, priority[k].reshape(b.batch_size))
-        for stack, grad in zip((*self._stacks["online"], *self._stacks["actor"]), self._grads):
-            stack.grad = grad
-        if self._alpha_trained and alpha_grad is not None:
-            self.log_alpha.grad = alpha_grad.reshape(self.log_alpha.shape)
+            for k in active:
+                originals[k].set(key, priority[k].reshape(originals[k].batch_size))
+        if self.seed_optimizers is None:
+            for stack, grad in zip((*self._stacks["online"], *self._stacks["actor"]), self._grads):
+                stack.grad = grad
+            if self._alpha_trained and alpha_grad is not None:
+                self.log_alpha.grad = alpha_grad.reshape(self.log_alpha.shape)
+        elif self._alpha_trained and alpha_grad is not None:  # the seeds' gradients are views of this one
+            self.log_alpha.grad.copy_(alpha_grad.reshape(self.log_alpha.shape))
         names = ("loss_actor", "loss_qvalue", "loss_alpha", "entropy")
         out = TensorDict({**dict(zip(names, losses)), "alpha": alpha}, batch_size=[self.seeds])
-        self._check(out)
-        self.optimizer.step()
-        for target, online in zip(self._stacks["target"], self._stacks["online"]):
-            target.lerp_(online, 1.0 - self.eps)
+        self._check(out, active)
+        if self.seed_optimizers is None:
+            self.optimizer.step()
+        else:
+            for k in active:
+                self.seed_optimizers[k].step()
+        if everyone:
+            for target, online in zip(self._stacks["target"], self._stacks["online"]):
+                target.lerp_(online, 1.0 - self.eps)
+        else:
+            for target, online in zip(self._stacks["target"], self._stacks["online"]):
+                for k in active:
+                    target[k].lerp_(online[k], 1.0 - self.eps)
         self.updates += 1
-        return out
+        for k in active:
+            self.seed_updates[k] += 1
+        return out if everyone else out[torch.tensor(active, device=out.device)]
 
     __call__ = step
 
-    def _check(self, out: TensorDict) -> None:
-        """``NonFiniteError`` naming the seeds whose loss (every update) or gradient (every
+    def _check(self, out: TensorDict, active: list[int]) -> None:
+        """``NonFiniteError`` naming the active seeds whose loss (every update) or gradient (every
         ``grad_check_every``-th) is not finite; nothing has been stepped."""
         if self.on_nonfinite == "ignore":
             return
-        losses = [out.get(k) for k in _LOSS_NAMES]
         grads = self._grads + ([self.log_alpha.grad] if self._alpha_trained else [])
+        if len(active) < self.seeds:  # only the active seeds' numbers
+            index = torch.tensor(active, device=self.device)
+            out = out[index]
+            grads = [g.index_select(0, index) for g in grads]
+            active_seeds = active
+        else:
+            active_seeds = list(range(self.seeds))
+        losses = [out.get(k) for k in _LOSS_NAMES]
         check_grads = self.updates % self.grad_check_every == 0
         if losses_finite(losses) and (not check_grads or all_finite(grads)):
             return
-        bad = torch.zeros(self.seeds, dtype=torch.bool, device=self.device)
+        m = len(active_seeds)
+        bad = torch.zeros(m, dtype=torch.bool, device=self.device)
         for t in (*losses, *(grads if check_grads else ())):
-            bad |= ~torch.isfinite(t.reshape(self.seeds, -1)).all(-1)
-        what = {name: [k for k in range(self.seeds) if not torch.isfinite(out.get(name)[k])] for name in _LOSS_NAMES}
+            bad |= ~torch.isfinite(t.reshape(m, -1)).all(-1)
+        what = {
+            name: [k for i, k in enumerate(active_seeds) if not torch.isfinite(out.get(name)[i])]
+            for name in _LOSS_NAMES
+        }
         what = ", ".join(f"{name} of seeds {seeds}" for name, seeds in what.items() if seeds) or "a gradient"
         raise NonFiniteError(
             f"{type(self).__name__}: non-finite loss or gradient in update {self.updates} (counted from 0 since "
-            f"the updater was built) of the seeds {[k for k in range(self.seeds) if bad[k]]} ({what}). The optimizer "
+            f"the updater was built) of the seeds {[k for i, k in enumerate(active_seeds) if bad[i]]} ({what}). The optimizer "
             "was not stepped: every seed's parameters, targets and optimizer state are those from before this update."
         )
 
@@ -393,6 +531,10 @@ class MultiSeedBPQLUpdater:
         """Seed ``k``'s optimizer and target-updater state, as ``BPQLUpdater(losses[k]).state_dict()``
         gives it (its tensors cloned out of the stacks); its networks are ``losses[k].state_dict()``."""
         self._seed_index(k)
+        if self.seed_optimizers is not None:
+            state = self.seed_optimizers[k].state_dict()
+            state["state"] = {i: {n: v.clone() for n, v in entry.items()} for i, entry in state["state"].items()}
+            return {"optimizer": state, "target_updater": self.target_updaters[k].state_dict()}
         optimizer = self._seed_optimizer(k)
         for group in optimizer.param_groups:
             for p in group["params"]:
@@ -409,11 +551,16 @@ class MultiSeedBPQLUpdater:
         return {"seeds": [self.seed_state_dict(k) for k in range(self.seeds)]}
 
     def load_state_dict(self, state_dict: dict) -> None:
-        """Restore :meth:`state_dict`: one ``BPQLUpdater``-format state per seed, all at the same Adam step
-        (``ValueError`` otherwise: one Adam steps every seed). Load the networks with ``losses[k].load_state_dict``."""
+        """Restore :meth:`state_dict`: one ``BPQLUpdater``-format state per seed; with ``optimizers="stacked"``
+        all at the same Adam step (``ValueError`` otherwise: one Adam steps every seed), with ``"per_seed"``
+        each at its own. Load the networks with ``losses[k].load_state_dict``."""
         seeds = state_dict.get("seeds") if isinstance(state_dict, dict) else None
         if not isinstance(seeds, list) or len(seeds) != self.seeds:
             raise ValueError(f"state_dict must be {{'seeds': [one state per seed]}} with {self.seeds} states")
+        if self.seed_optimizers is not None:
+            for k, state in enumerate(seeds):
+                self.load_seed_state_dict(k, state)
+            return
         loaded = []
         for k, state in enumerate(seeds):
             optimizer = self._seed_optimizer(k)
@@ -439,6 +586,27 @@ class MultiSeedBPQLUpdater:
                 }
         for k, state in enumerate(seeds):
             self.target_updaters[k].load_state_dict(state["target_updater"])
+
+    def load_seed_state_dict(self, k: int, state_dict: dict) -> None:
+        """Restore seed ``k``'s optimizer and target-updater state from :meth:`seed_state_dict`'s format
+        (``BPQLUpdater(losses[k]).state_dict()``'s), alone (``optimizers="per_seed"``; ``ValueError``
+        otherwise: one Adam over the stacks holds every seed at one step). Load the networks with
+        ``losses[k].load_state_dict``.
+
+        Args:
+            k (int): the seed's index.
+            state_dict (dict): ``{"optimizer": ..., "target_updater": ...}``.
+        """
+        self._seed_index(k)
+        if self.seed_optimizers is None:
+            raise ValueError(
+                "load_seed_state_dict loads one seed alone, which one Adam over the stacks cannot: build the "
+                "updater with optimizers='per_seed', or load every seed with load_state_dict"
+            )
+        if not isinstance(state_dict, dict) or not {"optimizer", "target_updater"} <= state_dict.keys():
+            raise ValueError(f"state_dict must hold 'optimizer' and 'target_updater', got {type(state_dict).__name__}")
+        self.seed_optimizers[k].load_state_dict(state_dict["optimizer"])
+        self.target_updaters[k].load_state_dict(state_dict["target_updater"])
 
     def _seed_index(self, k) -> None:
         if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < self.seeds:

@@ -2,6 +2,8 @@
 
 * :class:`OffPolicyTrainer` with :class:`TrainerConfig` (``trainer``): collect, store, update,
   evaluate, checkpoint, over the parts a recipe built;
+* :class:`MultiSeedTrainer` (``multi_seed``): several seeds' trainers in one process, their BPQL
+  updates stacked (:func:`seed_agent`, :class:`SeedAgent`; :func:`train_seeds` trains them);
 * ``evaluation``: :func:`evaluate`, :func:`play_episodes`, :func:`write_learning_curve`;
 * ``checkpoint``: a run folder's checkpoints and ``policy.pt`` (:func:`~lazy_torchrl.trainers.checkpoint.save_policy`);
 * resume modes (``resume=false|true|auto``): :func:`finished_run`, :func:`finished_summary`, :func:`resumes`;
@@ -14,6 +16,7 @@
 from .evaluation import evaluate, play_episodes, write_learning_curve
 from .launch import prepare_process, set_learner_precision, train_and_close
 from .loggers import LOGGER_BACKENDS, close_logger, hparams, log_hparams, make_logger, rewind_logger, run_name
+from .multi_seed import MultiSeedTrainer, SeedAgent, seed_agent, train_seeds
 from .playback import Episodes, TrainedPolicy, load_policy, make_eval_env, run_episodes
 from .resume import finished_run, finished_summary, resumes
 from .trainer import OffPolicyTrainer, TrainerConfig
@@ -21,7 +24,9 @@ from .trainer import OffPolicyTrainer, TrainerConfig
 __all__ = [
     "LOGGER_BACKENDS",
     "Episodes",
+    "MultiSeedTrainer",
     "OffPolicyTrainer",
+    "SeedAgent",
     "TrainedPolicy",
     "TrainerConfig",
     "close_logger",
@@ -39,7 +44,9 @@ __all__ = [
     "rewind_logger",
     "run_episodes",
     "run_name",
+    "seed_agent",
     "set_learner_precision",
     "train_and_close",
+    "train_seeds",
     "write_learning_curve",
 ]

@@ -515,6 +515,20 @@ class OffPolicyTrainer:
             _keep_threads(threads)
 
     def _train(self, resume: bool, threads: int) -> dict:
+        finished = self._begin(resume)
+        if finished is not None:
+            return finished
+        if self.counts.frames < self.cfg.total_frames:
+            self._begin_collection()
+            self._run(threads)
+            self.collector.shutdown()
+            _keep_threads(threads)
+        return self._end()
+
+    # -- the stages of a run (a multi-seed driver interleaves them, one seed after another) -----
+    def _begin(self, resume: bool) -> dict | None:
+        """The run's start: torch seeded, the checkpoint loaded with ``resume``, the folder made; the
+        summary of a run that is already finished (nothing more to do), else None."""
         cfg = self.cfg
         torch.manual_seed(cfg.seed)
         self._pending_rng = None
@@ -538,20 +552,26 @@ class OffPolicyTrainer:
                 total=cfg.total_frames, initial=self.counts.frames, unit="frame", dynamic_ncols=True, disable=None
             )
         self._last_eval = p.evals[-1][1] if p.evals else float("nan")
-        if self.counts.frames < cfg.total_frames:
-            if self._pending_rng is not None:
-                GlobalRNGState().load_state_dict(self._pending_rng)
-            # the envs start from seeded resets: as the uninterrupted run did at its start or after
-            # this checkpoint (the collector reset them when it was built, before these seeds)
-            self._reseed()
-            self.collector.reset()
-            self.collector.total_frames = cfg.total_frames - self.counts.frames  # the frames still to collect
-            if getattr(self.collector, "replay_buffer", None) is None:
-                # a collector without the buffer counts its warm-up in its own frames, from 0 on
-                self.collector.init_random_frames = max(0, self.collector.init_random_frames - self.counts.frames)
-            self._run(threads)
-            self.collector.shutdown()
-            _keep_threads(threads)
+        return None
+
+    def _begin_collection(self) -> None:
+        """Before the first batch (of the run or of its resumed part): the checkpoint's RNG states, the
+        envs re-seeded and reset, the collector's budget set to the frames still to collect."""
+        cfg = self.cfg
+        if self._pending_rng is not None:
+            GlobalRNGState().load_state_dict(self._pending_rng)
+        # the envs start from seeded resets: as the uninterrupted run did at its start or after
+        # this checkpoint (the collector reset them when it was built, before these seeds)
+        self._reseed()
+        self.collector.reset()
+        self.collector.total_frames = cfg.total_frames - self.counts.frames  # the frames still to collect
+        if getattr(self.collector, "replay_buffer", None) is None:
+            # a collector without the buffer counts its warm-up in its own frames, from 0 on
+            self.collector.init_random_frames = max(0, self.collector.init_random_frames - self.counts.frames)
+
+    def _end(self) -> dict:
+        """After the last batch: the final evaluation, the final checkpoint, ``policy.pt``, ``summary.json``."""
+        p = self.progress
         if self._bar is not None:
             self._bar.close()
         if not p.evals or p.evals[-1][0] != self.counts.frames:
@@ -648,13 +668,18 @@ class OffPolicyTrainer:
             out = out if step is None else step
             if after_update is not None:
                 after_update()
+        self._log_batch(new, n, out, t_batch, t_upd)
+        return new
+
+    def _log_batch(self, new: int, n: int, out, t_batch: float, t_upd: float) -> None:
+        """A batch's timing (:attr:`batch_times`) and logs: ``new`` frames and ``n`` updates, the last
+        update's scalars ``out`` (None: none made), the batch begun at ``t_batch``, its updates at ``t_upd``."""
         now = time.perf_counter()
         self.batch_times.append((new, n, now - t_batch))  # collect (or wait) + store + update
         logs = self._train_logs(out)
         if logs:
             logs.update(updates_per_s=n / max(now - t_upd, 1e-9), frames_per_s=new / (now - t_batch))
             self._log({f"train/{k}": v for k, v in logs.items()})
-        return new
 
     def _after_batch(self, new: int, *, reset: bool, overlap: bool = False) -> None:
         """Evaluate and checkpoint where the frame count has reached their schedule.

@@ -90,6 +90,12 @@ checkpoint:
 device: cpu                       # cpu | cuda | cuda:<index>: the networks, their updates and replay sampling
                                   # (the envs, collection and the buffer stay on the CPU)
 seed: 0                           # seeds torch, the train env workers (seed + i) and the eval env
+seeds: null                       # null: the one run of `seed`; a list ([0,1,2]): those seeds trained in one process
+                                  # (lazy_bpql only, collector.mode=sync, precision=fp32): each seed a whole run of its
+                                  # own (envs, replay buffer, evaluation, logger, checkpoints) in the folder a sweep over
+                                  # `seed` gives it (hydra.sweep.dir/hydra.sweep.subdir with that seed), their updates
+                                  # stacked (one batched product per layer for all seeds); each seed's run equals its
+                                  # single-seed run up to float rounding (docs/recipes.md)
 threads: 1                        # torch threads of the learner (2 threads on this 2-core machine are slower)
 compile: false                    # torch.compile the update: BPQL/SAC its hand-written gradients (~10 s once, then ~10% faster), DC/AC its loss
 precision: fp32                   # the learner's updates: fp32 | bf16 (autocast to bfloat16: the matrix products in bf16,

@@ -164,3 +164,22 @@ def test_a_tiny_grid_runs_its_sweeps_and_reports_them(tmp_path):
     ).exists()
     report = (tmp_path / "report" / "report.md").read_text()
     assert "| InvertedPendulum-v5 | lazy_bpql | 10 | 20 (2x) | 1 |" in report
+
+
+def test_pack_seeds_trains_the_lazy_bpql_seeds_of_each_job_in_one_process(tmp_path):
+    """``--pack-seeds``: the lazy-BPQL algorithms of a block become jobs of ``seeds=[...]`` (``seed`` the first, the
+    job's own folder that seed's), the others still sweep the seed; the runs are the same, in the same folders."""
+    plain = learning.commands("sanity", tmp_path)
+    packed = learning.commands("sanity", tmp_path, pack=True)
+    assert len(packed) == len(plain) + 1
+    lazy, rest, delay_free = packed
+    assert "algo=lazy_bpql,bpql_constant" in lazy and "seeds=[0,1,2]" in lazy and "seed=0" in lazy
+    assert "algo=lazy_bpql" not in " ".join(rest) and "bpql_constant" not in " ".join(rest) and "seed=0,1,2" in rest
+    assert delay_free == plain[1]
+    (block,) = (b for b in learning.pack_seeds(learning.GRIDS["sanity"][0]) if b.packed)
+    for algo in block.algos:
+        cfg = _compose(_job_overrides(block, tmp_path, (algo, "inverted_pendulum", 10, None, 0)))
+        assert list(cfg.seeds) == [0, 1, 2] and cfg.seed == 0 and cfg.algorithm == "lazy_bpql"
+    one_seed = learning.Block(("lazy_bpql",), ("inverted_pendulum",), (10,), (0,), 1000)
+    assert learning.pack_seeds(one_seed) == [one_seed]
+    assert learning.main(["sanity", "--dry-run", "--pack-seeds", "--out", str(tmp_path)]) == 0

@@ -234,3 +234,64 @@ def test_what_it_refuses():
         multi.step(TensorDict({}, [4]))
     with pytest.raises(ValueError, match="seed index"):
         multi.seed_state_dict(2)
+
+
+def test_per_seed_optimizers_step_only_the_active_seeds():
+    """``optimizers="per_seed"``: seeds owed different numbers of updates, each stepped only when active, with
+    the noise drawn by the caller from the global generator, equal their single-seed updaters; a seed's state
+    loads alone (its Adam at its own step) and continues the run."""
+    singles, stacked = make_seeds()
+    single_updaters = [BPQLUpdater(loss) for loss in singles]
+    multi = MultiSeedBPQLUpdater(stacked, optimizers="per_seed")
+    assert multi.optimizer is None and len(multi.seed_optimizers) == K
+    schedule = [[0, 1, 2], [0, 2], [1], [0, 1, 2], [2]]
+    for t, active in enumerate(schedule):
+        batches = [make_batch(seed=100 * t + s) for s in active]
+        outs, noise = [], []
+        for s, b in zip(active, batches):
+            torch.manual_seed(1000 * t + s)
+            outs.append(single_updaters[s].step(b.clone()))
+            torch.manual_seed(1000 * t + s)
+            noise.append(multi.draw_noise(b.shape[0]))
+        given = [b.clone() for b in batches]
+        out = multi.step(given, active=active, noise=torch.stack(noise))
+        assert out.batch_size == (len(active),)
+        for i in range(len(active)):
+            for name in ("loss_actor", "loss_qvalue", "loss_alpha", "entropy", "alpha"):
+                torch.testing.assert_close(out[name][i], outs[i][name], **TOL)
+    assert multi.seed_updates == [3, 3, 4]
+    assert_losses_equal(singles, stacked)
+    for s in range(K):
+        mine, theirs = multi.seed_state_dict(s), single_updaters[s].state_dict()
+        assert mine["optimizer"]["param_groups"] == theirs["optimizer"]["param_groups"]
+        for i, state in theirs["optimizer"]["state"].items():
+            for name, value in state.items():
+                torch.testing.assert_close(mine["optimizer"]["state"][i][name], value, **TOL)
+    # seed 1 of a fresh updater loads its state alone
+    fresh = [make_loss(seed=50 + s) for s in range(K)]
+    resumed = MultiSeedBPQLUpdater(fresh, optimizers="per_seed")
+    fresh[1].load_state_dict({k: v.clone() for k, v in stacked[1].state_dict().items()})
+    resumed.load_seed_state_dict(1, multi.seed_state_dict(1))
+    b = make_batch(seed=7)
+    torch.manual_seed(7)
+    single_out = single_updaters[1].step(b.clone())
+    torch.manual_seed(7)
+    out = resumed.step([b.clone()], active=[1], noise=resumed.draw_noise(b.shape[0])[None])
+    torch.testing.assert_close(out["loss_qvalue"][0], single_out["loss_qvalue"], **TOL)
+    assert_losses_equal([singles[1]], [fresh[1]])
+
+
+def test_active_seeds_are_checked():
+    _, stacked = make_seeds()
+    with pytest.raises(ValueError, match="optimizers='per_seed'"):
+        multi_of(stacked).step([make_batch(seed=0)], active=[1])
+    multi = MultiSeedBPQLUpdater(make_seeds()[1], optimizers="per_seed")
+    for active in ([], [2, 1], [0, 0], [3], "0"):
+        with pytest.raises(ValueError, match="active"):
+            multi.step([make_batch(seed=0)], active=active)
+    with pytest.raises(ValueError, match="noise must be"):
+        multi.step([make_batch(seed=0)], active=[1], noise=torch.zeros(1, 3, A))
+    with pytest.raises(ValueError, match="optimizers must be"):
+        MultiSeedBPQLUpdater(make_seeds()[1], optimizers="one")
+    with pytest.raises(ValueError, match="per_seed"):
+        multi_of(make_seeds()[1]).load_seed_state_dict(0, {})
