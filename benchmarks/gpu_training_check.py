@@ -80,13 +80,15 @@ def _timed(fns: dict, device, *, reps: int, updates: int) -> dict:
     return {name: statistics.median(v) for name, v in samples.items()}
 
 
-def update_rates(device, *, hidden, batch: int, reps: int, updates: int) -> dict:
-    """Part 1: one seed's updates/s, eager and compiled."""
+def update_rates(device, *, hidden, batch: int, reps: int, updates: int, variants=("eager", "compiled")) -> dict:
+    """Part 1: one seed's updates/s, eager and compiled (``variants``: those of the two to time)."""
     from lazy_torchrl.objectives import BPQLUpdater
 
     data = make_batch(batch).to(device)
     fns = {}
     for name, compile in (("eager", False), ("compiled", True)):
+        if name not in variants:
+            continue
         updater = BPQLUpdater(_loss(hidden, device, 0), compile=compile)
         fns[name] = (lambda u: lambda: u.step(data))(updater)
     t = _timed(fns, device, reps=reps, updates=updates)

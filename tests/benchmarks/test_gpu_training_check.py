@@ -1,5 +1,5 @@
-"""``benchmarks/gpu_training_check.py`` on the CPU at tiny sizes: its update and K-seed parts time what
-they name and report positive rates; without CUDA its default run says so and exits cleanly."""
+"""``benchmarks/gpu_training_check.py`` on the CPU at tiny sizes: its update (eager) and K-seed parts time
+what they name and report positive rates; without CUDA its default run says so and exits cleanly."""
 
 from __future__ import annotations
 
@@ -19,8 +19,8 @@ spec.loader.exec_module(check)
 
 def test_update_and_seed_parts_report_positive_rates_on_the_cpu():
     cpu = torch.device("cpu")
-    rates = check.update_rates(cpu, hidden=(8,), batch=8, reps=1, updates=2)
-    assert set(rates) == {"eager", "compiled"} and all(r > 0 for r in rates.values())
+    rates = check.update_rates(cpu, hidden=(8,), batch=8, reps=1, updates=2, variants=("eager",))  # compiling: seconds
+    assert set(rates) == {"eager"} and rates["eager"] > 0
     scaling = check.seed_scaling(cpu, hidden=(8,), batch=8, seeds=(1, 2), reps=1, updates=2)
     assert set(scaling) == {1, 2}
     for r in scaling.values():

@@ -5,8 +5,6 @@ three settings put back to our default by one override that changes that setting
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -15,6 +13,7 @@ from hydra import compose, initialize_config_dir
 
 from lazy_torchrl.agents import spec_of
 from recipe_utils import _resolved, make_envs, sac_kwargs
+from tests import _launcher
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG_DIR = str(ROOT / "recipes" / "config")
@@ -81,37 +80,6 @@ def test_our_dcac_has_none_of_them():
     assert not {"HoldTerminal", "RandomActionDelay", "DelayedDone"} & set(names)
 
 
-@pytest.mark.slow
-def test_tiny_run(tmp_path):
-    run_dir = tmp_path / "run"
-    command = [
-        sys.executable,
-        str(ROOT / "recipes" / "train.py"),
-        "algo=dcac_rlrd",
-        "delay.o_max=3",
-        "collector.num_workers=1",
-        "collector.total_frames=400",
-        "collector.frames_per_batch=100",
-        "collector.init_random_frames=200",
-        "optim.batch_size=8",
-        "optim.update_after=100",
-        "network.hidden=[16]",
-        "eval.every=200",
-        "eval.episodes=1",
-        "eval.max_steps=50",
-        "checkpoint.every=200",
-        "progress=false",
-        f"hydra.run.dir={run_dir}",
-    ]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}  # this tree's package
-    out = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
-    assert out.returncode == 0, out.stderr[-3000:]
-    summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["frames"] == 400 and summary["updates"] > 0
-    config = summary["config"]
-    assert config["algorithm"] == "dcac_rlrd" and config["dcac"]["full_windows"] and config["dcac"]["delayed_done"]
-
-
 def _tiny_command(run_dir: Path) -> list[str]:
     return [
         sys.executable,
@@ -134,21 +102,38 @@ def _tiny_command(run_dir: Path) -> list[str]:
     ]
 
 
+def _tiny_run(run_dir: Path) -> tuple[dict, dict]:
+    """A tiny run in ``run_dir`` (forked from the tests' fork server): its summary and policy weights."""
+    import torch
+
+    out = _launcher.run(_tiny_command(run_dir), cwd=ROOT, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    return summary, torch.load(run_dir / "policy.pt", weights_only=True)["state_dict"]
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory) -> tuple[dict, dict]:
+    return _tiny_run(tmp_path_factory.mktemp("dcac_rlrd") / "run")
+
+
 @pytest.mark.slow
-def test_tiny_run_learns_from_the_total_delay_and_is_deterministic(tmp_path):
+@pytest.mark.xdist_group("dcac_rlrd_tiny_run")  # one worker builds the module's run
+def test_tiny_run(tiny_run):
+    summary, _ = tiny_run
+    assert summary["frames"] == 400 and summary["updates"] > 0
+    config = summary["config"]
+    assert config["algorithm"] == "dcac_rlrd" and config["dcac"]["full_windows"] and config["dcac"]["delayed_done"]
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("dcac_rlrd_tiny_run")
+def test_tiny_run_learns_from_the_total_delay_and_is_deterministic(tmp_path, tiny_run):
     """Two runs of the same config: the same frames, buffer, updates, evaluation and policy weights; the
     policy reads [s, (o_max + a_max) slots, age, β] with both delays one-hot encoded."""
     import torch
 
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    runs = []
-    for name in ("a", "b"):
-        run_dir = tmp_path / name
-        out = subprocess.run(_tiny_command(run_dir), cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
-        assert out.returncode == 0, out.stderr[-3000:]
-        summary = json.loads((run_dir / "summary.json").read_text())
-        runs.append((summary, torch.load(run_dir / "policy.pt", weights_only=True)["state_dict"]))
-    (first, weights), (second, again) = runs
+    (first, weights), (second, again) = tiny_run, _tiny_run(tmp_path / "b")
     assert first["updates"] > 0
     for key in ("frames", "stored_frames", "buffer_frames", "updates", "buffer_checksum", "final_eval_return"):
         assert first[key] == second[key], key

@@ -5,10 +5,10 @@ the run before anything is built, naming the key."""
 from __future__ import annotations
 
 import json
-import subprocess
 
 import pytest
 
+from tests import _launcher
 from tests.recipes.test_recipes import ONE, ROOT, _command
 
 pytestmark = pytest.mark.slow
@@ -16,9 +16,7 @@ pytestmark = pytest.mark.slow
 
 def test_bf16_is_logged_and_recorded_in_the_provenance(tmp_path):
     run_dir = tmp_path / "run"
-    out = subprocess.run(
-        _command("lazy_bpql", run_dir, "precision=bf16", ONE), capture_output=True, text=True, timeout=300, cwd=ROOT
-    )
+    out = _launcher.run(_command("lazy_bpql", run_dir, "precision=bf16", ONE), cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "learner precision: bf16 (bf16: asked)" in out.stdout
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -28,8 +26,6 @@ def test_bf16_is_logged_and_recorded_in_the_provenance(tmp_path):
 
 def test_a_bad_precision_stops_before_anything_is_built(tmp_path):
     run_dir = tmp_path / "run"
-    out = subprocess.run(
-        _command("lazy_bpql", run_dir, "precision=fp16", ONE), capture_output=True, text=True, timeout=300, cwd=ROOT
-    )
+    out = _launcher.run(_command("lazy_bpql", run_dir, "precision=fp16", ONE), cwd=ROOT, timeout=300)
     assert out.returncode != 0 and "precision must be one of" in out.stderr and "fp16" in out.stderr
     assert not (run_dir / "checkpoint").exists()

@@ -68,6 +68,7 @@ def _summary(run_dir: Path) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("seeds_multi_run")  # one worker builds the module's run
 def test_seeds_in_one_process_equal_their_single_runs(tmp_path, multi_run):
     sweep = multi_run
     report = _report()
@@ -93,6 +94,7 @@ def test_seeds_in_one_process_equal_their_single_runs(tmp_path, multi_run):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("seeds_multi_run")
 def test_a_relaunch_skips_the_finished_seeds(tmp_path, multi_run):
     sweep = tmp_path / "multi"
     shutil.copytree(multi_run, sweep)
@@ -104,6 +106,7 @@ def test_a_relaunch_skips_the_finished_seeds(tmp_path, multi_run):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("seeds_multi_run")
 def test_sigkill_then_resume_matches_the_uninterrupted_run(tmp_path, multi_run):
     """SIGKILL once seed 1's first checkpoint is complete; resume=auto continues each seed from its own."""
     sweep = tmp_path / "multi"

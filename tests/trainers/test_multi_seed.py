@@ -98,6 +98,7 @@ def assert_seed_equals_single(summary, state, run_dir, single):
     )
 
 
+@pytest.mark.xdist_group("multi_seed_singles")  # one worker builds the single runs
 def test_each_seed_equals_its_single_seed_run(tmp_path, singles):
     multi, agents = multi_seed(tmp_path)
     summaries = multi.train()
@@ -110,6 +111,7 @@ def test_each_seed_equals_its_single_seed_run(tmp_path, singles):
         assert json.loads((run_dir / "summary.json").read_text())["frames"] == 300
 
 
+@pytest.mark.xdist_group("multi_seed_singles")
 def test_a_killed_run_resumes_each_seed_from_its_own_checkpoint(tmp_path, singles):
     """Killed after seed 0's checkpoint at 200 frames and before seed 1's and 2's: seed 0 resumes at 200 frames,
     the others at 100, and every seed ends as its single-seed run."""
