@@ -28,9 +28,8 @@ TOL = {"rel": 1e-4, "abs": 1e-5}
 
 def _report():
     spec = importlib.util.spec_from_file_location("report", ROOT / "benchmarks" / "report.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("report", module)  # its dataclasses look their module up
-    spec.loader.exec_module(sys.modules["report"])
+    module = sys.modules.setdefault("report", importlib.util.module_from_spec(spec))  # its dataclasses look it up
+    spec.loader.exec_module(module)
     return module
 
 
