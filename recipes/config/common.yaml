@@ -96,7 +96,7 @@ seeds: null                       # null: the one run of `seed`; a list ([0,1,2]
                                   # `seed` gives it (hydra.sweep.dir/hydra.sweep.subdir with that seed), their updates
                                   # stacked (one batched product per layer for all seeds); each seed's run equals its
                                   # single-seed run up to float rounding (docs/recipes.md)
-threads: 1                        # torch threads of the learner (2 threads on this 2-core machine are slower)
+threads: 1                        # torch threads of the learner (2 on 2 cores: 1.1-1.2x the frames/s, benchmarks/results/arrangements/)
 compile: false                    # torch.compile the update: BPQL/SAC its hand-written gradients (~10 s once, then ~10% faster), DC/AC its loss
 precision: fp32                   # the learner's updates: fp32 | bf16 (autocast to bfloat16: the matrix products in bf16,
                                   # the weights, optimizer state, targets and losses fp32; BPQL/SAC through autograd, not
