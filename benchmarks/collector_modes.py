@@ -28,7 +28,7 @@ import functools
 import json
 import os
 import statistics
-import tempfile
+import sys
 
 import torch
 
@@ -67,7 +67,10 @@ def one_run(
     from lazy_torchrl.collectors import make_collector
     from lazy_torchrl.data import make_replay_buffer
     from lazy_torchrl.envs import make_env, make_parallel_env, make_serial_env
-    from lazy_torchrl.trainers import OffPolicyTrainer, TrainerConfig
+    from lazy_torchrl.trainers import TrainerConfig
+
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from training_loop import train_once
 
     delay = {"kind": "uniform", "o_max": o_max}
     torch.manual_seed(seed)
@@ -103,19 +106,8 @@ def one_run(
         mode=mode,
         sync_every=50,
     )
-    with tempfile.TemporaryDirectory() as tmp:
-        trainer = OffPolicyTrainer(
-            cfg,
-            collector=collector,
-            replay_buffer=rb,
-            updater=agent,
-            policy=agent.policy,
-            eval_env=eval_env,
-            run_dir=tmp,
-            progress=False,
-        )
-        summary = trainer.train()
-        eval_env.close()
+    trainer, summary = train_once(cfg, collector=collector, replay_buffer=rb, agent=agent, eval_env=eval_env)
+    eval_env.close()
     steady = [(new, s) for new, n, s in trainer.batch_times if n > 0]
     return sum(f for f, _ in steady) / sum(s for _, s in steady), summary["updates"]
 

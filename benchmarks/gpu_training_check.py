@@ -40,15 +40,10 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from update_speed import ACTION_DIM, O_MAX, OBS_DIM, make_batch  # noqa: E402
+from update_speed import ACTION_DIM, O_MAX, OBS_DIM, alternate, make_batch  # noqa: E402
 
 #: the goal of one seed's updates per second on an H100
 GOAL_UPDATES_PER_S = 2000
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 def _loss(hidden, device, seed: int):
@@ -63,21 +58,10 @@ def _loss(hidden, device, seed: int):
 
 
 def _timed(fns: dict, device, *, reps: int, updates: int) -> dict:
-    """Median seconds per call of each zero-argument function, timed in alternation (after a warm-up)."""
-    for fn in fns.values():
-        for _ in range(3):
-            fn()
-    _sync(device)
-    samples = {name: [] for name in fns}
-    for _ in range(reps):
-        for name, fn in fns.items():
-            _sync(device)
-            start = time.perf_counter()
-            for _ in range(updates):
-                fn()
-            _sync(device)
-            samples[name].append((time.perf_counter() - start) / updates)
-    return {name: statistics.median(v) for name, v in samples.items()}
+    """Median seconds per call of each zero-argument function, timed in alternation (:func:`update_speed.alternate`)."""
+    sync = (lambda: torch.cuda.synchronize(device)) if device.type == "cuda" else None
+    samples = alternate(fns, reps=reps, updates=updates, sync=sync)
+    return {name: 1.0 / statistics.median(rates) for name, rates in samples.items()}
 
 
 def update_rates(device, *, hidden, batch: int, reps: int, updates: int, variants=("eager", "compiled")) -> dict:

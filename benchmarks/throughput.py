@@ -407,13 +407,12 @@ def training_section(frames: int = 12_000, warmup: int = 2000) -> dict:
     over the collection batches after ``warmup`` frames (each batch: collect 1000 frames, store
     the valid ones, one update per stored frame). No evaluation inside the timed batches.
     """
-    import tempfile
 
     from lazy_torchrl.agents import make_sac_agent
     from lazy_torchrl.collectors import make_collector
     from lazy_torchrl.data import make_replay_buffer
     from lazy_torchrl.envs import make_env, make_parallel_env
-    from lazy_torchrl.trainers import OffPolicyTrainer, TrainerConfig
+    from lazy_torchrl.trainers import TrainerConfig
 
     delay = {"kind": "uniform", "o_max": 5}
     train_env = make_parallel_env(2, "InvertedPendulum-v5", {}, delay, "lazy", num_threads=torch.get_num_threads())
@@ -432,18 +431,10 @@ def training_section(frames: int = 12_000, warmup: int = 2000) -> dict:
     collector = make_collector(
         train_env, agent.policy, rb, frames_per_batch=1000, total_frames=frames, init_random_frames=warmup
     )
-    with tempfile.TemporaryDirectory() as tmp:
-        trainer = OffPolicyTrainer(
-            cfg,
-            collector=collector,
-            replay_buffer=rb,
-            updater=agent,
-            policy=agent.policy,
-            eval_env=eval_env,
-            run_dir=tmp,
-            progress=False,
-        )
-        trainer.train()
+    sys.path.insert(0, HERE)
+    from training_loop import train_once
+
+    trainer, _ = train_once(cfg, collector=collector, replay_buffer=rb, agent=agent, eval_env=eval_env)
     steady = [(n, u, s) for n, u, s in trainer.batch_times[warmup // 1000 :] if u > 0]
     fps = statistics.median(n / s for n, u, s in steady)
     ups = statistics.median(u / s for n, u, s in steady)

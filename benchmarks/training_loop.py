@@ -78,6 +78,25 @@ def _inner_rate(stamps) -> float:
     return len(stamps) / sum(s[2] for s in stamps)
 
 
+def train_once(cfg, *, collector, replay_buffer, agent, eval_env):
+    """``OffPolicyTrainer(cfg, ...)`` trained once in a temporary run folder, as the benchmarks time a
+    recipe's loop: ``(trainer, summary)`` (the trainer keeps its ``batch_times``)."""
+    from lazy_torchrl.trainers import OffPolicyTrainer
+
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = OffPolicyTrainer(
+            cfg,
+            collector=collector,
+            replay_buffer=replay_buffer,
+            updater=agent,
+            policy=agent.policy,
+            eval_env=eval_env,
+            run_dir=tmp,
+            progress=False,
+        )
+        return trainer, trainer.train()
+
+
 def ours(
     asynchronous: bool,
     frames: int,
@@ -92,7 +111,7 @@ def ours(
     from lazy_torchrl.collectors import make_collector
     from lazy_torchrl.data import make_replay_buffer
     from lazy_torchrl.envs import make_env, make_parallel_env, make_serial_env
-    from lazy_torchrl.trainers import OffPolicyTrainer, TrainerConfig
+    from lazy_torchrl.trainers import TrainerConfig
 
     delay = {"kind": "constant", "o_max": DELAY}
     train_env = (
@@ -125,18 +144,7 @@ def ours(
     )
     stamps = []
     _stamp(agent, stamps, lambda: rb.counts)
-    with tempfile.TemporaryDirectory() as tmp:
-        trainer = OffPolicyTrainer(
-            cfg,
-            collector=collector,
-            replay_buffer=rb,
-            updater=agent,
-            policy=agent.policy,
-            eval_env=eval_env,
-            run_dir=tmp,
-            progress=False,
-        )
-        trainer.train()
+    train_once(cfg, collector=collector, replay_buffer=rb, agent=agent, eval_env=eval_env)
     steady = [s for s in stamps if s[1] > warmup]
     fps, inner = _rate(steady), _inner_rate(steady)
     ups = updater_alone(agent, rb) if not asynchronous else None

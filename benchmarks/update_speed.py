@@ -223,6 +223,27 @@ def _bf16_variants(batch_td, obs_dim, aug_dim, action_dim, hidden):
     return out
 
 
+def alternate(fns: dict, *, reps: int, updates: int, warmup: int = 5, sync=None) -> dict:
+    """Time zero-argument functions in alternation: ``warmup`` calls of each first (caches, lazy
+    buffers, optimizer state), then ``reps`` rounds in which each runs ``updates`` times in turn;
+    ``sync`` (e.g. ``torch.cuda.synchronize``) is called before each timing ends. Returns
+    ``{name: [calls per second of each round]}``."""
+    sync = sync or (lambda: None)
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    sync()
+    samples = {name: [] for name in fns}
+    for _ in range(reps):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            for _ in range(updates):
+                fn()
+            sync()
+            samples[name].append(updates / (time.perf_counter() - t0))
+    return samples
+
+
 def run(
     reps: int = 7,
     threads: int = 1,
@@ -267,16 +288,7 @@ def run(
             fns = {k: fns[k] for k in VARIANTS if k in variants}
             if choice is not None and choice.precision == "bf16":
                 fns.update(_bf16_variants(batch_td, obs_dim, aug_dim, action_dim, tuple(hidden)))
-            for fn in fns.values():  # warm-up: caches, lazy buffers, optimizer state
-                for _ in range(5):
-                    fn()
-            samples = {name: [] for name in fns}
-            for _ in range(reps):
-                for name, fn in fns.items():
-                    t0 = time.perf_counter()
-                    for _ in range(updates):
-                        fn()
-                    samples[name].append(updates / (time.perf_counter() - t0))
+            samples = alternate(fns, reps=reps, updates=updates)
         load_after = os.getloadavg()
     finally:
         torch.set_num_threads(previous_threads)
@@ -379,18 +391,7 @@ def run_seeds(
                     updater.step(b)
 
             fns = {"singles": step_singles, "stacked": lambda: stacked.step(batches)}
-            for fn in fns.values():  # warm-up: caches, lazy buffers, optimizer state
-                for _ in range(5):
-                    fn()
-            sync()
-            samples = {name: [] for name in fns}
-            for _ in range(reps):
-                for name, fn in fns.items():
-                    t0 = time.perf_counter()
-                    for _ in range(updates):
-                        fn()
-                    sync()
-                    samples[name].append(updates / (time.perf_counter() - t0))
+            samples = alternate(fns, reps=reps, updates=updates, sync=sync)
         load_after = os.getloadavg()
     finally:
         torch.set_num_threads(previous_threads)
