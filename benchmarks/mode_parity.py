@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report import iqm, mean_std, stratified_bootstrap
+from report import iqm, mean_std, plot_mean_std, stratified_bootstrap
 
 #: the columns that name one setting
 SETTING = ("algorithm", "task", "env_version", "delay_kind", "o_max", "agent_o_max", "budget")
@@ -59,14 +59,6 @@ def summary(returns: list[float], *, reps: int, seed: int = 0) -> dict:
     low, high = stratified_bootstrap(scores, lambda s: np.array([iqm(s)]), reps=reps, seed=seed)
     mean, std = mean_std(returns)
     return {"mean": mean, "std": std, "iqm": iqm(scores), "low": float(low[0]), "high": float(high[0])}
-
-
-def _curve(ax, curves: dict, label: str) -> None:
-    frames = sorted(set.intersection(*({f for f, _ in c} for c in curves.values())))
-    values = np.array([[dict(c)[f] for f in frames] for c in curves.values()])
-    m, s = values.mean(axis=0), values.std(axis=0)
-    ax.plot(frames, m, marker="o", markersize=3, label=f"{label} ({len(curves)} seeds)")
-    ax.fill_between(frames, m - s, m + s, alpha=0.2)
 
 
 def compare(a, b, *, a_label: str, b_label: str, algorithm: str | None, out, reps: int = 10000) -> list[dict]:
@@ -102,8 +94,8 @@ def compare(a, b, *, a_label: str, b_label: str, algorithm: str | None, out, rep
             }
         )
         fig, ax = plt.subplots(figsize=(7, 4))
-        _curve(ax, {s: ca[key][s] for s in seeds}, a_label)
-        _curve(ax, {s: cb[key][s] for s in seeds}, b_label)
+        plot_mean_std(ax, [ca[key][s] for s in seeds], a_label)
+        plot_mean_std(ax, [cb[key][s] for s in seeds], b_label)
         ax.set_xlabel("frames")
         ax.set_ylabel("evaluation return (mean ± std over seeds)")
         ax.set_title(f"{setting['algorithm']}, {setting['task']}-{setting['env_version']}, o_max={setting['o_max']}")

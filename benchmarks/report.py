@@ -466,6 +466,19 @@ def aggregate(results: Results, budget: int, o_max: int, algorithm: str, *, reps
     )
 
 
+def plot_mean_std(ax, curves: list, label: str) -> bool:
+    """Draw on ``ax`` the mean ± std over seeds of ``curves`` (one ``[(frames, return), ...]`` per seed)
+    at the frames every seed has reached, labelled ``label (n seeds)``; False (nothing drawn) if none."""
+    frames = sorted(set.intersection(*({e[0] for e in c} for c in curves)))
+    if not frames:
+        return False
+    values = np.array([[{e[0]: e[1] for e in c}[f] for f in frames] for c in curves])
+    m, s = values.mean(axis=0), values.std(axis=0)
+    ax.plot(frames, m, marker="o", markersize=3, label=f"{label} ({len(curves)} seed{'s' * (len(curves) > 1)})")
+    ax.fill_between(frames, m - s, m + s, alpha=0.2)
+    return True
+
+
 def _curves(results: Results, budget: int, env_key: tuple, o_max: int, path: Path) -> bool:
     """Each algorithm's mean ± std (over seeds) evaluation return against frames, at the frames every
     seed has reached; every run (finished or not) counts."""
@@ -487,13 +500,7 @@ def _curves(results: Results, budget: int, env_key: tuple, o_max: int, path: Pat
         return False
     fig, ax = plt.subplots(figsize=(7, 4))
     for alg, curves in sorted(by_alg.items()):
-        frames = sorted(set.intersection(*({e[0] for e in c} for c in curves)))
-        if not frames:
-            continue
-        values = np.array([[{e[0]: e[1] for e in c}[f] for f in frames] for c in curves])
-        m, s = values.mean(axis=0), values.std(axis=0)
-        ax.plot(frames, m, marker="o", markersize=3, label=f"{alg} ({len(curves)} seed{'s' * (len(curves) > 1)})")
-        ax.fill_between(frames, m - s, m + s, alpha=0.2)
+        plot_mean_std(ax, curves, alg)
     ax.set_xlabel("frames")
     ax.set_ylabel("evaluation return (mean ± std over seeds)")
     ax.set_title(f"{env_key[0]}, o_max={o_max}, {budget} frames")
