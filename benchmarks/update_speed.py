@@ -244,6 +244,63 @@ def alternate(fns: dict, *, reps: int, updates: int, warmup: int = 5, sync=None)
     return samples
 
 
+#: the matrix-product ops whose time is the update's floor (leaf ops: ``matmul``/``linear`` call these)
+MATMUL_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
+
+
+def matmul_shapes(fn) -> list:
+    """The matrix products one call of ``fn`` computes, as ``(op, shapes of its two factors)``, read
+    with ``torch.profiler`` (``record_shapes``): the update's own shapes, in its order."""
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU], record_shapes=True) as prof:
+        fn()
+    out = []
+    for event in prof.events():
+        if event.name in MATMUL_OPS:
+            shapes = event.input_shapes
+            first = 1 if event.name in ("aten::addmm", "aten::baddbmm") else 0  # after the added term
+            out.append((event.name, tuple(tuple(s) for s in shapes[first : first + 2])))
+    return out
+
+
+def _flop(a: tuple, b: tuple) -> int:
+    """2 m k n (times the batch for a batched product)."""
+    return 2 * math.prod(a) * b[-1]
+
+
+def matmul_floor(fn, *, reps: int = 7, calls: int = 20) -> dict:
+    """The update's floor on this machine: the time its matrix products alone take at its shapes.
+
+    ``fn``'s products (:func:`matmul_shapes`) are re-run as plain ``torch.mm``/``torch.bmm`` on
+    contiguous random factors of the same shapes, ``calls`` times each per round, ``reps`` rounds,
+    at the current thread count; the floor is the sum over the update's products of each shape's
+    median time. Returns ``{"floor_ms", "gflop" (one update's), "gflop_per_s" (the rate at these
+    shapes), "products", "shapes": {shape: count}}``."""
+    shapes = matmul_shapes(fn)
+    counts = {}
+    for _, (a, b) in shapes:
+        counts[(a, b)] = counts.get((a, b), 0) + 1
+    factors = {(a, b): (torch.randn(a), torch.randn(b)) for a, b in counts}
+    products = {(a, b): (torch.bmm if len(a) == 3 else torch.mm) for a, b in counts}
+    times = {key: [] for key in counts}
+    for key in counts:  # warm-up
+        products[key](*factors[key])
+    for _ in range(reps):
+        for key in counts:
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                products[key](*factors[key])
+            times[key].append((time.perf_counter() - t0) / calls)
+    floor = sum(n * statistics.median(times[key]) for key, n in counts.items())
+    gflop = sum(n * _flop(a, b) for (a, b), n in counts.items()) / 1e9
+    return {
+        "floor_ms": floor * 1e3,
+        "gflop": gflop,
+        "gflop_per_s": gflop / floor,
+        "products": len(shapes),
+        "shapes": {f"{'x'.join(map(str, a))} @ {'x'.join(map(str, b))}": n for (a, b), n in counts.items()},
+    }
+
+
 def run(
     reps: int = 7,
     threads: int = 1,
@@ -259,7 +316,11 @@ def run(
 ) -> dict:
     """Median update steps/s of each variant and the ratios against ``plain``.
 
-    Returns ``{"updates_per_s": {...}, "ratio_vs_plain": {...}, "samples": {...}, "loadavg_before",
+    The floor (:func:`matmul_floor`, timed in the same run after the variants) is the time the
+    recipes' update's matrix products take alone at its shapes; ``vs_floor`` is that over each
+    variant's time per update (1.0: nothing but the products).
+
+    Returns ``{"updates_per_s": {...}, "ratio_vs_plain": {...}, "floor", "vs_floor", "samples": {...}, "loadavg_before",
     "loadavg_after", "threads", "config"}``; with ``bf16``, also ``"bf16"``: ``{"precision_auto",
     "reason", "probe", "variants": {name: {"supported": True, "updates_per_s", "ratio_vs_bpql"} or
     {"supported": False, "why"}}}`` for :data:`BF16_VARIANTS` (timed with the others where the probe
@@ -289,6 +350,7 @@ def run(
             if choice is not None and choice.precision == "bf16":
                 fns.update(_bf16_variants(batch_td, obs_dim, aug_dim, action_dim, tuple(hidden)))
             samples = alternate(fns, reps=reps, updates=updates)
+            floor = matmul_floor(fns["bpql"] if "bpql" in fns else fns["plain"], reps=reps)
         load_after = os.getloadavg()
     finally:
         torch.set_num_threads(previous_threads)
@@ -304,6 +366,9 @@ def run(
         "updates_per_s": speed,
         "ratio_vs_plain": {name: v / speed["plain"] for name, v in speed.items()},
         "nonfinite_check_cost": check_cost,
+        "floor": floor,
+        # the share of the floor each variant reaches: the products' time over the whole update's
+        "vs_floor": {name: floor["floor_ms"] * v / 1e3 for name, v in speed.items()},
         "samples": samples,
         "loadavg_before": load_before,
         "loadavg_after": load_after,
@@ -509,9 +574,18 @@ def main(argv=None):
         f"BPQL update steps/s, batch {args.batch}, |S|={OBS_DIM} |A|={ACTION_DIM} o_max={O_MAX}, "
         f"{args.threads} thread(s), median of {args.reps} x {args.updates} updates"
     )
-    print(f"{'variant':<24}{'updates/s':>10}{'ms/update':>11}{'vs plain':>10}")
+    print(f"{'variant':<24}{'updates/s':>10}{'ms/update':>11}{'vs plain':>10}{'of floor':>10}")
     for name, ups in result["updates_per_s"].items():
-        print(f"{name:<24}{ups:>10.1f}{1e3 / ups:>11.2f}{result['ratio_vs_plain'][name]:>9.2f}x")
+        print(
+            f"{name:<24}{ups:>10.1f}{1e3 / ups:>11.2f}{result['ratio_vs_plain'][name]:>9.2f}x"
+            f"{100 * result['vs_floor'][name]:>9.0f}%"
+        )
+    fl = result["floor"]
+    print(
+        f"floor: the update's {fl['products']} matrix products alone at its shapes (torch.mm/bmm, contiguous), "
+        f"{fl['gflop']:.3f} GFLOP in {fl['floor_ms']:.2f} ms = {fl['gflop_per_s']:.1f} GFLOP/s; "
+        f"goal: bpql >= 80% of it"
+    )
     if "bf16" in result:
         print(f"precision=auto would pick {result['bf16']['precision_auto']}: {result['bf16']['reason']}")
         for name, entry in result["bf16"]["variants"].items():

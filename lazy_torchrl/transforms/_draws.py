@@ -145,11 +145,20 @@ class DelayDraws(StatefulTransform):
     def _ring_length(self) -> int:
         return self.width
 
-    def _advance_head(self) -> None:
-        """One step: every packet one age older; the rings' newest slot moves on (it held the oldest packet)."""
-        self.head.add_(1)
-        self._moved()
-        self.delays.copy_(self.delays.roll(1, 1))  # age 0 is written by the next _draw
+    def _advance_head(self, newest: torch.Tensor | None = None, rings: bool = True) -> None:
+        """One step: every packet one age older; the rings' newest slot moves on (it held the oldest packet).
+        ``newest`` (int64 ``[N]``): the delays of the packets sent now, written at age 0 in the same copy
+        (else age 0 is written by the next :meth:`_draw`). ``rings=False``: the subclass keeps no ring
+        this step (``head`` stays)."""
+        b = self._buffers
+        if rings:
+            b["head"].add_(1)
+            self._moved()
+        delays = b["delays"]
+        if newest is None:
+            delays.copy_(delays.roll(1, 1))
+        else:
+            delays.copy_(torch.cat([newest.unsqueeze(1), delays[:, :-1]], 1))
 
     def _reset_rows(self, tensordict) -> torch.Tensor:
         """The rows a reset touches (bool ``[N]``), their delays cleared and packet count zeroed.
@@ -174,18 +183,20 @@ class DelayDraws(StatefulTransform):
         self.count.masked_fill_(rows, 0)
         return rows
 
-    def _next_delays(self, step: torch.Tensor) -> torch.Tensor:
-        """The delays ``[N]`` of the packets sent now (the ``step``-th of their episode), from the model."""
+    def _next_delays(self, ahead: int = 0) -> torch.Tensor:
+        """The delays ``[N]`` of the packets sent now, from the model: the ``count + ahead``-th of their episode."""
+        b = self._buffers
         if self.delay.iid:
-            pos = int(self.block_pos[0])  # a host counter
-            if pos >= self.block.shape[0]:
+            pos = int(b["block_pos"])  # a host counter
+            if pos >= b["block"].shape[0]:
                 n, device = self.layout["n"], self.device
                 fresh = self._with_generator(lambda g: self.delay.sample((self.block_steps, n), generator=g))
                 self._set_state(block=fresh.to(device=device, dtype=torch.int64, non_blocking=True).contiguous())
                 pos = 0
-            self.block_pos[0] = pos + 1
-            return self.block[pos]
-        old = self.model_state
+            b["block_pos"].fill_(pos + 1)
+            return b["block"][pos]
+        step = b["count"] + ahead if ahead else b["count"]
+        old = b["model_state"]
         d, state = self._with_generator(lambda g: self.delay.draw(step, old, g))
         if state is not old:
             self._set_state(model_state=state.reshape(old.shape).to(old.dtype))
@@ -194,10 +205,10 @@ class DelayDraws(StatefulTransform):
     def _draw(self, rows: torch.Tensor | None) -> None:
         """Draw the delay of the newest packet (age 0) of the given rows (bool ``[N]``; None: every row)."""
         if rows is None or self.delay.iid:
-            d = self._next_delays(self.count)
+            d = self._next_delays()
         else:  # a stateful model: only the given rows' state moves on
             old = self.model_state
-            d = self._next_delays(self.count)
+            d = self._next_delays()
             self._set_state(model_state=torch.where(rows, self.model_state, old))
         if rows is not None:
             d = torch.where(rows, d, self.delays[:, 0])

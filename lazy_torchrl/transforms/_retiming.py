@@ -60,7 +60,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 
 from ._packets import Packing
 from ._state import StatefulTransform, check_key, in_order, masked, reset_rows
-from .random_delay import INBOX_KEYS, RandomDelay, _path
+from .random_delay import INBOX_KEYS, RandomDelay, _as, _path
 
 #: the re-timers' own output names, which a delayed key of a packet may not take ("observation" is the delayed "observation")
 _OUTPUT_NAMES = ("augmented", "actions", "valid", "age", "fresh", "reward", "terminated", "missing")
@@ -79,6 +79,11 @@ def _nest(out: dict, values: dict, batch) -> None:
 def _both(rows: torch.Tensor | None, x: torch.Tensor) -> torch.Tensor:
     """``rows & x`` (``rows`` None: every row)."""
     return x if rows is None else rows & x
+
+
+def _shaped(x: torch.Tensor, shape: tuple) -> torch.Tensor:
+    """``x.reshape(shape)``, without a call when it has that shape."""
+    return x if x.shape == shape else x.reshape(shape)
 
 
 __all__ = ["Retiming"]
@@ -335,26 +340,28 @@ class Retiming(StatefulTransform):
                 )
             pending = shape.numel()
         max_age = self.max_age(o)
-        self._layout = dict(
-            o=o,
-            width=width,
-            slots=self.slots(o),
-            max_age=max_age,
-            ages=max(max_age + 2, width),  # the used state can be one step older than max_age before it is replaced
-            batch=batch,
-            n=batch.numel(),
-            obs_shape=obs_shape,
-            obs_dtype=obs_dtype,
-            packing=packing,
-            d=obs_shape.numel(),
-            features=obs_shape.numel() if packing is None else packing.numel - bool(action_age),
-            action_age=action_age,
-            rew_shape=rew_shape,
-            rew_dtype=rew.dtype,
-            r=max(rew_shape.numel(), 1),
-            act_dim=act_dim,
-            pending=pending,
-            device=inbox.device,
+        self._set_layout(
+            dict(
+                o=o,
+                width=width,
+                slots=self.slots(o),
+                max_age=max_age,
+                ages=max(max_age + 2, width),  # the used state can be one step older than max_age before it is replaced
+                batch=batch,
+                n=batch.numel(),
+                obs_shape=obs_shape,
+                obs_dtype=obs_dtype,
+                packing=packing,
+                d=obs_shape.numel(),
+                features=obs_shape.numel() if packing is None else packing.numel - bool(action_age),
+                action_age=action_age,
+                rew_shape=rew_shape,
+                rew_dtype=rew.dtype,
+                r=max(rew_shape.numel(), 1),
+                act_dim=act_dim,
+                pending=pending,
+                device=inbox.device,
+            )
         )
         if self.del_keys:
             for k in INBOX_KEYS:
@@ -414,6 +421,23 @@ class Retiming(StatefulTransform):
     def _ring_length(self) -> int:
         return self.layout["ages"]
 
+    def _index_plan(self) -> dict:
+        plan = super()._index_plan()
+        s = self.layout["slots"]
+        if s:  # the action ring: the newest slot (head % slots), and every slot oldest first
+            plan["action"] = ((0,), s)
+            plan["actions"] = (tuple(range(s - 1, -1, -1)), s)
+        return plan
+
+    def _due(self, age: int) -> torch.Tensor:
+        """``steps >= age`` (bool ``[N]``): the rows whose state of age ``age`` is one of this episode's (computed
+        once per step)."""
+        memo = self._step_memo()
+        due = memo.get(("due", age))
+        if due is None:
+            due = memo[("due", age)] = self._buffers["steps"] >= age
+        return due
+
     def by_age(self, name: str, count: int | None = None) -> torch.Tensor:
         """The ring ``name`` ordered by age, ``[N, count, ...]`` (age 0 first; all ``K`` ages by default)."""
         return self._buffers[name].index_select(0, self._slots(count)).transpose(0, 1)
@@ -430,10 +454,10 @@ class Retiming(StatefulTransform):
 
     def _actions_in_order(self) -> torch.Tensor:
         """The action slots, oldest first ``[N, slots, |A|]`` (the newest is at ``head % slots``)."""
-        s = self.layout["slots"]
-        if not s:
-            return self.actions.transpose(0, 1).clone()
-        return self.actions.index_select(0, (self.head - (s - 1) + self._ages(s)) % s).transpose(0, 1)
+        actions = self._buffers["actions"]
+        if not self.layout["slots"]:
+            return actions.transpose(0, 1).clone()
+        return actions.index_select(0, self._index("actions")).transpose(0, 1)
 
     def _link_source(self) -> None:
         """Find the ``RandomDelay(inbox=False)`` before this transform in its ``Compose`` whose packets
@@ -484,47 +508,54 @@ class Retiming(StatefulTransform):
 
     def _advance(self, action: torch.Tensor, **inputs) -> None:
         """Step ``t`` to ``t + 1``: every buffer one step older, the new action recorded."""
-        self.steps.add_(1)
-        self.age.add_(1)
-        self.fresh.zero_()
-        self.head.add_(1)
+        b = self._buffers
+        b["steps"].add_(1)
+        b["age"].add_(1)
+        if self.has_age:  # (a re-timer without an age never sets fresh: it stays zero)
+            b["fresh"].zero_()
+        b["head"].add_(1)
         self._moved()
-        s = self.layout["slots"]
-        if s:
-            self.actions.index_copy_(0, (self.head % s).reshape(1), action.unsqueeze(0))
+        if self.layout["slots"]:
+            b["actions"].index_put_((self._index("action"),), action)
         slot = self._slot()
         for name in self._cleared:
-            self._buffers[name].index_fill_(0, slot, 0)
+            b[name].index_fill_(0, slot, 0)
 
     def _absorb(self, rows: torch.Tensor | None, inbox: dict) -> torch.Tensor:
         """Store the packets arriving now (in ``rows``; None: every row) in the slots of their ages;
         returns their mask ``[N, W]`` by age."""
-        w = self.layout["width"]
+        b, w = self._buffers, self.layout["width"]
         arriving = inbox["mask"] if rows is None else inbox["mask"] & rows[:, None]
         names = ("obs", "rew", "term") if self.with_reward else ("obs",)  # rewards and flags: read only then
         if inbox["direct"]:  # keep the newest packet; it is read once `arrived` says so
             slot = self._slot()
             for name in names:
-                ring, value = self._buffers[name], inbox[name]
+                ring, value = b[name], inbox[name]
+                if value.dtype != ring.dtype:
+                    value = value.to(ring.dtype)
                 if rows is not None:
                     old = ring.index_select(0, slot)[0]
                     value = torch.where(rows.reshape((-1,) + (1,) * (value.dim() - 1)), value, old)
-                ring.index_copy_(0, slot, value.to(ring.dtype).unsqueeze(0))
+                ring.index_put_((slot,), value)
             slots = self._slots(w)
         else:
             slots = self._slots(w)
             for name in names:
-                ring = self._buffers[name]
+                ring = b[name]
                 where = arriving if name == "term" else arriving.unsqueeze(-1)
                 new = torch.where(where, inbox[name].to(ring.dtype), ring.index_select(0, slots).transpose(0, 1))
                 ring.index_copy_(0, slots, new.transpose(0, 1))
-        self.arrived.index_copy_(0, slots, self.arrived.index_select(0, slots) | arriving.transpose(0, 1))
+        arrived = b["arrived"]
+        by_age = arrived.index_select(0, slots) | arriving.transpose(0, 1)
+        arrived.index_copy_(0, slots, by_age)
+        self._step_memo()["arrived"] = by_age  # [W, N]: `arrived` of ages 0 .. W - 1, which _check reads
         return arriving
 
     def _check(self) -> None:
         w = self.layout["width"]
-        arrived = self._at("arrived", w - 1)
-        self._fault("lost", (self.steps >= w - 1) & ~arrived)
+        by_age = self._step_memo().get("arrived")  # (kept by _absorb)
+        arrived = self._at("arrived", w - 1) if by_age is None else by_age[w - 1]
+        self._fault("lost", torch.gt(self._due(w - 1), arrived))  # due and not arrived
 
     def _fault_message(self, kind: str, rows: list) -> str:
         w = self.layout["width"]
@@ -562,13 +593,13 @@ class Retiming(StatefulTransform):
     def _output_tensors(self, pending: torch.Tensor | None) -> dict:
         """The outputs (fresh tensors of the batch shape, by leaf name; nested dicts for the keys of a
         packet), from the state and the ``pending`` actions ``[N, P * |A|]`` (with ``pending_key``)."""
-        L = self.layout
+        L, b = self.layout, self._buffers
         batch, n = L["batch"], L["n"]
-        valid = self.valid
+        valid = b["valid"]
         v = valid.unsqueeze(-1)
         at = self._used_age()  # one int where every valid row uses the same age, else None
         if at is None or self.has_age or self._masks_slots():
-            age = torch.where(valid, self.age, 0)  # the used packet's age (0 where none is used)
+            age = torch.where(valid, b["age"], 0)  # the used packet's age (0 where none is used)
             at = age if at is None else at
         obs = masked(self._at("obs", at), v)
         if self.has_age:
@@ -591,11 +622,14 @@ class Retiming(StatefulTransform):
         # (the lazy agent's age is its slot count, every slot kept, unless it estimates its bound)
         out = {}
         if packing is None:
-            out["observation"] = obs.reshape(batch + L["obs_shape"])
+            out["observation"] = _shaped(obs, batch + L["obs_shape"])
         else:
             _nest(out, values, batch)
         if self.augmented:
-            state = obs.to(torch.float32) if packing is None else packing.floats(values, state_keys)
+            if packing is None:
+                state = obs if obs.dtype == torch.float32 else obs.to(torch.float32)
+            else:
+                state = packing.floats(values, state_keys)
             parts = [state, actions.reshape(n, -1)]
             if self.has_age:
                 parts.append(age.unsqueeze(-1).to(torch.float32))
@@ -604,13 +638,13 @@ class Retiming(StatefulTransform):
             if self.pending_key is not None:
                 parts.append(pending.to(torch.float32))
             aug = masked(torch.cat(parts, -1), v)
-            out["augmented"] = aug.reshape(batch + aug.shape[-1:])
+            out["augmented"] = _shaped(aug, batch + aug.shape[-1:])
         if self.action_history:
             out["actions"] = masked(actions, v.unsqueeze(-1)).reshape(batch + actions.shape[1:])
-        out["valid"] = v.clone().reshape(batch + (1,))
+        out["valid"] = _shaped(valid, batch + (1,)).clone()
         if self.has_age:
-            out["age"] = age.reshape(batch + (1,))
-            out["fresh"] = self.fresh.clone().reshape(batch + (1,))
+            out["age"] = _shaped(age, batch + (1,))
+            out["fresh"] = _shaped(b["fresh"], batch + (1,)).clone()
         if self.with_reward:
             present = valid & self._at("arrived", at)
             out["reward"] = self._reward(at, present).reshape(batch + L["rew_shape"])
@@ -650,6 +684,7 @@ class Retiming(StatefulTransform):
         else:
             rows = reset_rows(tensordict, n, self.device)
             self._zero_rows(rows, self._state_names)
+            self._moved()  # (the per-step values of the state)
         self.__dict__.pop("_source", None)  # linked again by the read below
         self._init_faults(n)
         self._restart(rows)
@@ -674,7 +709,8 @@ class Retiming(StatefulTransform):
         inputs = self._step_inputs(next_tensordict)
         inbox = self._read_inbox(next_tensordict)
         pending = None if self.pending_key is None else self._pending(next_tensordict)
-        out = self._step_kernel(action.to(device=self.device, dtype=torch.float32), inbox, pending, **inputs)
+        action = _as(action, torch.float32, self._buffers["steps"].device)
+        out = self._step_kernel(action, inbox, pending, **inputs)
         return self._write_outputs(next_tensordict, out)
 
     def _step_kernel(self, action: torch.Tensor, inbox: dict, pending: torch.Tensor | None = None, **inputs) -> dict:

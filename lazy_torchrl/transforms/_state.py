@@ -179,6 +179,12 @@ class StatefulTransform(Transform):
             self.transform_output_spec(self.parent.output_spec.clone())
         return self._layout
 
+    def _set_layout(self, layout: dict) -> None:
+        """Record the layout; the constants derived from the previous one are built again at their next use."""
+        self._layout = layout
+        self.__dict__.pop("_views", None)
+        self.__dict__.pop("_table", None)
+
     @property
     def device(self) -> torch.device:
         """The device the state lives on: its buffers' (after ``.to()``), else the env's (the CPU if none)."""
@@ -205,25 +211,70 @@ class StatefulTransform(Transform):
         raise NotImplementedError
 
     def _moved(self) -> None:
-        """The rings' ``head`` moved: the slot table is computed again at its next use."""
+        """The rings' ``head`` moved: the slot indices are computed again at their next use."""
         self.__dict__["_table"] = None
+
+    def _index_plan(self) -> dict:
+        """The ring indices computed together, once per step: ``{name: (offsets, modulus)}``, each
+        index ``(head - offset) % modulus``. ``"table"`` (the slot of every age ``0 .. K - 1``) is
+        always there; a subclass adds the indices of its other rings (one computation for all)."""
+        k = self._ring_length()
+        return {"table": (tuple(range(k)), k)}
+
+    def _build_plan(self) -> tuple:
+        """:meth:`_index_plan` as ``(spans {name: (start, stop)}, offsets, moduli, indices, views)``: the
+        offsets and moduli on the device, ``indices`` the buffer the indices are computed into at each
+        step, and ``views`` ``{key: view of indices}`` (filled by :meth:`_index`)."""
+        spans, offsets, moduli = {}, [], []
+        plan = self._index_plan()
+        for name in sorted(plan, key=lambda name: name == "table"):  # the table last: ages past it are empty
+            offs, modulus = plan[name]
+            spans[name] = (len(offsets), len(offsets) + len(offs))
+            offsets += offs
+            moduli += [modulus] * len(offs)
+        device = self.device
+        offsets = torch.tensor(offsets, dtype=torch.int64, device=device)
+        return spans, offsets, torch.tensor(moduli, device=device), torch.empty_like(offsets), {}
+
+    def _step_memo(self) -> dict:
+        """Values derived from the state that hold until ``head`` moves (or a reset changes the state):
+        whether the ring indices of :meth:`_index` are up to date, and a subclass's per-step values."""
+        memo = self.__dict__.get("_table")
+        if memo is None:
+            memo = self.__dict__["_table"] = {}
+        return memo
+
+    def _index(self, key) -> torch.Tensor:
+        """The ring index ``key`` at the current ``head``: a name of :meth:`_index_plan`, ``("slot", a)``
+        (the slot of age ``a``, ``[1]``) or ``("slots", c)`` (ages ``0 .. c - 1``). Every index of the plan
+        is computed at the first use after ``head`` moves (two torch ops, into one buffer whose views are
+        the indices: read them at once, the next step rewrites them)."""
+        spans, offsets, moduli, indices, views = self._cached(("plan",), self._build_plan)
+        memo = self._step_memo()
+        if "" not in memo:
+            torch.sub(self.head, offsets, out=indices).remainder_(moduli)
+            memo[""] = True
+        hit = views.get(key)
+        if hit is None:
+            if key in spans:
+                start, stop = spans[key]
+            else:  # an age, or the first ages, of the table
+                start = spans["table"][0] + (key[1] if key[0] == "slot" else 0)
+                stop = start + (1 if key[0] == "slot" else key[1])
+            hit = views[key] = indices if (start, stop) == (0, indices.shape[0]) else indices[start:stop]
+        return hit
 
     def _slot_table(self) -> torch.Tensor:
         """``(head - arange(K)) % K``: the ring slot of each age ``0 .. K - 1`` (computed once per step)."""
-        table = self.__dict__.get("_table")
-        if table is None:
-            k = self._ring_length()
-            table = self.__dict__["_table"] = (self.head - self._ages(k)) % k
-        return table
+        return self._index("table")
 
     def _slot(self, age: int = 0) -> torch.Tensor:
         """The ring slot of age ``age``, ``[1]``."""
-        return self._slot_table()[age : age + 1]
+        return self._index(("slot", age))
 
     def _slots(self, count: int | None = None) -> torch.Tensor:
         """The ring slots of ages ``0 .. count - 1`` (all ``K`` by default), ``[count]``."""
-        table = self._slot_table()
-        return table if count is None else table[:count]
+        return self._index("table" if count is None else ("slots", count))
 
     def _zero_rows(self, rows: torch.Tensor, names) -> None:
         """Zero the given per-row buffers in the rows ``rows`` (bool ``[N]``), in place."""
@@ -283,7 +334,8 @@ class StatefulTransform(Transform):
     def _fault(self, kind: str, rows: torch.Tensor) -> None:
         """Report the rows (bool ``[N]``) where fault ``kind`` happened: raise now (strict) or record them."""
         if self.strict_now:
-            if bool(rows.any()):
+            none = self._cached(("none", rows.shape[0]), lambda: torch.zeros_like(rows))
+            if not torch.equal(rows, none):  # (one call: cheaper than bool(rows.any()))
                 raise RuntimeError(self._fault_message(kind, rows.nonzero().flatten().tolist()))
             return
         self._init_faults(rows.shape[0])

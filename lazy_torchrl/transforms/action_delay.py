@@ -173,13 +173,15 @@ class RandomActionDelay(DelayDraws):
         batch = obs_specs.shape
         spec = action_specs[self.action_key]
         shape = spec.shape[len(batch) :]
-        self._layout = dict(
-            batch=batch,
-            n=batch.numel(),
-            act_shape=shape,
-            act_dim=shape.numel(),
-            act_dtype=spec.dtype,
-            device=spec.device,
+        self._set_layout(
+            dict(
+                batch=batch,
+                n=batch.numel(),
+                act_shape=shape,
+                act_dim=shape.numel(),
+                act_dtype=spec.dtype,
+                device=spec.device,
+            )
         )
         self._add_specs(obs_specs)
         return super().transform_output_spec(output_spec)

@@ -391,14 +391,17 @@ class LazyRetiming(Retiming):
         if self._plain:
             o = self.layout["o"]
             ages = self._cached(("full", o), lambda: torch.full((self.layout["n"],), o, device=self.device))
-            return _both(rows, self.steps >= o), ages  # the used state is always o steps old
+            return _both(rows, self._due(o)), ages  # the used state is always o steps old
         # a missing state needs a previous one to stand in for it (valid is still the last step's)
         usable = ~self.missing | self.valid
         return _both(rows, (self.steps >= self.bound) & usable), self.bound
 
     def _use(self, rows, arriving):
-        if self._plain:
-            super()._use(rows, arriving)
+        if self._plain:  # Retiming._use with the rule's constant age, in fewer ops
+            o, b = self.layout["o"], self._buffers
+            switch = _both(rows, self._due(o))
+            b["age"].masked_fill_(switch, o)
+            b["valid"].logical_or_(switch)
             return
         switch, bound = self._choose(rows, arriving)
         self.age.copy_(bound)  # read only where valid: the used state is always `bound` steps old

@@ -50,6 +50,11 @@ def _path(key) -> tuple:
     return key if isinstance(key, tuple) else (key,)
 
 
+def _as(x: torch.Tensor, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """``x.to(device, dtype)``, without a call when it already is."""
+    return x if x.dtype == dtype and x.device == device else x.to(device=device, dtype=dtype)
+
+
 class RandomDelay(DelayDraws):
     """Delays each generated state by a random number of steps drawn from ``delay``.
 
@@ -59,7 +64,8 @@ class RandomDelay(DelayDraws):
     A reset drops the packets still in flight for the rows it resets. The state is a ring of the
     last ``o_max + 1`` packets per row on the env's device, written one slot per step; work is
     torch ops vectorised over the batch, with no value read back to the host; memory is
-    ``O(batch * (o_max + 1) * |S|)``.
+    ``O(batch * (o_max + 1) * |S|)``. With ``inbox=False`` the re-timers keep the packets: the
+    rings have no slot, and the state is the delays of the packets in flight.
 
     A re-timer placed after this transform consumes the inbox and, by default (``del_keys=True``),
     removes it from the output, as TorchRL's ``CatTensors`` does with its inputs. With
@@ -141,7 +147,8 @@ class RandomDelay(DelayDraws):
     _ring_names = ("obs_hist", "rew_hist", "term_hist")  # [W, N, ...]: slot (head - a) % W holds age a
     _extra_names = DelayDraws.draw_extra
     _host_names = DelayDraws.draw_host
-    _caches = DelayDraws._caches + ("_packets",)  # packets(): this step's packets, rewritten every step
+    # packets(): this step's packets, rewritten every step; whether their readers take the rewards (inbox=False)
+    _caches = DelayDraws._caches + ("_packets", "_rewards")
 
     def __init__(
         self,
@@ -202,15 +209,17 @@ class RandomDelay(DelayDraws):
                 )
             )
             obs_shape, obs_dtype = torch.Size([packing.nbytes]), torch.uint8
-        self._layout = dict(
-            batch=batch,
-            n=batch.numel(),
-            obs_shape=obs_shape,
-            obs_dtype=obs_dtype,
-            packing=packing,
-            rew_shape=rew_shape,
-            rew_dtype=rew_spec.dtype,
-            device=obs_spec.device,
+        self._set_layout(
+            dict(
+                batch=batch,
+                n=batch.numel(),
+                obs_shape=obs_shape,
+                obs_dtype=obs_dtype,
+                packing=packing,
+                rew_shape=rew_shape,
+                rew_dtype=rew_spec.dtype,
+                device=obs_spec.device,
+            )
         )
         device, w = obs_spec.device, (self.width,)
         p = self.out_prefix
@@ -239,16 +248,21 @@ class RandomDelay(DelayDraws):
         packets (and drop the inbox specs), else the env would declare keys it never writes
         (``ParallelEnv`` would hand zeros to a re-timer outside its workers). Checked at every reset,
         in the env being reset (``transform_output_spec`` also runs in the partial copies of the env
-        that TorchRL builds for the transforms after this one)."""
+        that TorchRL builds for the transforms after this one). Records whether the re-timers reading
+        the packets take their rewards and terminated flags (``with_reward``; until known: they do)."""
         env = self._env()
         if env is None:  # not in an env yet: checked again when it is
             return
-        after = False
+        after = consumed = rewards = False
         for t in in_order(env.transform):
             if t is self:
                 after = True
-            elif after and getattr(t, "in_prefix", None) == self.out_prefix and getattr(t, "del_keys", False):
-                return
+            elif after and getattr(t, "in_prefix", None) == self.out_prefix:  # a re-timer reading the packets
+                consumed = consumed or getattr(t, "del_keys", False)
+                rewards = rewards or getattr(t, "with_reward", True)
+        self.__dict__["_rewards"] = rewards
+        if consumed:
+            return
         raise ValueError(
             f"RandomDelay(inbox=False, out_prefix={self.out_prefix!r}) writes no inbox, and no re-timer after it in its "
             f"env reads its packets (in_prefix={self.out_prefix!r}, the last with del_keys=True): put the re-timer in the "
@@ -270,7 +284,8 @@ class RandomDelay(DelayDraws):
 
     # -- state --------------------------------------------------------------------------------
     def _allocate(self, n: int) -> dict:
-        L, w, device = self.layout, self.width, self.device
+        L, device = self.layout, self.device
+        w = self.width if self.inbox else 0  # inbox=False: the re-timers keep the packets, the rings have no slot
         return dict(
             obs_hist=torch.zeros((w, n, L["obs_shape"].numel()), dtype=L["obs_dtype"], device=device),
             rew_hist=torch.zeros((w, n, max(L["rew_shape"].numel(), 1)), dtype=L["rew_dtype"], device=device),
@@ -279,53 +294,62 @@ class RandomDelay(DelayDraws):
         )
 
     def _newest(self, td: TensorDictBase, first: bool) -> tuple:
-        """The newest packet (from ``td``): state ``[N, |S|]``, reward ``[N, R]``, terminated ``[N]``."""
-        L = self.layout
-        n, packing, device = L["n"], L["packing"], self.device
+        """The newest packet (from ``td``), in the rings' dtypes on the state's device: state ``[N, |S|]``,
+        reward ``[N, R]``, terminated ``[N]`` (without the inbox, when no re-timer reads them: None)."""
+        L, b = self.layout, self._buffers
+        n, packing = L["n"], L["packing"]
+        device = b["delays"].device
         if packing is None:
-            obs = td.get(self.in_keys[0]).reshape(n, -1)
+            obs = _as(td.get(self.in_keys[0]).reshape(n, -1), L["obs_dtype"], device)
         else:
-            obs = packing.pack({k: td.get(k).reshape(n, -1) for k in self.in_keys})
+            obs = packing.pack({k: td.get(k).reshape(n, -1) for k in self.in_keys}).to(device)
+        if not (self.inbox or self.__dict__.get("_rewards", True)):
+            return obs, None, None
         rew = None if first else td.get(self.reward_key, None)
-        r = self.rew_hist.shape[-1]
-        rew = torch.zeros((n, r), dtype=self.rew_hist.dtype, device=device) if rew is None else rew.reshape(n, r)
+        r, rew_dtype = b["rew_hist"].shape[-1], L["rew_dtype"]
+        rew = (
+            torch.zeros((n, r), dtype=rew_dtype, device=device)
+            if rew is None
+            else _as(rew.reshape(n, r), rew_dtype, device)
+        )
         term = td.get(self.terminated_key, None)
-        term = torch.zeros(n, dtype=torch.bool, device=device) if term is None else term.reshape(n, -1)[:, 0]
-        return obs.to(device), rew.to(device), term.to(device)
+        if term is None:
+            term = torch.zeros(n, dtype=torch.bool, device=device)
+        else:
+            term = term.reshape(n) if term.numel() == n else term.reshape(n, -1)[:, 0]
+            term = _as(term, torch.bool, device)
+        return obs, rew, term
 
     def _store(self, values: tuple, rows) -> None:
         """Write the newest packet (``_newest``'s values) into the newest slot of the given rows (None: all)."""
         slot = self._slot()
         for name, value in zip(("obs_hist", "rew_hist", "term_hist"), values):
             ring = self._buffers[name]
-            value = value.to(ring.dtype).reshape(ring.shape[1:])
             if rows is not None:
                 value = torch.where(
                     rows.reshape((-1,) + (1,) * (value.dim() - 1)), value, ring.index_select(0, slot)[0]
                 )
-            ring.index_copy_(0, slot, value.unsqueeze(0))
+            ring.index_put_((slot,), value)
 
     def packets(self) -> dict:
         """The packets of this step, over the flattened batch ``N`` and the inbox slots ``W`` (by age):
         ``mask`` ``[N, W]`` (arriving now), and the newest packet ``obs`` ``[N, |S|]``, ``rew``
-        ``[N, R]``, ``term`` ``[N]`` (generated now, arrived or not). What a re-timer reads when
+        ``[N, R]``, ``term`` ``[N]`` (generated now, arrived or not; ``rew`` and ``term`` None when
+        none of the re-timers after it takes rewards, ``with_reward=False``). What a re-timer reads when
         ``inbox=False``: it keeps each generated packet and uses it once ``mask`` says it arrived
         (valid from this transform's reset or step until its next one)."""
-        self._require_state()
+        if "_packets" not in self.__dict__:
+            self._require_state()
         return self.__dict__["_packets"]
 
-    def _packets_now(self) -> dict:
+    def _packets_now(self, newest: tuple) -> dict:
         """This step's packets: the arrival ``mask`` ``[N, W]`` by age and, without the inbox, the
-        newest packet (``obs``, ``rew``, ``term``); with it, the inbox tensors by age."""
-        mask = self.delays == self._ages(self.width)  # once per step, for every reader
+        newest packet (``obs``, ``rew``, ``term``: ``newest``, which the re-timers copy); with it, the
+        inbox tensors by age."""
+        mask = self._buffers["delays"] == self._ages(self.width)  # once per step, for every reader
         if not self.inbox:  # the re-timers read packets() directly
-            slot = self._slot()
-            return dict(
-                mask=mask,
-                obs=self.obs_hist.index_select(0, slot)[0],
-                rew=self.rew_hist.index_select(0, slot)[0],
-                term=self.term_hist.index_select(0, slot)[0],
-            )
+            obs, rew, term = newest
+            return dict(mask=mask, obs=obs, rew=rew, term=term)
         slots = self._slots()
         m = mask.unsqueeze(-1)
         return dict(
@@ -359,14 +383,15 @@ class RandomDelay(DelayDraws):
     def _step_kernel(self, obs: torch.Tensor, rew: torch.Tensor, term: torch.Tensor, delay: torch.Tensor) -> dict:
         """One step of the state, in torch ops only, with no value read back to the host (what
         ``torch.compile(fullgraph=True)`` compiles into one graph): every packet one age older, the
-        newest (``obs`` ``[N, |S|]``, ``rew`` ``[N, R]``, ``term`` ``[N]``) sent with its ``delay``
-        ``[N]``; returns this step's packets (see :meth:`_packets_now`). The rings are written one
-        slot per step, in place."""
-        self._advance_head()
-        self.count.add_(1)
-        self._store((obs, rew, term), None)
-        self.delays[:, 0] = delay
-        return self._packets_now()
+        newest (``obs`` ``[N, |S|]``, ``rew`` ``[N, R]``, ``term`` ``[N]``, in the rings' dtypes; ``rew``
+        and ``term`` None when no re-timer reads them) sent with its ``delay`` ``[N]``; returns this
+        step's packets (see :meth:`_packets_now`). The rings are written one slot per step, in place."""
+        self._advance_head(delay, rings=self.inbox)  # (inbox=False: the rings have no slot, head stays)
+        self._buffers["count"].add_(1)
+        newest = (obs, rew, term)
+        if self.inbox:  # (without it the re-timers keep the packets)
+            self._store(newest, None)
+        return self._packets_now(newest)
 
     # -- hooks --------------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
@@ -374,15 +399,17 @@ class RandomDelay(DelayDraws):
             self._check_consumed()
         # a full reset draws new delays: torch.manual_seed before it reproduces them
         rows = self._reset_rows(tensordict)
-        self._zero_rows(rows, ("obs_hist", "rew_hist", "term_hist"))
-        self._store(self._newest(tensordict_reset, first=True), rows)
+        newest = self._newest(tensordict_reset, first=True)
+        if self.inbox:
+            self._zero_rows(rows, ("obs_hist", "rew_hist", "term_hist"))
+            self._store(newest, rows)
         self._draw(rows)
-        return self._write(tensordict_reset, self._packets_now())
+        return self._write(tensordict_reset, self._packets_now(newest))
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         self._require_state()
         obs, rew, term = self._newest(next_tensordict, first=False)
-        delay = self._next_delays(self.count + 1)  # the packet's index in its episode
+        delay = self._next_delays(1)  # the packet's index in its episode: one more than sent so far
         return self._write(next_tensordict, self._step_kernel(obs, rew, term, delay))
 
     def __repr__(self) -> str:

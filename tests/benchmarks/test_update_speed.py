@@ -87,3 +87,21 @@ def test_the_seeds_comparison_runs_and_restores_the_thread_count_and_rng():
     assert torch.get_num_threads() == threads and torch.equal(torch.get_rng_state(), rng)
     with pytest.raises(ValueError, match="seeds"):
         update_speed.run_seeds(0)
+
+
+def test_the_floor_counts_the_updates_own_products_and_their_flops():
+    batch = update_speed.make_batch(8)
+    obs, act = update_speed.OBS_DIM, update_speed.ACTION_DIM
+    aug = obs + update_speed.O_MAX * act
+    fns = update_speed._variants(batch, obs, aug, act, (8, 8))
+    plain_shapes = update_speed.matmul_shapes(fns["plain"])
+    # the plain update: its two critics' and the actor's 3-layer MLPs forward and backward; every
+    # layer's forward product takes the batch of 8 rows and a weight of that layer's shape
+    forward = [(a, b) for op, (a, b) in plain_shapes if op == "aten::addmm"]
+    assert {a[0] for a, _ in forward} == {8} and {b for _, b in forward} >= {(obs + act, 8), (aug, 8), (8, 8)}
+    floor = update_speed.matmul_floor(fns["plain"], reps=1, calls=1)
+    assert floor["products"] == len(plain_shapes) and sum(floor["shapes"].values()) == len(plain_shapes)
+    flop = sum(2 * a[0] * a[1] * b[1] for _, (a, b) in plain_shapes)
+    assert floor["gflop"] == pytest.approx(flop / 1e9) and floor["floor_ms"] > 0
+    result = update_speed.run(reps=1, updates=2, batch=8, hidden=(8, 8), variants=("plain", "bpql"))
+    assert set(result["vs_floor"]) == {"plain", "bpql"} and result["floor"]["products"] > 0

@@ -60,9 +60,10 @@ def test_no_reset_cuts_a_long_delay_short():
     assert all(10 <= e <= 12 for e in estimates), estimates
 
 
-@pytest.mark.parametrize("workers", [1, 2])
-def test_every_env_of_an_auto_run_uses_the_one_estimate_from_its_first_step(workers, tmp_path):
+@pytest.mark.parametrize("workers, mode", [(1, "sync"), (2, "sync"), (2, "overlap")])
+def test_every_env_of_an_auto_run_uses_the_one_estimate_from_its_first_step(workers, mode, tmp_path):
     overrides = [
+        f"collector.mode={mode}",  # overlap: the collector's process builds the train env from a factory
         "env=inverted_pendulum",
         "delay.kind=uniform",
         "delay.o_max=3",
@@ -75,6 +76,8 @@ def test_every_env_of_an_auto_run_uses_the_one_estimate_from_its_first_step(work
     with initialize_config_dir(str(ROOT / "recipes" / "config"), version_base="1.3"):
         cfg = compose("lazy_bpql", overrides=overrides)
     train_env, eval_env = make_envs(cfg, "lazy", retiming_kwargs=lazy_kwargs(cfg))
+    if mode == "overlap":
+        train_env = train_env()  # what the collector's process builds
     try:
         assert _lazy(eval_env).estimate == 4 and _lazy(eval_env).bounds.tolist() == 4
         assert eval_env.observation_spec["lazy", "augmented"].shape == (4 + 8,)  # o_cap action slots
