@@ -96,21 +96,28 @@ def _inner_rate(stamps) -> float:
     return len(stamps) / sum(s[2] for s in stamps)
 
 
+def make_trainer(cfg, *, collector, replay_buffer, agent, eval_env, run_dir):
+    """``OffPolicyTrainer(cfg, ...)`` on a recipe's pieces, ``agent`` its updater and policy, quiet."""
+    from lazy_torchrl.trainers import OffPolicyTrainer
+
+    return OffPolicyTrainer(
+        cfg,
+        collector=collector,
+        replay_buffer=replay_buffer,
+        updater=agent,
+        policy=agent.policy,
+        eval_env=eval_env,
+        run_dir=run_dir,
+        progress=False,
+    )
+
+
 def train_once(cfg, *, collector, replay_buffer, agent, eval_env):
     """``OffPolicyTrainer(cfg, ...)`` trained once in a temporary run folder, as the benchmarks time a
     recipe's loop: ``(trainer, summary)`` (the trainer keeps its ``batch_times``)."""
-    from lazy_torchrl.trainers import OffPolicyTrainer
-
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = OffPolicyTrainer(
-            cfg,
-            collector=collector,
-            replay_buffer=replay_buffer,
-            updater=agent,
-            policy=agent.policy,
-            eval_env=eval_env,
-            run_dir=tmp,
-            progress=False,
+        trainer = make_trainer(
+            cfg, collector=collector, replay_buffer=replay_buffer, agent=agent, eval_env=eval_env, run_dir=tmp
         )
         return trainer, trainer.train()
 
@@ -161,7 +168,7 @@ def seeds_vs_singles(seeds: int, frames: int, warmup: int, frames_per_batch: int
     """Wall time of ``seeds`` synchronous runs one after another against one run training them
     together (:func:`~lazy_torchrl.trainers.train_seeds`: the recipes' ``seeds=[...]``), each clock
     started at ``train()`` (the pieces built before): ``{"singles_s", "together_s", "ratio"}``."""
-    from lazy_torchrl.trainers import OffPolicyTrainer, train_seeds
+    from lazy_torchrl.trainers import train_seeds
 
     singles = 0.0
     for seed in range(seeds):
@@ -176,16 +183,10 @@ def seeds_vs_singles(seeds: int, frames: int, warmup: int, frames_per_batch: int
         for seed in range(seeds):
             torch.manual_seed(seed)
             cfg, collector, rb, agent, eval_env = pipeline("sync", frames, warmup, frames_per_batch, 50, workers)
+            run_dir = os.path.join(tmp, str(seed))
             trainers.append(
-                OffPolicyTrainer(
-                    cfg,
-                    collector=collector,
-                    replay_buffer=rb,
-                    updater=agent,
-                    policy=agent.policy,
-                    eval_env=eval_env,
-                    run_dir=os.path.join(tmp, str(seed)),
-                    progress=False,
+                make_trainer(
+                    cfg, collector=collector, replay_buffer=rb, agent=agent, eval_env=eval_env, run_dir=run_dir
                 )
             )
             agents.append(agent)
