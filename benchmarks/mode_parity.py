@@ -37,19 +37,29 @@ def _rows(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def read_side(folder) -> tuple[dict, dict]:
-    """A report folder's finished runs: ``{setting: {seed: final return}}`` and
-    ``{setting: {seed: [(frames, return), ...]}}``."""
-    folder = Path(folder)
-    finals, curves = {}, {}
-    for row in _rows(folder / "runs.csv"):
-        if row["finished"] == "True":
-            finals.setdefault(tuple(row[k] for k in SETTING), {})[int(row["seed"])] = float(row["final_return"])
-    for row in _rows(folder / "evaluations.csv"):
-        key = tuple(row[k] for k in SETTING)
-        curves.setdefault(key, {}).setdefault(int(row["seed"]), []).append(
-            (int(row["frames"]), float(row["return_mean"]))
-        )
+def read_side(folders) -> tuple[dict, dict]:
+    """The finished runs of one report folder, or of several (a side whose seeds were run in
+    batches): ``{setting: {seed: final return}}`` and ``{setting: {seed: [(frames, return), ...]}}``.
+    A seed of one setting in two of the folders is a ``ValueError``."""
+    folders = [folders] if isinstance(folders, (str, Path)) else list(folders)
+    finals, curves, where = {}, {}, {}
+    for folder in map(Path, folders):
+        seen = set()
+        for row in _rows(folder / "runs.csv"):
+            key, seed = tuple(row[k] for k in SETTING), int(row["seed"])
+            if (key, seed) in where:
+                raise ValueError(
+                    f"folders: seed {seed} of {dict(zip(SETTING, key))} is in both {where[key, seed]} and {folder}"
+                )
+            seen.add((key, seed))
+            if row["finished"] == "True":
+                finals.setdefault(key, {})[seed] = float(row["final_return"])
+        where.update(dict.fromkeys(seen, folder))
+        for row in _rows(folder / "evaluations.csv"):
+            key = tuple(row[k] for k in SETTING)
+            curves.setdefault(key, {}).setdefault(int(row["seed"]), []).append(
+                (int(row["frames"]), float(row["return_mean"]))
+            )
     return finals, curves
 
 
@@ -62,7 +72,7 @@ def summary(returns: list[float], *, reps: int, seed: int = 0) -> dict:
 
 
 def compare(a, b, *, a_label: str, b_label: str, algorithm: str | None, out, reps: int = 10000) -> list[dict]:
-    """Compare the report folders ``a`` and ``b`` setting by setting; write ``parity.csv``,
+    """Compare the report folders ``a`` and ``b`` (each one folder or several) setting by setting; write ``parity.csv``,
     ``parity.md`` and the curves into ``out``; return the rows."""
     import matplotlib
 
@@ -127,8 +137,10 @@ def compare(a, b, *, a_label: str, b_label: str, algorithm: str | None, out, rep
 
 def main(argv=None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--a", required=True, help="the first side's report folder (runs.csv, evaluations.csv)")
-    parser.add_argument("--b", required=True, help="the second side's report folder")
+    parser.add_argument(
+        "--a", required=True, nargs="+", help="the first side's report folder(s) (runs.csv, evaluations.csv)"
+    )
+    parser.add_argument("--b", required=True, nargs="+", help="the second side's report folder(s)")
     parser.add_argument("--a-label", default="sync")
     parser.add_argument("--b-label", default="overlap")
     parser.add_argument("--algorithm", default=None, help="only this algorithm's settings")

@@ -76,3 +76,17 @@ def test_an_iqm_outside_the_interval_says_no(tmp_path):
     )
     assert row["overlap_iqm_inside_sync_interval"] is False
     assert (tmp_path / "out" / "parity.md").read_text().strip().endswith("| no |")
+
+
+def test_a_side_of_several_folders_merges_their_seeds_and_refuses_a_seed_twice(tmp_path):
+    a = [_side(tmp_path / "a0", {0: 100.0, 1: 200.0}), _side(tmp_path / "a1", {2: 300.0, 3: 400.0})]
+    b = _side(tmp_path / "b", {0: 260.0, 1: 240.0, 2: 250.0, 3: 9000.0})
+    (row,) = mode_parity.compare(
+        a, b, a_label="sync", b_label="overlap", algorithm=None, out=tmp_path / "out", reps=500
+    )
+    assert row["seeds"] == "0 1 2 3" and row["sync_iqm"] == pytest.approx(250.0)
+    _, curves = mode_parity.read_side(a)
+    assert sorted(curves[next(iter(curves))]) == [0, 1, 2, 3]
+    twice = _side(tmp_path / "a2", {1: 500.0})
+    with pytest.raises(ValueError, match=r"seed 1 of .* is in both"):
+        mode_parity.read_side([*a, twice])
