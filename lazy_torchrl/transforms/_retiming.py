@@ -59,8 +59,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 
 from ._packets import Packing
-from ._state import StatefulTransform, check_key, in_order, masked, reset_rows
-from .random_delay import INBOX_KEYS, RandomDelay, _as, _path
+from ._state import StatefulTransform, cast, check_key, in_order, masked, reset_rows, shaped
+from .random_delay import INBOX_KEYS, RandomDelay, _path
 
 #: the re-timers' own output names, which a delayed key of a packet may not take ("observation" is the delayed "observation")
 _OUTPUT_NAMES = ("augmented", "actions", "valid", "age", "fresh", "reward", "terminated", "missing")
@@ -79,11 +79,6 @@ def _nest(out: dict, values: dict, batch) -> None:
 def _both(rows: torch.Tensor | None, x: torch.Tensor) -> torch.Tensor:
     """``rows & x`` (``rows`` None: every row)."""
     return x if rows is None else rows & x
-
-
-def _shaped(x: torch.Tensor, shape: tuple) -> torch.Tensor:
-    """``x.reshape(shape)``, without a call when it has that shape."""
-    return x if x.shape == shape else x.reshape(shape)
 
 
 __all__ = ["Retiming"]
@@ -622,12 +617,12 @@ class Retiming(StatefulTransform):
         # (the lazy agent's age is its slot count, every slot kept, unless it estimates its bound)
         out = {}
         if packing is None:
-            out["observation"] = _shaped(obs, batch + L["obs_shape"])
+            out["observation"] = shaped(obs, batch + L["obs_shape"])
         else:
             _nest(out, values, batch)
         if self.augmented:
             if packing is None:
-                state = obs if obs.dtype == torch.float32 else obs.to(torch.float32)
+                state = cast(obs, torch.float32, obs.device)
             else:
                 state = packing.floats(values, state_keys)
             parts = [state, actions.reshape(n, -1)]
@@ -638,13 +633,13 @@ class Retiming(StatefulTransform):
             if self.pending_key is not None:
                 parts.append(pending.to(torch.float32))
             aug = masked(torch.cat(parts, -1), v)
-            out["augmented"] = _shaped(aug, batch + aug.shape[-1:])
+            out["augmented"] = shaped(aug, batch + aug.shape[-1:])
         if self.action_history:
             out["actions"] = masked(actions, v.unsqueeze(-1)).reshape(batch + actions.shape[1:])
-        out["valid"] = _shaped(valid, batch + (1,)).clone()
+        out["valid"] = shaped(valid, batch + (1,)).clone()
         if self.has_age:
-            out["age"] = _shaped(age, batch + (1,))
-            out["fresh"] = _shaped(b["fresh"], batch + (1,)).clone()
+            out["age"] = shaped(age, batch + (1,))
+            out["fresh"] = shaped(b["fresh"], batch + (1,)).clone()
         if self.with_reward:
             present = valid & self._at("arrived", at)
             out["reward"] = self._reward(at, present).reshape(batch + L["rew_shape"])
@@ -709,7 +704,7 @@ class Retiming(StatefulTransform):
         inputs = self._step_inputs(next_tensordict)
         inbox = self._read_inbox(next_tensordict)
         pending = None if self.pending_key is None else self._pending(next_tensordict)
-        action = _as(action, torch.float32, self._buffers["steps"].device)
+        action = cast(action, torch.float32, self._buffers["steps"].device)
         out = self._step_kernel(action, inbox, pending, **inputs)
         return self._write_outputs(next_tensordict, out)
 

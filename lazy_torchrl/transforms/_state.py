@@ -34,11 +34,13 @@ from torchrl.envs.transforms import Compose, Transform
 
 __all__ = [
     "StatefulTransform",
+    "cast",
     "check_delay_faults",
     "check_key",
     "in_order",
     "masked",
     "reset_rows",
+    "shaped",
 ]
 
 
@@ -58,6 +60,17 @@ def check_key(name: str, key):
     if isinstance(key, tuple) and key and all(isinstance(k, str) for k in key):
         return key if len(key) > 1 else key[0]
     raise TypeError(f"{name} must be a string or a tuple of strings, got {name}={key!r}.")
+
+
+def cast(x: torch.Tensor, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """``x.to(device, dtype)``, without the call when it already is (a step path of one-row tensors
+    pays microseconds per call)."""
+    return x if x.dtype == dtype and x.device == device else x.to(device=device, dtype=dtype)
+
+
+def shaped(x: torch.Tensor, shape: tuple) -> torch.Tensor:
+    """``x.reshape(shape)``, without the call when it has that shape."""
+    return x if x.shape == shape else x.reshape(shape)
 
 
 def masked(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

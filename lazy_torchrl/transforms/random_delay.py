@@ -37,7 +37,7 @@ from torchrl.data import Categorical, Unbounded
 from ..delays import DelayDistribution
 from ._draws import DelayDraws, check_delay
 from ._packets import Packing
-from ._state import check_key, in_order, masked
+from ._state import cast, check_key, in_order, masked
 
 __all__ = ["INBOX_KEYS", "RandomDelay"]
 
@@ -48,11 +48,6 @@ INBOX_KEYS = ("inbox", "inbox_mask", "inbox_reward", "inbox_terminated")
 def _path(key) -> tuple:
     """A nested key as a tuple of strings."""
     return key if isinstance(key, tuple) else (key,)
-
-
-def _as(x: torch.Tensor, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    """``x.to(device, dtype)``, without a call when it already is."""
-    return x if x.dtype == dtype and x.device == device else x.to(device=device, dtype=dtype)
 
 
 class RandomDelay(DelayDraws):
@@ -300,7 +295,7 @@ class RandomDelay(DelayDraws):
         n, packing = L["n"], L["packing"]
         device = b["delays"].device
         if packing is None:
-            obs = _as(td.get(self.in_keys[0]).reshape(n, -1), L["obs_dtype"], device)
+            obs = cast(td.get(self.in_keys[0]).reshape(n, -1), L["obs_dtype"], device)
         else:
             obs = packing.pack({k: td.get(k).reshape(n, -1) for k in self.in_keys}).to(device)
         if not (self.inbox or self.__dict__.get("_rewards", True)):
@@ -310,14 +305,14 @@ class RandomDelay(DelayDraws):
         rew = (
             torch.zeros((n, r), dtype=rew_dtype, device=device)
             if rew is None
-            else _as(rew.reshape(n, r), rew_dtype, device)
+            else cast(rew.reshape(n, r), rew_dtype, device)
         )
         term = td.get(self.terminated_key, None)
         if term is None:
             term = torch.zeros(n, dtype=torch.bool, device=device)
         else:
             term = term.reshape(n) if term.numel() == n else term.reshape(n, -1)[:, 0]
-            term = _as(term, torch.bool, device)
+            term = cast(term, torch.bool, device)
         return obs, rew, term
 
     def _store(self, values: tuple, rows) -> None:
