@@ -8,25 +8,35 @@ relaunched grid skips its finished runs and continues its killed ones, and grids
 have in common (the delay-free runs, the sanity grid's lazy-BPQL runs in the ``o_max`` sensitivity).
 Then ``benchmarks/report.py`` reports every run under ``<out>``, into ``<out>/report``.
 
+The runs collect in the recipes' default mode, overlap (``collector.mode: null``: the next batch collected
+in a process of its own during the updates, one batch behind the synchronous mode, bit-exact resume), the
+learner on ``threads: auto``'s 2 threads; the committed results of ``benchmarks/results/`` ran in the
+synchronous mode, which ``collector.mode=sync`` (an extra override, below) gives every run again. The jobs
+of ``--pack-seeds`` run synchronously whatever the grid (several seeds in one process run only in sync: a
+null ``collector.mode`` resolves to ``sync`` with ``seeds``), so they are the seed sweep's runs with
+``collector.mode=sync``.
+
 The launcher is Hydra's (``docs/sweeps.md``): ``local`` (the default) runs one run at a time, each
-using both cores of this machine (2 collection workers and the learner);
+using both cores of this machine (the collector's process and the learner's 2 threads);
 ``joblib`` runs ``--jobs`` at a time on this machine; ``ray`` submits every run as a Ray task (a
 cluster: ``RAY_ADDRESS``); ``slurm`` submits them with submitit.
 
     python benchmarks/learning.py --list                                 # the grids, their blocks and run counts
     python benchmarks/learning.py sanity                                 # InvertedPendulum, o_max 10, every algorithm, 3 seeds, 30k frames
-    python benchmarks/learning.py halfcheetah_o5 --launcher joblib --jobs 2 collector.num_workers=1
+    python benchmarks/learning.py halfcheetah_o5 --launcher joblib --jobs 2 collector.num_workers=1 threads=1
+    python benchmarks/learning.py sanity collector.mode=sync             # the committed results' mode
     RAY_ADDRESS=<head>:6379 python benchmarks/learning.py paper --launcher ray
     python benchmarks/learning.py paper --launcher slurm hydra.launcher.partition=<partition> hydra.launcher.timeout_min=4320
     python benchmarks/learning.py sanity --dry-run                       # print the sweep commands only
     python benchmarks/learning.py sanity --pack-seeds                    # lazy-BPQL's seeds of each job in one process
 
-Extra arguments are Hydra overrides given to every run (``collector.num_workers=1``, ``device=cuda``)
-or to the launcher (``hydra.launcher.*``).
+Extra arguments are Hydra overrides given to every run (``collector.num_workers=1``, ``collector.mode=sync``,
+``device=cuda``) or to the launcher (``hydra.launcher.*``).
 
 ``--pack-seeds`` trains the seeds of the lazy-BPQL runs (``lazy_bpql``, ``bpql_constant``) of each job
-in one process (the recipe's ``seeds=[...]``: their updates stacked, each seed in the folder the seed
-sweep gives it, each equal to its own run up to float rounding); the other algorithms sweep the seed.
+in one process (the recipe's ``seeds=[...]``, in the synchronous mode: their updates stacked, each seed in
+the folder the seed sweep gives it, each equal to its own run with ``collector.mode=sync`` up to float
+rounding); the other algorithms sweep the seed.
 """
 
 from __future__ import annotations
@@ -94,7 +104,8 @@ class Block:
         folder (str): the sweep folder below ``--out``; empty: ``frames_<frames>``. A grid whose runs are
             extended (a larger ``--frames`` later) names one, so that every run continues in its folder.
         packed (bool): every job trains all ``seeds`` in one process (``seeds=[...]``, ``seed`` the first
-            of them, the job's own folder that seed's), in the folders the seed sweep gives them; the
+            of them, the job's own folder that seed's; the synchronous collection mode, to which a null
+            ``collector.mode`` resolves with ``seeds``), in the folders the seed sweep gives them; the
             algorithms must be :data:`PACKABLE`. Defaults to False (the seed is swept).
     """
 

@@ -14,7 +14,7 @@ machine hits every variant:
 - ``overlap``, ``overlap_2threads``: ``collector.mode=overlap`` (a collector process of its own
   steps the 2 envs in turn and collects batch k+1 with the weights of after batch k-1's updates
   while the learner updates on batch k), 1 or 2 learner threads; :data:`FASTEST` is the fastest
-  arrangement on 2 cores;
+  arrangement on 2 cores and the recipes' default there;
 - ``async``: ``collector.mode=async`` (the collector free-running, weights copied every
   ``sync_every`` updates); ``async_compiled``: with ``compile=true`` (compiled before the timed part);
 - ``plain``, ``plain_2threads``: one gymnasium env stepped inline in the learner's process, a queue
@@ -63,7 +63,8 @@ PHASES = {
     "plain": ("plain", 1, False),
     "plain_2threads": ("plain", 2, False),
 }
-#: the fastest arrangement on 2 cores (``collector.mode=overlap threads=2``), the end-to-end goal's
+#: the fastest arrangement on 2 cores and the recipes' default there (``collector.mode`` null is
+#: overlap, ``threads: auto`` is 2), the end-to-end goal's
 FASTEST = "overlap_2threads"
 
 
@@ -460,7 +461,7 @@ def main(argv=None):
         parts = [
             f"{mode}, {th} learner thread(s)"
             + (", compiled" if comp else "")
-            + (" (the fastest arrangement)" if k == FASTEST else "")
+            + (" (the recipes' default)" if k == FASTEST else "")
         ]
         if k in r.get("vs_updater", {}):
             parts.append(f"x{r['vs_updater'][k]:.2f} of the updater")
@@ -473,7 +474,7 @@ def main(argv=None):
             f"runs one after another: x{r['seeds']['ratio']:.2f} (rounds: {r['seeds']['samples']})"
         )
     names = {
-        "fastest_vs_plain": "overlap with 2 learner threads against the official code's structure",
+        "fastest_vs_plain": "the default against the official code's structure",
         "seeds_vs_singles": "K seeds in one run against K single runs",
     }
     for key, (value, goal) in r.get("goal", {}).items():

@@ -69,7 +69,7 @@ class CollectorSchema:
     frames_per_batch: int = MISSING
     num_workers: int = MISSING
     init_random_frames: int = MISSING
-    mode: str | None = MISSING  # sync | overlap | async, or null (from async)
+    mode: str | None = MISSING  # sync | overlap | async, or null (from async and seeds: overlap by default)
     async_: bool = MISSING
     sync_every: int = MISSING
 
@@ -185,7 +185,7 @@ class RecipeConfig:
     device: str = MISSING
     seed: int = MISSING
     seeds: list[int] | None = MISSING  # null, or the seeds of one process
-    threads: int = MISSING
+    threads: int | str = MISSING  # auto, or a count
     compile: bool = MISSING
     precision: str = MISSING  # fp32, bf16 or auto
     progress: bool = MISSING

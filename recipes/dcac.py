@@ -41,7 +41,8 @@ def main(cfg: DictConfig) -> dict:
         )
 
     # 1. Envs: GymEnv -> RandomDelay -> the dcac.retiming re-timer (which also passes on the reward
-    #    of the used state), in ParallelEnv workers for collection and once for evaluation; with
+    #    of the used state), for collection (overlap, the default: built in the collector's process;
+    #    sync: ParallelEnv workers) and once for evaluation; with
     #    action_delay a RandomActionDelay, with dcac.delayed_done the episode ending when the stream
     #    shows the terminal state (lazy_torchrl.transforms.delayed_done).
     train_env, eval_env = make_envs(cfg, spec)
@@ -63,7 +64,8 @@ def main(cfg: DictConfig) -> dict:
         **buffer_kwargs(cfg),
     )
 
-    # 4. Collector: acts with the actor (no-ops while not valid, random warm-up), writes the buffer.
+    # 4. Collector: acts with the actor (no-ops while not valid, random warm-up); overlap: in a process of
+    #    its own during the updates, one batch behind (the trainer stores its batches); sync: writes the buffer.
     collector = make_collector(
         train_env, agent.policy, replay_buffer, valid_key=spec.valid_key, **collector_kwargs(cfg)
     )

@@ -33,7 +33,8 @@ def main(cfg: DictConfig) -> dict:
     spec = spec_of(run_config)  # delayed_sac_<retiming>: the stream the model rolls forward from
 
     # 1. Envs: GymEnv -> RandomDelay -> the chosen re-timer (ordered: states used in generation
-    #    order), in ParallelEnv workers for collection and once for evaluation.
+    #    order), for collection (overlap, the default: built in the collector's process; sync:
+    #    ParallelEnv workers) and once for evaluation.
     train_env, eval_env = make_envs(cfg, spec)
 
     # 2. Agent: SAC (actor and twin critics) on the true "observation", a forward model trained on
@@ -45,7 +46,8 @@ def main(cfg: DictConfig) -> dict:
     # 3. Replay buffer: valid frames, the keys of SAC and of the model (true transitions).
     replay_buffer = make_replay_buffer(agent.buffer_keys, valid_key=spec.valid_key, env=eval_env, **buffer_kwargs(cfg))
 
-    # 4. Collector: acts with the model-predicting policy (no-ops while not valid, random warm-up).
+    # 4. Collector: acts with the model-predicting policy (no-ops while not valid, random warm-up;
+    #    overlap: in a process of its own during the updates, one batch behind, model and actor).
     collector = make_collector(
         train_env, agent.policy, replay_buffer, valid_key=spec.valid_key, **collector_kwargs(cfg)
     )

@@ -11,7 +11,7 @@ critics on the true state ``s_t``.
     python recipes/lazy_bpql.py delay.agent_o_max=auto lazy.o_cap=10 lazy.on_missing=hold   # the bound estimated
     python recipes/lazy_bpql.py resume=true hydra.run.dir=<run folder>   # continue a killed run
     python recipes/lazy_bpql.py action_delay.kind=uniform action_delay.a_max=3   # also random action delays <= 3
-    python recipes/lazy_bpql.py seeds=[0,1,2]      # three seeds in one process, in multirun/lazy_bpql/<task>/<delay>/s<seed>
+    python recipes/lazy_bpql.py seeds=[0,1,2]      # three seeds in one process (sync), in multirun/lazy_bpql/<task>/<delay>/s<seed>
 
 Under action delays ``LazyActuation`` applies every action exactly ``a_max`` steps after it was
 sent; the agent acts on ``x_t = (s_{t-o_max}, a_{t-o_max-a_max}, ..., a_{t-1})`` and BPQL learns
@@ -59,8 +59,9 @@ def build(cfg: DictConfig, run_config: dict):
     """One run's envs, agent, replay buffer, collector and trainer; ``(trainer, agent)``."""
     spec = spec_of(run_config)  # lazy_bpql: acts on ("lazy", ...), reads the `lazy` group, action delays
 
-    # 1. Envs: GymEnv -> RandomDelay -> LazyRetiming, in ParallelEnv workers for collection and once
-    #    for evaluation: every state used exactly o_max steps after it was generated (the `lazy` keys:
+    # 1. Envs: GymEnv -> RandomDelay -> LazyRetiming, for collection (overlap, the default: a factory the
+    #    collector's process builds; sync: ParallelEnv workers) and once for evaluation: every state
+    #    used exactly o_max steps after it was generated (the `lazy` keys:
     #    an estimated bound, held states). Under action delays LazyActuation comes first, and the env
     #    also writes the total-delay stream ("total", ...).
     train_env, eval_env = make_envs(cfg, spec)
@@ -79,7 +80,8 @@ def build(cfg: DictConfig, run_config: dict):
         agent.buffer_keys, valid_key=learn["valid"], prepare=agent.prepare, env=eval_env, **buffer_kwargs(cfg)
     )
 
-    # 4. Collector: acts with the actor (no-ops while not valid, random warm-up), writes the buffer.
+    # 4. Collector: acts with the actor (no-ops while not valid, random warm-up); overlap: in a process of
+    #    its own during the updates, one batch behind (the trainer stores its batches); sync: writes the buffer.
     collector = make_collector(
         train_env, agent.policy, replay_buffer, valid_key=spec.valid_key, **collector_kwargs(cfg)
     )

@@ -1,14 +1,15 @@
 """The one module that reads a Hydra config: a recipe config turned into the library's plain keyword values.
 
 A recipe (``recipes/*.py``) reads top to bottom, as TorchRL's ``sota-implementations`` do:
-:func:`setup` (the config checked, the process's threads and seed, the resolved config);
-:func:`finished` (a finished run asked to resume: its summary, and nothing built); :func:`make_envs`
-(:func:`~lazy_torchrl.envs.make_run_envs`: the collection and evaluation envs of the algorithm's
-stream); its agent (:meth:`AgentSpec.build <lazy_torchrl.agents.AgentSpec.build>` with
-:func:`sac_kwargs`); the replay buffer (:func:`~lazy_torchrl.data.make_replay_buffer` with
-:func:`buffer_kwargs`); the collector (:func:`~lazy_torchrl.collectors.make_collector` with
-:func:`collector_kwargs`); the :class:`~lazy_torchrl.trainers.OffPolicyTrainer` (:func:`make_trainer`:
-:func:`trainer_config`, :func:`learner_precision`, :func:`make_run_logger`); then :func:`run`. With
+:func:`setup` (the config checked, the process's threads and seed, the resolved config with the
+collection mode it resolved); :func:`finished` (a finished run asked to resume: its summary, and
+nothing built); :func:`make_envs` (:func:`~lazy_torchrl.envs.make_run_envs`: the collection and
+evaluation envs of the algorithm's stream); its agent (:meth:`AgentSpec.build
+<lazy_torchrl.agents.AgentSpec.build>` with :func:`sac_kwargs`); the replay buffer
+(:func:`~lazy_torchrl.data.make_replay_buffer` with :func:`buffer_kwargs`); the collector
+(:func:`~lazy_torchrl.collectors.make_collector` with :func:`collector_kwargs`); the
+:class:`~lazy_torchrl.trainers.OffPolicyTrainer` (:func:`make_trainer`: :func:`trainer_config`,
+:func:`learner_precision`, :func:`learner_threads`, :func:`make_run_logger`); then :func:`run`. With
 ``seeds`` a list, :func:`run_seeds` builds that pipeline once per seed (:func:`seed_config`, its folder
 :func:`seed_run_dir`) and trains them in one process (:class:`~lazy_torchrl.trainers.MultiSeedTrainer`). Each
 helper translates config keys into the library's keywords, and names a bad value by its dotted key
@@ -46,7 +47,9 @@ from lazy_torchrl.objectives import (
 )
 from lazy_torchrl.trainers import (
     OffPolicyTrainer,
+    ThreadsChoice,
     TrainerConfig,
+    choose_threads,
     make_logger,
     prepare_process,
     resumes,
@@ -66,6 +69,7 @@ __all__ = [
     "finished",
     "lazy_kwargs",
     "learner_precision",
+    "learner_threads",
     "learning_keys",
     "make_envs",
     "make_run_logger",
@@ -163,6 +167,8 @@ def trainer_config(cfg) -> TrainerConfig:
         >>> cfg = OmegaConf.load("recipes/config/common.yaml")
         >>> trainer_config(OmegaConf.merge(cfg, {"collector": {"async": True}})).asynchronous
         True
+        >>> trainer_config(cfg).mode, trainer_config(OmegaConf.merge(cfg, {"seeds": [0, 1]})).mode
+        ('overlap', 'sync')
         >>> trainer_config(OmegaConf.merge(cfg, {"collector": {"total_frames": 0}}))
         Traceback (most recent call last):
         ...
@@ -205,9 +211,41 @@ def _asynchronous(cfg) -> bool:
 
 
 def _mode(cfg) -> str:
-    """``collector.mode`` with ``collector.async`` (null, or a config saved before the key: from ``async``)."""
+    """``collector.mode`` with ``collector.async`` and ``seeds``: null is ``async`` with ``collector.async=true``,
+    ``sync`` with ``seeds`` a list (several seeds in one process run in lock-step, synchronously), else ``overlap``."""
+    mode, asynchronous = cfg.collector.get("mode"), _asynchronous(cfg)
+    if mode is None and not asynchronous:
+        return "sync" if cfg.get("seeds") is not None else "overlap"
     with _named_by_keys(_TRAINER_KEYS):
-        return collector_mode(cfg.collector.get("mode"), _asynchronous(cfg))
+        return collector_mode(mode, asynchronous)
+
+
+def _threads(cfg) -> ThreadsChoice:
+    try:
+        return choose_threads(cfg.threads)
+    except ValueError:
+        raise ValueError(f"threads must be auto or an int >= 1, got threads={cfg.threads!r}") from None
+
+
+def learner_threads(cfg) -> ThreadsChoice:
+    """``cfg.threads`` resolved (:func:`~lazy_torchrl.trainers.choose_threads`): an int as it is, ``auto``
+    ``min(2, the CPUs this process may use)``; the count and the reason, which :func:`make_trainer` prints
+    (``learner threads: 2 (auto: min(2, 2 CPUs this process may use))``) and the run's provenance records.
+
+    Examples:
+        >>> from omegaconf import OmegaConf
+        >>> from recipe_utils import learner_threads
+        >>> learner_threads(OmegaConf.create({"threads": 1}))
+        ThreadsChoice(threads=1, reason='asked')
+        >>> choice = learner_threads(OmegaConf.load("recipes/config/common.yaml"))  # threads: auto
+        >>> 1 <= choice.threads <= 2, choice.reason.startswith("auto: min(2, ")
+        (True, True)
+        >>> learner_threads(OmegaConf.create({"threads": "many"}))
+        Traceback (most recent call last):
+        ...
+        ValueError: threads must be auto or an int >= 1, got threads='many'
+    """
+    return _threads(cfg)
 
 
 def buffer_kwargs(cfg) -> dict:
@@ -240,17 +278,18 @@ def _storage(cfg) -> str:
 def collector_kwargs(cfg) -> dict:
     """The collector's settings of a recipe config, as keywords of
     :func:`~lazy_torchrl.collectors.make_collector`: ``frames_per_batch``, ``total_frames``,
-    ``init_random_frames`` (``collector.*``), ``mode`` (``collector.mode`` with ``collector.async``:
-    ``"sync"``, ``"overlap"`` or ``"async"``) and ``device``.
+    ``init_random_frames`` (``collector.*``), ``mode`` (``collector.mode`` with ``collector.async`` and
+    ``seeds``: ``"sync"``, ``"overlap"`` or ``"async"``; null is ``"overlap"``, ``"async"`` with
+    ``collector.async=true``, ``"sync"`` with ``seeds`` a list) and ``device``.
 
     Examples:
         >>> from omegaconf import OmegaConf
         >>> from recipe_utils import collector_kwargs
         >>> cfg = OmegaConf.load("recipes/config/common.yaml")
         >>> collector_kwargs(cfg)["init_random_frames"], collector_kwargs(cfg)["mode"]
-        (5000, 'sync')
-        >>> collector_kwargs(OmegaConf.merge(cfg, {"collector": {"mode": "overlap"}}))["mode"]
-        'overlap'
+        (5000, 'overlap')
+        >>> collector_kwargs(OmegaConf.merge(cfg, {"collector": {"mode": "sync"}}))["mode"]
+        'sync'
     """
     return dict(
         frames_per_batch=int(cfg.collector.frames_per_batch),
@@ -308,17 +347,21 @@ def sac_kwargs(cfg) -> dict:
 
 
 def setup(cfg: DictConfig) -> dict:
-    """Check ``cfg.device``, ``cfg.resume``, ``cfg.precision`` and the trainer's settings
+    """Check ``cfg.device``, ``cfg.resume``, ``cfg.precision``, ``cfg.threads`` and the trainer's settings
     (:func:`trainer_config`: a bad value named by its key), make the process ready
-    (:func:`~lazy_torchrl.trainers.prepare_process`: ``cfg.threads``, ``cfg.seed``); return the
-    resolved config as a plain dict. Nothing is built."""
+    (:func:`~lazy_torchrl.trainers.prepare_process`: the threads :func:`learner_threads` resolves,
+    ``cfg.seed``); return the resolved config as a plain dict, its ``collector.mode`` the mode the run
+    collects in (a null one resolved: ``summary.json`` and the checkpoints record the mode that ran, and a
+    resume in another mode is refused naming the key). Nothing is built."""
     resolve_device(cfg.device)  # before any env is built
     resume_mode(cfg.resume)
     _precision(cfg)
     seeds_of(cfg)
     trainer_config(cfg)  # the budgets and schedules, checked before anything is built
-    prepare_process(threads=int(cfg.threads), seed=int(cfg.seed))
-    return _resolved(cfg)
+    prepare_process(threads=_threads(cfg).threads, seed=int(cfg.seed))
+    run_config = _resolved(cfg)
+    run_config["collector"]["mode"] = _mode(cfg)
+    return run_config
 
 
 def finished(cfg: DictConfig, run_config: dict) -> dict | None:
@@ -358,7 +401,7 @@ def make_envs(
 
     Args:
         cfg (DictConfig): the recipe config (``env``, ``delay``, ``action_delay``, ``collector``,
-            ``threads``, ``seed``).
+            ``seeds``, ``threads``, ``seed``).
         retiming (AgentSpec, str or None): the algorithm, whose
             :meth:`~lazy_torchrl.agents.AgentSpec.env_kwargs` give the env's settings; or the re-timed
             stream the agent sees (``"lazy"``, ``"ordered"``, ``"unordered"``, ``"newest"``; ``None``:
@@ -394,7 +437,7 @@ def make_envs(
         num_workers=int(cfg.collector.num_workers),
         seed=int(cfg.seed),
         env_factory=_mode(cfg) != "sync",
-        num_threads=int(cfg.threads),
+        num_threads=_threads(cfg).threads,
         **kwargs,
     )
 
@@ -466,9 +509,10 @@ def make_trainer(
     """The run's :class:`~lazy_torchrl.trainers.OffPolicyTrainer` over the parts a recipe built.
 
     Its settings are :func:`trainer_config`'s with the precision that :func:`learner_precision` sets
-    on ``agent.updater``; its logger :func:`make_run_logger`'s (opened last, once the settings are
-    checked); its folder ``cfg.logger.dir``; it evaluates ``agent.policy`` where ``spec.valid_key``
-    (as the collector acts) and titles the learning curve :meth:`spec.title <lazy_torchrl.agents.AgentSpec.title>`.
+    on ``agent.updater`` and the learner's threads of :func:`learner_threads` (both printed, both
+    recorded in the run's provenance); its logger :func:`make_run_logger`'s (opened last, once the
+    settings are checked); its folder ``cfg.logger.dir``; it evaluates ``agent.policy`` where
+    ``spec.valid_key`` (as the collector acts) and titles the learning curve :meth:`spec.title <lazy_torchrl.agents.AgentSpec.title>`.
 
     Args:
         cfg (DictConfig): the recipe config.
@@ -481,7 +525,11 @@ def make_trainer(
         replay_buffer (DelayReplayBuffer): the buffer.
         eval_env (EnvBase): the evaluation env.
     """
-    config = dataclasses.replace(trainer_config(cfg), precision=learner_precision(cfg, agent).precision)
+    threads = learner_threads(cfg)
+    print(f"learner threads: {threads.threads} ({threads.reason})")
+    config = dataclasses.replace(
+        trainer_config(cfg), precision=learner_precision(cfg, agent).precision, threads=threads.threads
+    )
     logger = make_run_logger(cfg, run_config, delayed=spec.retiming is not None)
     return OffPolicyTrainer(
         config,
@@ -508,15 +556,16 @@ def run(trainer: OffPolicyTrainer, cfg: DictConfig) -> dict:
 # -- several seeds in one process (``seeds: [0, 1, 2]``) ------------------------------------------------
 def seeds_of(cfg) -> list[int] | None:
     """``cfg.seeds`` checked: ``None`` (the one run of ``cfg.seed``), or the distinct seeds to train in one
-    process, which lazy-BPQL offers in the synchronous collection mode, in fp32, without ``compile`` and
-    without ``optim.on_nonfinite=skip`` (``ValueError`` naming the key otherwise).
+    process, which lazy-BPQL offers in the synchronous collection mode (what ``collector.mode: null``
+    resolves to with ``seeds`` a list), in fp32, without ``compile`` and without
+    ``optim.on_nonfinite=skip`` (``ValueError`` naming the key otherwise).
 
     Examples:
         >>> from omegaconf import OmegaConf
         >>> from recipe_utils import seeds_of
         >>> cfg = OmegaConf.load("recipes/config/lazy_bpql.yaml")
         >>> cfg = OmegaConf.merge(OmegaConf.load("recipes/config/common.yaml"), cfg)
-        >>> seeds_of(cfg) is None, seeds_of(OmegaConf.merge(cfg, {"seeds": [0, 1, 2]}))
+        >>> seeds_of(cfg) is None, seeds_of(OmegaConf.merge(cfg, {"seeds": [0, 1, 2]}))  # collector.mode: null
         (True, [0, 1, 2])
         >>> seeds_of(OmegaConf.merge(cfg, {"seeds": [0, 1], "collector": {"mode": "overlap"}}))
         Traceback (most recent call last):
@@ -576,7 +625,8 @@ def seed_run_dir(cfg, seed: int) -> Path:
 
 
 def seed_config(cfg, seed: int, run_dir) -> DictConfig:
-    """The config of seed ``seed``'s own run: ``cfg`` with ``seed=seed``, ``seeds=null`` and ``logger.dir=run_dir``,
+    """The config of seed ``seed``'s own run: ``cfg`` with ``seed=seed``, ``seeds=null``, ``logger.dir=run_dir``
+    and the collection mode of ``cfg`` (``sync``, to which a null ``collector.mode`` resolves with ``seeds``),
     the config a single run of that seed in that folder has.
 
     Examples:
@@ -584,10 +634,11 @@ def seed_config(cfg, seed: int, run_dir) -> DictConfig:
         >>> from recipe_utils import seed_config
         >>> cfg = OmegaConf.merge(OmegaConf.load("recipes/config/common.yaml"), {"seeds": [0, 1]})
         >>> one = seed_config(cfg, 1, "/tmp/s1")
-        >>> one.seed, one.seeds, one.logger.dir
-        (1, None, '/tmp/s1')
+        >>> one.seed, one.seeds, one.logger.dir, one.collector.mode
+        (1, None, '/tmp/s1', 'sync')
     """
     one = cfg.copy()
+    one.collector.mode = _mode(cfg)  # seeds=null alone would resolve a null mode to overlap
     one.seed = seed
     one.seeds = None
     one.logger.dir = str(run_dir)

@@ -33,8 +33,9 @@ def main(cfg: DictConfig) -> dict:
         return summary
     spec = spec_of(run_config)  # sac_<variant>: what the agent sees, when it acts
 
-    # 1. Envs: GymEnv -> RandomDelay -> the variant's re-timer (none for delay_free), in ParallelEnv
-    #    workers for collection and once for evaluation.
+    # 1. Envs: GymEnv -> RandomDelay -> the variant's re-timer (none for delay_free), for collection
+    #    (overlap, the default: built in the collector's process; sync: ParallelEnv workers) and once
+    #    for evaluation.
     train_env, eval_env = make_envs(cfg, spec)
 
     # 2. Agent: SAC with actor and critics on the variant's state.
@@ -47,7 +48,8 @@ def main(cfg: DictConfig) -> dict:
         agent.buffer_keys, valid_key=spec.valid_key, prepare=agent.prepare, env=eval_env, **buffer_kwargs(cfg)
     )
 
-    # 4. Collector: acts with the actor where valid (no-ops otherwise), random warm-up.
+    # 4. Collector: acts with the actor where valid (no-ops otherwise), random warm-up (overlap: in a
+    #    process of its own during the updates, one batch behind).
     collector = make_collector(
         train_env, agent.policy, replay_buffer, valid_key=spec.valid_key, **collector_kwargs(cfg)
     )

@@ -167,6 +167,7 @@ episodes = run_episodes(env, trained.acting_policy(env), 3, max_steps=200, seed=
 print("returns:", episodes.returns)
 
 # %%
-# The full recipe, with the paper's settings and a progress bar:
-# ``python recipes/lazy_bpql.py`` (30,000 frames; about 4 minutes on 2 CPU cores, where it reaches
-# the maximum return of 1000).
+# The full recipe, with the paper's settings and a progress bar: ``python recipes/lazy_bpql.py``
+# (30,000 frames, collected beside the updates in the default overlap mode, the learner on
+# ``threads: auto``'s 2 threads) takes about 6 minutes on 2 CPU cores and reaches the maximum
+# return of 1000; ``collector.mode=sync threads=1``, collect then update, about 8 minutes.

@@ -9,10 +9,14 @@ flagged (the replay buffer counts it) or, with ``on_nonfinite="error"``, stops t
 action is sent to the env.
 
 Three modes, chosen by ``mode`` (the recipe key ``collector.mode``; ``asynchronous=True``, the
-recipe key ``collector.async=true``, is ``mode="async"``):
+recipe key ``collector.async=true``, is ``mode="async"``). This function's default is the
+synchronous mode, over an env built in this process, as TorchRL's ``Collector``; the recipes'
+default is the overlap mode (their ``collector.mode: null``), for which they build the env as a
+factory (:func:`~lazy_torchrl.envs.make_run_envs` with ``env_factory=True``) and pass ``mode="overlap"``
+here and to :class:`~lazy_torchrl.trainers.TrainerConfig`:
 
-* synchronous (default): a ``Collector`` in the learner's process over the env (usually a
-  ``ParallelEnv``), writing every batch into the buffer itself (``Collector(replay_buffer=...)``;
+* synchronous (this function's default): a ``Collector`` in the learner's process over the env
+  (usually a ``ParallelEnv``), writing every batch into the buffer itself (``Collector(replay_buffer=...)``;
   its ``init_random_frames`` counts the buffer's ``write_count``, the collected frames, so a
   resumed run continues the warm-up where it stopped). The learner iterates it: collect a batch,
   then update. The policy is the learner's own module: every batch acts with the newest weights.
@@ -23,9 +27,9 @@ recipe key ``collector.async=true``, is ``mode="async"``):
   updates (on another core, outside the learner's GIL); the trainer copies the learner's weights
   to it every ``sync_every`` updates (``collector.update_policy_weights_``), whenever the process
   takes them: not bit-exact.
-* overlap: an :class:`~lazy_torchrl.collectors.OverlapCollector`, a process of its own (built, like
-  the asynchronous one, from an env factory) that collects batch ``k + 1`` during the updates on
-  batch ``k``, acting with the weights the learner had when batch ``k`` arrived: a policy one batch
+* overlap (the recipes' default): an :class:`~lazy_torchrl.collectors.OverlapCollector`, a process
+  of its own (built, like the asynchronous one, from an env factory) that collects batch ``k + 1``
+  during the updates on batch ``k``, acting with the weights the learner had when batch ``k`` arrived: a policy one batch
   older than the synchronous mode's, always, so the run stays a function of its seed (bit-exact
   resume included).
 """
@@ -101,7 +105,8 @@ def make_collector(
             no-ops; ``None`` for an undelayed env.
         asynchronous (bool): ``mode="async"`` (the older flag). Defaults to False.
         mode (str, optional): ``"sync"``, ``"overlap"`` or ``"async"`` (see the module docstring);
-            ``None`` (default): ``"async"`` with ``asynchronous=True``, else ``"sync"``.
+            ``None`` (default): ``"async"`` with ``asynchronous=True``, else ``"sync"`` (the recipes
+            pass ``"overlap"`` for their ``collector.mode: null``).
         device: where the policy runs in the synchronous mode (the agent's device); the envs and
             the collected batches stay on the CPU, and an asynchronous collector acts on the CPU.
             Defaults to ``"cpu"``.

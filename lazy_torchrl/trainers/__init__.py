@@ -7,14 +7,15 @@
 * ``evaluation``: :func:`evaluate`, :func:`play_episodes`, :func:`write_learning_curve`;
 * ``checkpoint``: a run folder's checkpoints and ``policy.pt`` (:func:`~lazy_torchrl.trainers.checkpoint.save_policy`);
 * resume modes (``resume=false|true|auto``): :func:`finished_run`, :func:`finished_summary`, :func:`resumes`;
-* around the trainer (``launch``): :func:`prepare_process`, :func:`set_learner_precision`, :func:`train_and_close`;
+* around the trainer (``launch``): :func:`choose_threads`, :func:`prepare_process`, :func:`set_learner_precision`,
+  :func:`train_and_close`;
 * provenance (:mod:`lazy_torchrl.trainers.provenance`): what a run records of its CPU, device and package versions, per segment;
 * loggers (``loggers``): :func:`make_logger`, :func:`run_name`, :func:`log_hparams`, :func:`rewind_logger`;
 * playback (``recipes/evaluate.py``): :func:`load_policy`, :func:`make_eval_env`, :func:`run_episodes`.
 """
 
 from .evaluation import evaluate, play_episodes, write_learning_curve
-from .launch import prepare_process, set_learner_precision, train_and_close
+from .launch import AUTO_THREADS, ThreadsChoice, choose_threads, prepare_process, set_learner_precision, train_and_close
 from .loggers import LOGGER_BACKENDS, close_logger, hparams, log_hparams, make_logger, rewind_logger, run_name
 from .multi_seed import MultiSeedTrainer, SeedAgent, seed_agent, train_seeds
 from .playback import Episodes, TrainedPolicy, load_policy, make_eval_env, run_episodes
@@ -22,13 +23,16 @@ from .resume import finished_run, finished_summary, resumes
 from .trainer import OffPolicyTrainer, TrainerConfig
 
 __all__ = [
+    "AUTO_THREADS",
     "LOGGER_BACKENDS",
     "Episodes",
     "MultiSeedTrainer",
     "OffPolicyTrainer",
     "SeedAgent",
+    "ThreadsChoice",
     "TrainedPolicy",
     "TrainerConfig",
+    "choose_threads",
     "close_logger",
     "evaluate",
     "finished_run",

@@ -1,5 +1,7 @@
 """What a recipe does around its trainer: the process made ready, the learner's precision set, the run trained.
 
+* :func:`choose_threads`: the learner's torch threads, ``threads`` (an int, or ``"auto"``: at most
+  :data:`AUTO_THREADS`, no more than the CPUs this process may use) resolved, with the reason;
 * :func:`prepare_process`: the learner's torch threads and seed, and a multiprocessing start method
   that the run's worker processes know, before anything is built;
 * :func:`set_learner_precision`: ``precision`` (``"fp32"``, ``"bf16"`` or ``"auto"``) resolved on the
@@ -11,7 +13,9 @@
 from __future__ import annotations
 
 import multiprocessing
+import os
 from functools import partial
+from typing import NamedTuple
 
 import torch
 
@@ -19,7 +23,19 @@ from ..objectives import BPQLUpdater, PrecisionChoice, bf16_update_probe, choose
 from .loggers import close_logger
 from .resume import resumes
 
-__all__ = ["prepare_process", "set_learner_precision", "train_and_close"]
+__all__ = [
+    "AUTO_THREADS",
+    "ThreadsChoice",
+    "choose_threads",
+    "prepare_process",
+    "set_learner_precision",
+    "train_and_close",
+]
+
+#: the most learner threads ``threads="auto"`` gives: on 2 cores, the overlap mode with 2 learner
+#: threads trains fastest (1.65x the frames/s of sync with 1 thread; 1 learner thread: 1.49x;
+#: ``benchmarks/results/arrangements/``), the collector's process and the learner sharing both cores
+AUTO_THREADS = 2
 
 
 def _int(name: str, value, minimum: int | None = None) -> int:
@@ -27,6 +43,53 @@ def _int(name: str, value, minimum: int | None = None) -> int:
         kind = "an int" if minimum is None else f"an int >= {minimum}"
         raise ValueError(f"{name} must be {kind}, got {name}={value!r}")
     return value
+
+
+class ThreadsChoice(NamedTuple):
+    """What :func:`choose_threads` chose: the learner's torch thread count, and why."""
+
+    threads: int
+    reason: str
+
+
+def _usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask where the OS has one, else every CPU)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def choose_threads(threads: int | str) -> ThreadsChoice:
+    """The learner's torch threads that ``threads`` asks for: an int as it is, ``"auto"`` at most
+    :data:`AUTO_THREADS`, no more than the CPUs this process may use (``os.sched_getaffinity``).
+
+    Args:
+        threads (int or str): an int >= 1, or ``"auto"``.
+
+    Returns:
+        ThreadsChoice: the thread count and why (what a run prints: ``learner threads: 2 (auto: ...)``).
+
+    Examples:
+        >>> from lazy_torchrl.trainers import choose_threads
+        >>> choose_threads(3)
+        ThreadsChoice(threads=3, reason='asked')
+        >>> choice = choose_threads("auto")
+        >>> 1 <= choice.threads <= 2, choice.reason.startswith("auto: min(2, ")
+        (True, True)
+        >>> choose_threads(0)
+        Traceback (most recent call last):
+        ...
+        ValueError: threads must be auto or an int >= 1, got threads=0
+    """
+    if threads == "auto":
+        cpus = _usable_cpus()
+        return ThreadsChoice(
+            min(AUTO_THREADS, cpus),
+            f"auto: min({AUTO_THREADS}, {cpus} CPU{'s' if cpus != 1 else ''} this process may use)",
+        )
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be auto or an int >= 1, got threads={threads!r}")
+    return ThreadsChoice(threads, "asked")
 
 
 def prepare_process(*, threads: int, seed: int) -> None:

@@ -11,7 +11,9 @@ resume finds another one, with a warning that names what changed) in its checkpo
 ``summary.json``; ``benchmarks/report.py`` lists each run's beside its results. The learner's
 precision is part of the record when it is not fp32 (``"precision": "bf16"``, what ``precision=bf16``
 or ``precision=auto`` chose; a record without it is fp32): a resume in another precision is a
-change of numerics too.
+change of numerics too. So are the learner's torch threads when they are not 1 (``"threads": 2``,
+what ``threads=2`` or ``threads=auto`` chose; a record without them is 1 thread): bit for bit is
+tested at one thread count.
 """
 
 from __future__ import annotations
@@ -28,6 +30,9 @@ __all__ = ["PACKAGES", "provenance", "provenance_changes", "provenance_text"]
 #: the packages whose versions a run records: those that compute it
 PACKAGES = ("lazy_torchrl", "torch", "torchrl", "tensordict", "gymnasium", "mujoco", "numpy")
 
+#: what a record without the entry means: the learner's settings a run records only when not these
+_UNRECORDED = {"precision": "fp32", "threads": 1}
+
 
 def _cpu() -> str:
     """The CPU's model name (Linux: ``/proc/cpuinfo``) and the instruction set torch's kernels use."""
@@ -43,10 +48,14 @@ def _cpu() -> str:
 
 
 def provenance(
-    device: str | torch.device = "cpu", packages: Sequence[str] = PACKAGES, *, precision: str | None = None
-) -> dict[str, str]:
-    """Python's version, the CPU (and the CUDA device a run on one uses), the learner's precision and each
-    installed package's version.
+    device: str | torch.device = "cpu",
+    packages: Sequence[str] = PACKAGES,
+    *,
+    precision: str | None = None,
+    threads: int | None = None,
+) -> dict[str, str | int]:
+    """Python's version, the CPU (and the CUDA device a run on one uses), the learner's precision and
+    threads, and each installed package's version.
 
     Args:
         device (str or torch.device): the run's device; a CUDA device adds its name and CUDA's
@@ -57,6 +66,8 @@ def provenance(
     Keyword Args:
         precision (str, optional): the learner's precision (``"fp32"``, ``"bf16"``), recorded as
             ``"precision"``; left out when ``None`` (default).
+        threads (int, optional): the learner's torch threads, recorded as ``"threads"``; left out when
+            ``None`` (default).
 
     Examples:
         >>> import torch
@@ -68,6 +79,8 @@ def provenance(
         ['python', 'cpu']
         >>> provenance(packages=[], precision="bf16")["precision"]
         'bf16'
+        >>> provenance(packages=[], threads=2)["threads"]
+        2
     """
     found = {"python": platform.python_version(), "cpu": _cpu()}
     device = torch.device(device)
@@ -75,6 +88,8 @@ def provenance(
         found["cuda"] = f"{torch.cuda.get_device_name(device)} (CUDA {torch.version.cuda})"
     if precision is not None:
         found["precision"] = precision
+    if threads is not None:
+        found["threads"] = threads
     for name in packages:
         try:
             found[name] = importlib.metadata.version(name)
@@ -90,17 +105,20 @@ def provenance_changes(saved: Mapping[str, str], here: Mapping[str, str]) -> lis
         saved (mapping): a record kept with a run (a segment of its ``"provenance"``; its
             ``"from_frames"`` is where the segment starts, not an entry, and is skipped).
         here (mapping): this process's record (:func:`provenance`). A ``"precision"`` missing from
-            either is ``"fp32"`` (a record written before the precision was kept).
+            either is ``"fp32"`` (a record written before the precision was kept, or of an fp32 run),
+            a ``"threads"`` missing from either is ``1``.
 
     Examples:
         >>> from lazy_torchrl.trainers.provenance import provenance_changes
         >>> provenance_changes({"from_frames": 0, "mujoco": "4.0.1", "torch": "2.13.0"}, {"mujoco": "4.2.0", "torch": "2.13.0"})
         ['mujoco 4.0.1 there, 4.2.0 here']
+        >>> provenance_changes({"torch": "2.13.0"}, {"torch": "2.13.0", "threads": 2})
+        ['threads 1 there, 2 here']
     """
     names = sorted((saved.keys() | here.keys()) - {"from_frames"})
 
     def get(record, name):
-        return record.get(name, "fp32" if name == "precision" else None)
+        return record.get(name, _UNRECORDED.get(name))
 
     return [f"{n} {get(saved, n)} there, {get(here, n)} here" for n in names if get(saved, n) != get(here, n)]
 

@@ -79,11 +79,24 @@ def _flat(config: Mapping, prefix: str = "") -> dict:
     return out
 
 
+def _collection_mode(flat: dict) -> dict:
+    """``flat`` with a null (or missing) ``collector.mode`` read as the mode it names in the library:
+    ``"async"`` with ``collector.async``, else ``"sync"`` (the recipes record the mode they resolved,
+    so a null one is a config saved before they did, when the recipes' null meant this too)."""
+    if flat.get("collector.mode") is None and any(k.startswith("collector.") for k in flat):
+        flat = {**flat, "collector.mode": "async" if flat.get("collector.async") is True else "sync"}
+    return flat
+
+
 def config_differences(saved: Mapping, requested: Mapping, *, ignore=SAME_RUN_IGNORES) -> list[str]:
     """The keys where two resolved run configs differ, as ``"key: saved there, requested here"``.
 
     Sections and keys named in ``ignore`` are skipped; a key that one config lacks counts as
-    ``None`` there (a config saved by an older version of the package, before the key existed).
+    ``None`` there (a config saved by an older version of the package, before the key existed). A
+    null or missing ``collector.mode`` (in a config with a ``collector`` section) is the mode it
+    names in the library, ``"async"`` with ``collector.async`` and ``"sync"`` otherwise: the recipes
+    record the mode they run (their ``collector.mode: null`` resolves to ``"overlap"``), so a
+    synchronous run saved with a null mode is resumed as one only with ``collector.mode=sync``.
 
     Args:
         saved (mapping): the config saved with the run (``summary.json``'s or the checkpoint's).
@@ -97,8 +110,13 @@ def config_differences(saved: Mapping, requested: Mapping, *, ignore=SAME_RUN_IG
         >>> saved = {"seed": 0, "optim": {"lr": 3e-4}, "threads": 1}
         >>> config_differences(saved, {"seed": 0, "optim": {"lr": 1e-3}, "threads": 2, "delay": {"agent_o_max": None}})
         ['optim.lr: 0.0003 there, 0.001 here']
+        >>> old = {"collector": {"mode": None, "async": False}}  # a synchronous run, saved with a null mode
+        >>> config_differences(old, {"collector": {"mode": "sync", "async": False}})
+        []
+        >>> config_differences(old, {"collector": {"mode": "overlap", "async": False}})
+        ["collector.mode: 'sync' there, 'overlap' here"]
     """
-    a, b = _flat(saved), _flat(requested)
+    a, b = _collection_mode(_flat(saved)), _collection_mode(_flat(requested))
     skipped = tuple(ignore)
     diffs = []
     for key in sorted(a.keys() | b.keys()):

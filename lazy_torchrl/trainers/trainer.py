@@ -12,9 +12,14 @@ logging, the progress bar, checkpoints and resume (written and verified by
 policy of every checkpoint in ``policies/``, so that any point of a long run's curve can be
 re-played later, e.g. by ``recipes/evaluate.py``).
 
-Three modes (``TrainerConfig.mode``; ``asynchronous=True`` is ``mode="async"``):
+Three modes (``TrainerConfig.mode``; ``asynchronous=True`` is ``mode="async"``). The library's default
+is the synchronous mode, which goes with :func:`~lazy_torchrl.collectors.make_collector`'s default (a
+TorchRL ``Collector`` over an env built in this process); the recipes default to the overlap mode
+(``collector.mode: null``, ``recipes/config/common.yaml``), which needs a picklable env factory
+(:func:`~lazy_torchrl.envs.make_run_envs` with ``env_factory=True``) and ``mode="overlap"`` given to
+both ``make_collector`` and :class:`TrainerConfig`:
 
-* **synchronous** (default): collect a batch, store it, update, repeat. Reproducible resume: a
+* **synchronous** (the library's default): collect a batch, store it, update, repeat. Reproducible resume: a
   checkpoint is written between collection batches, after which every worker env is re-seeded
   (``seed + 1000 * k`` for the ``k``-th checkpoint) and reset, so a run killed after a checkpoint
   and resumed from it continues exactly as the uninterrupted run would have: same frames, same
@@ -29,7 +34,7 @@ Three modes (``TrainerConfig.mode``; ``asynchronous=True`` is ``mode="async"``):
   ``total_frames`` frames, stores each of them at most once, and makes ``utd_ratio`` updates per
   stored frame; the batch in flight at a checkpoint and everything after it are lost and
   collected again.
-* **overlap**: the collector has a process of its own
+* **overlap** (the recipes' default): the collector has a process of its own
   (:class:`~lazy_torchrl.collectors.OverlapCollector`, ``make_collector(..., mode="overlap")``),
   and the schedule is fixed: when batch ``k`` arrives the trainer asks for batch ``k + 1``, acting
   with the policy weights it has then (after batch ``k - 1``'s updates), and makes batch ``k``'s
@@ -116,8 +121,16 @@ class TrainerConfig:
             resolved by :func:`~lazy_torchrl.objectives.choose_precision`): recorded in the run's
             provenance, so a resume in another precision warns.
         mode (str, optional): ``"sync"``, ``"overlap"`` or ``"async"`` (see the module docstring);
-            ``None`` (default): ``"async"`` with ``asynchronous=True``, else ``"sync"``. After
-            construction it is one of the three, and ``asynchronous`` is ``mode == "async"``.
+            ``None`` (default): ``"async"`` with ``asynchronous=True``, else ``"sync"`` (the
+            default of :func:`~lazy_torchrl.collectors.make_collector`, whose collector it must
+            match; the recipes resolve ``collector.mode: null`` to ``"overlap"`` and pass it to
+            both). After construction it is one of the three, and ``asynchronous`` is
+            ``mode == "async"``.
+        threads (int, optional): the learner's torch threads (``threads=auto`` resolved by
+            :func:`~lazy_torchrl.trainers.choose_threads`): set when training starts and kept
+            through the run, and recorded in the run's provenance when not 1, so a resume on another
+            thread count warns. ``None`` (default): the process's count when training starts, not
+            recorded.
 
     Examples:
         >>> from lazy_torchrl.trainers import TrainerConfig
@@ -125,6 +138,8 @@ class TrainerConfig:
         50
         >>> TrainerConfig(asynchronous=True).mode, TrainerConfig(mode="overlap").asynchronous
         ('async', False)
+        >>> TrainerConfig().mode, TrainerConfig(threads=2).threads
+        ('sync', 2)
         >>> TrainerConfig(total_frames=1500, frames_per_batch=1000)
         Traceback (most recent call last):
         ...
@@ -146,6 +161,7 @@ class TrainerConfig:
     device: str = "cpu"
     mode: str | None = None
     precision: str = "fp32"
+    threads: int | None = None
 
     def __post_init__(self):
         positive = ("total_frames", "frames_per_batch", "eval_every", "eval_episodes", "eval_max_steps", "sync_every")
@@ -159,6 +175,10 @@ class TrainerConfig:
                 raise ValueError(f"{name} must be True or False, got {name}={getattr(self, name)!r}.")
         if self.precision not in ("fp32", "bf16"):
             raise ValueError(f"precision must be 'fp32' or 'bf16', got precision={self.precision!r}.")
+        if self.threads is not None and (
+            isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 1
+        ):
+            raise ValueError(f"threads must be None or a positive int, got threads={self.threads!r}.")
         self.mode = collector_mode(self.mode, self.asynchronous)
         self.asynchronous = self.mode == "async"
         if isinstance(self.utd_ratio, bool) or not (isinstance(self.utd_ratio, (int, float)) and self.utd_ratio > 0):
@@ -320,13 +340,12 @@ class OffPolicyTrainer:
         #: collector's process saw them: ``(batch, version, checksum)``
         self.batch_policy_versions: list[tuple[int, int, float]] = []
         self._acting: tuple[dict, int] | None = None  # overlap: the next batch's weights and version
-        # what this process computes on (read once: resumes compare it); fp32, the default, is recorded as no
-        # "precision" entry, as the records of the runs from before it was kept
-        self._here = (
-            provenance(config.device)
-            if config.precision == "fp32"
-            else provenance(config.device, precision=config.precision)
-        )
+        # what this process computes on (read once: resumes compare it); fp32 and one thread, the defaults,
+        # are recorded as no "precision" and "threads" entries, as the records of the runs from before they were kept
+        learner = {"precision": config.precision} if config.precision != "fp32" else {}
+        if config.threads not in (None, 1):
+            learner["threads"] = config.threads
+        self._here = provenance(config.device, **learner)
         #: the run's segments with what each was computed on (CPU, device, package versions:
         #: ``provenance``): a new one when a resume finds another than its checkpoint's
         self.provenance: list[dict] = [{"from_frames": 0, **self._here}]
@@ -507,7 +526,8 @@ class OffPolicyTrainer:
 
         The collector is shut down at the end (its env workers closed), whatever happens.
         """
-        threads = torch.get_num_threads()  # the learner's; see _keep_threads
+        threads = self.cfg.threads or torch.get_num_threads()  # the learner's; see _keep_threads
+        _keep_threads(threads)
         try:
             return self._train(resume, threads)
         finally:

@@ -31,14 +31,19 @@ collector:
   frames_per_batch: 1000          # frames per collection batch; updates run between batches
   num_workers: 2                  # ParallelEnv workers collecting in parallel (1: in this process)
   init_random_frames: 5000        # first frames acted with uniform random actions (official BPQL: 10000); the collector's own warm-up
-  mode: null                      # sync: collect a batch, then update (bit-exact resume); overlap: a collector process
-                                  # of its own collects batch k+1 during batch k's updates, acting with the weights of
-                                  # after batch k-1's (always one batch behind sync, whatever the timing: a function of
-                                  # the seed, bit-exact resume; the env workers run in turn in that process); async: as
-                                  # async=true; null: async if async=true, else sync
-  async: false                    # false: collect a batch, then update (bit-exact resume); true: a collector process of
-                                  # its own collects the next batch during the updates (faster, with frames_per_batch
-                                  # about sync_every, e.g. 100; resume keeps exact counts, not bit-exact numbers)
+  mode: null                      # overlap: a collector process of its own collects batch k+1 during batch k's updates,
+                                  # acting with the weights of after batch k-1's (always one batch behind sync, whatever
+                                  # the timing: a function of the seed, bit-exact resume; the env workers run in turn in
+                                  # that process; the fastest on 2 cores, see `threads`); sync: collect a batch, then
+                                  # update (bit-exact resume; the workers in ParallelEnv processes); async: as async=true;
+                                  # null: async if async=true, sync if `seeds` is a list (several seeds in one process
+                                  # run only in sync), else overlap (every recipe runs in it). summary.json and the
+                                  # checkpoints record the mode that ran; a saved config whose mode is null is read as
+                                  # sync (async with async=true) when resumed
+  async: false                    # false: collection as `mode` says; true (mode null or async): a collector process of
+                                  # its own collects the next batch during the updates, taking the weights whenever it
+                                  # gets to them (frames_per_batch about sync_every, e.g. 100; resume keeps exact
+                                  # counts, not bit-exact numbers)
   sync_every: 50                  # with async: updates between two copies of the learner's policy weights to the collector
 
 optim:
@@ -91,12 +96,18 @@ device: cpu                       # cpu | cuda | cuda:<index>: the networks, the
                                   # (the envs, collection and the buffer stay on the CPU)
 seed: 0                           # seeds torch, the train env workers (seed + i) and the eval env
 seeds: null                       # null: the one run of `seed`; a list ([0,1,2]): those seeds trained in one process
-                                  # (lazy_bpql only, collector.mode=sync, precision=fp32): each seed a whole run of its
+                                  # (lazy_bpql only, collector.mode sync (null's), precision=fp32): each seed a whole run of its
                                   # own (envs, replay buffer, evaluation, logger, checkpoints) in the folder a sweep over
                                   # `seed` gives it (hydra.sweep.dir/hydra.sweep.subdir with that seed), their updates
                                   # stacked (one batched product per layer for all seeds); each seed's run equals its
-                                  # single-seed run up to float rounding (docs/recipes.md)
-threads: 1                        # torch threads of the learner (2 on 2 cores: 1.1-1.2x the frames/s, benchmarks/results/arrangements/)
+                                  # single-seed run (collector.mode=sync) up to float rounding (docs/recipes.md)
+threads: auto                     # torch threads of the learner: auto = min(2, the CPUs this process may use), or an int;
+                                  # printed at the start (learner threads: 2 (auto: ...)) and recorded in summary.json's
+                                  # provenance. 2 cores, HalfCheetah (benchmarks/results/arrangements/): overlap with 2
+                                  # learner threads 1.65x the frames/s of sync with 1, overlap with 1 thread 1.49x. On 8
+                                  # or 16 cores (not measured; auto stays at 2): threads up to the cores the collection
+                                  # leaves free (256-wide layers: a few threads each), collector.num_workers up to the envs
+                                  # one batch needs. Runs sharing the cores (a joblib sweep, other work): threads=1
 compile: false                    # torch.compile the update: BPQL/SAC its hand-written gradients (~10 s once, then ~10% faster), DC/AC its loss
 precision: fp32                   # the learner's updates: fp32 | bf16 (autocast to bfloat16: the matrix products in bf16,
                                   # the weights, optimizer state, targets and losses fp32; BPQL/SAC through autograd, not

@@ -14,7 +14,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-import recipe_utils  # noqa: F401  (registers the config schema the recipe configs list first)
+import recipe_utils  # registers the config schema the recipe configs list first
 from tests.sweep.test_run_folders import TINY
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -168,7 +168,8 @@ def test_a_tiny_grid_runs_its_sweeps_and_reports_them(tmp_path):
 
 def test_pack_seeds_trains_the_lazy_bpql_seeds_of_each_job_in_one_process(tmp_path):
     """``--pack-seeds``: the lazy-BPQL algorithms of a block become jobs of ``seeds=[...]`` (``seed`` the first, the
-    job's own folder that seed's), the others still sweep the seed; the runs are the same, in the same folders."""
+    job's own folder that seed's), the others still sweep the seed; the runs go into the same folders, the packed ones
+    in the synchronous mode (the swept ones in the recipes' default, overlap)."""
     plain = learning.commands("sanity", tmp_path)
     packed = learning.commands("sanity", tmp_path, pack=True)
     assert len(packed) == len(plain) + 1
@@ -180,6 +181,11 @@ def test_pack_seeds_trains_the_lazy_bpql_seeds_of_each_job_in_one_process(tmp_pa
     for algo in block.algos:
         cfg = _compose(_job_overrides(block, tmp_path, (algo, "inverted_pendulum", 10, None, 0)))
         assert list(cfg.seeds) == [0, 1, 2] and cfg.seed == 0 and cfg.algorithm == "lazy_bpql"
+        assert recipe_utils.trainer_config(cfg).mode == "sync"  # several seeds in one process: the synchronous mode
+    swept = _compose(
+        _job_overrides(learning.GRIDS["sanity"][0], tmp_path, ("lazy_bpql", "inverted_pendulum", 10, None, 0))
+    )
+    assert recipe_utils.trainer_config(swept).mode == "overlap"  # the seed swept: the recipes' default
     one_seed = learning.Block(("lazy_bpql",), ("inverted_pendulum",), (10,), (0,), 1000)
     assert learning.pack_seeds(one_seed) == [one_seed]
     assert learning.main(["sanity", "--dry-run", "--pack-seeds", "--out", str(tmp_path)]) == 0

@@ -1,8 +1,9 @@
-"""Checkpoints through a recipe (``recipes/lazy_bpql.py``, the tiny run of ``test_recipes``, 2
-workers): a kill during the first checkpoint's folder swap resumes from the complete
-``checkpoint.tmp`` and ends as the uninterrupted run; ``resume=true`` on a finished run changes
+"""Checkpoints through a recipe (``recipes/lazy_bpql.py``, the tiny run of ``test_recipes``: 2 envs, the
+default collection mode, overlap): a kill during the first checkpoint's folder swap resumes from the
+complete ``checkpoint.tmp`` and ends as the uninterrupted run; ``resume=true`` on a finished run changes
 nothing, and with more frames continues it; on a mistyped folder it is an error; ``policy.pt``
-rebuilds the acting policy from the run's config.
+rebuilds the acting policy from the run's config; a synchronous run with its env in the learner's
+process, and an asynchronous one, resume after SIGKILL.
 
 The tests that read the uninterrupted run, or a copy of the killed one, share them with ``test_recipes``
 (one xdist group)."""
@@ -21,6 +22,7 @@ from tests import _launcher
 from tests.recipes.test_recipes import (
     ONE,
     ROOT,
+    SYNC,
     TINY,
     _command,
     _run,
@@ -143,9 +145,9 @@ def test_async_sigkill_then_resume_loses_and_duplicates_no_frame(tmp_path):
 
 
 def test_sigkill_then_resume_with_one_worker_matches_uninterrupted(tmp_path):
-    # collector.num_workers=1: the env runs in the learner's process and draws its delays' seeds
-    # from the learner's RNG, which a resume restores after the collector was built
-    one = [a if not a.startswith("collector.num_workers=") else ONE for a in TINY]
+    # collector.mode=sync collector.num_workers=1: the env runs in the learner's process and draws its
+    # delays' seeds from the learner's RNG, which a resume restores after the collector was built
+    one = [a if not a.startswith("collector.num_workers=") else ONE for a in TINY] + [SYNC]
     script = ROOT / "recipes" / "lazy_bpql.py"
 
     def command(run_dir, *extra):

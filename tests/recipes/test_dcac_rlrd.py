@@ -97,6 +97,7 @@ def _tiny_command(run_dir: Path) -> list[str]:
         "eval.episodes=1",
         "eval.max_steps=50",
         "checkpoint.every=200",
+        "threads=1",  # one learner thread (conftest's one-thread rule), not threads: auto's 2
         "progress=false",
         f"hydra.run.dir={run_dir}",
     ]

@@ -50,6 +50,7 @@ TINY = [
     "eval.max_steps=40",
     "checkpoint.every=0",
     "delay.o_max=3",
+    "threads=1",  # one learner thread (conftest's one-thread rule), not threads: auto's 2
     "progress=false",
 ]
 

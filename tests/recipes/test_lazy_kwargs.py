@@ -100,7 +100,7 @@ def test_tiny_recipe_run_with_an_estimated_bound(tmp_path):
         sys.executable,
         str(ROOT / "recipes" / "lazy_bpql.py"),
         *TINY,
-        ONE,  # the env in this process (the estimate in every worker: tests/envs/test_calibrate.py)
+        ONE,  # one env (the estimate in every worker: tests/envs/test_calibrate.py)
         "delay.agent_o_max=auto",
         "lazy.o_cap=4",
         "lazy.warmup=100",

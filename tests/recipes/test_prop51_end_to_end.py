@@ -8,9 +8,9 @@ stream does not depend on the delay model either; a whole training run is then t
 tiny ``recipes/lazy_bpql.py`` run under ``delay.kind=uniform`` and ``delay.kind=constant``
 (same ``o_max``, same seed) gives the same summary (frames, stored frames, updates, replay-buffer
 checksum, evaluation returns), the same logged losses and evaluations, and the same
-checkpointed replay buffer, entry for entry, with one collection worker (the training env in the learner's
-process) and with two (``ParallelEnv`` workers). To show the comparison can fail, a uniform
-run with a smaller bound or another seed gives a different summary. The same holds with action
+checkpointed replay buffer, entry for entry, in the synchronous collection mode
+(``collector.mode=sync``) with one collection worker (the training env in the learner's process) and
+with two (``ParallelEnv`` workers). To show the comparison can fail, a uniform run with a smaller bound or another seed gives a different summary. The same holds with action
 delays: ``LazyActuation`` applies every action ``a_max`` steps after it was sent whatever its delay
 (``tests/transforms/test_lazy_actuation.py``), so a run under uniform observation and action delays
 is bit-identical to the run under constant ones.
@@ -37,7 +37,11 @@ pytestmark = pytest.mark.xdist_group("prop51")
 #: TINY (three evaluations and three checkpoints in 600 frames) without the keys every run here
 #: sets itself; a small replay capacity (above the 600 frames) keeps the checkpointed buffer small
 _SET_HERE = ("collector.num_workers=", "delay.o_max=", "collector.total_frames=")
-BASE = [o for o in TINY if not o.startswith(_SET_HERE)] + ["collector.total_frames=600", "optim.buffer_size=2000"]
+BASE = [o for o in TINY if not o.startswith(_SET_HERE)] + [
+    "collector.total_frames=600",
+    "optim.buffer_size=2000",
+    "collector.mode=sync",  # the arrangements named above: the env in this process, or in ParallelEnv workers
+]
 #: logged series that measure wall-clock speed, not the run
 _TIMINGS = {"updates_per_s.csv", "frames_per_s.csv"}
 

@@ -1,11 +1,12 @@
-"""Smoke tests of every recipe (``recipes/*.py``, each SAC variant): a tiny run (2 collection workers for
-lazy-BPQL; for the others the training env in the learner's process, a third of the processes to start),
-and a run killed with SIGKILL after its first checkpoint that resumes and ends exactly as the
+"""Smoke tests of every recipe (``recipes/*.py``, each SAC variant) in the recipes' default collection mode
+(``collector.mode: null``: overlap, the envs in the collector's own process; 2 envs for lazy-BPQL, one for
+the others), and of lazy-BPQL in the synchronous mode (``collector.mode=sync``, 2 ``ParallelEnv`` workers):
+a tiny run, and a run killed with SIGKILL after its first checkpoint that resumes and ends exactly as the
 uninterrupted run does (frames, replay buffer, updates, evaluation).
 
 Each recipe's tests run in one xdist group (``--dist loadgroup``, pyproject.toml), so that its
 uninterrupted run is trained once; lazy-BPQL's, and its killed run, are shared with
-``test_checkpoint_recipes`` (:func:`shared_run`, :func:`shared_killed_run`)."""
+``test_checkpoint_recipes`` and ``test_overlap_recipe`` (:func:`shared_run`, :func:`shared_killed_run`)."""
 
 from __future__ import annotations
 
@@ -24,12 +25,15 @@ ROOT = Path(__file__).resolve().parents[2]
 
 pytestmark = pytest.mark.slow  # every test here runs whole recipes (subprocesses with ParallelEnv workers)
 
-#: the training env in the learner's process (TINY's 2 ParallelEnv workers: lazy_bpql)
+#: one collection env (TINY's 2: lazy_bpql; in the synchronous mode, the env in the learner's process)
 ONE = "collector.num_workers=1"
+#: the synchronous mode (collect, then update), where the recipes' default is the overlap mode
+SYNC = "collector.mode=sync"
 
 #: name -> (script, extra overrides, whether every frame after warm-up is stored)
 RECIPES = {
     "lazy_bpql": ("lazy_bpql.py", [], False),
+    "lazy_bpql_sync": ("lazy_bpql.py", [SYNC], False),
     "lazy_bpql_constant": ("lazy_bpql.py", ["preset=constant_delay", ONE], False),
     "lazy_bpql_action_delay": ("lazy_bpql.py", ["action_delay.kind=uniform", "action_delay.a_max=2", ONE], False),
     "sac_delay_free": ("sac.py", ["variant=delay_free", ONE], True),
@@ -42,6 +46,7 @@ RECIPES = {
 #: name -> the run's default name (logger.exp_name: null), with TINY's delay.o_max=3
 RUN_NAMES = {
     "lazy_bpql": "lazy_bpql_InvertedPendulum-v5_uniform3_s0",
+    "lazy_bpql_sync": "lazy_bpql_InvertedPendulum-v5_uniform3_s0",
     "lazy_bpql_constant": "lazy_bpql_InvertedPendulum-v5_constant3_s0",
     "lazy_bpql_action_delay": "lazy_bpql_InvertedPendulum-v5_uniform3_actuniform2_s0",
     "sac_delay_free": "sac_delay_free_InvertedPendulum-v5_nodelay_s0",
@@ -51,7 +56,8 @@ RUN_NAMES = {
     "dcac": "dcac_newest_InvertedPendulum-v5_uniform3_s0",
 }
 
-#: 600 frames: 200 of warm-up, evaluations and checkpoints every 200
+#: 600 frames: 200 of warm-up, evaluations and checkpoints every 200; one learner thread (conftest's one-thread rule:
+#: ``threads: auto``'s two beside the other xdist worker's runs would oversubscribe the cores)
 TINY = [
     "collector.total_frames=600",
     "collector.frames_per_batch=100",
@@ -65,6 +71,7 @@ TINY = [
     "eval.max_steps=50",
     "checkpoint.every=200",
     "delay.o_max=3",
+    "threads=1",
     "progress=false",
 ]
 
@@ -113,6 +120,8 @@ def test_tiny_run_writes_its_outputs(uninterrupted):
     assert summary["updates"] > 0
     assert summary["config"]["delay"]["o_max"] == 3
     assert summary["config"]["delay"]["kind"] == ("constant" if recipe == "lazy_bpql_constant" else "uniform")
+    # the mode that ran, recorded (collector.mode: null resolved to overlap)
+    assert summary["config"]["collector"]["mode"] == ("sync" if SYNC in RECIPES[recipe][1] else "overlap")
     rows = (run_dir / "eval.csv").read_text().strip().splitlines()
     assert rows[0] == "frames,eval_return_mean,eval_return_std"
     assert [int(r.split(",")[0]) for r in rows[1:]] == [200, 400, 600]

@@ -1,5 +1,6 @@
-"""``recipes/lazy_bpql.py seeds=[0,1]``: two seeds trained in one process, each in the folder a sweep over
-``seed`` gives it, each equal to its single-seed run (``seed=k``) to float tolerance, each folder read by
+"""``recipes/lazy_bpql.py seeds=[0,1]``: two seeds trained in one process (the synchronous collection mode, to
+which ``collector.mode: null`` resolves with ``seeds``), each in the folder a sweep over ``seed`` gives it, each
+equal to its single-seed run (``seed=k collector.mode=sync``) to float tolerance, each folder read by
 ``benchmarks/report.py`` as a single run's; a relaunch with ``resume=auto`` skips the finished seeds, a run
 killed with SIGKILL resumes each seed from its own checkpoint and ends as the uninterrupted run; and what the
 key refuses."""
@@ -17,7 +18,7 @@ from hydra import compose, initialize_config_dir
 
 from recipe_utils import seeds_of
 from tests import _launcher
-from tests.recipes.test_recipes import ONE, TINY, kill_after_first_checkpoint
+from tests.recipes.test_recipes import ONE, SYNC, TINY, kill_after_first_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 #: the folders below hydra.sweep.dir (hydra.sweep.subdir with TINY's delay.o_max=3)
@@ -73,7 +74,7 @@ def test_seeds_in_one_process_equal_their_single_runs(tmp_path, multi_run):
     report = _report()
     for seed in (0, 1):
         single_dir = tmp_path / "single" / f"s{seed}"
-        _recipe(f"seed={seed}", f"hydra.run.dir={single_dir}")
+        _recipe(f"seed={seed}", SYNC, f"hydra.run.dir={single_dir}")  # the mode of the seeds' runs
         run_dir = sweep / SUBDIR.format(seed)
         mine, theirs = _summary(run_dir), _summary(single_dir)
         for key in ("frames", "stored_frames", "updates", "buffer_frames"):
@@ -81,6 +82,7 @@ def test_seeds_in_one_process_equal_their_single_runs(tmp_path, multi_run):
         for key in ("buffer_checksum", "final_eval_return"):
             assert mine[key] == pytest.approx(theirs[key], **TOL), key
         assert mine["config"]["seed"] == seed and mine["config"]["seeds"] is None
+        assert mine["config"]["collector"]["mode"] == theirs["config"]["collector"]["mode"] == "sync"
         assert mine["config"]["logger"]["exp_name"] == f"lazy_bpql_InvertedPendulum-v5_uniform3_s{seed}"
         # summary.json, eval.csv, logs, checkpoint, policy.pt, .hydra/config.yaml, ...; not Hydra's job log
         names = lambda d: sorted(p.name for p in d.iterdir() if p.name != "lazy_bpql.log")  # noqa: E731

@@ -23,6 +23,7 @@ def test_two_runs_with_parallel_env_workers_run_in_joblib_workers(tmp_path):
         "hydra/launcher=joblib",
         "hydra.launcher.n_jobs=2",
         "collector.num_workers=2",
+        "collector.mode=sync",  # ParallelEnv workers: the synchronous mode's
         "collector.total_frames=400",
     )
     out = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=ROOT)

@@ -24,7 +24,7 @@ spec = importlib.util.spec_from_file_location("recipes_train", ROOT / "recipes" 
 train = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(train)
 
-#: a tiny run: one collection worker (the env in the learner's process), 600 frames, checkpoints every 200
+#: a tiny run: one collection env, 600 frames, checkpoints every 200
 TINY = [
     "collector.total_frames=600",
     "collector.frames_per_batch=100",
@@ -38,6 +38,7 @@ TINY = [
     "eval.max_steps=20",
     "checkpoint.every=200",
     "delay.o_max=3",
+    "threads=1",  # one learner thread (conftest's one-thread rule), not threads: auto's 2
     "progress=false",
 ]
 #: the o_max sensitivity's folder names (benchmarks/learning.py's TOLD)
@@ -118,6 +119,7 @@ def test_a_finished_run_is_skipped_before_any_env_is_built(tmp_path, monkeypatch
     run.mkdir()
     cfg = _compose("train", ["algo=sac_normal", *TINY, f"logger.dir={run}"], hydra=False)
     saved = OmegaConf.to_container(cfg, resolve=True)
+    saved["collector"]["mode"] = recipe_utils.collector_kwargs(cfg)["mode"]  # a run records its mode (null: overlap)
     (run / "summary.json").write_text(json.dumps({"frames": 600, "final_eval_return": 7.0, "config": saved}))
     before = sorted(run.rglob("*"))
 

@@ -244,6 +244,7 @@ TINY = [
     "eval.max_steps=20",
     "checkpoint.every=0",
     "delay.o_max=2",
+    "threads=1",  # one learner thread (conftest's one-thread rule), not threads: auto's 2
     "progress=false",
 ]
 

@@ -122,6 +122,8 @@ def test_warmup_policy_noops_while_invalid_and_random_in_bounds():
         ({"update_after": -1}, "update_after"),
         ({"keep_policies": "yes"}, "keep_policies='yes'"),
         ({"asynchronous": 1}, "asynchronous=1"),
+        ({"threads": 0}, "threads=0"),
+        ({"threads": True}, "threads=True"),
     ],
 )
 def test_trainer_config_validates(kwargs, match):
