@@ -8,13 +8,22 @@ episode. It explains the baselines' results: the ordered stream sits at age ``o_
 agent's delay), the unordered one (arrival order) is a little fresher on average but spread out
 and going back in time, the newest one is fresh but skips states.
 
+The uninformed unordered agent (``UnorderedRetiming(informed=False)``) uses the informed one's
+states, checked equal, and reports the age it believes, ``t - (k - 1)`` for its ``k``-th state; its
+row adds how often that belief is wrong (``wrong``: the fraction of valid steps whose believed age
+is not the true one, the informed stream's) and by how much (``error``: the mean absolute
+difference, in steps, which is also how far its action window is shifted).
+
     python benchmarks/stream_ages.py                                   # HalfCheetah-v5, o_max 10, 5000 steps
     python benchmarks/stream_ages.py --env InvertedPendulum-v5 --o-max 5 --steps 2000
+    python benchmarks/stream_ages.py --csv ages.csv                    # also a row per stream in ages.csv
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+from pathlib import Path
 
 import torch
 
@@ -29,9 +38,16 @@ def measure(env_name: str = "HalfCheetah-v5", o_max: int = 10, steps: int = 5000
         "ordered": OrderedRetiming(del_keys=False),
         "unordered": UnorderedRetiming(del_keys=False),
         "unordered (latest)": UnorderedRetiming(order="latest", out_prefix="latest", del_keys=False),
+        "unordered (uninformed)": UnorderedRetiming(informed=False, out_prefix="uninformed", del_keys=False),
         "newest": NewestRetiming(),
     }
-    prefixes = {"ordered": "ordered", "unordered": "unordered", "unordered (latest)": "latest", "newest": "newest"}
+    prefixes = {
+        "ordered": "ordered",
+        "unordered": "unordered",
+        "unordered (latest)": "latest",
+        "unordered (uninformed)": "uninformed",
+        "newest": "newest",
+    }
     torch.manual_seed(seed)
     env = TransformedEnv(
         GymEnv(env_name),
@@ -54,8 +70,33 @@ def measure(env_name: str = "HalfCheetah-v5", o_max: int = 10, steps: int = 5000
             fresh=float(td[p, "fresh"].squeeze(-1)[valid].double().mean()),
             decreases=bool(((age[1:] < age[:-1]) & both).any()),
         )
+    valid = td["unordered", "valid"].squeeze(-1)
+    if not torch.equal(valid, td["uninformed", "valid"].squeeze(-1)) or not torch.equal(
+        td["unordered", "observation"][valid], td["uninformed", "observation"][valid]
+    ):
+        raise RuntimeError("the uninformed unordered stream used other states than the informed one")
+    true_age, believed = td["unordered", "age"].squeeze(-1)[valid], td["uninformed", "age"].squeeze(-1)[valid]
+    out["unordered (uninformed)"].update(
+        wrong=float((believed != true_age).double().mean()),
+        error=float((believed - true_age).abs().double().mean()),
+    )
     env.close()
     return out
+
+
+#: the CSV's columns after the run's settings; ``wrong`` and ``error`` are the uninformed stream's alone
+FIELDS = ("mean", "std", "max", "at_o_max", "fresh", "decreases", "wrong", "error")
+
+
+def write_csv(path: Path, stats: dict, **settings) -> None:
+    """Append a row per stream of ``stats`` (:func:`measure`) to ``path``, after ``settings``' columns."""
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.writer(f)
+        if new:
+            w.writerow([*settings, "stream", *FIELDS])
+        for name, s in stats.items():
+            w.writerow([*settings.values(), name, *(s.get(k, "") for k in FIELDS)])
 
 
 def main(argv=None) -> dict:
@@ -64,8 +105,11 @@ def main(argv=None) -> dict:
     p.add_argument("--o-max", type=int, default=10)
     p.add_argument("--steps", type=int, default=5000)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--csv", type=Path, help="append a row per stream to this CSV (header written when new)")
     args = p.parse_args(argv)
     stats = measure(args.env, args.o_max, args.steps, args.seed)
+    if args.csv:
+        write_csv(args.csv, stats, env=args.env, o_max=args.o_max, steps=args.steps, seed=args.seed)
     print(f"{args.env}, uniform delays 0..{args.o_max}, {args.steps} random-action steps, seed {args.seed}")
     print(
         "| stream | mean age | std | max | at o_max | fresh | age decreases |\n| --- | --- | --- | --- | --- | --- | --- |"
@@ -74,6 +118,11 @@ def main(argv=None) -> dict:
         print(
             f"| {name} | {s['mean']:.2f} | {s['std']:.2f} | {s['max']} | {s['at_o_max']:.3f} | {s['fresh']:.3f} | {'yes' if s['decreases'] else 'no'} |"
         )
+    u = stats["unordered (uninformed)"]
+    print(
+        f"uninformed unordered agent: the believed age is wrong on {u['wrong']:.3f} of valid steps, "
+        f"by {u['error']:.2f} steps on average (the ages above are the believed ones)"
+    )
     return stats
 
 

@@ -39,6 +39,9 @@ TINY = [
     "checkpoint.every=200",
     "delay.o_max=3",
     "threads=1",  # one learner thread (conftest's one-thread rule), not threads: auto's 2
+    # the env in the learner's process: the sweeps' folders and relaunches do not depend on the mode, whose
+    # default (overlap, a collector process per run) tests/recipes covers, kills and resumes included
+    "collector.mode=sync",
     "progress=false",
 ]
 #: the o_max sensitivity's folder names (benchmarks/learning.py's TOLD)
