@@ -57,6 +57,12 @@ def make_base():
     return GymEnv("HalfCheetah-v5")
 
 
+def make_delayed_base():
+    """The bare env with ``RandomDelay + LazyRetiming`` at ``o_max`` 10, built in a worker: the package's
+    own ``ParallelEnv`` arrangement (``make_parallel_env``: the transforms inside the workers)."""
+    return delayed(make_base(), 10)
+
+
 def delayed(base, o: int, retimer: str = "LazyRetiming", *, inbox: bool = False, **kwargs):
     """``base`` wrapped in RandomDelay(UniformDelay(o), inbox=inbox) + the named re-timer (sharing ``base``)."""
     from torchrl.envs import Compose, TransformedEnv
@@ -230,32 +236,29 @@ def goals_section(reps: int, rows: int = 4096, o: int = 10, steps: int = 100) ->
     }
     for kind in ("single", "parallel"):
         base = make_base() if kind == "single" else ParallelEnv(2, make_base)
+        variants = {"bare": base, "lazy o=10": delayed(base, 10)}
+        if kind == "single":  # TorchRL's floors: its wrapper alone, and the wrapper writing the lazy outputs
+            variants.update({"TransformedEnv()": TransformedEnv(base), "outputs only": outputs_only(base)})
+        else:  # the transforms inside the workers, as make_parallel_env builds them
+            variants["lazy o=10 (inside)"] = ParallelEnv(2, make_delayed_base)
         try:
-            fps = time_variants(
-                dict(
-                    {"bare": base, "lazy o=10": delayed(base, 10)},
-                    **(
-                        {"TransformedEnv()": TransformedEnv(base), "outputs only": outputs_only(base)}
-                        if kind == "single"
-                        else {}
-                    ),
-                ),
-                1000 if kind == "single" else 500,
-                reps,
-                1 if kind == "single" else 2,
-            )
+            fps = time_variants(variants, 1000 if kind == "single" else 500, reps, 1 if kind == "single" else 2)
         finally:
             if kind != "single":
                 base.close()
+                variants["lazy o=10 (inside)"].close()
         out[kind] = {"bare_fps": round(fps["bare"], 1), "ratio": round(fps["lazy o=10"] / fps["bare"], 3)}
-        if kind == "single":  # TorchRL's floors: its wrapper alone, and the wrapper writing the lazy outputs
+        if kind == "single":
             out[kind]["wrapper_ratio"] = round(fps["TransformedEnv()"] / fps["bare"], 3)
             out[kind]["outputs_only_ratio"] = round(fps["outputs only"] / fps["bare"], 3)
+        else:
+            out[kind]["inside_ratio"] = round(fps["lazy o=10 (inside)"] / fps["bare"], 3)
     out["goals"] = {
         "batched_us": (out["batched"]["core_us_added_per_env_step"], GOALS["batched_us"]),
         "batched_vs_minimal": (out["batched"]["core_vs_minimal"], GOALS["batched_vs_minimal"]),
         "single_ratio": (out["single"]["ratio"], GOALS["single_ratio"]),
         "parallel_ratio": (out["parallel"]["ratio"], GOALS["parallel_ratio"]),
+        "parallel_inside_ratio": (out["parallel"]["inside_ratio"], GOALS["parallel_ratio"]),
     }
     return out
 
@@ -514,6 +517,10 @@ def main(argv=None):
             print(
                 f"single env, TorchRL's floors: its wrapper alone {one['wrapper_ratio']}, the wrapper writing the "
                 f"lazy outputs and doing nothing else {one['outputs_only_ratio']}"
+            )
+            print(
+                "ParallelEnv(2): parallel_ratio with the transforms outside the workers (on both rows in this "
+                "process), parallel_inside_ratio inside them, as make_parallel_env builds them"
             )
             continue
         if s == "update":
