@@ -5,8 +5,9 @@ sources:
   o520: benchmarks/results/inverted_pendulum_o5_o20/report/runs.csv
   hc: benchmarks/results/halfcheetah_o5_100k/report/runs.csv
   hc1m: benchmarks/results/halfcheetah_o5_1m/lazy_bpql_s0_eval.csv
+  t8: benchmarks/results/unordered_uninformed_inverted_pendulum/report/runs.csv
   paper: benchmarks/paper_results.csv
-where: {o10: {o_max: 10, budget: 30000}, o520: {budget: 30000}, hc: {budget: 100000}}
+where: {o10: {o_max: 10, budget: 30000}, o520: {budget: 30000}, hc: {budget: 100000}, t8: {budget: 30000}}
 rows:
   - cells:
       ours: mean_std o10.final_return algorithm=lazy_bpql; mean_std o10.final_return algorithm=bpql_constant
@@ -52,8 +53,9 @@ rows:
       paper: value paper.mean_return table=1 environment=InvertedPendulum-v2 o_max=20 algorithm=Lazy-BPQL; value paper.mean_return table=1 environment=InvertedPendulum-v2 o_max=20 algorithm=Delayed-SAC
   - cells:
       ours: >-
-        mean_std o10.final_return algorithm=delayed_sac_unordered;
-        mean_std o10.final_return algorithm=delayed_sac_ordered
+        mean_std t8.final_return o_max=10;
+        mean_std o10.final_return algorithm=delayed_sac_ordered;
+        mean_std o10.final_return algorithm=delayed_sac_unordered
       paper: >-
         value paper.mean_return table=8 o_max=10 "algorithm=Unordered agent (delayed-SAC)";
         value paper.mean_return table=8 o_max=10 "algorithm=Ordered agent (delayed-SAC)"
