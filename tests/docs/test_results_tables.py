@@ -238,15 +238,17 @@ def expected(part: str, sources: dict, where: dict) -> list[float]:
         return [(a - other) * scale if stat == "delta" else 100 * (a - other) / a]
     if stat == "values":
         return [v * scale for v in sample]
+    if stat == "min":
+        return [min(sample) * scale]
+    if stat == "max":
+        return [max(sample) * scale]
     m, s = statistics.fmean(sample), statistics.pstdev(sample)
     return {
-        "mean_std": [m * scale, s * scale],
-        "mean_sd": [m * scale, statistics.stdev(sample) * scale],
-        "mean": [m * scale],
-        "std": [s * scale],
-        "min": [min(sample) * scale],
-        "max": [max(sample) * scale],
-    }[stat]
+        "mean_std": lambda: [m * scale, s * scale],
+        "mean_sd": lambda: [m * scale, statistics.stdev(sample) * scale],  # needs two elements: an error if one
+        "mean": lambda: [m * scale],
+        "std": lambda: [s * scale],
+    }[stat]()
 
 
 def _close(shown: float, decimals: int, value: float) -> bool:
