@@ -1,0 +1,10 @@
+- algo=lazy_bpql
+- env=hopper
+- delay.o_max=5
+- seed=0
+- collector.total_frames=100000
+- eval.every=10000
+- eval.episodes=10
+- resume=auto
+- progress=False
+- threads=1
