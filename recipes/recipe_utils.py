@@ -220,13 +220,6 @@ def _mode(cfg) -> str:
         return collector_mode(mode, asynchronous)
 
 
-def _threads(cfg) -> ThreadsChoice:
-    try:
-        return choose_threads(cfg.threads)
-    except ValueError:
-        raise ValueError(f"threads must be auto or an int >= 1, got threads={cfg.threads!r}") from None
-
-
 def learner_threads(cfg) -> ThreadsChoice:
     """``cfg.threads`` resolved (:func:`~lazy_torchrl.trainers.choose_threads`): an int as it is, ``auto``
     ``min(2, the CPUs this process may use)``; the count and the reason, which :func:`make_trainer` prints
@@ -245,7 +238,7 @@ def learner_threads(cfg) -> ThreadsChoice:
         ...
         ValueError: threads must be auto or an int >= 1, got threads='many'
     """
-    return _threads(cfg)
+    return choose_threads(cfg.threads)
 
 
 def buffer_kwargs(cfg) -> dict:
@@ -358,7 +351,7 @@ def setup(cfg: DictConfig) -> dict:
     _precision(cfg)
     seeds_of(cfg)
     trainer_config(cfg)  # the budgets and schedules, checked before anything is built
-    prepare_process(threads=_threads(cfg).threads, seed=int(cfg.seed))
+    prepare_process(threads=learner_threads(cfg).threads, seed=int(cfg.seed))
     run_config = _resolved(cfg)
     run_config["collector"]["mode"] = _mode(cfg)
     return run_config
@@ -437,7 +430,7 @@ def make_envs(
         num_workers=int(cfg.collector.num_workers),
         seed=int(cfg.seed),
         env_factory=_mode(cfg) != "sync",
-        num_threads=_threads(cfg).threads,
+        num_threads=learner_threads(cfg).threads,
         **kwargs,
     )
 
