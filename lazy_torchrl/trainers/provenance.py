@@ -65,9 +65,9 @@ def provenance(
 
     Keyword Args:
         precision (str, optional): the learner's precision (``"fp32"``, ``"bf16"``), recorded as
-            ``"precision"``; left out when ``None`` (default).
+            ``"precision"``; left out when ``None`` (default) or ``"fp32"`` (a record without it is fp32).
         threads (int, optional): the learner's torch threads, recorded as ``"threads"``; left out when
-            ``None`` (default).
+            ``None`` (default) or 1 (a record without it is one thread).
 
     Examples:
         >>> import torch
@@ -81,15 +81,16 @@ def provenance(
         'bf16'
         >>> provenance(packages=[], threads=2)["threads"]
         2
+        >>> "precision" in provenance(packages=[], precision="fp32", threads=1)
+        False
     """
     found = {"python": platform.python_version(), "cpu": _cpu()}
     device = torch.device(device)
     if device.type == "cuda":
         found["cuda"] = f"{torch.cuda.get_device_name(device)} (CUDA {torch.version.cuda})"
-    if precision is not None:
-        found["precision"] = precision
-    if threads is not None:
-        found["threads"] = threads
+    for name, value in (("precision", precision), ("threads", threads)):
+        if value is not None and value != _UNRECORDED[name]:
+            found[name] = value
     for name in packages:
         try:
             found[name] = importlib.metadata.version(name)

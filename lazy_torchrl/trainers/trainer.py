@@ -342,10 +342,7 @@ class OffPolicyTrainer:
         self._acting: tuple[dict, int] | None = None  # overlap: the next batch's weights and version
         # what this process computes on (read once: resumes compare it); fp32 and one thread, the defaults,
         # are recorded as no "precision" and "threads" entries, as the records of the runs from before they were kept
-        learner = {"precision": config.precision} if config.precision != "fp32" else {}
-        if config.threads not in (None, 1):
-            learner["threads"] = config.threads
-        self._here = provenance(config.device, **learner)
+        self._here = provenance(config.device, precision=config.precision, threads=config.threads)
         #: the run's segments with what each was computed on (CPU, device, package versions:
         #: ``provenance``): a new one when a resume finds another than its checkpoint's
         self.provenance: list[dict] = [{"from_frames": 0, **self._here}]

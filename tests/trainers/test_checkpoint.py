@@ -432,7 +432,7 @@ def test_a_resume_elsewhere_warns_naming_what_changed_and_records_a_new_segment(
     finished, run_copy, monkeypatch, entry, value
 ):
     moved = {**provenance(), entry: value}
-    monkeypatch.setattr(trainer_module, "provenance", lambda device="cpu": dict(moved))
+    monkeypatch.setattr(trainer_module, "provenance", lambda device="cpu", **learner: dict(moved))
     trainer, _ = _trainer(run_copy, total_frames=600)
     changed = rf"\({entry} .+ there, {re.escape(value)} here\)"
     with pytest.warns(RuntimeWarning, match=rf"resumes at 400 frames on another machine or software .*{changed}"):
